@@ -1,0 +1,219 @@
+"""The one evaluator: a `Plan` plus the realised target path gives `Metrics`.
+
+Every method, the whole-horizon OCP included, is scored here and only here; gaps are computed
+from `Metrics`, never from a solver's own objective.
+
+Constraint residuals are dimensionless and positive when violated (negative = slack):
+
+=====  ==================================================  =====================
+C1     (R_th - R_n[t]) / R_th                               per MUAV
+C2     max(-B_n[t], B_n[t] - B^max) / B^max                 per MUAV
+C3     max(-B_m^c[t], B_m^c[t] - B^c,max) / B^c,max         per CUAV
+C4a    min(a, 1 - a)  (distance from {0, 1})                per pair
+C4b    sum_n a_{n,m}[t] - 1                                 per CUAV
+C4c    sum_m a_{n,m}[t] - 1                                 per MUAV
+C5a    max(-p, p - a P^max) / P^max                         per pair
+C5b    a (||q_n - u_m|| - d_wpt) / d_wpt                    per pair
+C6a    (||q_n[t] - q_n[t-1]|| - v^m tau) / (v^m tau)         per MUAV
+C6b    (||u_m[t] - u_m[t-1]|| - v^c tau) / (v^c tau)         per CUAV
+C7a    (d_safe - ||q_n - q_n'||) / d_safe                   per MUAV pair
+C7b    (d_safe - ||u_m - u_m'||) / d_safe                   per CUAV pair
+C8     max(-delta, delta - 1)                               per MUAV
+=====  ==================================================  =====================
+
+(A scale that is zero in a scenario, e.g. R_th = 0, is replaced by 1 in its unit.)  The batteries
+are *not* clipped: a plan that over-spends shows a negative charge and a C2/C3 violation.  The
+FIM and the rate use delta clipped to [0, 1]; C8 reports the unclipped value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from . import model
+from .plan import Plan
+from .scenario import Scenario
+
+CONSTRAINTS = ("C1", "C2", "C3", "C4a", "C4b", "C4c", "C5a", "C5b", "C6a", "C6b", "C7a", "C7b", "C8")
+DEFAULT_TOL = 1e-6
+
+
+@dataclass
+class Metrics:
+    """Scores of one plan on one realisation; arrays are indexed by slot 0..T.
+
+    Attributes
+    ----------
+    rho : ndarray (T + 1,)
+        tr(J[t]^{-1}); rho[0] is the prior's.
+    pos_bound : ndarray (T + 1,)
+        sqrt(tr of the position block of J[t]^{-1}), m.
+    muav_battery, cuav_battery : ndarray (T + 1, N), (T + 1, M)
+        Charge after each slot, J.
+    rate : ndarray (T + 1, N)
+        Uplink rate, bit/s (row 0 NaN).
+    residuals : dict[str, ndarray (T + 1,)]
+        Worst residual per slot of each constraint (row 0 NaN; NaN where the constraint has no terms).
+    fim : ndarray (T + 1, 6, 6)
+        J[t].
+    tol : float
+        Residuals above `tol` count as violations.
+    """
+    rho: np.ndarray
+    pos_bound: np.ndarray
+    muav_battery: np.ndarray
+    cuav_battery: np.ndarray
+    rate: np.ndarray
+    residuals: dict[str, np.ndarray]
+    fim: np.ndarray
+    tol: float = DEFAULT_TOL
+
+    @property
+    def mean_rho(self) -> float:
+        """The objective of (P): (1/T) sum_{t=1..T} rho_t."""
+        return float(np.mean(self.rho[1:]))
+
+    @property
+    def mean_pos_bound(self) -> float:
+        return float(np.mean(self.pos_bound[1:]))
+
+    @property
+    def min_muav_battery(self) -> float:
+        return float(np.min(self.muav_battery))
+
+    def constraint_table(self) -> pd.DataFrame:
+        """One row per constraint: worst residual, its slot, and how many slots violate it."""
+        rows = []
+        for name in CONSTRAINTS:
+            r = self.residuals[name][1:]
+            if np.all(np.isnan(r)):
+                rows.append(dict(constraint=name, worst=np.nan, worst_slot=-1, violated_slots=0))
+                continue
+            k = int(np.nanargmax(r))
+            rows.append(dict(constraint=name, worst=float(r[k]), worst_slot=k + 1,
+                             violated_slots=int(np.sum(r > self.tol))))
+        return pd.DataFrame(rows)
+
+    def worst_violation(self) -> tuple[str, float]:
+        """(constraint, residual) of the largest residual over all constraints."""
+        table = self.constraint_table().dropna(subset=["worst"])
+        row = table.loc[table["worst"].idxmax()]
+        return str(row["constraint"]), float(row["worst"])
+
+    @property
+    def feasible(self) -> bool:
+        return self.worst_violation()[1] <= self.tol
+
+
+def _scale(x: float, unit: float = 1.0) -> float:
+    return x if x > 0 else unit
+
+
+def _worst(values: np.ndarray) -> np.ndarray:
+    """Max over every axis but the first (slots); NaN where there is nothing to take the max of."""
+    v = values.reshape(values.shape[0], -1)
+    return np.max(v, axis=1) if v.shape[1] else np.full(v.shape[0], np.nan)
+
+
+def _pair_gaps(pos: np.ndarray) -> np.ndarray:
+    """Distances between every unordered pair of agents, shape (T + 1, K choose 2)."""
+    K = pos.shape[1]
+    i, j = np.triu_indices(K, k=1)
+    return np.linalg.norm(pos[:, i] - pos[:, j], axis=-1)
+
+
+def pcrb_trajectory(sc: Scenario, muav: np.ndarray, delta: np.ndarray, target_pos: np.ndarray) -> np.ndarray:
+    """J[t] for t = 0..T by eq. pcrb_update, sensing at muav[t] on the target at target_pos[t]."""
+    F, Q, J0 = model.dynamics(sc)
+    T = delta.shape[0] - 1
+    J = np.empty((T + 1, 6, 6))
+    J[0] = J0
+    for t in range(1, T + 1):
+        J[t] = model.pcrb_update(J[t - 1], F, Q, model.measurement_fim(muav[t], target_pos[t], delta[t], sc.radio))
+    return J
+
+
+def battery_trajectories(sc: Scenario, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
+    """MUAV and CUAV charge after each slot (eqs. muav_battery, cuav_battery), unclipped, J."""
+    T = plan.horizon
+    flow = plan.admission * plan.wpt_power                       # (T+1, N, M): a p
+    bm = np.empty((T + 1, sc.n))
+    bc = np.empty((T + 1, sc.m))
+    bm[0] = sc.energy.muav_battery_init
+    bc[0] = sc.energy.cuav_battery_init
+    for t in range(1, T + 1):
+        v2m = np.sum((plan.muav[t] - plan.muav[t - 1]) ** 2, axis=1) / sc.tau ** 2
+        v2c = np.sum((plan.cuav[t] - plan.cuav[t - 1]) ** 2, axis=1) / sc.tau ** 2
+        bm[t] = model.muav_battery_step(bm[t - 1], v2m, flow[t].sum(axis=1), sc)
+        bc[t] = model.cuav_battery_step(bc[t - 1], v2c, flow[t].sum(axis=0), sc)
+    return bm, bc
+
+
+def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFAULT_TOL) -> Metrics:
+    """Score `plan` against the realised target positions `target_pos` (shape (T + 1, 3), m).
+
+    Parameters
+    ----------
+    plan : Plan
+        Decisions over slots 0..T.
+    target_pos : ndarray
+        True target positions xi[t]; extra slots beyond the plan's horizon are ignored.
+    sc : Scenario
+    tol : float
+        Residuals above `tol` count as violations.
+
+    Returns
+    -------
+    Metrics
+    """
+    T = plan.horizon
+    if np.any(~np.isfinite(plan.delta[1:])):
+        raise ValueError(f"plan '{plan.method}': delta is not finite in slots 1..{T}")
+    if not (np.allclose(plan.muav[0], sc.muav_initial, rtol=0, atol=1e-9)
+            and np.allclose(plan.cuav[0], sc.cuav_initial, rtol=0, atol=1e-9)):
+        raise ValueError(f"plan '{plan.method}': slot 0 positions differ from the scenario's initial layout")
+    target_pos = np.asarray(target_pos)[: T + 1]
+    if target_pos.shape != (T + 1, 3):
+        raise ValueError(f"target path has shape {target_pos.shape}, expected ({T + 1}, 3) or longer")
+    delta = np.clip(plan.delta, 0.0, 1.0)
+    delta[0] = np.nan
+
+    J = pcrb_trajectory(sc, plan.muav, delta, target_pos)
+    rho = np.array([model.rho(j) for j in J])
+    pos = np.array([model.position_bound(j) for j in J])
+    bm, bc = battery_trajectories(sc, plan)
+    rate = np.array([[model.uplink_rate(plan.muav[t, n], delta[t, n], sc.radio) for n in range(sc.n)]
+                     for t in range(T + 1)])
+
+    e, fl, r = sc.energy, sc.fleet, sc.radio
+    a, p = plan.admission, plan.wpt_power
+    link = np.linalg.norm(plan.muav[:, :, None, :] - plan.cuav[:, None, :, :], axis=-1)  # (T+1, N, M)
+    step_m = np.linalg.norm(np.diff(plan.muav, axis=0), axis=-1)
+    step_c = np.linalg.norm(np.diff(plan.cuav, axis=0), axis=-1)
+    pad = lambda x: np.concatenate([np.full((1,) + x.shape[1:], np.nan), x])  # noqa: E731 - slot-0 row
+    terms = {
+        "C1": (r.rate_min - rate) / _scale(r.rate_min),
+        "C2": np.maximum(-bm, bm - e.muav_battery_max) / e.muav_battery_max,
+        "C3": np.maximum(-bc, bc - e.cuav_battery_max) / e.cuav_battery_max,
+        "C4a": np.minimum(a, 1 - a),
+        "C4b": a.sum(axis=1) - 1,
+        "C4c": a.sum(axis=2) - 1,
+        "C5a": np.maximum(-p, p - a * e.p_wpt_max) / _scale(e.p_wpt_max),
+        "C5b": a * (link - e.d_wpt) / e.d_wpt,
+        "C6a": pad((step_m - fl.v_max_muav * sc.tau) / _scale(fl.v_max_muav * sc.tau)),
+        "C6b": pad((step_c - fl.v_max_cuav * sc.tau) / _scale(fl.v_max_cuav * sc.tau)),
+        "C7a": (fl.d_safe - _pair_gaps(plan.muav)) / _scale(fl.d_safe),
+        "C7b": (fl.d_safe - _pair_gaps(plan.cuav)) / _scale(fl.d_safe),
+        "C8": np.maximum(-plan.delta, plan.delta - 1),
+    }
+    residuals = {}
+    for name, v in terms.items():
+        w = _worst(np.asarray(v, dtype=float))
+        w[0] = np.nan
+        residuals[name] = w
+    rate[0] = np.nan
+    return Metrics(rho=rho, pos_bound=pos, muav_battery=bm, cuav_battery=bc, rate=rate,
+                   residuals=residuals, fim=J, tol=tol)
