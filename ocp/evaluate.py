@@ -136,19 +136,28 @@ def pcrb_trajectory(sc: Scenario, muav: np.ndarray, delta: np.ndarray, target_po
     return J
 
 
+def slot_batteries(sc: Scenario, muav_prev, muav_now, cuav_prev, cuav_now, admission, power, b_muav, b_cuav):
+    """Both tiers' charge after one slot, from the charge before it (eqs. muav_battery, cuav_battery), J.
+
+    Positions are (N, 3) and (M, 3) arrays; `admission` and `power` are (N, M).
+    """
+    flow = admission * power                                     # a p, W sent from CUAV m to MUAV n
+    v2m = np.sum((muav_now - muav_prev) ** 2, axis=1) / sc.tau ** 2
+    v2c = np.sum((cuav_now - cuav_prev) ** 2, axis=1) / sc.tau ** 2
+    return (model.muav_battery_step(b_muav, v2m, flow.sum(axis=1), sc),
+            model.cuav_battery_step(b_cuav, v2c, flow.sum(axis=0), sc))
+
+
 def battery_trajectories(sc: Scenario, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
-    """MUAV and CUAV charge after each slot (eqs. muav_battery, cuav_battery), unclipped, J."""
+    """MUAV and CUAV charge after each slot, unclipped, J."""
     T = plan.horizon
-    flow = plan.admission * plan.wpt_power                       # (T+1, N, M): a p
     bm = np.empty((T + 1, sc.n))
     bc = np.empty((T + 1, sc.m))
     bm[0] = sc.energy.muav_battery_init
     bc[0] = sc.energy.cuav_battery_init
     for t in range(1, T + 1):
-        v2m = np.sum((plan.muav[t] - plan.muav[t - 1]) ** 2, axis=1) / sc.tau ** 2
-        v2c = np.sum((plan.cuav[t] - plan.cuav[t - 1]) ** 2, axis=1) / sc.tau ** 2
-        bm[t] = model.muav_battery_step(bm[t - 1], v2m, flow[t].sum(axis=1), sc)
-        bc[t] = model.cuav_battery_step(bc[t - 1], v2c, flow[t].sum(axis=0), sc)
+        bm[t], bc[t] = slot_batteries(sc, plan.muav[t - 1], plan.muav[t], plan.cuav[t - 1], plan.cuav[t],
+                                      plan.admission[t], plan.wpt_power[t], bm[t - 1], bc[t - 1])
     return bm, bc
 
 

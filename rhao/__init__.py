@@ -1,0 +1,7 @@
+"""Per-slot closed-loop methods: the EKF, RHAO's four blocks, RHAO and baselines B1-B4."""
+
+from .policy import RHAO, Decision, Observation, Policy, RHAOSettings
+from .simulate import POLICIES, Trace, make_policy, run, simulate
+
+__all__ = ["POLICIES", "RHAO", "Decision", "Observation", "Policy", "RHAOSettings", "Trace", "make_policy",
+           "run", "simulate"]

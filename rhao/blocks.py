@@ -1,0 +1,256 @@
+"""The four blocks of RHAO (paper Sec. III), each a small function or object.
+
+Block 1  `assign_chargers`      Hungarian admission (eq. assignment)
+Block 2  `TrajectorySOCP`, `sensing_gradient`, `slot_rho`
+                                 delta* (eq. delta_opt) and the SCA/SOCP trajectory step
+                                 (eqs. pcrb_surr, sensing_grad, coll_lin, C6a)
+Block 3  `rendezvous`           CUAV flight toward the assigned MUAV (eq. cuav_traj) and the
+                                 priority rule for inter-CUAV conflicts
+Block 4  `wpt_power`            WPT power (eq. wpt_power) with our battery caps
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ocp import model
+from ocp.scenario import Scenario
+
+# ---------------------------------------------------------------------------------------------
+# Block 1 -- charging admission
+# ---------------------------------------------------------------------------------------------
+
+def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_trig: float) -> list[tuple[int, int]]:
+    """Minimum-total-distance one-to-one matching of energy-critical MUAVs to CUAVs (eq. assignment).
+
+    Parameters
+    ----------
+    muav, cuav : ndarray (N, 3), (M, 3)
+        Positions at the end of the previous slot, q_n[t-1] and u_m[t-1], m.
+    battery : ndarray (N,)
+        MUAV charge B_n[t-1], J; the candidates are {n : B_n < b_trig}.
+    b_trig : float
+        Trigger threshold, J.
+
+    Returns
+    -------
+    list of (n, m)
+        Admitted pairs; at most min(|candidates|, M) of them.
+    """
+    cand = np.flatnonzero(battery < b_trig)
+    if len(cand) == 0 or len(cuav) == 0:
+        return []
+    cost = np.linalg.norm(muav[cand, None, :] - cuav[None, :, :], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(cand[r]), int(c)) for r, c in zip(rows, cols, strict=True)]
+
+
+# ---------------------------------------------------------------------------------------------
+# Block 2 -- time split and SCA trajectory step
+# ---------------------------------------------------------------------------------------------
+
+def delta_star(positions: np.ndarray, sc: Scenario) -> np.ndarray:
+    """delta* (eq. delta_opt) for every MUAV at `positions` (N, 3)."""
+    return np.array([model.delta_opt(q, sc.radio) for q in positions])
+
+
+def slot_rho(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario) -> float:
+    """rho_t = tr((J_p + sum_n J_Mn)^{-1}) for MUAVs at `positions` sensing a target at `xi`."""
+    return float(model.rho(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio)))
+
+
+def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario) -> np.ndarray:
+    """w_n = -grad_{q_n} rho_t at fixed delta (eq. sensing_grad), shape (N, 3).
+
+    w_n = (2 c_n / d_n^6) [A e_n - 3 (e_n^T A e_n / d_n^2) e_n], c_n = delta_n P_tx / kappa_s,
+    e_n = q_n - xi, A = [Psi^2]_{1:3,1:3}, Psi = J^{-1}.
+    """
+    psi = np.linalg.inv(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio))
+    A = (psi @ psi)[:3, :3]
+    e = positions - xi
+    d2 = np.sum(e * e, axis=1)
+    c = np.asarray(deltas) * sc.radio.p_tx / sc.radio.kappa_s
+    Ae = e @ A                                           # A symmetric
+    quad = np.sum(e * Ae, axis=1)
+    return (2 * c / d2 ** 3)[:, None] * (Ae - (3 * quad / d2)[:, None] * e)
+
+
+class TrajectorySOCP:
+    """The per-SCA-iteration SOCP of Block 2, built once per scenario (cvxpy DPP), re-solved with Clarabel.
+
+    min_{q}  -sum_n w_n^T q_n                                   (eq. pcrb_surr without its constant)
+    s.t.     ||q_n - q_n[t-1]|| <= v_max^m tau                  (C6a)
+             2 d_nn'^T (q_n - q_n') >= d_safe^2 + ||d_nn'||^2    (eq. coll_lin, each unordered pair)
+
+    over horizontal positions (the altitude is fixed, so only the x, y parts of w matter).
+    """
+
+    def __init__(self, sc: Scenario):
+        N = sc.n
+        self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
+        self.q = cp.Variable((N, 2))
+        self.w = cp.Parameter((N, 2))
+        self.centre = cp.Parameter((N, 2))
+        self.radius = sc.fleet.v_max_muav * sc.tau
+        cons = [cp.norm(self.q[n] - self.centre[n]) <= self.radius for n in range(N)]
+        self.d = cp.Parameter((max(len(self.pairs), 1), 2))
+        self.rhs = cp.Parameter(max(len(self.pairs), 1))
+        for k, (i, j) in enumerate(self.pairs):
+            cons.append(2 * self.d[k] @ (self.q[i] - self.q[j]) >= self.rhs[k])
+        self.problem = cp.Problem(cp.Minimize(-cp.sum(cp.multiply(self.w, self.q))), cons)
+        assert self.problem.is_dcp(dpp=True)
+        self.d_safe = sc.fleet.d_safe
+
+    def solve(self, w: np.ndarray, start: np.ndarray, iterate: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """One SOCP: gradient `w` (N, 2), speed-ball centres `start` (N, 2), linearisation point `iterate`.
+
+        Returns the new horizontal positions (or None) and cvxpy's status.
+        """
+        self.w.value = w
+        self.centre.value = start
+        if self.pairs:
+            i, j = np.array(self.pairs).T
+            d = iterate[i] - iterate[j]
+            self.d.value = d
+            self.rhs.value = self.d_safe ** 2 + np.sum(d * d, axis=1)
+        else:
+            self.d.value = np.zeros((1, 2))
+            self.rhs.value = np.zeros(1)
+        try:
+            self.problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as exc:
+            return None, f"solver_error: {exc}"
+        ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        return (np.array(self.q.value) if ok else None), str(self.problem.status)
+
+
+@dataclass
+class SCAResult:
+    """Outcome of Block 2 for one slot."""
+    positions: np.ndarray          # q_n[t], (N, 3)
+    delta: np.ndarray              # delta*_n at q_n[t], (N,)
+    iterations: int
+    rho_path: list[float]          # true rho_t (at the predicted target) at q^(0), q^(1), ...
+    surrogate_path: list[float]    # rho~^(0) = rho_t(q^(0)), then rho~^(l) at each SOCP solution
+    status: str
+    solve_time: float              # s, inside the SOCP solver calls
+
+    @property
+    def monotone(self) -> bool:
+        """Did rho_t (at the predicted target) not increase at any SCA iteration?"""
+        r = np.asarray(self.rho_path)
+        return bool(np.all(np.diff(r) <= 1e-12 * np.maximum(1.0, np.abs(r[:-1]))))
+
+
+def sca_trajectory(socp: TrajectorySOCP, j_pred: np.ndarray, xi_hat: np.ndarray, start: np.ndarray,
+                   sc: Scenario, eps: float, max_iter: int) -> SCAResult:
+    """Block 2 as Algorithm 1 states it: delta* at the iterate, sensing gradient, SOCP, until
+    |rho~^(l) - rho~^(l-1)| <= eps or `max_iter` SOCPs.
+
+    The SCA starts at q^(0) = q[t-1] = `start`.  Choice (the paper leaves it open): the returned
+    delta is delta* at the returned positions, since eq. delta_opt is a function of q_n[t]; the
+    value from the last iteration's start point could break C1.  If a SOCP fails, the last
+    feasible iterate is kept and the status says so.
+    """
+    H = sc.fleet.altitude
+    q = start.copy()
+    delta = delta_star(q, sc)
+    rho_path = [slot_rho(j_pred, q, xi_hat, delta, sc)]
+    surrogate = [rho_path[0]]                     # rho~^(0): the surrogate at its own expansion point
+    status, solve_time, it = "optimal", 0.0, 0
+    while it < max_iter:
+        w = sensing_gradient(j_pred, q, xi_hat, delta, sc)
+        t0 = time.perf_counter()
+        new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+        solve_time += time.perf_counter() - t0
+        it += 1
+        if new_xy is None:
+            status = st
+            break
+        new = np.column_stack([new_xy, np.full(len(q), H)])
+        surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
+        q = new
+        delta = delta_star(q, sc)
+        rho_path.append(slot_rho(j_pred, q, xi_hat, delta, sc))
+        if abs(surrogate[-1] - surrogate[-2]) <= eps:
+            break
+    else:
+        status = "max_iter"
+    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time)
+
+
+# ---------------------------------------------------------------------------------------------
+# Block 3 -- CUAV rendezvous
+# ---------------------------------------------------------------------------------------------
+
+def rendezvous(cuav_prev: np.ndarray, muav_now: np.ndarray, pairs: list[tuple[int, int]],
+               battery: np.ndarray, sc: Scenario) -> np.ndarray:
+    """CUAV positions u_m[t] (eq. cuav_traj): assigned CUAVs fly at full speed toward their MUAV's
+    new position, the others hover.
+
+    Inter-CUAV conflicts (C7b) by the paper's priority rule: of two CUAVs that would come closer
+    than d_safe, the one serving the more energy-critical MUAV (lower B_n) proceeds and the other
+    holds its position for the slot.  Our completion of the rule: a hovering (unassigned) CUAV has
+    the lowest priority, and if the lower-priority CUAV already holds, the other one holds too;
+    this repeats until no conflict is left (positions at t-1 are conflict-free, so it terminates).
+    """
+    new = cuav_prev.copy()
+    priority = np.full(len(cuav_prev), np.inf)              # lower = more critical MUAV served
+    step = sc.fleet.v_max_cuav * sc.tau
+    for n, m in pairs:
+        gap = muav_now[n] - cuav_prev[m]
+        dist = float(np.linalg.norm(gap))
+        if dist > 0:
+            new[m] = cuav_prev[m] + min(step, dist) * gap / dist
+        priority[m] = battery[n]
+    moving = np.any(new != cuav_prev, axis=1)
+    while True:
+        clash = [(i, j) for i in range(len(new)) for j in range(i + 1, len(new))
+                 if np.linalg.norm(new[i] - new[j]) < sc.fleet.d_safe]
+        if not clash:
+            return new
+        i, j = clash[0]
+        low, high = (i, j) if priority[i] > priority[j] else (j, i)
+        hold = low if moving[low] else high
+        new[hold] = cuav_prev[hold]
+        moving[hold] = False
+
+
+# ---------------------------------------------------------------------------------------------
+# Block 4 -- WPT power
+# ---------------------------------------------------------------------------------------------
+
+def wpt_power(muav_prev: np.ndarray, muav_now: np.ndarray, cuav_prev: np.ndarray, cuav_now: np.ndarray,
+              pairs: list[tuple[int, int]], b_muav: np.ndarray, b_cuav: np.ndarray,
+              sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Admission and WPT power of the slot (eq. wpt_power), with our caps.
+
+    p = min(P_wpt^max, B_m^c[t-1] / tau) when the pair is assigned and ||q_n[t] - u_m[t]|| <= d_wpt,
+    else 0.  Our additions (the paper does not state them): p is further capped so that the MUAV
+    does not exceed B^max (C2) and the CUAV does not go below zero (C3) at the end of the slot.
+    The admission variable a of (P) is set to 1 only for pairs within d_wpt: the Hungarian pairs
+    of Block 1 are rendezvous assignments, and C5b forbids a = 1 out of range.
+
+    Returns
+    -------
+    admission, power : ndarray (N, M)
+    """
+    N, M = len(muav_now), len(cuav_now)
+    a = np.zeros((N, M))
+    p = np.zeros((N, M))
+    e = sc.energy
+    for n, m in pairs:
+        if np.linalg.norm(muav_now[n] - cuav_now[m]) > e.d_wpt:
+            continue
+        v2n = model.speed_squared(muav_now[n], muav_prev[n], sc.tau)
+        v2m = model.speed_squared(cuav_now[m], cuav_prev[m], sc.tau)
+        room = (e.muav_battery_max - model.muav_battery_step(b_muav[n], v2n, 0.0, sc)) / (e.wpt_efficiency * sc.tau)
+        spare = model.cuav_battery_step(b_cuav[m], v2m, 0.0, sc) / sc.tau
+        a[n, m] = 1.0
+        p[n, m] = max(0.0, min(e.p_wpt_max, b_cuav[m] / sc.tau, room, spare))
+    return a, p

@@ -1,0 +1,129 @@
+"""The policy interface every closed-loop method implements, and RHAO (paper Algorithm 1)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ocp.scenario import Scenario
+
+from .blocks import TrajectorySOCP, assign_chargers, rendezvous, sca_trajectory, wpt_power
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a swarm knows when it decides slot t: never the true target.
+
+    Attributes
+    ----------
+    t : int
+        The slot being decided, 1..T.
+    muav, cuav : ndarray (N, 3), (M, 3)
+        Positions at the end of slot t-1, m.
+    muav_battery, cuav_battery : ndarray (N,), (M,)
+        Charge at the end of slot t-1, J.
+    state_pred : ndarray (6,)
+        EKF prediction F zeta_hat[t-1]; its first three entries are xi_hat[t].
+    j_pred : ndarray (6, 6)
+        The EKF's prediction FIM J_p[t] = (F P[t-1] F^T + Q)^{-1}.
+    """
+    t: int
+    muav: np.ndarray
+    cuav: np.ndarray
+    muav_battery: np.ndarray
+    cuav_battery: np.ndarray
+    state_pred: np.ndarray
+    j_pred: np.ndarray
+
+    @property
+    def xi_pred(self) -> np.ndarray:
+        return self.state_pred[:3]
+
+
+@dataclass
+class Decision:
+    """A policy's decisions for slot t: the rows t of a `Plan`, plus a per-slot log."""
+    muav: np.ndarray
+    delta: np.ndarray
+    cuav: np.ndarray
+    admission: np.ndarray
+    wpt_power: np.ndarray
+    log: dict = field(default_factory=dict)
+
+
+class Policy:
+    """Base class: a per-slot method.  Build once per scenario; `reset` per realisation."""
+
+    name = "policy"
+
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start a new realisation; `rng` is the method's own stream (Realisation.policy_rng)."""
+        self.rng = rng
+
+    def step(self, obs: Observation) -> Decision:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    # -- shared by RHAO and the baselines: Blocks 3 and 4 for given rendezvous pairs ------------
+    def charge(self, obs: Observation, muav_now: np.ndarray, pairs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cuav_now = rendezvous(obs.cuav, muav_now, pairs, obs.muav_battery, self.sc)
+        a, p = wpt_power(obs.muav, muav_now, obs.cuav, cuav_now, pairs, obs.muav_battery, obs.cuav_battery,
+                         self.sc)
+        return cuav_now, a, p
+
+
+@dataclass(frozen=True)
+class RHAOSettings:
+    """Settings of RHAO that the paper leaves open.
+
+    Attributes
+    ----------
+    eps : float
+        SCA stopping tolerance on |rho~^(l) - rho~^(l-1)|, m^2 (Algorithm 1's epsilon).
+    max_iter : int
+        Maximum SOCPs per slot (the paper reports 5-10 in practice).
+    """
+    eps: float = 1e-4
+    max_iter: int = 30
+
+
+class RHAO(Policy):
+    """Receding-horizon alternating optimisation, as paper Algorithm 1 states it.
+
+    Per slot: Block 1 (Hungarian admission), Block 2 (delta* and the SCA/SOCP trajectory step at
+    the EKF-predicted target), Block 3 (CUAV rendezvous), Block 4 (WPT power).  The alternation
+    over the blocks reaches its fixed point in one pass: no block reads the output of a later
+    block of the same slot (Block 1 uses slot t-1 positions and batteries, Block 2 does not see
+    the admission), so a second pass would reproduce the first; we run one and log
+    ``outer_iterations = 1`` rather than pay for a confirmation pass.
+    """
+
+    name = "rhao"
+
+    def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
+        super().__init__(sc)
+        self.settings = settings or RHAOSettings()
+        self.socp = TrajectorySOCP(sc)
+
+    def step(self, obs: Observation) -> Decision:
+        sc, s = self.sc, self.settings
+        t0 = time.perf_counter()
+        pairs = assign_chargers(obs.muav, obs.cuav, obs.muav_battery, sc.energy.b_trig)          # Block 1
+        t1 = time.perf_counter()
+        sca = sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, sc, s.eps, s.max_iter)  # Block 2
+        t2 = time.perf_counter()
+        cuav_now = rendezvous(obs.cuav, sca.positions, pairs, obs.muav_battery, sc)                 # Block 3
+        t3 = time.perf_counter()
+        a, p = wpt_power(obs.muav, sca.positions, obs.cuav, cuav_now, pairs, obs.muav_battery,     # Block 4
+                         obs.cuav_battery, sc)
+        t4 = time.perf_counter()
+        log = dict(sca_iterations=sca.iterations, monotone=sca.monotone, status=sca.status,
+                   solve_time=sca.solve_time, rho_path=sca.rho_path, outer_iterations=1, pairs=pairs,
+                   block_time=(t1 - t0, t2 - t1, t3 - t2, t4 - t3))
+        return Decision(sca.positions, sca.delta, cuav_now, a, p, log)
+

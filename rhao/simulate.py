@@ -1,0 +1,103 @@
+"""The closed loop: true target, noisy range measurements, the EKF, and a policy -> `Plan`.
+
+The simulator owns the truth.  Each slot t it runs the EKF prediction, hands the policy an
+`Observation` (estimate, prediction FIM, own positions and batteries -- never the true target),
+applies the `Decision`, updates both tiers' batteries with the same physics the evaluator uses,
+takes each sensing MUAV's range measurement z_n = d_n + sigma_n eps_n (eq. range_crb at the
+*true* range and the slot's delta_n, eps_n from the realisation's common random numbers) and
+runs the EKF update.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ocp import Plan, Realisation, Scenario, model
+from ocp.evaluate import slot_batteries
+
+from .baselines import B1Static, B2FixedDelta, B3Greedy, B4Random
+from .ekf import RangeEKF
+from .policy import RHAO, Observation, Policy
+
+POLICIES: dict[str, type[Policy]] = {cls.name: cls for cls in (RHAO, B1Static, B2FixedDelta, B3Greedy, B4Random)}
+
+
+def make_policy(name: str, sc: Scenario) -> Policy:
+    """Build the named policy for a scenario (once; reuse it across realisations)."""
+    try:
+        return POLICIES[name](sc)
+    except KeyError:
+        raise ValueError(f"unknown method '{name}': allowed {', '.join(POLICIES)}") from None
+
+
+@dataclass
+class Trace:
+    """A closed-loop run: the plan plus what the estimator did.
+
+    Attributes
+    ----------
+    plan : Plan
+        The decisions; `plan.info.slots[t - 1]` is the policy's log of slot t.
+    estimates : ndarray (T + 1, 6)
+        EKF posterior mean zeta_hat[t] (row 0: the prior mean).
+    covariances : ndarray (T + 1, 6, 6)
+        EKF posterior covariance.
+    ranges : ndarray (T + 1, N)
+        Measured ranges, m (NaN where a MUAV did not sense; row 0 NaN).
+    """
+    plan: Plan
+    estimates: np.ndarray
+    covariances: np.ndarray
+    ranges: np.ndarray
+
+
+def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horizon: int | None = None) -> Trace:
+    """Run `policy` in closed loop on `realisation` for `horizon` slots (default: the scenario's)."""
+    policy = make_policy(policy, sc) if isinstance(policy, str) else policy
+    T = sc.horizon if horizon is None else int(horizon)
+    if realisation.horizon < T:
+        raise ValueError(f"realisation covers {realisation.horizon} slots, {T} requested")
+    F, Q, J0 = model.dynamics(sc)
+    ekf = RangeEKF(realisation.target[0] + realisation.prior_error, np.linalg.inv(J0))
+    policy.reset(realisation.policy_rng())
+    plan = Plan.empty(policy.name, sc, T)
+    est = np.empty((T + 1, 6))
+    cov = np.empty((T + 1, 6, 6))
+    ranges = np.full((T + 1, sc.n), np.nan)
+    est[0], cov[0] = ekf.mean, ekf.cov
+    bm = np.full(sc.n, sc.energy.muav_battery_init)
+    bc = np.full(sc.m, sc.energy.cuav_battery_init)
+    wall = 0.0
+    for t in range(1, T + 1):
+        ekf.predict(F, Q)
+        obs = Observation(t, plan.muav[t - 1].copy(), plan.cuav[t - 1].copy(), bm.copy(), bc.copy(),
+                          ekf.mean.copy(), ekf.information)
+        t0 = time.perf_counter()
+        dec = policy.step(obs)
+        dt = time.perf_counter() - t0
+        wall += dt
+        plan.muav[t], plan.cuav[t], plan.delta[t] = dec.muav, dec.cuav, dec.delta
+        plan.admission[t], plan.wpt_power[t] = dec.admission, dec.wpt_power
+        plan.info.slots.append({"slot": t, "step_time": dt, **dec.log})
+        bm, bc = slot_batteries(sc, plan.muav[t - 1], plan.muav[t], plan.cuav[t - 1], plan.cuav[t],
+                                dec.admission, dec.wpt_power, bm, bc)
+        # radar ranging at the true target position
+        sensed = dec.delta > 0
+        d = np.linalg.norm(dec.muav - realisation.target[t, :3], axis=1)
+        sigma = np.sqrt(model.range_variance(d[sensed] ** 2, np.minimum(dec.delta[sensed], 1.0), sc.radio))
+        ranges[t, sensed] = d[sensed] + sigma * realisation.range_noise[t, sensed]
+        ekf.update(ranges[t], dec.muav, dec.delta, sc.radio)
+        est[t], cov[t] = ekf.mean, ekf.cov
+    statuses = {s.get("status", "ok") for s in plan.info.slots}
+    plan.info.status = "ok" if statuses <= {"ok", "optimal"} else ",".join(sorted(statuses - {"ok", "optimal"}))
+    plan.info.iterations = int(sum(s.get("sca_iterations", 0) for s in plan.info.slots))
+    plan.info.wall_time = wall
+    return Trace(plan, est, cov, ranges)
+
+
+def run(sc: Scenario, realisation: Realisation, method: Policy | str, horizon: int | None = None) -> Plan:
+    """The plan of `method` in closed loop on `realisation` (see `simulate`)."""
+    return simulate(sc, realisation, method, horizon).plan
