@@ -14,8 +14,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import clarabel
 import cvxpy as cp
 import numpy as np
+from scipy import sparse
 from scipy.optimize import linear_sum_assignment
 
 from ocp import model
@@ -87,22 +89,23 @@ class TrajectorySOCP:
     s.t.     ||q_n - q_n[t-1]|| <= v_max^m tau                  (C6a)
              2 d_nn'^T (q_n - q_n') >= d_safe^2 + ||d_nn'||^2    (eq. coll_lin, each unordered pair)
 
-    over horizontal positions (the altitude is fixed, so only the x, y parts of w matter).
+    over horizontal positions (the altitude is fixed, so only the x, y parts of w matter).  The
+    variables are the displacements q_n - q_n[t-1], of the order of the speed ball, not the absolute
+    positions (hundreds of metres), which keeps the interior-point solve well scaled.
     """
 
     def __init__(self, sc: Scenario):
         N = sc.n
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
-        self.q = cp.Variable((N, 2))
+        self.x = cp.Variable((N, 2))                       # displacement q_n - q_n[t-1], m (well scaled)
         self.w = cp.Parameter((N, 2))
-        self.centre = cp.Parameter((N, 2))
         self.radius = sc.fleet.v_max_muav * sc.tau
-        cons = [cp.norm(self.q[n] - self.centre[n]) <= self.radius for n in range(N)]
+        cons = [cp.norm(self.x[n]) <= self.radius for n in range(N)]
         self.d = cp.Parameter((max(len(self.pairs), 1), 2))
         self.rhs = cp.Parameter(max(len(self.pairs), 1))
         for k, (i, j) in enumerate(self.pairs):
-            cons.append(2 * self.d[k] @ (self.q[i] - self.q[j]) >= self.rhs[k])
-        self.problem = cp.Problem(cp.Minimize(-cp.sum(cp.multiply(self.w, self.q))), cons)
+            cons.append(2 * self.d[k] @ (self.x[i] - self.x[j]) >= self.rhs[k])
+        self.problem = cp.Problem(cp.Minimize(-cp.sum(cp.multiply(self.w, self.x))), cons)
         assert self.problem.is_dcp(dpp=True)
         self.d_safe = sc.fleet.d_safe
 
@@ -112,12 +115,11 @@ class TrajectorySOCP:
         Returns the new horizontal positions (or None) and cvxpy's status.
         """
         self.w.value = w
-        self.centre.value = start
         if self.pairs:
             i, j = np.array(self.pairs).T
             d = iterate[i] - iterate[j]
             self.d.value = d
-            self.rhs.value = self.d_safe ** 2 + np.sum(d * d, axis=1)
+            self.rhs.value = self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1)
         else:
             self.d.value = np.zeros((1, 2))
             self.rhs.value = np.zeros(1)
@@ -126,7 +128,64 @@ class TrajectorySOCP:
         except cp.error.SolverError as exc:
             return None, f"solver_error: {exc}"
         ok = self.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-        return (np.array(self.q.value) if ok else None), str(self.problem.status)
+        return (start + np.array(self.x.value) if ok else None), str(self.problem.status)
+
+
+class ClarabelTrajectorySOCP:
+    """The same SOCP as `TrajectorySOCP`, assembled by us and re-solved through Clarabel's own API.
+
+    x = [x_0; ...; x_{N-1}], x_n = q_n - q_n[t-1] (horizontal displacements, 2N).  Rows: one
+    nonnegative row per collision pair, s_k = 2 d_k^T (x_i - x_j) - rhs_k with the start positions
+    folded into rhs_k; then one 3-D second-order cone per MUAV, s = (r, x_n).  The sparsity pattern
+    is fixed at construction, so each solve only updates the values of q, A and b
+    (`DefaultSolver.update`, which needs presolve off).
+    """
+
+    def __init__(self, sc: Scenario):
+        N = sc.n
+        self.n = N
+        self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
+        self.radius = sc.fleet.v_max_muav * sc.tau
+        self.d_safe = sc.fleet.d_safe
+        K = len(self.pairs)
+        rows, cols = [], []
+        for k, (i, j) in enumerate(self.pairs):
+            rows += [k] * 4
+            cols += [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
+        for n in range(N):
+            rows += [K + 3 * n + 1, K + 3 * n + 2]         # s = b - A x = (r, x_n): A = -I, b = 0
+            cols += [2 * n, 2 * n + 1]
+        self.n_pair_nz = 4 * K
+        coo = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(K + 3 * N, 2 * N))
+        A = coo.tocsc()
+        self.perm = A.data.astype(int) - 1                     # CSC slot -> position in our value list
+        self.values = np.empty(len(rows))
+        self.values[self.n_pair_nz:] = -1.0
+        A.data = self.values[self.perm]
+        self.b = np.zeros(K + 3 * N)
+        self.b[K::3] = self.radius
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False
+        settings.input_sparse_dropzeros = False
+        cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * N
+        self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
+                                             settings)
+
+    def solve(self, w: np.ndarray, start: np.ndarray, iterate: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """As `TrajectorySOCP.solve`."""
+        K = len(self.pairs)
+        if K:
+            i, j = np.array(self.pairs).T
+            d = iterate[i] - iterate[j]
+            self.values[: self.n_pair_nz] = np.column_stack([-2 * d, 2 * d]).ravel()
+            self.b[:K] = -(self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1))
+        self.solver.update(q=-np.ravel(w), A=self.values[self.perm], b=self.b)
+        sol = self.solver.solve()
+        status = str(sol.status)
+        if status not in ("Solved", "AlmostSolved"):
+            return None, status
+        return start + np.array(sol.x).reshape(self.n, 2), "optimal" if status == "Solved" else "optimal_inaccurate"
 
 
 @dataclass
@@ -147,8 +206,8 @@ class SCAResult:
         return bool(np.all(np.diff(r) <= 1e-12 * np.maximum(1.0, np.abs(r[:-1]))))
 
 
-def sca_trajectory(socp: TrajectorySOCP, j_pred: np.ndarray, xi_hat: np.ndarray, start: np.ndarray,
-                   sc: Scenario, eps: float, max_iter: int) -> SCAResult:
+def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.ndarray, xi_hat: np.ndarray,
+                   start: np.ndarray, sc: Scenario, eps: float, max_iter: int) -> SCAResult:
     """Block 2 as Algorithm 1 states it: delta* at the iterate, sensing gradient, SOCP, until
     |rho~^(l) - rho~^(l-1)| <= eps or `max_iter` SOCPs.
 

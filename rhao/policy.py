@@ -9,7 +9,7 @@ import numpy as np
 
 from ocp.scenario import Scenario
 
-from .blocks import TrajectorySOCP, assign_chargers, rendezvous, sca_trajectory, wpt_power
+from .blocks import ClarabelTrajectorySOCP, TrajectorySOCP, assign_chargers, rendezvous, sca_trajectory, wpt_power
 
 
 @dataclass(frozen=True)
@@ -87,9 +87,13 @@ class RHAOSettings:
         SCA stopping tolerance on |rho~^(l) - rho~^(l-1)|, m^2 (Algorithm 1's epsilon).
     max_iter : int
         Maximum SOCPs per slot (the paper reports 5-10 in practice).
+    socp : str
+        ``"clarabel"`` (our assembly through Clarabel's API, the default: ~10x faster) or ``"cvxpy"``
+        (the same SOCP as a cvxpy DPP problem, also solved by Clarabel).
     """
     eps: float = 1e-4
     max_iter: int = 30
+    socp: str = "clarabel"
 
 
 class RHAO(Policy):
@@ -108,7 +112,7 @@ class RHAO(Policy):
     def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
         super().__init__(sc)
         self.settings = settings or RHAOSettings()
-        self.socp = TrajectorySOCP(sc)
+        self.socp = {"clarabel": ClarabelTrajectorySOCP, "cvxpy": TrajectorySOCP}[self.settings.socp](sc)
 
     def step(self, obs: Observation) -> Decision:
         sc, s = self.sc, self.settings

@@ -178,3 +178,29 @@ def test_ekf_mse_is_bounded_below_by_the_pcrb():
     b = bound2.mean(axis=0)
     assert np.all(mse >= b - 3 * se), (mse, b, se)
     assert np.all(mse <= 1.6 * b), (mse / b)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 6])
+def test_clarabel_assembly_matches_cvxpy_and_the_closed_form(n):
+    """Our Clarabel assembly and the cvxpy DPP problem solve the same SOCP.  A linear objective over a
+    ball pins the optimum only to ~sqrt(solver tolerance) along the sphere, so positions are compared
+    to 1 cm and objectives to 1e-7; with no active collision pair the optimum is r w / ||w|| per MUAV."""
+    from rhao.blocks import ClarabelTrajectorySOCP
+    sc = SC.replace(**{"fleet.n_muav": n, "fleet.formation_radius": 60.0})
+    ours, ref = ClarabelTrajectorySOCP(sc), TrajectorySOCP(sc)
+    rng = np.random.default_rng(n)
+    r = sc.fleet.v_max_muav * sc.tau
+    for _ in range(10):
+        start = sc.muav_initial[:, :2] + rng.uniform(-3, 3, (n, 2))
+        w = rng.standard_normal((n, 2))
+        a, sa = ours.solve(w, start, start)
+        b, sb = ref.solve(w, start, start)
+        assert sa == "optimal" and sb == "optimal"
+        np.testing.assert_allclose(a, b, atol=1e-2)
+        assert np.sum(w * a) == pytest.approx(np.sum(w * b), rel=1e-7, abs=1e-7)
+        closed = start + r * w / np.linalg.norm(w, axis=1, keepdims=True)
+        slack = [2 * (start[i] - start[j]) @ (closed[i] - closed[j]) - sc.fleet.d_safe ** 2
+                 - np.sum((start[i] - start[j]) ** 2) for i, j in ours.pairs]
+        if min(slack, default=np.inf) > 0:                               # no linearised pair binds
+            np.testing.assert_allclose(a, closed, atol=1e-2)
+            assert np.sum(w * a) == pytest.approx(np.sum(w * closed), rel=1e-7)
