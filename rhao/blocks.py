@@ -114,7 +114,7 @@ class TrajectorySOCP:
 
         Returns the new horizontal positions (or None) and cvxpy's status.
         """
-        self.w.value = w
+        self.w.value = w / max(float(np.abs(w).max()), 1e-300)     # the argmin does not depend on its scale
         if self.pairs:
             i, j = np.array(self.pairs).T
             d = iterate[i] - iterate[j]
@@ -134,9 +134,10 @@ class TrajectorySOCP:
 class ClarabelTrajectorySOCP:
     """The same SOCP as `TrajectorySOCP`, assembled by us and re-solved through Clarabel's own API.
 
-    x = [x_0; ...; x_{N-1}], x_n = q_n - q_n[t-1] (horizontal displacements, 2N).  Rows: one
-    nonnegative row per collision pair, s_k = 2 d_k^T (x_i - x_j) - rhs_k with the start positions
-    folded into rhs_k; then one 3-D second-order cone per MUAV, s = (r, x_n).  The sparsity pattern
+    x = [x_0; ...; x_{N-1}], x_n = (q_n - q_n[t-1]) / r (horizontal displacements in units of the
+    speed-ball radius r, 2N).  Rows: one nonnegative row per collision pair, normalised,
+    s_k = d_k^T (x_i - x_j) / ||d_k|| - rhs_k / (2 r ||d_k||), with the start positions folded into
+    rhs_k; then one 3-D second-order cone per MUAV, s = (1, x_n).  The sparsity pattern
     is fixed at construction, so each solve only updates the values of q, A and b
     (`DefaultSolver.update`, which needs presolve off).
     """
@@ -163,7 +164,7 @@ class ClarabelTrajectorySOCP:
         self.values[self.n_pair_nz:] = -1.0
         A.data = self.values[self.perm]
         self.b = np.zeros(K + 3 * N)
-        self.b[K::3] = self.radius
+        self.b[K::3] = 1.0
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False
@@ -173,19 +174,30 @@ class ClarabelTrajectorySOCP:
                                              settings)
 
     def solve(self, w: np.ndarray, start: np.ndarray, iterate: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """As `TrajectorySOCP.solve`."""
-        K = len(self.pairs)
-        if K:
-            i, j = np.array(self.pairs).T
-            d = iterate[i] - iterate[j]
-            self.values[: self.n_pair_nz] = np.column_stack([-2 * d, 2 * d]).ravel()
-            self.b[:K] = -(self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1))
-        self.solver.update(q=-np.ravel(w), A=self.values[self.perm], b=self.b)
+        """As `TrajectorySOCP.solve`.
+
+        Exact shortcut: without the collision rows the optimum is x_n = r w_n / ||w_n|| (a linear
+        objective over a ball); when that point satisfies every linearised collision row it is the
+        optimum of the whole SOCP, and the interior-point solve is skipped.
+        """
+        norm = np.linalg.norm(w, axis=1, keepdims=True)
+        x = np.divide(self.radius * w, norm, out=np.zeros_like(w, dtype=float), where=norm > 0)
+        i, j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
+        d = iterate[i] - iterate[j]
+        rhs = self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1)
+        if np.all(2 * np.sum(d * (x[i] - x[j]), axis=1) >= rhs):
+            return start + x, "optimal"
+        unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.values[: self.n_pair_nz] = np.column_stack([-unit, unit]).ravel()
+        self.b[: len(rhs)] = -rhs / (2 * self.radius * np.linalg.norm(d, axis=1))
+        scale = float(np.abs(w).max())                 # the argmin does not depend on the gradient's scale
+        self.solver.update(q=-np.ravel(w) / scale, A=self.values[self.perm], b=self.b)
         sol = self.solver.solve()
         status = str(sol.status)
         if status not in ("Solved", "AlmostSolved"):
             return None, status
-        return start + np.array(sol.x).reshape(self.n, 2), "optimal" if status == "Solved" else "optimal_inaccurate"
+        x = self.radius * np.array(sol.x).reshape(self.n, 2)
+        return start + x, "optimal" if status == "Solved" else "optimal_inaccurate"
 
 
 @dataclass

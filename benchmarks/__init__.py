@@ -1,0 +1,1 @@
+"""Speed, memory and scaling studies; `python -m benchmarks [--quick]` (figures in benchmarks/results/)."""

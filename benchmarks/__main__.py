@@ -1,0 +1,24 @@
+"""Run the benchmark studies: `python -m benchmarks [--quick] [--only NAME ...]`."""
+
+import argparse
+import sys
+import time
+
+from . import rhao_scaling, socp_backends
+
+STUDIES = {"rhao": rhao_scaling.main, "socp": socp_backends.main}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="small sizes, under a minute in all")
+    p.add_argument("--only", nargs="+", choices=list(STUDIES), help="run only these studies")
+    args = p.parse_args(argv)
+    t0 = time.perf_counter()
+    for name in args.only or STUDIES:
+        STUDIES[name](args.quick)
+    print(f"\nbenchmarks done in {time.perf_counter() - t0:.1f} s; results in benchmarks/results/")
+    return 0
+
+
+sys.exit(main())

@@ -1,0 +1,66 @@
+"""Shared pieces of the benchmark studies: machine record, repeated timing, output files."""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import pandas as pd
+
+from ocp import Scenario
+
+RESULTS = Path(__file__).resolve().parent / "results"
+PACKAGES = ("numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas")
+
+
+def machine() -> dict[str, str]:
+    """Cores, Python and package versions: printed with every study and written beside its CSV."""
+    info = {"cores": str(os.cpu_count()), "python": sys.version.split()[0], "platform": platform.platform()}
+    for p in PACKAGES:
+        try:
+            info[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            info[p] = "-"
+    return info
+
+
+def repeat(fn, repeats: int) -> tuple[float, float, float]:
+    """(median, min, max) wall time of `fn()` over `repeats` calls, s."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times), max(times)
+
+
+def swarm(n: int, horizon: int = 60) -> Scenario:
+    """The default scenario with N MUAVs and M = ceil(N / 2) CUAVs; the formation and the CUAV ring are
+    widened so that neighbours start at least 1.5 d_safe apart."""
+    sc = Scenario()
+    gap = 1.5 * sc.fleet.d_safe
+    m = math.ceil(n / 2)
+    r_muav = max(sc.fleet.formation_radius, gap / (2 * math.sin(math.pi / n))) if n > 1 else sc.fleet.formation_radius
+    r_cuav = max(sc.fleet.cuav_ring_radius, gap / (2 * math.sin(math.pi / m))) if m > 1 else sc.fleet.cuav_ring_radius
+    return sc.replace(horizon=horizon, **{"fleet.n_muav": n, "fleet.n_cuav": m, "fleet.formation_radius": r_muav,
+                                          "fleet.cuav_ring_radius": r_cuav})
+
+
+def write(name: str, df: pd.DataFrame) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"{name}.csv"
+    df.to_csv(path, index=False, float_format="%.6g")
+    pd.DataFrame([machine()]).to_csv(RESULTS / f"{name}.machine.csv", index=False)
+    return path
+
+
+def show(title: str, df: pd.DataFrame) -> None:
+    print(f"\n== {title}")
+    print(", ".join(f"{k} {v}" for k, v in machine().items()))
+    print(df.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
