@@ -1,10 +1,13 @@
 """Study 2: the SCA subproblem three ways on the same inputs.
 
 cvxpy rebuilt for every solve, cvxpy with Parameters (DPP, built once), and our assembly through
-Clarabel's own API (`rhao.blocks.ClarabelTrajectorySOCP`).  All three are solved by Clarabel.
+Clarabel's own API (`rhao.blocks.ClarabelTrajectorySOCP`), with and without its exact closed-form
+shortcut (taken when no linearised collision row binds).  All are solved by Clarabel.
 """
 
 from __future__ import annotations
+
+import functools
 
 import cvxpy as cp
 import numpy as np
@@ -50,15 +53,18 @@ def study(sizes=(3, 10, 50), repeats: int = 30) -> pd.DataFrame:
     for n in sizes:
         sc, cases = instances(n, 5)
         dpp, ours = TrajectorySOCP(sc), ClarabelTrajectorySOCP(sc)
-        w, start, it = cases[0]
-        t_rebuilt = repeat(lambda: rebuilt_solve(w, start, it, sc), max(3, repeats // 10))
-        t_dpp = repeat(lambda: dpp.solve(w, start, it), repeats)
-        t_ours = repeat(lambda: ours.solve(w, start, it), repeats * 5)
-        diff = max(np.abs(ours.solve(*c)[0] - dpp.solve(*c)[0]).max() for c in cases)
-        diff_rebuilt = max(np.abs(ours.solve(*c)[0] - rebuilt_solve(*c, sc)).max() for c in cases)
-        rows.append({"N": n, "rebuilt_ms": 1e3 * t_rebuilt[0], "dpp_ms": 1e3 * t_dpp[0], "clarabel_ms": 1e3 * t_ours[0],
-                     "rebuilt_over_clarabel": t_rebuilt[0] / t_ours[0], "dpp_over_clarabel": t_dpp[0] / t_ours[0],
-                     "max_position_diff_m": max(diff, diff_rebuilt)})
+        interior = ClarabelTrajectorySOCP(sc, shortcut=False)
+        case = cases[0]
+        t_rebuilt = repeat(functools.partial(rebuilt_solve, *case, sc), max(3, repeats // 10))
+        t_dpp = repeat(functools.partial(dpp.solve, *case), repeats)
+        t_ip = repeat(functools.partial(interior.solve, *case), repeats * 5)
+        t_ours = repeat(functools.partial(ours.solve, *case), repeats * 5)
+        diff = max(max(np.abs(ours.solve(*c)[0] - dpp.solve(*c)[0]).max(),
+                       np.abs(interior.solve(*c)[0] - rebuilt_solve(*c, sc)).max()) for c in cases)
+        rows.append({"N": n, "rebuilt_ms": 1e3 * t_rebuilt[0], "dpp_ms": 1e3 * t_dpp[0],
+                     "clarabel_ms": 1e3 * t_ip[0], "clarabel_shortcut_ms": 1e3 * t_ours[0],
+                     "rebuilt_over_clarabel": t_rebuilt[0] / t_ip[0], "dpp_over_clarabel": t_dpp[0] / t_ip[0],
+                     "max_position_diff_m": diff})
     return pd.DataFrame(rows)
 
 

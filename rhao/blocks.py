@@ -142,9 +142,10 @@ class ClarabelTrajectorySOCP:
     (`DefaultSolver.update`, which needs presolve off).
     """
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, sc: Scenario, shortcut: bool = True):
         N = sc.n
         self.n = N
+        self.shortcut = shortcut
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
@@ -178,14 +179,15 @@ class ClarabelTrajectorySOCP:
 
         Exact shortcut: without the collision rows the optimum is x_n = r w_n / ||w_n|| (a linear
         objective over a ball); when that point satisfies every linearised collision row it is the
-        optimum of the whole SOCP, and the interior-point solve is skipped.
+        optimum of the whole SOCP, and the interior-point solve is skipped (``shortcut=False`` always
+        solves, for benchmarks and tests).
         """
         norm = np.linalg.norm(w, axis=1, keepdims=True)
         x = np.divide(self.radius * w, norm, out=np.zeros_like(w, dtype=float), where=norm > 0)
         i, j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
         d = iterate[i] - iterate[j]
         rhs = self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1)
-        if np.all(2 * np.sum(d * (x[i] - x[j]), axis=1) >= rhs):
+        if self.shortcut and np.all(2 * np.sum(d * (x[i] - x[j]), axis=1) >= rhs):
             return start + x, "optimal"
         unit = d / np.linalg.norm(d, axis=1, keepdims=True)
         self.values[: self.n_pair_nz] = np.column_stack([-unit, unit]).ravel()

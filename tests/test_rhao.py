@@ -187,7 +187,8 @@ def test_clarabel_assembly_matches_cvxpy_and_the_closed_form(n):
     to 1 cm and objectives to 1e-7; with no active collision pair the optimum is r w / ||w|| per MUAV."""
     from rhao.blocks import ClarabelTrajectorySOCP
     sc = SC.replace(**{"fleet.n_muav": n, "fleet.formation_radius": 60.0})
-    ours, ref = ClarabelTrajectorySOCP(sc), TrajectorySOCP(sc)
+    ours, ref = ClarabelTrajectorySOCP(sc, shortcut=False), TrajectorySOCP(sc)
+    fast = ClarabelTrajectorySOCP(sc)
     rng = np.random.default_rng(n)
     r = sc.fleet.v_max_muav * sc.tau
     for _ in range(10):
@@ -198,6 +199,7 @@ def test_clarabel_assembly_matches_cvxpy_and_the_closed_form(n):
         assert sa == "optimal" and sb == "optimal"
         np.testing.assert_allclose(a, b, atol=1e-2)
         assert np.sum(w * a) == pytest.approx(np.sum(w * b), rel=1e-7, abs=1e-7)
+        np.testing.assert_allclose(fast.solve(w, start, start)[0], a, atol=1e-2)     # the exact shortcut
         closed = start + r * w / np.linalg.norm(w, axis=1, keepdims=True)
         slack = [2 * (start[i] - start[j]) @ (closed[i] - closed[j]) - sc.fleet.d_safe ** 2
                  - np.sum((start[i] - start[j]) ** 2) for i, j in ours.pairs]
