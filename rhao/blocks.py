@@ -66,13 +66,15 @@ def slot_rho(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, 
     return float(model.rho(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio)))
 
 
-def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario) -> np.ndarray:
+def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario,
+                     psi: np.ndarray | None = None) -> np.ndarray:
     """w_n = -grad_{q_n} rho_t at fixed delta (eq. sensing_grad), shape (N, 3).
 
     w_n = (2 c_n / d_n^6) [A e_n - 3 (e_n^T A e_n / d_n^2) e_n], c_n = delta_n P_tx / kappa_s,
-    e_n = q_n - xi, A = [Psi^2]_{1:3,1:3}, Psi = J^{-1}.
+    e_n = q_n - xi, A = [Psi^2]_{1:3,1:3}, Psi = J^{-1} (pass `psi` if it is at hand).
     """
-    psi = np.linalg.inv(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio))
+    if psi is None:
+        psi = np.linalg.inv(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio))
     A = (psi @ psi)[:3, :3]
     e = positions - xi
     d2 = np.sum(e * e, axis=1)
@@ -231,13 +233,20 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     feasible iterate is kept and the status says so.
     """
     H = sc.fleet.altitude
+
+    def at(q):
+        """delta*, Psi = J^{-1} and rho_t at an iterate (J built once, shared by rho and the gradient)."""
+        delta = delta_star(q, sc)
+        psi = np.linalg.inv(j_pred + model.measurement_fim(list(q), xi_hat, list(delta), sc.radio))
+        return delta, psi, float(np.trace(psi))
+
     q = start.copy()
-    delta = delta_star(q, sc)
-    rho_path = [slot_rho(j_pred, q, xi_hat, delta, sc)]
-    surrogate = [rho_path[0]]                     # rho~^(0): the surrogate at its own expansion point
+    delta, psi, rho = at(q)
+    rho_path = [rho]
+    surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
     status, solve_time, it = "optimal", 0.0, 0
     while it < max_iter:
-        w = sensing_gradient(j_pred, q, xi_hat, delta, sc)
+        w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
         new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
         solve_time += time.perf_counter() - t0
@@ -248,8 +257,8 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         new = np.column_stack([new_xy, np.full(len(q), H)])
         surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
         q = new
-        delta = delta_star(q, sc)
-        rho_path.append(slot_rho(j_pred, q, xi_hat, delta, sc))
+        delta, psi, rho = at(q)
+        rho_path.append(rho)
         if abs(surrogate[-1] - surrogate[-2]) <= eps:
             break
     else:
