@@ -1,0 +1,116 @@
+"""Figures of a comparison, drawn from the CSV tables only (never from solver internals)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ocp import Scenario  # noqa: E402
+
+from .tables import mean_ci  # noqa: E402
+
+STYLE = {"rhao": ("C0", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"), "b3-greedy": ("C3", "--"),
+         "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"), "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-.")}
+
+
+def _style(method: str):
+    return STYLE.get(method, (None, "-"))
+
+
+def _per_slot_band(per_slot: pd.DataFrame, column: str, path: Path, ylabel: str, title: str, log: bool,
+                   order: list[str], hline: tuple[float, str] | None = None) -> None:
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for method in order:
+        g = per_slot[(per_slot["method"] == method) & (per_slot["slot"] >= 1)]
+        if g.empty:
+            continue
+        stats = g.groupby("slot")[column].apply(lambda s: pd.Series(mean_ci(s), index=["m", "lo", "hi"])).unstack()
+        colour, ls = _style(method)
+        ax.plot(stats.index, stats["m"], color=colour, ls=ls, label=method)
+        ax.fill_between(stats.index, stats["lo"], stats["hi"], color=colour, alpha=0.15, lw=0)
+    if hline:
+        ax.axhline(hline[0], color="r", ls="--", lw=1, label=hline[1])
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("slot t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def rho_figure(per_slot, path, order):
+    _per_slot_band(per_slot, "rho", path, r"$\rho_t = \mathrm{tr}(J[t]^{-1})$  [m$^2$ + (m/s)$^2$]",
+                   "Sensing quality per slot (mean over runs, 95 % CI band)", True, order)
+
+
+def pos_bound_figure(per_slot, path, order):
+    _per_slot_band(per_slot, "pos_bound", path, "PCRB position bound [m]",
+                   "Tracking accuracy per slot (mean over runs, 95 % CI band)", True, order)
+
+
+def battery_figure(per_slot, path, order, sc: Scenario):
+    df = per_slot.assign(min_muav_battery_kj=per_slot["min_muav_battery"] / 1e3)
+    _per_slot_band(df, "min_muav_battery_kj", path, "lowest MUAV battery [kJ]",
+                   "Energy sustainability (mean over runs, 95 % CI band)", False, order,
+                   hline=(sc.energy.b_trig / 1e3, r"$B^{trig}$"))
+
+
+def gap_figure(runs: pd.DataFrame, path: Path, order: list[str]) -> None:
+    methods = [m for m in order if m in set(runs["method"]) and np.isfinite(runs.loc[runs["method"] == m, "gap"]).any()]
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    data = [100 * runs.loc[runs["method"] == m, "gap"].dropna().to_numpy() for m in methods]
+    if methods:
+        ax.boxplot(data, tick_labels=methods, showfliers=False)
+        rng = np.random.default_rng(0)
+        for i, d in enumerate(data, start=1):
+            ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=12, color="k", alpha=0.6, zorder=3)
+        ax.set_yscale("symlog", linthresh=1.0)
+    ax.axhline(0, color="0.5", lw=1)
+    ax.set_ylabel("gap to the whole-horizon reference [%]")
+    ax.set_title("Optimality gap per run: mean_rho / mean_rho(reference) - 1")
+    ax.tick_params(axis="x", labelrotation=20)
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def paths_figure(traj: pd.DataFrame, path: Path, sc: Scenario, run: int, methods: list[str]) -> None:
+    """Horizontal paths in one run: target, MUAVs and CUAVs, charging events, the base station."""
+    methods = [m for m in methods if m in set(traj["method"])]
+    cols = min(3, max(1, len(methods)))
+    rows = int(np.ceil(len(methods) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.6 * rows), squeeze=False)
+    for ax, method in zip(axes.flat, methods, strict=False):
+        g = traj[(traj["method"] == method) & (traj["run"] == run)]
+        tgt = g[g["kind"] == "target"]
+        ax.plot(tgt["x"], tgt["y"], "r-", lw=2, label="target")
+        for kind, colour in (("muav", "C0"), ("cuav", "C2")):
+            for i, a in g[g["kind"] == kind].groupby("index"):
+                ax.plot(a["x"], a["y"], color=colour, lw=1, label=kind.upper() if i == 0 else None)
+                ax.plot(a["x"].iloc[0], a["y"].iloc[0], "o", color=colour, ms=4)
+        charging = g[(g["kind"] == "muav") & (g["wpt_power"] > 0)]
+        ax.plot(charging["x"], charging["y"], "y*", ms=9, mec="k", mew=0.5, label="charging", ls="none")
+        bs = sc.radio.bs_position
+        ax.plot(bs[0], bs[1], "ks", ms=8, label="BS")
+        ax.set_title(f"{method}, run {run}")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    for ax in list(axes.flat)[len(methods):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

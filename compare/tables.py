@@ -1,0 +1,140 @@
+"""Tables of a comparison: per-run rows from `Metrics`, gaps to the reference, summaries with CIs.
+
+Everything here is computed from `Metrics` (and the plans' own logs for status and iterations);
+nothing recomputes physics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from ocp import Metrics, Plan, Scenario
+
+OCP_PREFIX = "ocp-"
+TRAJECTORY_COLUMNS = ["method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
+                      "battery"]
+
+
+def trajectory_rows(method: str, run: int, plan: Plan, metrics: Metrics, target: np.ndarray) -> pd.DataFrame:
+    """One row per (slot, agent): the true target, every MUAV and every CUAV.
+
+    For a MUAV, `wpt_from` is the CUAV with the largest admission in that slot (empty if none) and
+    `wpt_power` is sum_m a_nm p_nm, the power sent to it (W, before efficiency), so that the battery
+    column recomputes from the others even for a fractional (relaxed) admission.  For a CUAV,
+    `wpt_power` is the power it sends, sum_n a_nm p_nm.
+    """
+    T1, N, M = plan.admission.shape
+    flow = plan.admission * plan.wpt_power
+    frames = [pd.DataFrame({"slot": np.arange(T1), "kind": "target", "index": 0, "x": target[:T1, 0],
+                            "y": target[:T1, 1], "z": target[:T1, 2]})]
+    for n in range(N):
+        a = plan.admission[:, n, :]
+        src = pd.array(a.argmax(axis=1) if M else np.zeros(T1, int), dtype="Int64")
+        src[a.max(axis=1, initial=0.0) <= 0] = pd.NA
+        frames.append(pd.DataFrame({
+            "slot": np.arange(T1), "kind": "muav", "index": n, "x": plan.muav[:, n, 0], "y": plan.muav[:, n, 1],
+            "z": plan.muav[:, n, 2], "delta": plan.delta[:, n],
+            "wpt_from": src,
+            "wpt_power": flow[:, n, :].sum(axis=1), "battery": metrics.muav_battery[:, n]}))
+    for m in range(M):
+        frames.append(pd.DataFrame({
+            "slot": np.arange(T1), "kind": "cuav", "index": m, "x": plan.cuav[:, m, 0], "y": plan.cuav[:, m, 1],
+            "z": plan.cuav[:, m, 2], "wpt_power": flow[:, :, m].sum(axis=1), "battery": metrics.cuav_battery[:, m]}))
+    df = pd.concat(frames, ignore_index=True)
+    df.insert(0, "run", run)
+    df.insert(0, "method", method)
+    return df.reindex(columns=TRAJECTORY_COLUMNS).sort_values(["slot", "kind", "index"], kind="stable",
+                                                              key=_kind_order)
+
+
+def _kind_order(col: pd.Series) -> pd.Series:
+    return col.map({"target": 0, "muav": 1, "cuav": 2}) if col.name == "kind" else col
+
+
+def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
+    T1 = len(metrics.rho)
+    return pd.DataFrame({
+        "method": method, "run": run, "slot": np.arange(T1), "rho": metrics.rho, "pos_bound": metrics.pos_bound,
+        "min_muav_battery": metrics.muav_battery.min(axis=1),
+        "min_cuav_battery": metrics.cuav_battery.min(axis=1) if metrics.cuav_battery.shape[1] else np.nan})
+
+
+def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
+    """The scores of one (method, run) that do not need the other methods."""
+    table = metrics.constraint_table()
+    violated = table[table["violated_slots"] > 0]
+    worst_c, worst_r = metrics.worst_violation()
+    depleted = np.argwhere(metrics.muav_battery < 0)
+    return {
+        "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
+        "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
+        "worst_constraint": worst_c, "worst_residual": worst_r,
+        "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
+        "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
+        "status": plan.info.status, "iterations": int(plan.info.iterations),
+    }
+
+
+def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per run, the reference is the lowest evaluated mean rho among that run's *feasible* OCP plans;
+    gap = mean_rho / reference - 1 (likewise for the position bound); ratio_to_rhao = mean_rho / RHAO's."""
+    out = runs.copy()
+    ocp = out[out["method"].str.startswith(OCP_PREFIX) & out["feasible"]]
+    best = ocp.loc[ocp.groupby("run")["mean_rho"].idxmin()] if len(ocp) else ocp
+    ref = best.set_index("run")
+    out["reference"] = out["run"].map(ref["method"]) if len(ref) else ""
+    out["reference"] = out["reference"].fillna("")
+    ref_rho = out["run"].map(ref["mean_rho"]) if len(ref) else np.nan
+    ref_pos = out["run"].map(ref["mean_pos_bound"]) if len(ref) else np.nan
+    out["gap"] = out["mean_rho"] / ref_rho - 1
+    out["pos_gap"] = out["mean_pos_bound"] / ref_pos - 1
+    rhao = out[out["method"] == "rhao"].set_index("run")["mean_rho"]
+    out["ratio_to_rhao"] = out["mean_rho"] / out["run"].map(rhao) if len(rhao) else np.nan
+    # a method that beats the reference on a run is flagged, not hidden
+    out["beats_reference"] = out["gap"] < -1e-9
+    return out
+
+
+def mean_ci(values: pd.Series, level: float = 0.95) -> tuple[float, float, float]:
+    """Mean and the t-based confidence interval (NaN bounds with fewer than two finite values)."""
+    v = values.to_numpy(float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return np.nan, np.nan, np.nan
+    m = float(v.mean())
+    if len(v) < 2 or np.all(v == v[0]):
+        return m, (m if len(v) >= 2 else np.nan), (m if len(v) >= 2 else np.nan)
+    lo, hi = stats.t.interval(level, len(v) - 1, loc=m, scale=stats.sem(v))
+    return m, float(lo), float(hi)
+
+
+def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
+    """One row per method over runs: means with 95 % CIs, worst battery, feasibility count."""
+    rows = []
+    for method in order:
+        g = runs[runs["method"] == method]
+        if g.empty:
+            continue
+        row = {"method": method, "runs": len(g)}
+        for col in ("mean_rho", "mean_pos_bound", "gap", "pos_gap", "ratio_to_rhao"):
+            m, lo, hi = mean_ci(g[col])
+            row.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi})
+        row.update({"min_muav_battery": float(g["min_muav_battery"].min()),
+                    "feasible_runs": int(g["feasible"].sum()),
+                    "runs_beating_reference": int(g["beats_reference"].sum()),
+                    "iterations": float(g["iterations"].mean())})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def sort_runs(df: pd.DataFrame, order: list[str]) -> pd.DataFrame:
+    rank = {m: i for i, m in enumerate(order)}
+    return df.sort_values(["method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
+                          kind="stable").reset_index(drop=True)
+
+
+def scenario_summary(sc: Scenario) -> str:
+    return (f"T = {sc.horizon}, tau = {sc.tau:g} s, N = {sc.n}, M = {sc.m}, H = {sc.fleet.altitude:g} m, "
+            f"B_trig = {sc.energy.b_trig / 1e3:g} kJ")

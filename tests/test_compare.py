@@ -1,0 +1,115 @@
+"""`compare` end to end: files, columns, recomputation from the CSVs, determinism, bad input."""
+
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.cli import main
+
+FILES = ("scenario.toml", "trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "timing.csv", "report.md",
+         "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png")
+CSVS = ("trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv")
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmp") / "results"
+    assert main(["--horizon", "8", "--runs", "2", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_every_file_exists_with_the_stated_columns(short_run):
+    for name in FILES:
+        assert (short_run / name).stat().st_size > 0, name
+    traj = pd.read_csv(short_run / "trajectories.csv")
+    assert {"method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
+            "battery"} <= set(traj.columns)
+    assert set(traj["kind"]) == {"target", "muav", "cuav"}
+    per_slot = pd.read_csv(short_run / "per_slot.csv")
+    assert {"method", "run", "slot", "rho", "pos_bound", "min_muav_battery"} <= set(per_slot.columns)
+    runs = pd.read_csv(short_run / "runs.csv")
+    assert {"method", "run", "mean_rho", "mean_pos_bound", "min_muav_battery", "gap", "worst_residual",
+            "worst_constraint", "status", "iterations"} <= set(runs.columns)
+    assert {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", "ocp-relaxed", "ocp-fixed",
+            "ocp-rounded"} <= set(runs["method"])
+    assert set(pd.read_csv(short_run / "timing.csv")["method"]) == set(runs["method"])
+
+
+def test_gaps_recompute_from_per_slot(short_run):
+    per_slot = pd.read_csv(short_run / "per_slot.csv")
+    runs = pd.read_csv(short_run / "runs.csv")
+    mean = per_slot[per_slot["slot"] >= 1].groupby(["method", "run"])["rho"].mean()
+    for r in runs.itertuples():
+        assert mean[(r.method, r.run)] == pytest.approx(r.mean_rho, rel=1e-12)
+        ref = runs[(runs["run"] == r.run) & runs["method"].str.startswith("ocp-") & runs["feasible"]]
+        if len(ref):
+            assert r.gap == pytest.approx(r.mean_rho / ref["mean_rho"].min() - 1, rel=1e-9, abs=1e-12)
+
+
+def test_rho_recomputes_from_trajectories_and_scenario(short_run):
+    """An outsider's check: a few lines of numpy, nothing from our packages."""
+    sc = tomllib.loads((short_run / "scenario.toml").read_text())
+    F, Q, J0 = (np.array(sc["derived"][k]) for k in ("F", "Q", "J0"))
+    kappa, ptx = sc["radio"]["kappa_s"], sc["radio"]["p_tx"]
+    traj = pd.read_csv(short_run / "trajectories.csv")
+    per_slot = pd.read_csv(short_run / "per_slot.csv").set_index(["method", "run", "slot"])
+    for (method, run), g in traj.groupby(["method", "run"]):
+        J = J0
+        for t in range(1, g["slot"].max() + 1):
+            s = g[g["slot"] == t]
+            xi = s[s["kind"] == "target"][["x", "y", "z"]].to_numpy()[0]
+            J = np.linalg.inv(F @ np.linalg.inv(J) @ F.T + Q)
+            for _, u in s[s["kind"] == "muav"].iterrows():
+                e = np.array([u.x, u.y, u.z]) - xi
+                h = np.concatenate([e / np.linalg.norm(e), np.zeros(3)])
+                J = J + np.outer(h, h) * np.clip(u.delta, 0, 1) * ptx / (kappa * np.linalg.norm(e) ** 4)
+            assert np.trace(np.linalg.inv(J)) == pytest.approx(per_slot.loc[(method, run, t), "rho"], rel=1e-9)
+
+
+def test_same_seed_and_jobs_give_identical_csvs(short_run, tmp_path):
+    again = tmp_path / "again"
+    assert main(["--horizon", "8", "--runs", "2", "--out", str(again), "--quiet", "--jobs", "2"]) == 0
+    for name in CSVS:
+        assert (again / name).read_bytes() == (short_run / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--horizon", "0"], "--horizon"),
+    (["--runs", "-1"], "--runs"),
+    (["--jobs", "0"], "--jobs"),
+    (["--seed", "-3"], "--seed"),
+    (["--methods", "rhao,b9"], "--methods"),
+    (["--ocp", "sometimes"], "--ocp"),
+    (["--horizon", "ten"], "--horizon"),
+    (["--config", "/nonexistent/x.toml"], "does not exist"),
+    (["--bogus"], "unrecognized"),
+])
+def test_bad_arguments_exit_2_in_one_line_and_write_nothing(argv, field, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_malformed_config_from_the_shell(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[energy]\nb_trig = 30000\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "compare", "--config", str(cfg), "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "energy.b_trig" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_help_explains_every_option():
+    proc = subprocess.run([sys.executable, "-m", "compare", "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    for opt in ("--horizon", "--runs", "--seed", "--methods", "--ocp", "--config", "--out", "--jobs", "--quiet"):
+        assert opt in proc.stdout
+    assert "default" in proc.stdout
