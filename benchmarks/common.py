@@ -8,11 +8,11 @@ import platform
 import statistics
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import pandas as pd
 
+from compare.cli import package_versions
 from ocp import Scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -21,13 +21,8 @@ PACKAGES = ("numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas")
 
 def machine() -> dict[str, str]:
     """Cores, Python and package versions: printed with every study and written beside its CSV."""
-    info = {"cores": str(os.cpu_count()), "python": sys.version.split()[0], "platform": platform.platform()}
-    for p in PACKAGES:
-        try:
-            info[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            info[p] = "-"
-    return info
+    return {"cores": str(os.cpu_count()), "python": sys.version.split()[0], "platform": platform.platform(),
+            **package_versions(PACKAGES)}
 
 
 def repeat(fn, repeats: int) -> tuple[float, float, float]:

@@ -81,9 +81,10 @@ def _check(args) -> Scenario:
     return sc.replace(**overrides) if overrides else sc
 
 
-def _versions() -> dict[str, str]:
+def package_versions(names=VERSIONED) -> dict[str, str]:
+    """Installed version of each named distribution ("not installed" where absent)."""
     out = {}
-    for name in VERSIONED:
+    for name in names:
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -134,7 +135,7 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     summary = tables.summary(runs, order)
 
     F, Q, J0 = model.dynamics(sc)
-    versions = _versions()
+    versions = package_versions()
     doc = scenario_to_dict(sc)
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
     doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, "methods": list(args.methods),
