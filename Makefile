@@ -22,7 +22,7 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check ocp rhao compare tests
 
 compare: $(BIN)/.installed
-	$(BIN)/compare --horizon 60
+	$(BIN)/compare --horizon 60 --jobs 2
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
