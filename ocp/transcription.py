@@ -1,52 +1,53 @@
-"""Whole-horizon transcription of problem (P): one sparse NLP, solved by Ipopt (MUMPS).
+"""Whole-horizon transcription of problem (P): one sparse NLP, solved by Ipopt with MUMPS.
 
 `WholeHorizonOCP` builds the NLP once per (scenario, horizon, admission mode) and re-solves it
 with new parameter values (the target path the FIM is evaluated on, a fixed admission schedule)
 and new warm starts.  Every solution leaves as a `Plan` scored by `ocp.evaluate`.
 
-Transcription
--------------
-Decision variables per slot t = 1..T (all scaled to be of order one):
+Decision variables per slot t = 1..T, each scaled to be of order one:
 
 =========  ==============================================  ===========================
 ``q``      MUAV horizontal positions                        units of ``LENGTH`` (100 m)
 ``u``      CUAV horizontal positions                        units of ``LENGTH``
-``delta``  time splits                                      -
+``delta``  time splits (C8 as bounds)                       -
 ``p``      WPT powers p_nm                                  units of P_wpt^max
 ``a``      admission a_nm (relaxed mode only)               -
-``bm``     MUAV charge B_n[t]                               kJ
-``bc``     CUAV charge B_m^c[t]                             kJ
-``cov``    posterior covariance P_t = J[t]^-1, lifted       D_t^-1 P_t D_t^-1 (21 entries)
+``bm``     MUAV charge B_n[t] (C2 as bounds)                kJ
+``bc``     CUAV charge B_m^c[t] (C3 as bounds)              kJ
+``cov``    posterior covariance, lifted                     21 entries, see below
 =========  ==============================================  ===========================
 
-The PCRB recursion (eq. pcrb_update) is *lifted*: with the prediction covariance
+The PCRB recursion (eq. pcrb_update) is *lifted*.  With the prediction covariance
 Pp_t = F P_{t-1} F^T + Q and the measurement FIM J_M,t (`model.measurement_fim` on symbols),
-P_t = (Pp_t^-1 + J_M,t)^-1 is the unique symmetric solution of the Sylvester equation
+P_t = J[t]^-1 = (Pp_t^-1 + J_M,t)^-1 is the unique symmetric solution of
 
     P_t + (Pp_t J_M,t P_t + P_t J_M,t Pp_t) / 2 = Pp_t
 
-(its operator X -> B X + X B^T, B = (I + Pp_t J_M,t) / 2, has eigenvalues >= 1), so 21 local
-bilinear equations per slot replace a dense chain of 6x6 inverses, and the objective
-(1/T) sum_t tr(P_t) = (1/T) sum_t rho_t is linear.  D_t = diag(sqrt(diag P_t)) of a reference plan
-(the formation following the nominal target path) scales the covariances, which range from ~200 m^2
-down to ~0.05 (m/s)^2.
+(for Pp_t > 0 the operator X -> B X + X B^T, B = (I + Pp_t J_M,t) / 2, has eigenvalues >= 1), so 21
+local equations per slot replace the dense chain of 6x6 inverses whose exact Hessian couples every
+slot.  By default P_t = D_t L_t L_t^T D_t, the 21 variables being the lower-triangular L_t (diagonal
+>= 0), with D_t = diag(sqrt(diag P_t)) of a reference plan (P spans ~200 m^2 down to ~0.05 (m/s)^2).
+The Cholesky form keeps every iterate's covariance positive semi-definite; with ``cholesky=False``
+the variables are the lower triangle of D_t^-1 P_t D_t^-1 itself, and Ipopt can wander into
+indefinite covariances where the operator above is singular and stall there ("infeasible").  The
+objective (1/T) sum_t tr(P_t) = (1/T) sum_t rho_t is exact whenever the equations hold.
 
-Constraints, scaled: C1 as R_n / R_th >= 1; C2, C3 and C8 as variable bounds; the battery
-recursions as equalities in kJ; C4b, C4c linear; C5a as p - a <= 0 (relaxed) or the bound p <= a
-(fixed); C5b as a (||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 (relaxed) or, for the admitted pairs only,
-(||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 (fixed); C6 as ||step||^2 / (v_max tau)^2 <= 1; C7 as
-||q_n - q_n'||^2 / d_safe^2 >= 1.
+Constraints, scaled: C1 as R_n / R_th >= 1; the battery recursions (eqs. muav_battery, cuav_battery,
+evaluated by `model`) as equalities in kJ; C4b, C4c linear; C5a as p - a <= 0 (relaxed) or the bound
+p <= a (fixed); C5b as a (||q - u||^2 - d_wpt^2) / d_wpt^2 <= `OCPOptions.c5b_relaxation` (relaxed)
+or, for the admitted pairs only, (||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 (fixed); C6 as
+||step||^2 / (v_max tau)^2 <= 1; C7 as ||q_n - q_n'||^2 / d_safe^2 >= 1.
 
 Hover smoothing: `model.propulsion_power` contains v2^1.5, whose Hessian in the positions is 0/0 at
-hover.  The NLP passes v2 + `OCPOptions.hover_eps` (default 1e-8 (m/s)^2), which changes the power
-by at most 1.4e-8 W (the induced term's slope) - about 1e-6 J over 60 slots, well below every
-tolerance; the evaluator, which scores every plan, uses the exact physics.
+hover.  The NLP passes v2 + `OCPOptions.hover_eps` (default 1e-8 (m/s)^2) to it; the power changes by
+at most 1.4e-8 W (the induced term's slope at hover), i.e. < 1e-5 J over 120 slots.  The evaluator,
+which scores every plan, uses the exact physics.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -59,67 +60,93 @@ from .scenario import Scenario
 
 MODES = ("relaxed", "fixed")
 INFORMATION = ("clairvoyant", "nominal")
-LENGTH = 100.0     # m, position scale of the NLP
-ENERGY = 1e3       # J, battery scale of the NLP (kJ)
+LENGTH = 100.0     # m, position unit of the NLP
+ENERGY = 1e3       # J, battery unit of the NLP (kJ)
 _TRIL = np.tril_indices(6)
 
 
 @dataclass(frozen=True)
 class OCPOptions:
-    """Solver settings of `WholeHorizonOCP`.
+    """Settings of `WholeHorizonOCP` (hashable, so built NLPs can be cached per setting).
 
     Attributes
     ----------
     tol : float
-        Ipopt's `tol` (scaled KKT error); also its `constr_viol_tol`.
+        Ipopt's `tol` (scaled KKT error).  The objective is nearly flat in some directions (rotating
+        the formation about the target changes rho_t by ~1e-8 per 100 m), so tighter values mostly
+        buy line-search thrashing.
+    constr_viol_tol : float
+        Ipopt's `constr_viol_tol`: the lifted covariances and batteries must match the plan, so a
+        converged solve is feasible to 1e-9.
+    acceptable_constr_viol_tol : float
+        Ipopt's `acceptable_constr_viol_tol` (with acceptable_tol = 1e-5, acceptable_compl_inf_tol =
+        1e-6): where the line search stalls in a flat direction just short of constr_viol_tol, Ipopt
+        stops at such an acceptable point (status ``Solved_To_Acceptable_Level``) instead of entering a
+        restoration phase that can wreck a near-optimal iterate.  1e-6 is the evaluator's tolerance.
     max_iter : int
-        Ipopt iteration limit; hitting it returns status ``Maximum_Iterations_Exceeded``.
+        Iteration limit; hitting it returns status ``Maximum_Iterations_Exceeded``.
     max_wall_time : float
-        Ipopt wall-time limit, s; hitting it returns ``Maximum_WallTime_Exceeded``.
-    mu_init : float
-        Initial barrier parameter; small values keep a good warm start close to where it is.
+        Wall-time limit, s; hitting it returns ``Maximum_WallTime_Exceeded``.
+    mu_init : float, optional
+        Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-8 in fixed
+        mode, which keeps a good warm start where it is (re-solving at a solution takes 2 iterations,
+        from the pursuit plan ~40) yet copes with poorer starts; 1e-10 in relaxed mode, which is meant
+        to start at a fixed-mode solution: the barrier holds every unneeded admission at about
+        3 mu T / admission_weight, so a larger mu leaves a ~ 1e-3 and lets CUAVs drift into WPT range.
+        1e-3 forgives poor starts better but costs hundreds of iterations from good ones.
     bound_push : float
-        Ipopt's bound_push, bound_frac and their slack counterparts: how far the start is moved
-        off its bounds (Ipopt's default 1e-2 would move delta* ~ 0.99 and break the warm start).
+        Ipopt's bound_push and bound_frac and their slack counterparts: how far the start is moved off
+        its bounds.  Ipopt's default (1e-2) would move delta* ~ 0.99 and break a warm start.
     hessian : str
-        ``"exact"`` or ``"limited-memory"`` (L-BFGS).
+        ``"exact"`` or ``"limited-memory"``.
     hover_eps : float
-        Added to the squared speed inside the propulsion power, (m/s)^2 (see the module docstring).
+        Added to the squared speed inside the propulsion power, (m/s)^2 (module docstring).
     admission_weight : float
-        Relaxed mode: the NLP minimises mean rho + admission_weight (1/T) sum a, m^2 per admitted
-        pair and slot.  Where energy does not bind, rho does not depend on a, and without this
-        tie-break the interior-point iterates drift to the barrier's centre a = 1/2 and never settle
-        (C5b's product makes a = 0 a degenerate point); with it, unneeded admissions go to zero.
-        Biases the relaxed mean rho by at most N M admission_weight.  `OCPSolution.objective`
-        excludes it.
+        Relaxed mode: the NLP minimises mean rho + admission_weight (1/T) sum_{t,n,m} a, m^2.  Where
+        energy does not bind, rho does not depend on a; without this tie-break the iterates drift to
+        the barrier's centre a = 1/2.  It biases the relaxed mean rho by at most min(N, M)
+        admission_weight.
+    c5b_relaxation : float
+        Relaxed mode: right-hand side of the product form of C5b (Scholtes' relaxation).  With 0 the
+        product a gap and the bound a >= 0 are both active at every unused pair, a degenerate corner
+        that costs hundreds of iterations.  The evaluator's C5b residual a (d - d_wpt) / d_wpt is at
+        most half of it, so 1e-6 stays within the evaluator's tolerance.
     cuav_motion_weight : float
-        The NLP also minimises cuav_motion_weight (1/T) sum ||u[t] - u[t-1]||^2 / (100 m)^2, m^2: CUAV
-        positions enter rho only through C5b, so without it a CUAV that charges nobody spans flat
-        directions (zero Hessian, zero gradient at hover) that cost Ipopt regularisation and wild steps.
-        Excluded from `OCPSolution.objective`.
+        The NLP also minimises cuav_motion_weight (1/T) sum ||u[t] - u[t-1]||^2 / LENGTH^2, m^2.  CUAV
+        positions enter rho only through C5b, so a CUAV that charges nobody spans flat directions
+        (zero gradient and curvature at hover) that cost Ipopt regularisation and wild steps.
+    cholesky : bool
+        Lift each covariance through its Cholesky factor (True) or as the matrix itself (module
+        docstring).
+    admission_snap : float
+        Relaxed mode: admissions below this are returned as a = p = 0.  They are the barrier's residue
+        (about 3 mu T / admission_weight, see mu_init), and their flow a p P^max is below 1e-5 W.
     jit : bool
         Compile the NLP's functions to C with gcc before the first solve.
     print_level : int
         Ipopt's print level (0 = silent).
-    ipopt : dict
+    ipopt : tuple of (str, value)
         Further Ipopt options, passed through verbatim.
+
+    Both tie-breaks are excluded from `OCPSolution.objective`; the evaluator never sees them.
     """
     tol: float = 1e-6
     constr_viol_tol: float = 1e-9
+    acceptable_constr_viol_tol: float = 1e-6
     max_iter: int = 3000
     max_wall_time: float = 600.0
-    mu_init: float = 1e-3
+    mu_init: float | None = None
     bound_push: float = 1e-8
     hessian: str = "exact"
     hover_eps: float = 1e-8
-    admission_weight: float = 1e-5
-    cuav_motion_weight: float = 1e-6
-    muav_accel_weight: float = 0.0
-    eliminate_delta: bool = False
-    cholesky: bool = False
+    admission_weight: float = 1e-3
+    c5b_relaxation: float = 1e-6
+    cuav_motion_weight: float = 1e-3
+    admission_snap: float = 1e-4
+    cholesky: bool = True
     jit: bool = False
     print_level: int = 0
-    ipopt: dict = field(default_factory=dict)
+    ipopt: tuple = ()
 
 
 @dataclass
@@ -129,13 +156,13 @@ class OCPSolution:
     Attributes
     ----------
     plan : Plan
-        The returned iterate (also after a failed or truncated solve).  ``plan.info.status`` is Ipopt's
-        return status, ``plan.info.slots[t - 1]`` holds slot t's ``rho`` and its worst constraint
-        residual from `ocp.evaluate` (``worst_constraint``, ``worst_residual``).
+        The returned iterate, also after a failed or truncated solve.  ``plan.info.status`` is Ipopt's
+        return status; ``plan.info.slots[t - 1]`` holds slot t's ``rho`` and its worst evaluated
+        constraint residual (``worst_constraint``, ``worst_residual``).
     metrics : Metrics
         ``evaluate(plan, truth, sc)``: the only scores that count.
     objective : float
-        The NLP's own objective (1/T) sum_t tr(P_t) at the iterate, mixed units m^2 + (m/s)^2.
+        The NLP's objective (1/T) sum_t tr(P_t) at the iterate (tie-breaks excluded), m^2 + (m/s)^2.
     success : bool
         Ipopt converged (``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``).
     max_fractional : float
@@ -150,30 +177,58 @@ class OCPSolution:
     max_fractional: float
     n_fractional: int
 
-    @property
-    def feasible(self) -> bool:
-        """Every constraint of (P), C4a's integrality included, holds within the evaluator's tolerance."""
-        return self.metrics.feasible
+    def worst_violation(self, ignore: tuple[str, ...] = ()) -> tuple[str, float]:
+        """(constraint, residual) of the largest evaluated residual, skipping the names in `ignore`."""
+        table = self.metrics.constraint_table().dropna(subset=["worst"])
+        table = table[~table["constraint"].isin(ignore)]
+        row = table.loc[table["worst"].idxmax()]
+        return str(row["constraint"]), float(row["worst"])
 
-    @property
-    def worst_violation(self) -> tuple[str, float]:
-        """(constraint, residual) of the largest evaluated residual."""
-        return self.metrics.worst_violation()
+    def feasible(self, ignore: tuple[str, ...] = ()) -> bool:
+        """Every constraint of (P) but those in `ignore` holds within the evaluator's tolerance."""
+        return self.worst_violation(ignore)[1] <= self.metrics.tol
 
+
+# ---------------------------------------------------------------------------------------------
+# The lifted PCRB recursion
+# ---------------------------------------------------------------------------------------------
 
 def predict_covariance(p_prev, f, q):
     """Prediction covariance F P[t-1] F^T + Q = J_p[t]^-1 (the braced term of eq. pcrb_update).
 
-    The inverse-free counterpart of `model.predict_fim`; a test checks that
-    ``inv(predict_covariance(inv(J))) == model.predict_fim(J)``.
+    The inverse-free counterpart of `model.predict_fim`; a test checks
+    ``inv(predict_covariance(inv(J), F, Q)) == model.predict_fim(J, F, Q)``.
     """
     return f @ p_prev @ f.T + q
 
 
 def posterior_residual(p, p_pred, j_meas):
-    """P + (Pp J_M P + P J_M Pp) / 2 - Pp: zero exactly at P = (Pp^-1 + J_M)^-1 (eq. pcrb_update)."""
+    """P + (Pp J_M P + P J_M Pp) / 2 - Pp, zero exactly at P = (Pp^-1 + J_M)^-1 (eq. pcrb_update)."""
     cross = p_pred @ j_meas @ p
     return p + (cross + cross.T) / 2 - p_pred
+
+
+def _from_tril(v, symmetric: bool):
+    """6x6 CasADi matrix from its 21 lower-triangular entries (numpy's tril order), mirrored if `symmetric`."""
+    rows = [[0] * 6 for _ in range(6)]
+    for k, (i, j) in enumerate(zip(*_TRIL, strict=True)):
+        rows[i][j] = v[k]
+        if symmetric:
+            rows[j][i] = v[k]
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+# ---------------------------------------------------------------------------------------------
+# Target paths
+# ---------------------------------------------------------------------------------------------
+
+def prior_mean_path(sc: Scenario, state0: np.ndarray, horizon: int) -> np.ndarray:
+    """Positions [F^t state0]_{1:3} for t = 0..T, shape (T + 1, 3), m."""
+    F = model.transition_matrix(sc.tau)
+    states = [np.asarray(state0, dtype=float)]
+    for _ in range(horizon):
+        states.append(F @ states[-1])
+    return np.array(states)[:, :3]
 
 
 def target_path(sc: Scenario, realisation: Realisation, information: str = "clairvoyant",
@@ -185,8 +240,8 @@ def target_path(sc: Scenario, realisation: Realisation, information: str = "clai
     sc : Scenario
     realisation : Realisation
     information : str
-        ``"clairvoyant"``: the realised true path.  ``"nominal"``: the prior-mean prediction without
-        measurements, xi_hat[t] = [F^t (zeta[0] + e0)]_{1:3}.
+        ``"clairvoyant"``: the realised true path.  ``"nominal"``: the prior-mean prediction the
+        estimator makes without measurements, xi_hat[t] = [F^t (zeta[0] + e0)]_{1:3}.
     horizon : int, optional
         Number of slots T (default: the realisation's).
     """
@@ -194,50 +249,8 @@ def target_path(sc: Scenario, realisation: Realisation, information: str = "clai
     if information == "clairvoyant":
         return realisation.target_positions[: T + 1].copy()
     if information == "nominal":
-        F = model.transition_matrix(sc.tau)
-        states = [sc.target_initial_state + realisation.prior_error]
-        for _ in range(T):
-            states.append(F @ states[-1])
-        return np.array(states)[:, :3]
+        return prior_mean_path(sc, sc.target_initial_state + realisation.prior_error, T)
     raise ValueError(f"information = {information!r}: allowed one of {', '.join(INFORMATION)}")
-
-
-def nominal_target_path(sc: Scenario, horizon: int) -> np.ndarray:
-    """Noise-free target path [F^t zeta[0]]_{1:3}, shape (T + 1, 3), m."""
-    F = model.transition_matrix(sc.tau)
-    states = [sc.target_initial_state]
-    for _ in range(horizon):
-        states.append(F @ states[-1])
-    return np.array(states)[:, :3]
-
-
-def following_plan(sc: Scenario, path: np.ndarray, horizon: int | None = None, method: str = "follow") -> Plan:
-    """MUAVs translate with the target's horizontal motion (capped at v_max), CUAVs hover, no WPT.
-
-    A cheap, usually feasible moving plan: the formation keeps its shape (C7a), cruising near the
-    target's speed costs less propulsion power than hovering, and delta = delta* keeps C1 tight.
-
-    Parameters
-    ----------
-    sc : Scenario
-    path : ndarray (>= T + 1, 3)
-        Target positions to follow, m.
-    horizon : int, optional
-        Number of slots T (default sc.horizon).
-    method : str
-        The plan's name.
-    """
-    plan = Plan.empty(method, sc, horizon)
-    step_max = sc.fleet.v_max_muav * sc.tau
-    for t in range(1, plan.horizon + 1):
-        step = np.zeros(3)
-        step[:2] = path[t, :2] - path[t - 1, :2]
-        length = np.linalg.norm(step)
-        if length > step_max:
-            step *= step_max / length
-        plan.muav[t] = plan.muav[t - 1] + step
-        plan.delta[t] = [float(model.delta_opt(q, sc.radio)) for q in plan.muav[t]]
-    return plan
 
 
 def admission_fractionality(admission: np.ndarray, tol: float) -> tuple[float, int]:
@@ -246,44 +259,28 @@ def admission_fractionality(admission: np.ndarray, tol: float) -> tuple[float, i
     return (float(frac.max()) if frac.size else 0.0), int(np.sum(frac > tol))
 
 
-def _tril6(v):
-    rows = [[0] * 6 for _ in range(6)]
-    for k, (i, j) in enumerate(zip(*_TRIL, strict=True)):
-        rows[i][j] = v[k]
-    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
-
-
-def _sym6(v):
-    """Symmetric 6x6 CasADi matrix from its 21 lower-triangular entries (numpy's tril order)."""
-    rows = [[None] * 6 for _ in range(6)]
-    for k, (i, j) in enumerate(zip(*_TRIL, strict=True)):
-        rows[i][j] = rows[j][i] = v[k]
-    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
-
-
 def _positive(x: float, unit: float) -> float:
     """`x` as a scale, or `unit` where the scenario sets it to zero."""
     return x if x > 0 else unit
 
 
 class _Layout:
-    """Index bookkeeping of the stacked decision vector (slot-major, blocks in a fixed order)."""
+    """Index bookkeeping of the stacked decision vector (slot-major, blocks in insertion order)."""
 
     def __init__(self, horizon: int, sizes: dict[str, int]):
-        self.sizes = sizes
         per_slot = sum(sizes.values())
         self.size = horizon * per_slot
         self.index: dict[str, np.ndarray] = {}
         offset = 0
         for name, k in sizes.items():
-            self.index[name] = (np.arange(horizon)[:, None] * per_slot + offset + np.arange(k)[None, :])
+            self.index[name] = np.arange(horizon)[:, None] * per_slot + offset + np.arange(k)[None, :]
             offset += k
 
     def get(self, x: np.ndarray, name: str) -> np.ndarray:
         """Block `name` of x, shape (T, size)."""
         return x[self.index[name]]
 
-    def put(self, x: np.ndarray, name: str, values: np.ndarray) -> None:
+    def put(self, x: np.ndarray, name: str, values) -> None:
         x[self.index[name]] = np.reshape(values, self.index[name].shape)
 
 
@@ -296,8 +293,8 @@ class WholeHorizonOCP:
     horizon : int, optional
         Number of slots T (default sc.horizon).
     mode : str
-        ``"relaxed"``: admission a in [0, 1] is a decision variable with C4b, C4c, C5a, C5b.
-        ``"fixed"``: admission is a parameter of each solve, kept exactly.
+        ``"relaxed"``: admission a in [0, 1] is a decision variable, with C4b, C4c, C5a, C5b.
+        ``"fixed"``: admission is a parameter of each solve and is kept exactly.
     options : OCPOptions, optional
     """
 
@@ -311,37 +308,37 @@ class WholeHorizonOCP:
         self.options = OCPOptions() if options is None else options
         F, Q, J0 = model.dynamics(sc)
         self._F, self._Q, self._P0 = F, Q, np.linalg.inv(J0)
-        reference = following_plan(sc, nominal_target_path(sc, self.horizon), self.horizon)
-        cov = np.linalg.inv(pcrb_trajectory(sc, reference.muav, reference.delta,
-                                            nominal_target_path(sc, self.horizon)))
-        self._cov_scale = np.sqrt(np.einsum("tii->ti", cov[1:]))          # (T, 6): D_t
+        # covariance scale D_t: the formation translating with the noise-free target path
+        path = prior_mean_path(sc, sc.target_initial_state, self.horizon)
+        muav = sc.muav_initial[None] + np.pad(path[:, :2] - path[0, :2], ((0, 0), (0, 1)))[:, None]
+        delta = np.array([[float(model.delta_opt(q, sc.radio)) for q in row] for row in muav])
+        cov = np.linalg.inv(pcrb_trajectory(sc, muav, delta, path))
+        self._cov_scale = np.sqrt(np.einsum("tii->ti", cov[1:]))           # (T, 6)
         self._build()
 
     # -----------------------------------------------------------------------------------------
     # NLP construction
     # -----------------------------------------------------------------------------------------
     def _build(self) -> None:
-        sc, T, N, M = self.sc, self.horizon, self.sc.n, self.sc.m
+        sc, T, N, M, o = self.sc, self.horizon, self.sc.n, self.sc.m, self.options
         relaxed = self.mode == "relaxed"
         e, fl, r = sc.energy, sc.fleet, sc.radio
-        H = fl.altitude
-        elim = self.options.eliminate_delta
-        sizes = {"q": 2 * N, "u": 2 * M, "p": N * M} if elim else {"q": 2 * N, "u": 2 * M, "delta": N, "p": N * M}
-        if relaxed:
-            sizes["a"] = N * M
-        sizes.update(bm=N, bc=M, cov=21)
+        sizes = {"q": 2 * N, "u": 2 * M, "delta": N, "p": N * M} | ({"a": N * M} if relaxed else {}) \
+            | {"bm": N, "bc": M, "cov": 21}
         self.layout = lay = _Layout(T, sizes)
         x = ca.SX.sym("x", lay.size)
-        xi = ca.SX.sym("xi", 3, T)                                         # target path slots 1..T, m
-        a_par = ca.SX.sym("a", N * M, T)                                   # fixed-mode admission
+        xi = ca.SX.sym("xi", 3, T)                                          # FIM target path, m
+        a_fixed = ca.SX.sym("a", N * M, T)                                  # fixed-mode admission
         block = {name: [x[lay.index[name][t].tolist()] for t in range(T)] for name in sizes}
 
-        rate_scale = _positive(r.rate_min, 1e6)                            # bit/s
-        step_m = _positive(fl.v_max_muav * sc.tau, LENGTH) ** 2            # m^2
-        step_c = _positive(fl.v_max_cuav * sc.tau, LENGTH) ** 2
-        safe = _positive(fl.d_safe, LENGTH) ** 2
+        rate_scale = _positive(r.rate_min, 1e6)                             # bit/s
+        step_m2 = _positive(fl.v_max_muav * sc.tau, LENGTH) ** 2            # m^2
+        step_c2 = _positive(fl.v_max_cuav * sc.tau, LENGTH) ** 2
+        safe2 = _positive(fl.d_safe, LENGTH) ** 2
         wpt2 = e.d_wpt ** 2
-        point = lambda v, k: ca.vertcat(LENGTH * v[2 * k], LENGTH * v[2 * k + 1], H)  # noqa: E731 - 3-D m
+
+        def point(v, k):                                                     # 3-D position, m
+            return ca.vertcat(LENGTH * v[2 * k], LENGTH * v[2 * k + 1], fl.altitude)
 
         g, lbg, ubg, kinds = [], [], [], []
 
@@ -361,99 +358,90 @@ class WholeHorizonOCP:
         for t in range(T):
             qs = [point(block["q"][t], n) for n in range(N)]
             us = [point(block["u"][t], m) for m in range(M)]
-            delta = [model.delta_opt(q, r) for q in qs] if elim else block["delta"][t]
-            p = block["p"][t] * e.p_wpt_max                                # W
-            a = block["a"][t] if relaxed else a_par[:, t]
-            flow = ca.reshape(a * p, M, N).T                               # (N, M): a_nm p_nm, W
+            delta = block["delta"][t]
+            a = block["a"][t] if relaxed else a_fixed[:, t]
+            flow = ca.reshape(a * block["p"][t] * e.p_wpt_max, M, N).T        # (N, M): a_nm p_nm, W
 
-            # -- PCRB, lifted (eq. pcrb_update) -------------------------------------------------
+            # -- PCRB, lifted (eq. pcrb_update) ---------------------------------------------------
             D, D_inv = ca.DM(np.diag(self._cov_scale[t])), ca.DM(np.diag(1 / self._cov_scale[t]))
-            if self.options.cholesky:
-                Lc = _tril6(block["cov"][t])
-                cov = D @ (Lc @ Lc.T) @ D
+            if o.cholesky:
+                chol = _from_tril(block["cov"][t], symmetric=False)
+                cov = D @ chol @ chol.T @ D
             else:
-                cov = D @ _sym6(block["cov"][t]) @ D
+                cov = D @ _from_tril(block["cov"][t], symmetric=True) @ D
             j_meas = model.measurement_fim(qs, xi[:, t], [delta[n] for n in range(N)], r)
             res = D_inv @ posterior_residual(cov, predict_covariance(cov_prev, self._F, self._Q), j_meas) @ D_inv
             add(ca.vertcat(*[res[i, j] for i, j in zip(*_TRIL, strict=True)]), 0.0, 0.0, "pcrb")
             objective += model.trace(cov) / T
             cov_prev = cov
 
-            # -- batteries (eqs. muav_battery, cuav_battery), kJ ---------------------------------
+            # -- batteries (eqs. muav_battery, cuav_battery), kJ -----------------------------------
             for n in range(N):
-                v2 = model.speed_squared(qs[n], q_prev[n], sc.tau) + self.options.hover_eps
-                step = model.muav_battery_step(bm_prev[n] * ENERGY, v2, ca.sum2(flow[n, :]), sc) / ENERGY
-                add(step - block["bm"][t][n], 0.0, 0.0, "battery")
+                v2 = model.speed_squared(qs[n], q_prev[n], sc.tau) + o.hover_eps
+                add(model.muav_battery_step(bm_prev[n] * ENERGY, v2, ca.sum2(flow[n, :]), sc) / ENERGY
+                    - block["bm"][t][n], 0.0, 0.0, "battery")
             for m in range(M):
-                v2 = model.speed_squared(us[m], u_prev[m], sc.tau) + self.options.hover_eps
-                step = model.cuav_battery_step(bc_prev[m] * ENERGY, v2, ca.sum1(flow[:, m]), sc) / ENERGY
-                add(step - block["bc"][t][m], 0.0, 0.0, "battery")
+                v2 = model.speed_squared(us[m], u_prev[m], sc.tau) + o.hover_eps
+                add(model.cuav_battery_step(bc_prev[m] * ENERGY, v2, ca.sum1(flow[:, m]), sc) / ENERGY
+                    - block["bc"][t][m], 0.0, 0.0, "battery")
             bm_prev = [block["bm"][t][n] for n in range(N)]
             bc_prev = [block["bc"][t][m] for m in range(M)]
 
-            # -- C1: uplink rate ---------------------------------------------------------------
+            # -- C1: uplink rate ----------------------------------------------------------------
             for n in range(N):
-                if elim:
-                    add(model.uplink_capacity(qs[n], r) / rate_scale, r.rate_min / rate_scale, ca.inf, "C1")
-                else:
-                    add(model.uplink_rate(qs[n], delta[n], r) / rate_scale, r.rate_min / rate_scale, ca.inf, "C1")
+                add(model.uplink_rate(qs[n], delta[n], r) / rate_scale, r.rate_min / rate_scale, ca.inf, "C1")
 
-            # -- C4b, C4c, C5a, C5b: admission and WPT -----------------------------------------
+            # -- C4b, C4c, C5a, C5b: admission and WPT ------------------------------------------
             for n in range(N):
                 for m in range(M):
                     k = n * M + m
                     gap = (model.sumsq(qs[n] - us[m]) - wpt2) / wpt2
                     if relaxed:
                         add(block["p"][t][k] - a[k], -ca.inf, 0.0, "C5a")
-                        add(a[k] * gap, -ca.inf, 0.0, "C5b")
+                        add(a[k] * gap, -ca.inf, o.c5b_relaxation, "C5b")
                     else:
-                        add(gap, -ca.inf, 0.0, "C5b")
+                        add(gap, -ca.inf, 0.0, "C5b")       # upper bound lifted per solve where a = 0
             if relaxed and M:
-                tie_break += self.options.admission_weight * ca.sum1(a) / T
                 A = ca.reshape(a, M, N).T
                 add(ca.sum1(A).T, -ca.inf, 1.0, "C4b")
                 add(ca.sum2(A), -ca.inf, 1.0, "C4c")
+                tie_break += o.admission_weight * ca.sum1(a) / T
 
-            # -- C6: speed limits; C7: separation ------------------------------------------------
+            # -- C6: speed limits; C7: separation --------------------------------------------------
             for n in range(N):
-                add(model.sumsq(qs[n] - q_prev[n]) / step_m, -ca.inf, fl.v_max_muav ** 2 * sc.tau ** 2 / step_m, "C6a")
+                add(model.sumsq(qs[n] - q_prev[n]) / step_m2, -ca.inf, (fl.v_max_muav * sc.tau) ** 2 / step_m2,
+                    "C6a")
             for m in range(M):
-                tie_break += self.options.cuav_motion_weight * model.sumsq(us[m] - u_prev[m]) / LENGTH ** 2 / T
-                add(model.sumsq(us[m] - u_prev[m]) / step_c, -ca.inf, fl.v_max_cuav ** 2 * sc.tau ** 2 / step_c, "C6b")
-            for group, pts in (("C7a", qs), ("C7b", us)):
+                add(model.sumsq(us[m] - u_prev[m]) / step_c2, -ca.inf, (fl.v_max_cuav * sc.tau) ** 2 / step_c2,
+                    "C6b")
+                tie_break += o.cuav_motion_weight * model.sumsq(us[m] - u_prev[m]) / LENGTH ** 2 / T
+            for kind, pts in (("C7a", qs), ("C7b", us)):
                 for i in range(len(pts)):
                     for j in range(i + 1, len(pts)):
-                        add(model.sumsq(pts[i] - pts[j]) / safe, fl.d_safe ** 2 / safe, ca.inf, group)
-            if t >= 1 and self.options.muav_accel_weight:
-                for n in range(N):
-                    acc = qs[n] - 2 * q_prev[n] + q_prev2[n]
-                    tie_break += self.options.muav_accel_weight * model.sumsq(acc) / LENGTH ** 2 / T
-            q_prev2 = q_prev
+                        add(model.sumsq(pts[i] - pts[j]) / safe2, fl.d_safe ** 2 / safe2, ca.inf, kind)
             q_prev, u_prev = qs, us
 
-        params = ca.vertcat(ca.vec(xi)) if relaxed else ca.vertcat(ca.vec(xi), ca.vec(a_par))
-        nlp = {"x": x, "p": params, "f": objective + tie_break, "g": ca.vertcat(*g)}
-        self._nlp = nlp
-        self._objective = ca.Function("objective", [x], [objective])
-        self._lbg = np.array(lbg, dtype=float)
-        self._ubg = np.array(ubg, dtype=float)
-        self._kinds = np.array(kinds)
-        self._c5b_rows = np.flatnonzero(self._kinds == "C5b")
+        params = ca.vec(xi) if relaxed else ca.vertcat(ca.vec(xi), ca.vec(a_fixed))
+        self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
+        self._c5b_rows = np.flatnonzero(np.array(kinds) == "C5b")
         self._lbx, self._ubx = self._bounds()
-        o = self.options
-        ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol, "max_iter": o.max_iter,
-                 "max_wall_time": o.max_wall_time, "mu_init": o.mu_init, "hessian_approximation": o.hessian,
-                 "print_level": o.print_level, "sb": "yes",
-                 # keep a warm start where it is: Ipopt's default pushes x 1e-2 off its bounds
-                 "bound_push": o.bound_push, "bound_frac": o.bound_push,
-                 "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push} | o.ipopt
+        self._objective = ca.Function("objective", [x], [objective])
+        ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol,
+                 "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
+                 "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
+                 "mu_init": (1e-10 if relaxed else 1e-8) if o.mu_init is None else o.mu_init,
+                 "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
+                 "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
+                 "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
         if o.jit:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
-        self.solver = ca.nlpsol("whole_horizon", "ipopt", nlp, opts)
+        self.solver = ca.nlpsol("whole_horizon", "ipopt",
+                                {"x": x, "p": params, "f": objective + tie_break, "g": ca.vertcat(*g)}, opts)
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Variable bounds: C2, C3, C8, the admission box, 0 <= p <= 1 (units of P^max), diag P >= 0."""
+        """Variable bounds: C2, C3, C8, the admission box, 0 <= p <= 1 (units of P^max), and a
+        non-negative diagonal of L (or of P: it keeps tr P > 0 where the equations do not hold)."""
         e, lay = self.sc.energy, self.layout
         lbx = np.full(lay.size, -np.inf)
         ubx = np.full(lay.size, np.inf)
@@ -462,7 +450,6 @@ class WholeHorizonOCP:
             if name in lay.index:
                 lbx[lay.index[name]] = lo
                 ubx[lay.index[name]] = hi
-        # variances are positive: keeps iterates out of the spurious indefinite-P solutions with tr(P) < 0
         lbx[lay.index["cov"][:, _TRIL[0] == _TRIL[1]]] = 0.0
         return lbx, ubx
 
@@ -470,7 +457,7 @@ class WholeHorizonOCP:
     # Plans <-> decision vectors
     # -----------------------------------------------------------------------------------------
     def initial_guess(self, plan: Plan, fim_path: np.ndarray) -> np.ndarray:
-        """Decision vector of `plan`, lifted variables included (numpy recursions on `fim_path`).
+        """Decision vector of `plan`; batteries and covariance factors by the numpy recursions.
 
         Parameters
         ----------
@@ -484,12 +471,9 @@ class WholeHorizonOCP:
             raise ValueError(f"plan '{plan.method}' has horizon {plan.horizon}, the OCP {T}")
         x = np.zeros(lay.size)
         delta = np.clip(plan.delta, 0.0, 1.0)
-        if self.options.eliminate_delta:
-            delta[1:] = model.delta_opt(plan.muav[1:], sc.radio) if False else [[float(model.delta_opt(q, sc.radio)) for q in row] for row in plan.muav[1:]]
         lay.put(x, "q", plan.muav[1:, :, :2] / LENGTH)
         lay.put(x, "u", plan.cuav[1:, :, :2] / LENGTH)
-        if "delta" in lay.index:
-            lay.put(x, "delta", delta[1:])
+        lay.put(x, "delta", delta[1:])
         lay.put(x, "p", plan.wpt_power[1:] / _positive(sc.energy.p_wpt_max, 1.0))
         if "a" in lay.index:
             lay.put(x, "a", plan.admission[1:])
@@ -508,12 +492,13 @@ class WholeHorizonOCP:
         plan = Plan.empty(method, sc, T)
         plan.muav[1:, :, :2] = lay.get(x, "q").reshape(T, sc.n, 2) * LENGTH
         plan.cuav[1:, :, :2] = lay.get(x, "u").reshape(T, sc.m, 2) * LENGTH
-        if "delta" in lay.index:
-            plan.delta[1:] = np.clip(lay.get(x, "delta"), 0.0, 1.0)         # undo Ipopt's 1e-8 bound relaxation
+        # clipping undoes Ipopt's 1e-8 relaxation of the bounds
+        plan.delta[1:] = np.clip(lay.get(x, "delta"), 0.0, 1.0)
+        if admission is None:
+            a = np.clip(lay.get(x, "a"), 0.0, 1.0).reshape(T, sc.n, sc.m)
+            a[a < self.options.admission_snap] = 0.0
         else:
-            plan.muav[1:, :, :2] = lay.get(x, "q").reshape(T, sc.n, 2) * LENGTH
-            plan.delta[1:] = [[float(model.delta_opt(q, sc.radio)) for q in row] for row in plan.muav[1:]]
-        a = np.clip(lay.get(x, "a"), 0.0, 1.0).reshape(T, sc.n, sc.m) if admission is None else admission[1:]
+            a = admission[1:]
         plan.admission[1:] = a
         plan.wpt_power[1:] = np.clip(lay.get(x, "p").reshape(T, sc.n, sc.m), 0.0, a) * sc.energy.p_wpt_max
         return plan
@@ -528,13 +513,13 @@ class WholeHorizonOCP:
         Parameters
         ----------
         start : Plan
-            Warm start: every primal value, the lifted covariances and batteries recomputed from it.
+            Warm start: every primal value; the lifted covariances and batteries are recomputed from it.
         truth : ndarray (>= T + 1, 3)
-            True target positions, m: what the plan is scored on.
+            True target positions, m: what the returned plan is scored on.
         fim_path : ndarray (>= T + 1, 3), optional
             Target positions the NLP's FIM is evaluated on (default `truth`: clairvoyant).
         admission : ndarray (T + 1, N, M), optional
-            Fixed mode only: the schedule to keep (default ``start.admission``).
+            Fixed mode only: the schedule to keep (default ``start.admission``); row 0 is ignored.
         method : str, optional
             Name of the returned plan (default ``"ocp-<mode>"``).
 
@@ -542,37 +527,42 @@ class WholeHorizonOCP:
         -------
         OCPSolution
         """
-        sc, T = self.sc, self.horizon
+        sc, T, lay = self.sc, self.horizon, self.layout
         truth = np.asarray(truth)[: T + 1]
         fim_path = truth if fim_path is None else np.asarray(fim_path)[: T + 1]
-        x0 = self.initial_guess(start, fim_path)
-        lbx, ubx, ubg = self._lbx.copy(), self._ubx.copy(), self._ubg.copy()
-        params = [fim_path[1:].ravel()]                                  # column-major (3, T) = row-major (T, 3)
+        ubx, ubg = self._ubx.copy(), self._ubg.copy()
+        params = [fim_path[1:].ravel()]                      # column-major (3, T) = row-major (T, 3)
         if self.mode == "fixed":
             admission = np.array(start.admission if admission is None else admission, dtype=float)
             if admission.shape != (T + 1, sc.n, sc.m) or np.any((admission < 0) | (admission > 1)):
                 raise ValueError(f"admission must have shape {(T + 1, sc.n, sc.m)} with entries in [0, 1]")
             admission[0] = 0.0
-            params.append(admission[1:].reshape(T, -1).ravel())
-            ubx[self.layout.index["p"]] = admission[1:].reshape(T, -1)   # C5a: p <= a P^max
-            ubg[self._c5b_rows] = np.where(admission[1:].ravel() > 0, 0.0, np.inf)  # C5b for admitted pairs
+            params.append(admission[1:].ravel())
+            ubx[lay.index["p"]] = admission[1:].reshape(T, -1)                        # C5a: p <= a P^max
+            ubg[self._c5b_rows] = np.where(admission[1:].ravel() > 0, 0.0, np.inf)    # C5b where admitted
         else:
             admission = None
-        x0 = np.clip(x0, lbx, ubx)
+        x0 = np.clip(self.initial_guess(start, fim_path), self._lbx, ubx)
         tic = time.perf_counter()
-        sol = self.solver(x0=x0, p=np.concatenate(params), lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=ubg)
+        sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg)
         wall = time.perf_counter() - tic
         stats = self.solver.stats()
-        plan = self._plan(np.asarray(sol["x"]).ravel(), admission, method or f"ocp-{self.mode}")
+        x = np.asarray(sol["x"]).ravel()
+        plan = self._plan(x, admission, method or f"ocp-{self.mode}")
         metrics = evaluate(plan, truth, sc)
-        slots = []
-        for t in range(1, T + 1):
-            worst = max(CONSTRAINTS, key=lambda c: -np.inf if np.isnan(metrics.residuals[c][t])
-                        else metrics.residuals[c][t])
-            slots.append({"slot": t, "rho": float(metrics.rho[t]), "worst_constraint": worst,
-                          "worst_residual": float(metrics.residuals[worst][t])})
         plan.info = SolveInfo(status=stats["return_status"], iterations=int(stats["iter_count"]),
-                              wall_time=wall, slots=slots)
+                              wall_time=wall, slots=_slot_records(metrics))
         frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
-        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(sol["x"])),
+        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(x)),
                            success=bool(stats["success"]), max_fractional=frac_max, n_fractional=frac_count)
+
+
+def _slot_records(metrics: Metrics) -> list[dict]:
+    """Per slot t = 1..T: rho_t and the worst evaluated constraint residual."""
+    records = []
+    for t in range(1, len(metrics.rho)):
+        values = {c: metrics.residuals[c][t] for c in CONSTRAINTS if not np.isnan(metrics.residuals[c][t])}
+        worst = max(values, key=values.get)
+        records.append({"slot": t, "rho": float(metrics.rho[t]), "worst_constraint": worst,
+                        "worst_residual": float(values[worst])})
+    return records

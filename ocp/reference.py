@@ -1,0 +1,278 @@
+"""The whole-horizon reference of a run: starts, multi-start solves and the rounded repair.
+
+`solve_references` is what `compare` calls per realisation.  It solves (P) with the admission fixed
+to RHAO's schedule; it also solves without WPT from the pursuit plan, relaxes the admission from
+that solution, rounds the relaxed admission to a one-to-one binary schedule and re-solves with it
+fixed, so a binary-feasible reference exists whenever one of those solves is feasible.  Every
+candidate is scored by `ocp.evaluate` against the true target path.  The NLPs are built once per
+(scenario, horizon, mode, options) and process (`build_ocp`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment, minimize_scalar
+
+from . import model
+from .evaluate import evaluate
+from .plan import Plan, SolveInfo
+from .realisation import Realisation
+from .scenario import Scenario
+from .transcription import OCPOptions, OCPSolution, WholeHorizonOCP, admission_fractionality, target_path
+
+
+@functools.lru_cache(maxsize=8)
+def build_ocp(sc: Scenario, horizon: int, mode: str, options: OCPOptions | None = None) -> WholeHorizonOCP:
+    """The NLP of (`sc`, `horizon`, `mode`, `options`), built once per process and reused."""
+    return WholeHorizonOCP(sc, horizon, mode, options)
+
+
+def pursuit_plan(sc: Scenario, path: np.ndarray, horizon: int | None = None, radius: float | None = None,
+                 method: str = "pursuit") -> Plan:
+    """MUAVs close in on the target at up to v_max, each keeping its initial bearing, then hold a ring.
+
+    MUAV n heads for xi[t] + radius b_n (horizontally; b_n is its initial bearing from the target)
+    with steps of at most v_max tau; delta = delta* (C1 tight); CUAVs hover; no WPT.  A radius equal
+    to the formation radius gives the formation translating with the target.
+
+    Parameters
+    ----------
+    sc : Scenario
+    path : ndarray (>= T + 1, 3)
+        Target positions to pursue, m.
+    horizon : int, optional
+        Number of slots T (default sc.horizon).
+    radius : float, optional
+        Ring radius, m.  Default: the radius minimising the plan's mean rho on `path`, by a bounded
+        scalar search between the smallest ring that keeps d_safe between neighbouring bearings and
+        the largest initial distance.
+    method : str
+        The plan's name.
+    """
+    T = sc.horizon if horizon is None else horizon
+    rel = sc.muav_initial[:, :2] - path[0, :2]
+    dist = np.linalg.norm(rel, axis=1)
+    bearing = rel / np.maximum(dist, 1e-9)[:, None]
+    if radius is None:
+        angles = np.sort(np.arctan2(bearing[:, 1], bearing[:, 0]))
+        gaps = np.diff(np.append(angles, angles[0] + 2 * np.pi)) if sc.n > 1 else np.array([np.pi])
+        r_min = sc.fleet.d_safe / (2 * np.sin(min(gaps.min(), np.pi) / 2))
+        r_max = max(float(dist.max()), r_min)
+        res = minimize_scalar(lambda r: evaluate(_pursue(sc, path, T, bearing, r, method), path, sc).mean_rho,
+                              bounds=(r_min, r_max), method="bounded", options={"xatol": 0.5})
+        radius = float(res.x)
+    return _pursue(sc, path, T, bearing, radius, method)
+
+
+def _pursue(sc: Scenario, path: np.ndarray, T: int, bearing: np.ndarray, radius: float, method: str) -> Plan:
+    plan = Plan.empty(method, sc, T)
+    step_max = sc.fleet.v_max_muav * sc.tau                                 # m
+    for t in range(1, T + 1):
+        step = path[t, :2] + radius * bearing - plan.muav[t - 1, :, :2]
+        length = np.linalg.norm(step, axis=1, keepdims=True)
+        plan.muav[t, :, :2] = plan.muav[t - 1, :, :2] + step * np.minimum(1.0, step_max / np.maximum(length, 1e-12))
+        plan.delta[t] = [float(model.delta_opt(q, sc.radio)) for q in plan.muav[t]]
+    return plan
+
+
+def rendezvous_plan(plan: Plan, admission: np.ndarray, wpt_power: np.ndarray, sc: Scenario,
+                    method: str = "rendezvous") -> Plan:
+    """`plan`'s MUAVs with CUAVs re-routed to meet them as `admission` schedules, and its powers.
+
+    Each slot, CUAV m flies (at most v_max tau) toward the MUAV of its current or next admitted pair,
+    aiming at that MUAV's position in the admitted slot; with no admission ahead it hovers.  A start
+    for fixed-mode solves whose schedule differs from the one `plan` was made for.
+
+    Parameters
+    ----------
+    plan : Plan
+        Supplies the MUAV trajectories and time splits.
+    admission, wpt_power : ndarray (T + 1, N, M)
+        The schedule and its powers, W.
+    sc : Scenario
+    method : str
+        The plan's name.
+    """
+    out = dataclasses.replace(plan, method=method, cuav=plan.cuav.copy(), admission=admission.copy(),
+                              wpt_power=wpt_power.copy())
+    step_max = sc.fleet.v_max_cuav * sc.tau                                 # m
+    out.cuav[1:] = out.cuav[0]
+    for m in range(sc.m):
+        slots, partners = np.nonzero(admission[:, :, m])
+        for t in range(1, plan.horizon + 1):
+            ahead = np.flatnonzero(slots >= t)
+            goal = out.muav[slots[ahead[0]], partners[ahead[0]], :2] if ahead.size else out.cuav[t - 1, m, :2]
+            step = goal - out.cuav[t - 1, m, :2]
+            out.cuav[t, m, :2] = out.cuav[t - 1, m, :2] + step * min(1.0, step_max / max(np.linalg.norm(step), 1e-12))
+    return out
+
+
+def round_admission(plan: Plan, sc: Scenario, min_power_fraction: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Round a relaxed admission to a one-to-one binary schedule, slot by slot.
+
+    Pairs whose relaxed flow a p is below `min_power_fraction` of P^max are dropped; the rest are
+    matched by `scipy.optimize.linear_sum_assignment` on a (largest total first).  Kept pairs get the
+    power p' = a p, so the relaxed plan's flow a' p' is unchanged.
+
+    Returns
+    -------
+    admission, wpt_power : ndarray (T + 1, N, M)
+        The binary schedule and the matching powers, W.
+    """
+    flow = plan.admission * plan.wpt_power                                  # W
+    admission = np.zeros_like(plan.admission)
+    for t in range(1, plan.horizon + 1):
+        weight = np.where(flow[t] >= min_power_fraction * sc.energy.p_wpt_max, plan.admission[t], 0.0)
+        rows, cols = linear_sum_assignment(weight, maximize=True)
+        keep = weight[rows, cols] > 0
+        admission[t, rows[keep], cols[keep]] = 1.0
+    return admission, np.minimum(flow * admission, sc.energy.p_wpt_max)
+
+
+def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim_path: np.ndarray | None = None,
+            admission: np.ndarray | None = None, ignore: tuple[str, ...] = (), method: str | None = None
+            ) -> OCPSolution:
+    """Solve from every start and return the best solution, or a start that beats them all.
+
+    Candidates are ranked by mean rho on the NLP's own path `fim_path` (what the solver optimises, so
+    a nominal-information reference never peeks at the truth) among those feasible in every
+    constraint but `ignore`; without a feasible one, by the smallest worst violation.  A feasible start
+    that keeps the schedule (fixed mode) and beats every solve is returned in their place, its status
+    saying so (local solves are not monotone; the reference is the best plan found).  The returned
+    plan's ``info.wall_time`` and ``info.iterations`` are summed over all solves.
+
+    Parameters
+    ----------
+    ocp : WholeHorizonOCP
+    starts : sequence of Plan
+    truth, fim_path, admission, method
+        As in `WholeHorizonOCP.solve`.
+    ignore : tuple of str
+        Constraints left out of the feasibility test (``("C4a",)`` for relaxed solutions).
+    """
+    sc, T = ocp.sc, ocp.horizon
+    path = np.asarray(truth if fim_path is None else fim_path)[: T + 1]
+    solutions = [ocp.solve(s, truth, fim_path, admission, method) for s in starts]
+    wall, iters = sum(s.plan.info.wall_time for s in solutions), sum(s.plan.info.iterations for s in solutions)
+
+    def rank(sol: OCPSolution) -> tuple[int, float]:
+        if sol.feasible(ignore):
+            return 0, evaluate(sol.plan, path, sc).mean_rho
+        return 1, sol.worst_violation(ignore)[1]
+
+    best = min(solutions, key=rank)
+    schedule = starts[0].admission if admission is None else admission
+    for start in starts:
+        if ocp.mode == "fixed" and not np.array_equal(start.admission[1:], schedule[1:]):
+            continue
+        kept = _kept_start(start, truth, path, sc, method or f"ocp-{ocp.mode}", best.plan.info)
+        if kept.feasible(ignore) and rank(kept) < rank(best):
+            best = kept
+    best.plan.info = dataclasses.replace(best.plan.info, wall_time=wall, iterations=iters)
+    return best
+
+
+def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, method: str,
+                best: SolveInfo) -> OCPSolution:
+    """`start` as a candidate of `best_of`, scored like a solution."""
+    metrics = evaluate(start, truth, sc)
+    info = SolveInfo(status=f"warm start kept (better than every solve; best solve: {best.status})")
+    frac_max, frac_count = admission_fractionality(start.admission, metrics.tol)
+    return OCPSolution(plan=dataclasses.replace(start, method=method, info=info), metrics=metrics,
+                       objective=evaluate(start, path, sc).mean_rho, success=False,
+                       max_fractional=frac_max, n_fractional=frac_count)
+
+
+def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
+                     modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
+                     extra_starts: Sequence[Plan] = (), horizon: int | None = None,
+                     options: OCPOptions | None = None) -> dict[str, Plan]:
+    """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
+
+    The base start is the no-WPT solution (fixed mode, zero admission, started from the pursuit plan
+    on the FIM path), or the pursuit plan itself where `needs_wpt` proves that solve infeasible.
+
+    * ``ocp-fixed`` (mode ``"fixed"``): admission fixed to RHAO's schedule; best (`best_of`) of the
+      starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`), RHAO's plan,
+      `extra_starts`.
+    * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1]; best of the starts: the base
+      and, where feasible, the ocp-fixed solution.
+    * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
+      kept fixed, started from the relaxed solution; or the no-WPT solution where that is feasible
+      and better (its status then says so).  Binary-feasible whenever either solve is feasible.
+
+    Each plan's ``info.wall_time`` and ``info.iterations`` cover every solve that produced it.
+
+    Parameters
+    ----------
+    sc : Scenario
+    realisation : Realisation
+        Every plan is scored on its true target path.
+    rhao_plan : Plan
+        Warm start and admission schedule of ocp-fixed.
+    modes : sequence of str
+        Any of ``"relaxed"``, ``"fixed"``.
+    information : str
+        ``"clairvoyant"`` or ``"nominal"``: the path the NLP's FIM is evaluated on (`target_path`).
+    extra_starts : sequence of Plan
+        Further warm starts of ocp-fixed (e.g. the baselines' plans).
+    horizon : int, optional
+        Number of slots T (default sc.horizon).
+    options : OCPOptions, optional
+    """
+    T = sc.horizon if horizon is None else horizon
+    truth = realisation.target_positions[: T + 1]
+    path = target_path(sc, realisation, information, T)
+    fixed_ocp = build_ocp(sc, T, "fixed", options)
+    base = pursuit_plan(sc, path, T)
+    no_wpt = None if needs_wpt(sc, T) else \
+        fixed_ocp.solve(base, truth, path, np.zeros_like(rhao_plan.admission), method="ocp-rounded")
+    if no_wpt is not None:
+        base = no_wpt.plan
+    out, fixed = {}, None
+    spent = [] if no_wpt is None else [no_wpt.plan.info]           # solves every reference builds on
+    if "fixed" in modes:
+        starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan, *extra_starts]
+        fixed = best_of(fixed_ocp, starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
+        fixed_spent = dataclasses.replace(fixed.plan.info)
+        out["ocp-fixed"] = _charged(fixed.plan, spent)
+    if "relaxed" in modes:
+        if fixed is not None and fixed.feasible():
+            starts, spent = [base, fixed.plan], spent + [fixed_spent]
+        else:
+            starts = [base]
+        relaxed = best_of(build_ocp(sc, T, "relaxed", options), starts, truth, path, ignore=("C4a",),
+                          method="ocp-relaxed")
+        start = dataclasses.replace(relaxed.plan, method="rounded-start")
+        start.admission, start.wpt_power = round_admission(relaxed.plan, sc)
+        rounded = fixed_ocp.solve(start, truth, path, method="ocp-rounded")
+        spent.append(dataclasses.replace(relaxed.plan.info))
+        out["ocp-relaxed"] = _charged(relaxed.plan, spent[:-1])
+        candidates = [s for s in (rounded, no_wpt) if s is not None and s.feasible()]
+        best = min(candidates, key=lambda s: evaluate(s.plan, path, sc).mean_rho) if candidates else rounded
+        if best is no_wpt:
+            best.plan.info = dataclasses.replace(best.plan.info, wall_time=0.0, iterations=0)
+            if start.admission.any():
+                best.plan.info.status += " (no-WPT schedule: better than the rounded one)"
+        out["ocp-rounded"] = _charged(best.plan, spent + [rounded.plan.info])
+    return out
+
+
+def _charged(plan: Plan, before: Sequence[SolveInfo]) -> Plan:
+    """`plan` with the wall time and iterations of the solves in `before` added to its own."""
+    plan.info = dataclasses.replace(plan.info, wall_time=plan.info.wall_time + sum(i.wall_time for i in before),
+                                    iterations=plan.info.iterations + sum(i.iterations for i in before))
+    return plan
+
+
+def needs_wpt(sc: Scenario, horizon: int) -> bool:
+    """True when no MUAV can fly `horizon` slots on its initial charge, whatever its speed:
+    B_n[0] < T tau (min_v P_prop(v) + P_tx)."""
+    v_max = sc.fleet.v_max_muav
+    cheapest = minimize_scalar(lambda v: model.propulsion_power(v * v, sc.propulsion), bounds=(0.0, v_max),
+                               method="bounded").fun if v_max > 0 else model.propulsion_power(0.0, sc.propulsion)
+    return sc.energy.muav_battery_init < horizon * sc.tau * (cheapest + sc.radio.p_tx)
