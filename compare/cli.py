@@ -40,7 +40,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="compare", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                 description="Run RHAO, the baselines B1-B4 and the whole-horizon OCP on the same Monte-Carlo "
-                            "realisations and report every method's optimality gap.")
+                            "realisations and report every method's optimality gap.",
+                epilog="compare sweep FIELD=V1,V2,... runs the comparison over a grid of scenario fields "
+                       "(compare sweep --help).")
     p.add_argument("--horizon", type=int, default=None,
                    help="mission horizon T in slots (default: the scenario's, 60)")
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo realisations (default: the scenario's, 10)")
@@ -170,6 +172,9 @@ def _replace_folder(tmp: Path, out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["sweep"]:                 # `compare sweep FIELD=V1,V2,...`: see compare/sweep.py
+        from .sweep import main as sweep_main
+        return sweep_main(argv[1:])
     start = time.perf_counter()
     try:
         args = build_parser().parse_args(argv)

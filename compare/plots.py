@@ -114,3 +114,56 @@ def paths_figure(traj: pd.DataFrame, path: Path, sc: Scenario, run: int, methods
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path: Path, order: list[str]) -> None:
+    """The gap (mean, 95 % CI band) against one swept field's value, one line per method.
+
+    Drawn from `sweep_summary.csv`.  With other fields swept too, one panel per combination of their
+    values.  Without any OCP reference (``--ocp none``) there is no gap: the excess over the best method
+    of each run, mean_rho / min_method mean_rho - 1, is drawn instead and the axis says so.
+    """
+    use_gap = np.isfinite(summary["gap"].to_numpy(float)).any()
+    col, shift = ("gap", 0.0) if use_gap else ("ratio_to_best", 1.0)
+    floor = -100.0 if use_gap else 0.0            # mean_rho > 0; no method beats the best of its run
+    ylabel = ("gap to the whole-horizon reference [%]" if use_gap
+              else "excess over the run's best method [%]\n(no OCP reference: mean_rho / best - 1)")
+    panels = list(summary.groupby(others, sort=False)) if others else [((), summary)]
+    cols = min(3, len(panels))
+    rows = int(np.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 4.5 * rows), squeeze=False)
+    for ax, (key, g) in zip(axes.flat, panels, strict=False):
+        values = list(dict.fromkeys(g[field]))
+        numeric = all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                      for v in values)
+        pos = {v: (float(v) if numeric else i) for i, v in enumerate(values)}
+        for method in order:
+            s = g[(g["method"] == method) & np.isfinite(g[col].to_numpy(float))]
+            if s.empty:
+                continue
+            x = s[field].map(pos).to_numpy(float)
+            colour, ls = _style(method)
+            ax.plot(x, 100 * (s[col] - shift), color=colour, ls=ls, marker="o", ms=4, label=method)
+            ax.fill_between(x, np.maximum(100 * (s[f"{col}_ci_low"] - shift), floor),
+                            100 * (s[f"{col}_ci_high"] - shift),
+                            color=colour, alpha=0.15, lw=0)
+        if not numeric:
+            ax.set_xticks(list(pos.values()), [str(v) for v in values])
+        elif all(float(v).is_integer() for v in values):
+            ax.set_xticks([float(v) for v in values])
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=max(ax.get_ylim()[0], floor - 0.5 if floor == 0 else 1.2 * floor))
+        ax.axhline(0, color="0.5", lw=1)
+        ax.set_xlabel(field)
+        ax.set_ylabel(ylabel)
+        key = key if isinstance(key, tuple) else (key,)
+        where = ", ".join(f"{o} = {v}" for o, v in zip(others, key, strict=True))
+        ax.set_title(f"{'Gap' if use_gap else 'Excess'} vs {field} (mean, 95 % CI)" + (f"\n{where}" if where else ""),
+                     fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, ncol=2)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,520 @@
+"""`compare sweep`: the comparison over a grid of scenario fields -> sweep.csv, summaries, gap figures.
+
+``compare sweep fleet.n_muav=2,3,4,6 --horizon 60 --runs 5 --jobs 2`` runs every (grid point, run) pair
+as one task: RHAO, B1-B4 and the OCP on realisation ``SeedSequence([seed, run])`` of that point's
+scenario, so every point sees the same seeds (common random numbers across points as well as across
+methods).  Tasks go through the `concurrent.futures.Executor` interface: in this process (``--jobs 1``),
+a local process pool (``--jobs J``) or a Dask distributed cluster (``--scheduler ADDRESS``, optional extra
+``[cluster]``).  A task returns its own rows; the rows are sorted and written the same way whatever ran
+them, so the CSVs are identical byte for byte across executors.
+
+Every grid point's `Scenario` is built and validated before anything runs or is written.  Finished tasks
+are checkpointed one file each in ``OUT.partial/``; ``--resume OUT`` continues an interrupted sweep.  The
+final folder is written to a temporary sibling and moved into place only when complete, as `compare` does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import difflib
+import itertools
+import json
+import os
+import pickle
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ocp import Scenario, ScenarioError
+from ocp.scenario import SECTIONS, scenario_to_dict
+
+from . import plots, tables, tomlio
+from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, package_versions
+from .experiment import BASELINES, OCP_CHOICES, Task, run_task
+from .report import _fmt
+
+# Short names a researcher types; the CSV and the figures always use the dotted scenario name.
+ALIASES = {"N": "fleet.n_muav", "M": "fleet.n_cuav", "T": "horizon", "R_th": "radio.rate_min",
+           "d_wpt": "energy.d_wpt", "B_trig": "energy.b_trig"}
+NOT_SWEPT = {"runs": "the number of realisations is --runs, the same at every point"}
+CLUSTER_HINT = "pip install 'rhao-bench[cluster]'"
+OCP_METHODS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
+
+
+# ---------------------------------------------------------------------------------------------
+# The grid
+# ---------------------------------------------------------------------------------------------
+
+def _scenario_fields() -> dict[str, dataclasses.Field]:
+    """Every scenario field by its dotted name (``horizon``, ``fleet.n_muav``, ...)."""
+    out = {f.name: f for f in fields(Scenario) if f.name not in SECTIONS}
+    for name, cls in SECTIONS.items():
+        out.update({f"{name}.{f.name}": f for f in fields(cls)})
+    return out
+
+
+def _type_name(f: dataclasses.Field) -> str:
+    return f.type if isinstance(f.type, str) else f.type.__name__
+
+
+def resolve_field(name: str) -> str:
+    """The dotted scenario name of a sweep field (aliases allowed); UsageError if it cannot be swept."""
+    known = _scenario_fields()
+    canonical = ALIASES.get(name, name)
+    if canonical in NOT_SWEPT:
+        raise UsageError(f"sweep field '{name}' cannot be swept: {NOT_SWEPT[canonical]}")
+    if canonical not in known:
+        close = difflib.get_close_matches(name, [*known, *ALIASES], n=1, cutoff=0.5)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise UsageError(f"sweep field '{name}' is not a scenario field{hint}; allowed: the dotted names of the "
+                         f"README's scenario table (e.g. fleet.n_muav, energy.d_wpt) or {', '.join(ALIASES)}")
+    if _type_name(known[canonical]) not in ("int", "float", "bool", "str"):
+        raise UsageError(f"sweep field '{canonical}' is a list; allowed: fields holding one number, boolean or "
+                         "choice")
+    return canonical
+
+
+def _parse_value(text: str, kind: str) -> Any:
+    """`text` in the field's type; text that does not parse is passed on as is, so that the scenario's
+    own validation rejects it with the field's allowed range."""
+    text = text.strip()
+    if kind == "bool":
+        return {"true": True, "false": False}.get(text.lower(), text)
+    if kind == "str":
+        return text
+    try:
+        return int(text) if kind == "int" else float(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)                    # "2.5" for an integer field: "expected an integer, allowed ..."
+    except ValueError:
+        return text
+
+
+def parse_grid(specs: list[str]) -> dict[str, list]:
+    """``["fleet.n_muav=2,3", "energy.d_wpt=40,50"]`` -> {dotted field: values}, in the order given."""
+    if not specs:
+        raise UsageError("no sweep field given: allowed one or more FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)")
+    known = _scenario_fields()
+    grid: dict[str, list] = {}
+    for spec in specs:
+        name, eq, values = spec.partition("=")
+        if not eq or not name.strip():
+            raise UsageError(f"sweep '{spec}': expected FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)")
+        field = resolve_field(name.strip())
+        if field in grid:
+            raise UsageError(f"sweep field '{field}' is given twice: allowed once, with all its values")
+        items = values.split(",")
+        if not all(v.strip() for v in items):
+            raise UsageError(f"sweep field '{field}': empty value in '{values}'; allowed a comma list of values")
+        parsed = [_parse_value(v, _type_name(known[field])) for v in items]
+        if len(set(map(repr, parsed))) != len(parsed):
+            raise UsageError(f"sweep field '{field}': a value is given twice in '{values}'; allowed distinct values")
+        grid[field] = parsed
+    return grid
+
+
+def grid_points(base: Scenario, grid: dict[str, list]) -> list[tuple[tuple, Scenario]]:
+    """Every grid point (values in the grid's field order) with its validated scenario.
+
+    Each value is first checked on its own, so that the error names the one bad value; then every
+    combination, for the cross-field rules (e.g. the initial layout against d_safe)."""
+    for field, values in grid.items():
+        for v in values:
+            base.replace(**{field: v})
+    out = []
+    for combo in itertools.product(*grid.values()):
+        point = dict(zip(grid, combo, strict=True))
+        try:
+            out.append((combo, base.replace(**point)))
+        except ScenarioError as exc:
+            where = ", ".join(f"{k}={v}" for k, v in point.items())
+            raise ScenarioError(f"grid point {where}: {exc}") from None
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Tasks: one (point, run) pair each
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One (grid point, run) pair; picklable, so any executor can run it."""
+    point: int
+    values: tuple
+    task: Task
+
+
+@dataclass
+class SweepResult:
+    """The rows of one (point, run): one per method, with gaps to that run's reference (`tables.add_gaps`)."""
+    point: int
+    run: int
+    rows: pd.DataFrame
+    timing: pd.DataFrame
+
+
+def run_sweep_task(st: SweepTask) -> SweepResult:
+    """Run one (point, run) pair: `compare`'s task on that point's scenario, reduced to its per-method rows."""
+    res = run_task(st.task)
+    rows = tables.add_gaps(res.runs)
+    # Without an OCP there is no reference: the ratio to the best method of the run stands in for the gap.
+    rows["ratio_to_best"] = rows["mean_rho"] / rows["mean_rho"].min()
+    rows.insert(0, "point", st.point)
+    res.timing.insert(0, "point", st.point)
+    return SweepResult(st.point, st.task.run, rows, res.timing)
+
+
+def _execute(executor: Executor | None, tasks: list[SweepTask]) -> Iterator[SweepResult]:
+    """Results as they finish (in this process when `executor` is None)."""
+    if executor is None:
+        yield from map(run_sweep_task, tasks)
+        return
+    futures = [executor.submit(run_sweep_task, t) for t in tasks]
+    try:
+        for f in as_completed(futures):
+            yield f.result()
+    finally:
+        for f in futures:
+            f.cancel()
+
+
+@contextlib.contextmanager
+def open_executor(jobs: int, scheduler: str | None) -> Iterator[Executor | None]:
+    """The executor of a sweep: a Dask cluster's, a local process pool, or None (this process)."""
+    if scheduler:
+        from distributed import Client  # checked importable in `prepare`
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            client.close()
+    elif jobs > 1:
+        pool = ProcessPoolExecutor(max_workers=jobs)
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    else:
+        yield None
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints: one file per finished task in OUT.partial/ (to be unified with `compare --resume`)
+# ---------------------------------------------------------------------------------------------
+
+def partial_dir(out: Path) -> Path:
+    """Where an unfinished sweep keeps its finished tasks: the sibling ``OUT.partial``."""
+    return out.with_name(out.name + ".partial")
+
+
+def _task_file(partial: Path, point: int, run: int) -> Path:
+    return partial / "tasks" / f"point{point:04d}-run{run:04d}.pkl"
+
+
+def _first_difference(a, b, path="") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                return _first_difference(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+    return f"{path}: {a!r} then, {b!r} now"
+
+
+def read_checkpoint_argv(partial: Path) -> list[str]:
+    """The command-line arguments an interrupted sweep was started with."""
+    try:
+        return json.loads((partial / "checkpoint.json").read_text())["argv"]
+    except (OSError, ValueError, KeyError):
+        raise UsageError(f"--resume: no sweep to resume in {partial}; give the sweep's FIELD=V1,V2,... "
+                         "to start one") from None
+
+
+def open_checkpoint(partial: Path, settings: dict, resume: bool) -> dict[tuple[int, int], Any]:
+    """The finished tasks of `partial` if resuming the same sweep (else start an empty one).
+
+    Refuses (UsageError) to resume a sweep with other settings, and to overwrite a partial sweep
+    without --resume.  Only reads and checks; `start_checkpoint` creates the folder.
+    """
+    manifest = partial / "checkpoint.json"
+    if not partial.exists():
+        return {}
+    if not resume:
+        raise UsageError(f"{partial} holds an interrupted sweep: add --resume to continue it, or delete it")
+    try:
+        saved = json.loads(manifest.read_text())["settings"]
+    except (OSError, ValueError, KeyError):
+        raise UsageError(f"--resume: {manifest} is missing or unreadable; delete {partial} to start over") from None
+    if saved != settings:
+        raise UsageError(f"--resume: {partial} is another sweep ({_first_difference(saved, settings)}); "
+                         "use the same arguments, or delete it to start over")
+    done = {}
+    for path in sorted((partial / "tasks").glob("point*-run*.pkl")):
+        with path.open("rb") as fh:
+            res = pickle.load(fh)
+        done[(res.point, res.run)] = res
+    return done
+
+
+def start_checkpoint(partial: Path, settings: dict, argv: list[str]) -> None:
+    """Create `partial` with its manifest: the settings a resume must match and the arguments to reuse."""
+    (partial / "tasks").mkdir(parents=True, exist_ok=True)
+    manifest = partial / "checkpoint.json"
+    if not manifest.exists():
+        _atomic_write(manifest, json.dumps({"settings": settings, "argv": argv}, indent=1).encode())
+
+
+def save_checkpoint(partial: Path, res: SweepResult) -> None:
+    """Checkpoint one finished task (written to a temporary file, then renamed: never half a file)."""
+    _atomic_write(_task_file(partial, res.point, res.run), pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Outputs
+# ---------------------------------------------------------------------------------------------
+
+def method_order(methods) -> list[str]:
+    return [m for m in BASELINES if m in methods] + list(OCP_METHODS)
+
+
+def sweep_tables(results: list[SweepResult], grid: dict[str, list], points: list[tuple],
+                 methods) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """sweep.csv (one row per point, method, run), sweep_summary.csv (per point and method), timing."""
+    order = method_order(methods)
+    rank = {m: i for i, m in enumerate(order)}
+    rows = pd.concat([r.rows for r in results], ignore_index=True)
+    timing = pd.concat([r.timing for r in results], ignore_index=True)
+    rows = rows.sort_values(["point", "method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
+                            kind="stable").reset_index(drop=True)
+    timing = timing.sort_values(["point", "method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
+                                kind="stable").reset_index(drop=True)
+    for i, field in enumerate(grid):
+        values = [p[i] for p in points]
+        rows.insert(1 + i, field, rows["point"].map(dict(enumerate(values))))
+        timing.insert(1 + i, field, timing["point"].map(dict(enumerate(values))))
+    summaries = []
+    for p, values in enumerate(points):
+        g = rows[rows["point"] == p]
+        s = tables.summary(g, [m for m in order if m in set(g["method"])])
+        ratio = [tables.mean_ci(g.loc[g["method"] == m, "ratio_to_best"]) for m in s["method"]]
+        s["ratio_to_best"], s["ratio_to_best_ci_low"], s["ratio_to_best_ci_high"] = (
+            [r[k] for r in ratio] for k in range(3))
+        for i, field in enumerate(reversed(list(grid))):
+            s.insert(0, field, values[len(grid) - 1 - i])
+        s.insert(0, "point", p)
+        summaries.append(s)
+    return rows, pd.concat(summaries, ignore_index=True), timing
+
+
+def _figure_name(field: str) -> str:
+    return f"gap_vs_{field}.png"
+
+
+def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], points: list[tuple], args,
+                        results: list[SweepResult]) -> pd.DataFrame:
+    rows, summary, timing = sweep_tables(results, grid, points, args.methods)
+    order = [m for m in method_order(args.methods) if m in set(rows["method"])]
+    doc = scenario_to_dict(base)
+    doc["grid"] = dict(grid)                         # dotted keys: reads back as [grid] tables of the scenario
+    doc["experiment"] = {"swept_fields": list(grid), "points": len(points), "seed": args.seed, "runs": base.runs,
+                         "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
+                         "ocp_time_limit": args.ocp_time_limit, "git_commit": _git_commit(),
+                         **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
+    (folder / "sweep.toml").write_text(tomlio.dumps(doc))
+    _csv(rows, folder / "sweep.csv")
+    _csv(summary, folder / "sweep_summary.csv")
+    _csv(timing, folder / "sweep_timing.csv")
+    for field in grid:
+        plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], folder / _figure_name(field), order)
+    return summary
+
+
+def summary_text(summary: pd.DataFrame, grid: dict[str, list]) -> str:
+    """A plain table for the terminal: gap (or ratio to the best method) per point and method."""
+    use_gap = np.isfinite(summary["gap"]).any()
+    col, head = ("gap", "gap [%]") if use_gap else ("ratio_to_best", "over best [%]")
+    lines = ["  ".join([*(f"{f:>14}" for f in grid), f"{'method':>15}", f"{head:>28}", "feasible"])]
+    for _, r in summary.iterrows():
+        shift = 0.0 if use_gap else 1.0
+        ci = [100 * (r[c] - shift) for c in (col, f"{col}_ci_low", f"{col}_ci_high")]
+        text = f"{_fmt(ci[0])} [{_fmt(ci[1])}, {_fmt(ci[2])}]"
+        lines.append("  ".join([*(f"{r[f]!s:>14}" for f in grid), f"{r['method']:>15}", f"{text:>28}",
+                                f"{r['feasible_runs']}/{r['runs']}"]))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="compare sweep", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                description="Run the comparison at every point of a grid of scenario fields, every point with "
+                            "the same seeds, and plot each method's gap against each swept field.")
+    p.add_argument("grid", nargs="*", metavar="FIELD=V1,V2,...",
+                   help="a scenario field (dotted name, e.g. fleet.n_muav, energy.d_wpt, radio.rate_min, horizon; "
+                        f"aliases {', '.join(f'{k}={v}' for k, v in ALIASES.items())}) and its values; "
+                        "several fields make a full grid")
+    p.add_argument("--horizon", type=int, default=None, help="mission horizon T (default: the scenario's, 60)")
+    p.add_argument("--runs", type=int, default=None, help="realisations per point (default: the scenario's, 10)")
+    p.add_argument("--seed", type=int, default=0, help="run r of every point uses SeedSequence([seed, r])")
+    p.add_argument("--methods", default=",".join(BASELINES), help="comma list of closed-loop methods")
+    p.add_argument("--ocp", default="both", choices=OCP_CHOICES, help="whole-horizon reference (none: no gaps; "
+                   "the ratio to each run's best method is plotted instead)")
+    p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
+                   help="what the OCP plans on: the realised target path or the prior-mean path")
+    p.add_argument("--ocp-time-limit", type=float, default=60.0, help="Ipopt wall-time limit per OCP solve, s")
+    p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides: the base point")
+    p.add_argument("--out", type=Path, default=None, help="output folder, replaced when complete "
+                   "(default results/sweep)")
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (1: this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
+                        f"instead of local processes; needs {CLUSTER_HINT}")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the interrupted sweep of output folder DIR from DIR.partial; without "
+                        "FIELD=... the sweep's own arguments are reused")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    return p
+
+
+@dataclass
+class Prepared:
+    args: argparse.Namespace
+    base: Scenario
+    grid: dict[str, list]
+    points: list[tuple]
+    tasks: list[SweepTask]
+    settings: dict
+    argv: list[str]
+
+
+def prepare(argv: list[str]) -> Prepared:
+    """Parse and validate everything (every grid point's Scenario included); nothing is run or written."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume is not None and not args.grid:
+        # `compare sweep --resume DIR [--jobs J | --scheduler A]`: the sweep's own arguments, a new executor
+        stored = read_checkpoint_argv(partial_dir(args.resume.resolve()))
+        new = args
+        args = parser.parse_args(stored)
+        args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
+        argv = stored
+    if args.resume is not None:
+        if args.out is not None and args.out.resolve() != args.resume.resolve():
+            raise UsageError(f"--out {args.out} and --resume {args.resume}: allowed the same folder or only one")
+        args.out = args.resume
+    args.out = args.out if args.out is not None else Path("results/sweep")
+    if args.scheduler is not None:
+        if args.jobs != 1:
+            raise UsageError("--jobs and --scheduler: allowed one of them (the cluster decides its own workers)")
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise UsageError(f"--scheduler needs Dask distributed: {CLUSTER_HINT}") from None
+    grid = parse_grid(args.grid)
+    if "horizon" in grid and args.horizon is not None:
+        raise UsageError("--horizon and the sweep field 'horizon': allowed one of them")
+    base = _check(args)
+    pts = grid_points(base, grid)
+    points = [combo for combo, _ in pts]
+    tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
+                                      args.ocp_time_limit))
+             for p, (combo, sc) in enumerate(pts) for r in range(base.runs)]
+    settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
+                "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
+                "ocp_time_limit": args.ocp_time_limit}
+    resume_argv = [a for a in argv if a != "--quiet"]
+    return Prepared(args, base, grid, points, tasks, settings, resume_argv)
+
+
+def _progress(total: int, already: int, quiet: bool):
+    start = time.perf_counter()
+    count = [already]
+
+    def on_done(res: SweepResult):
+        count[0] += 1
+        if quiet:
+            return
+        fill = int(30 * count[0] / total)
+        print(f"\r[{'#' * fill}{'.' * (30 - fill)}] task {count[0]}/{total} ({time.perf_counter() - start:.0f} s)"
+              f"  point {res.point}, run {res.run}", end="", file=sys.stderr, flush=True)
+        if count[0] == total:
+            print(file=sys.stderr)
+    return on_done
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    start = time.perf_counter()
+    try:
+        prep = prepare(argv)
+        args = prep.args
+        out = args.out.resolve()
+        partial = partial_dir(out)
+        done = open_checkpoint(partial, prep.settings, args.resume is not None)
+    except (UsageError, ScenarioError) as exc:
+        print(f"compare sweep: error: {exc}", file=sys.stderr)
+        return 2
+    todo = [t for t in prep.tasks if (t.point, t.task.run) not in done]
+    if args.resume is not None and not args.quiet:
+        print(f"compare sweep: resuming, {len(done)} of {len(prep.tasks)} tasks already done", file=sys.stderr)
+    tmp = None
+    try:
+        with open_executor(args.jobs, args.scheduler) as executor:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            start_checkpoint(partial, prep.settings, prep.argv)
+            on_done = _progress(len(prep.tasks), len(done), args.quiet)
+            for res in _execute(executor, todo):
+                save_checkpoint(partial, res)
+                done[(res.point, res.run)] = res
+                on_done(res)
+        results = [done[(t.point, t.task.run)] for t in prep.tasks]
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        summary = write_sweep_outputs(tmp, prep.base, prep.grid, prep.points, args, results)
+        _replace_folder(tmp, out)
+        tmp = None
+        shutil.rmtree(partial, ignore_errors=True)
+    except UsageError as exc:                       # the scheduler could not be reached: nothing was written
+        print(f"compare sweep: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ncompare sweep: interrupted; {len(done)} of {len(prep.tasks)} tasks are saved in {partial}; "
+              f"continue with: compare sweep --resume {args.out}", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - a failed task: keep the finished ones, say how to continue
+        print(f"\ncompare sweep: a task failed ({type(exc).__name__}: {exc}); {len(done)} of {len(prep.tasks)} "
+              f"tasks are saved in {partial}; continue with: compare sweep --resume {args.out}", file=sys.stderr)
+        return 1
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if not args.quiet:
+        print(summary_text(summary, prep.grid))
+        print(f"\n{len(prep.tasks)} tasks ({len(prep.points)} points x {prep.base.runs} runs) in "
+              f"{time.perf_counter() - start:.1f} s; results in {out}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
