@@ -117,7 +117,7 @@ def paths_figure(traj: pd.DataFrame, path: Path, sc: Scenario, run: int, methods
 
 
 def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path: Path, order: list[str]) -> None:
-    """The gap (mean, 95 % CI band) against one swept field's value, one line per method.
+    """The gap (mean, 95 % CI band) against one swept field's value, one line per method of `order`.
 
     Drawn from `sweep_summary.csv`.  With other fields swept too, one panel per combination of their
     values.  Without any OCP reference (``--ocp none``) there is no gap: the excess over the best method
@@ -158,6 +158,9 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path:
         ax.set_ylabel(ylabel)
         key = key if isinstance(key, tuple) else (key,)
         where = ", ".join(f"{o} = {v}" for o, v in zip(others, key, strict=True))
+        missing = [v for v in values if not np.isfinite(g.loc[g[field] == v, col].to_numpy(float)).any()]
+        if use_gap and missing:
+            where += ("; " if where else "") + f"no feasible reference at {field} = {', '.join(map(str, missing))}"
         ax.set_title(f"{'Gap' if use_gap else 'Excess'} vs {field} (mean, 95 % CI)" + (f"\n{where}" if where else ""),
                      fontsize=10)
         ax.grid(True, which="both", alpha=0.3)

@@ -297,6 +297,12 @@ def method_order(methods) -> list[str]:
     return [m for m in BASELINES if m in methods] + list(OCP_METHODS)
 
 
+def figure_methods(order: list[str]) -> list[str]:
+    """The closed-loop methods: the figures show their gap; the OCP candidates, which make up the
+    reference, have their own gaps in the CSVs only."""
+    return [m for m in order if not m.startswith(tables.OCP_PREFIX)]
+
+
 def sweep_tables(results: list[SweepResult], grid: dict[str, list], points: list[tuple],
                  methods) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """sweep.csv (one row per point, method, run), sweep_summary.csv (per point and method), timing."""
@@ -319,6 +325,9 @@ def sweep_tables(results: list[SweepResult], grid: dict[str, list], points: list
         ratio = [tables.mean_ci(g.loc[g["method"] == m, "ratio_to_best"]) for m in s["method"]]
         s["ratio_to_best"], s["ratio_to_best_ci_low"], s["ratio_to_best_ci_high"] = (
             [r[k] for r in ratio] for k in range(3))
+        # the gap's mean and interval are over the runs with a feasible reference only
+        s["runs_with_reference"] = [int(np.isfinite(g.loc[g["method"] == m, "gap"].to_numpy(float)).sum())
+                                    for m in s["method"]]
         for i, field in enumerate(reversed(list(grid))):
             s.insert(0, field, values[len(grid) - 1 - i])
         s.insert(0, "point", p)
@@ -345,7 +354,8 @@ def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], poi
     _csv(summary, folder / "sweep_summary.csv")
     _csv(timing, folder / "sweep_timing.csv")
     for field in grid:
-        plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], folder / _figure_name(field), order)
+        plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], folder / _figure_name(field),
+                               figure_methods(order))
     return summary
 
 
@@ -353,13 +363,13 @@ def summary_text(summary: pd.DataFrame, grid: dict[str, list]) -> str:
     """A plain table for the terminal: gap (or ratio to the best method) per point and method."""
     use_gap = np.isfinite(summary["gap"]).any()
     col, head = ("gap", "gap [%]") if use_gap else ("ratio_to_best", "over best [%]")
-    lines = ["  ".join([*(f"{f:>14}" for f in grid), f"{'method':>15}", f"{head:>28}", "feasible"])]
+    lines = ["  ".join([*(f"{f:>14}" for f in grid), f"{'method':>15}", f"{head:>28}", "feasible", "with reference"])]
     for _, r in summary.iterrows():
         shift = 0.0 if use_gap else 1.0
         ci = [100 * (r[c] - shift) for c in (col, f"{col}_ci_low", f"{col}_ci_high")]
-        text = f"{_fmt(ci[0])} [{_fmt(ci[1])}, {_fmt(ci[2])}]"
+        text = f"{_fmt(ci[0])} [{_fmt(ci[1])}, {_fmt(ci[2])}]" if np.isfinite(ci[0]) else "no reference"
         lines.append("  ".join([*(f"{r[f]!s:>14}" for f in grid), f"{r['method']:>15}", f"{text:>28}",
-                                f"{r['feasible_runs']}/{r['runs']}"]))
+                                f"{r['feasible_runs']}/{r['runs']}", f"{r['runs_with_reference']}/{r['runs']}"]))
     return "\n".join(lines)
 
 

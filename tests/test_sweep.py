@@ -11,7 +11,7 @@ from compare import sweep
 from compare.cli import main
 from ocp import Scenario, draw_realisation
 
-TINY = ["--horizon", "4", "--runs", "2", "--quiet"]
+TINY = ["--horizon", "3", "--runs", "2", "--quiet"]
 FILES = ("sweep.csv", "sweep_summary.csv", "sweep_timing.csv", "sweep.toml")
 
 
@@ -39,7 +39,10 @@ def test_files_columns_and_one_row_per_point_method_run(grid_run):
         ref = g[g["method"].str.startswith("ocp-") & g["feasible"]]["mean_rho"].min()
         assert np.allclose(g["gap"], g["mean_rho"] / ref - 1, rtol=1e-12, equal_nan=True)
     summary = pd.read_csv(grid_run / "sweep_summary.csv")
-    assert len(summary) == 4 * 3 and {"gap", "gap_ci_low", "gap_ci_high", "feasible_runs"} <= set(summary.columns)
+    assert len(summary) == 4 * 3
+    assert {"gap", "gap_ci_low", "gap_ci_high", "feasible_runs", "runs_with_reference"} <= set(summary.columns)
+    with_ref = rows.groupby(["point", "method"], sort=False)["gap"].count()
+    assert (summary.set_index(["point", "method"])["runs_with_reference"] == with_ref).all()
     doc = tomllib.loads((grid_run / "sweep.toml").read_text())
     assert doc["grid"] == {"fleet": {"n_muav": [2, 3]}, "energy": {"d_wpt": [40.0, 50.0]}}
     assert doc["experiment"]["swept_fields"] == ["fleet.n_muav", "energy.d_wpt"]
