@@ -22,6 +22,11 @@ from typing import Any
 import numpy as np
 
 PAPER = "paper, Sec. IV-A"
+# Upper bounds that only guard against typos that would exhaust memory or time (a horizon of 10^9
+# slots, a fleet of 10^6 UAVs); far above anything the paper or the benchmarks use.
+MAX_HORIZON = 100_000
+MAX_RUNS = 100_000
+MAX_FLEET = 1_000
 ZENG = "Zeng et al. 2019 (rotary-wing model)"
 
 
@@ -47,7 +52,8 @@ def _range_text(meta: dict) -> str:
 
 def _check_number(path: str, value, meta: dict, kind: type) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{path} = {value!r}: expected a {kind.__name__}, allowed {_range_text(meta)}")
+        what = "an integer" if kind is int else "a number"
+        raise ScenarioError(f"{path} = {value!r}: expected {what}, allowed {_range_text(meta)}")
     if kind is int and not float(value).is_integer():
         raise ScenarioError(f"{path} = {value!r}: expected an integer, allowed {_range_text(meta)}")
     if not math.isfinite(value):
@@ -182,8 +188,8 @@ class Energy(_Section):
 class Fleet(_Section):
     """Both tiers' size, kinematics and initial layout, at the fixed altitude H."""
     _section = "fleet"
-    n_muav: int = param(3, "-", "number of mission UAVs N", lo=1)
-    n_cuav: int = param(2, "-", "number of charging UAVs M", lo=0)
+    n_muav: int = param(3, "-", "number of mission UAVs N", lo=1, hi=MAX_FLEET)
+    n_cuav: int = param(2, "-", "number of charging UAVs M", lo=0, hi=MAX_FLEET)
     altitude: float = param(100.0, "m", "fixed flight altitude H of both tiers", lo=0.0)
     v_max_muav: float = param(25.0, "m/s", "MUAV speed limit (C6a)", lo=0.0)
     v_max_cuav: float = param(20.0, "m/s", "CUAV speed limit (C6b)", lo=0.0)
@@ -210,11 +216,11 @@ SECTIONS: dict[str, type] = {"target": Target, "radio": Radio, "propulsion": Pro
 @dataclass(frozen=True)
 class Scenario(_Section):
     """Every parameter of problem (P); see the README's model section for conventions."""
-    horizon: int = param(60, "slots", "mission horizon T", lo=1)
+    horizon: int = param(60, "slots", "mission horizon T", lo=1, hi=MAX_HORIZON)
     tau: float = param(1.0, "s", "slot duration", lo=0.0, lo_open=True)
     area: tuple[float, float] = param((1000.0, 1000.0), "m", "mission area (x, y) extent; for plots only, "
                                       "(P) has no area constraint", lo=0.0, lo_open=True, length=2)
-    runs: int = param(10, "-", "Monte-Carlo realisations of an experiment", lo=1)
+    runs: int = param(10, "-", "Monte-Carlo realisations of an experiment", lo=1, hi=MAX_RUNS)
     target: Target = field(default_factory=Target)
     radio: Radio = field(default_factory=Radio)
     propulsion: Propulsion = field(default_factory=Propulsion)
@@ -249,11 +255,20 @@ class Scenario(_Section):
                                     f"{'fleet.n_muav' if name[0] == 'm' else 'fleet.n_cuav'} ({count}) or none")
         for name, pts in (("muav", self.muav_initial), ("cuav", self.cuav_initial)):
             gap, i, j = _closest_pair(pts)
-            if gap < fl.d_safe:
+            if gap < fl.d_safe or gap == 0:
                 raise ScenarioError(
                     f"fleet: initial {name.upper()}s {i} and {j} are {gap:.3g} m apart: allowed >= fleet.d_safe "
-                    f"({fl.d_safe:g} m); widen fleet.{'formation' if name == 'muav' else 'cuav_ring'}_radius "
+                    f"({fl.d_safe:g} m) and > 0; widen fleet.{'formation' if name == 'muav' else 'cuav_ring'}_radius "
                     f"or set fleet.{name}_initial_xy")
+        bs_z = self.radio.bs_position[2]
+        if fl.altitude <= bs_z:
+            raise ScenarioError(f"fleet.altitude = {fl.altitude:g}: out of range, allowed value > "
+                                f"radio.bs_position[2] ({bs_z:g} m): the UAVs fly above the base station")
+        target_z = self.target.initial_position[2]
+        if fl.altitude == target_z:
+            raise ScenarioError(f"fleet.altitude = {fl.altitude:g}: allowed any value but "
+                                f"target.initial_position[2] ({target_z:g} m): a MUAV above the target would "
+                                "be at zero range")
 
     # -- derived layout -----------------------------------------------------------------------
     @property
@@ -301,12 +316,14 @@ def _layout(explicit, count, radius, phase_deg, centre, altitude) -> np.ndarray:
     return np.column_stack([xy, np.full(count, altitude)]) if count else np.zeros((0, 3))
 
 
-def _closest_pair(pts: np.ndarray):
-    best = (math.inf, -1, -1)
-    for i in range(len(pts)):
-        for j in range(i + 1, len(pts)):
-            best = min(best, (float(np.linalg.norm(pts[i] - pts[j])), i, j))
-    return best
+def _closest_pair(pts: np.ndarray) -> tuple[float, int, int]:
+    """(distance, i, j) of the closest pair of rows of `pts` (inf, -1, -1 with fewer than two)."""
+    if len(pts) < 2:
+        return math.inf, -1, -1
+    i, j = np.triu_indices(len(pts), k=1)
+    gaps = np.linalg.norm(pts[i] - pts[j], axis=1)
+    k = int(np.argmin(gaps))                            # first of the closest pairs, in (i, j) order
+    return float(gaps[k]), int(i[k]), int(j[k])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,8 +383,10 @@ def load_scenario(path: str | Path | None = None, **overrides) -> Scenario:
                 data = tomllib.load(fh)
         except FileNotFoundError:
             raise ScenarioError(f"config file '{p}' does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ScenarioError(f"config file '{p}' is not valid TOML: {exc}") from None
+        except OSError as exc:
+            raise ScenarioError(f"config file '{p}' cannot be read: {exc.strerror or exc}") from None
     return scenario_from_dict(_merge(data, _undot(overrides)))
 
 

@@ -1,0 +1,111 @@
+"""Bad configuration files through the real CLI: exit status 2, one line naming the field, the value and
+what is allowed, no traceback, nothing written.  One table, one mechanism (`ocp.scenario` validation)."""
+
+import subprocess
+import sys
+
+import pytest
+
+from compare.cli import main
+
+# (TOML text, the field the message must name, what the message must say is allowed)
+BAD_CONFIGS = [
+    # unknown keys, with a did-you-mean suggestion
+    ("horizn = 10\n", "horizn", "did you mean 'horizon'"),
+    ("[energy]\nb_trigg = 5000\n", "energy.b_trigg", "did you mean 'b_trig'"),
+    ("[fleat]\nn_muav = 3\n", "fleat", "did you mean 'fleet'"),
+    ("[fleet]\nnmuav = 3\n", "fleet.nmuav", "did you mean 'n_muav'"),
+    ("[energy.extra]\nx = 1\n", "energy.extra", "allowed in [energy]"),
+    # wrong types
+    ('horizon = "10"\n', "horizon", "1 <= value"),
+    ("horizon = 2.5\n", "horizon", "expected an integer"),
+    ("tau = true\n", "tau", "0 < value"),
+    ("tau = 1979-05-27\n", "tau", "0 < value"),
+    ("tau = [1.0]\n", "tau", "0 < value"),
+    ("[tau]\nx = 1\n", "tau", "0 < value"),
+    ("fleet = 3\n", "fleet", "[fleet] table"),
+    ('[target]\nvertical_noise = "no"\n', "target.vertical_noise", "true or false"),
+    ('[target]\ninitial_position = "here"\n', "target.initial_position", "list of 3 numbers"),
+    ("[target]\ninitial_velocity = [7, 4]\n", "target.initial_velocity", "list of 3 numbers"),
+    ("[fleet]\nmuav_initial_xy = [[0, 1, 2]]\n", "fleet.muav_initial_xy", "[x, y] pairs"),
+    ('[radio]\nbs_position = [0, "a", 0]\n', "radio.bs_position[1]", "any finite value"),
+    # NaN and infinities
+    ("tau = nan\n", "tau", "0 < value"),
+    ("tau = inf\n", "tau", "0 < value"),
+    ("[radio]\np_tx = -inf\n", "radio.p_tx", "0 < value"),
+    ("[radio]\nrate_min = nan\n", "radio.rate_min", "0 <= value"),
+    ("[target]\ninitial_position = [nan, 300, 50]\n", "target.initial_position[0]", "any finite value"),
+    ("[energy]\nmuav_battery_max = inf\n", "energy.muav_battery_max", "0 < value"),
+    # out of range
+    ("horizon = 0\n", "horizon", "1 <= value <= 100000"),
+    ("horizon = 1000000000\n", "horizon", "1 <= value <= 100000"),
+    ("tau = 0\n", "tau", "0 < value"),
+    ("tau = -1\n", "tau", "0 < value"),
+    ("runs = 0\n", "runs", "1 <= value"),
+    ("[fleet]\nn_muav = 0\n", "fleet.n_muav", "1 <= value <= 1000"),
+    ("[fleet]\nn_cuav = -1\n", "fleet.n_cuav", "0 <= value <= 1000"),
+    ("[fleet]\nn_muav = 100000\n", "fleet.n_muav", "1 <= value <= 1000"),
+    ("[radio]\np_tx = -1\n", "radio.p_tx", "0 < value"),
+    ("[energy]\np_wpt_max = -5\n", "energy.p_wpt_max", "0 <= value"),
+    ("[energy]\nharvest_power = -200\n", "energy.harvest_power", "0 <= value"),
+    ("[propulsion]\np0 = -1\n", "propulsion.p0", "0 <= value"),
+    ("[energy]\nmuav_battery_max = 0\n", "energy.muav_battery_max", "0 < value"),
+    ("[energy]\ncuav_battery_max = -1\n", "energy.cuav_battery_max", "0 < value"),
+    ("[energy]\nwpt_efficiency = 0\n", "energy.wpt_efficiency", "0 < value <= 1"),
+    ("[energy]\nwpt_efficiency = 1.5\n", "energy.wpt_efficiency", "0 < value <= 1"),
+    ("[energy]\nb_trig = 0\n", "energy.b_trig", "0 < value"),
+    ("[energy]\nb_trig = 20000\n", "energy.b_trig", "0 < value < energy.muav_battery_max (20000)"),
+    ("[energy]\nmuav_battery_init = 30000\n", "energy.muav_battery_init", "value <= energy.muav_battery_max"),
+    ("[energy]\ncuav_battery_init = 90000\n", "energy.cuav_battery_init", "value <= energy.cuav_battery_max"),
+    ("[energy]\nmuav_battery_init = -1\n", "energy.muav_battery_init", "0 <= value"),
+    ("[target]\nprior_position_std = 0\n", "target.prior_position_std", "0 < value"),
+    # inconsistent geometry
+    ("[fleet]\nformation_radius = 5\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
+    ("[fleet]\nmuav_initial_xy = [[0, 0], [10, 0], [300, 0]]\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
+    ("[fleet]\nd_safe = 0\nmuav_initial_xy = [[0, 0], [0, 0], [300, 0]]\n", "fleet.d_safe", "and > 0"),
+    ("[fleet]\ncuav_ring_radius = 1\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
+    ("[fleet]\ncuav_initial_xy = [[0, 0]]\n", "fleet.cuav_initial_xy", "exactly fleet.n_cuav (2) or none"),
+    ("[fleet]\naltitude = 0\n", "fleet.altitude", "> radio.bs_position[2] (0 m)"),
+    ("[fleet]\naltitude = 50\n", "fleet.altitude", "any value but target.initial_position[2] (50 m)"),
+    # not a TOML file at all
+    ("horizon = = 3\n", "bad.toml", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text, field, allowed", BAD_CONFIGS, ids=[f"{i:02d}" for i in range(len(BAD_CONFIGS))])
+def test_bad_config_exits_2_in_one_line_and_writes_nothing(text, field, allowed, tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    out = tmp_path / "results"
+    assert main(["--config", str(cfg), "--out", str(out), "--horizon", "2", "--runs", "1", "--quiet"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.count("\n") == 0 and err.startswith("compare: error: "), err
+    assert field in err and allowed in err, err
+    assert "Traceback" not in err and captured.out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]      # no results, no temporary folder
+
+
+def test_there_are_at_least_thirty_bad_inputs():
+    assert len(BAD_CONFIGS) >= 30
+
+
+def test_config_that_cannot_be_read(tmp_path, capsys):
+    assert main(["--config", str(tmp_path), "--out", str(tmp_path / "results"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot be read" in err and "\n" not in err
+    (tmp_path / "latin1.toml").write_bytes("# caf\xe9\nhorizon = 3\n".encode("latin-1"))
+    assert main(["--config", str(tmp_path / "latin1.toml"), "--out", str(tmp_path / "results"), "--quiet"]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("text, field", [("tau = nan\n", "tau"), ("[fleet]\nn_muav = 0\n", "fleet.n_muav")])
+def test_bad_config_from_the_shell(text, field, tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "compare", "--config", str(cfg), "--out", str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert field in proc.stderr and "allowed" in proc.stderr and "Traceback" not in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
