@@ -177,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError) as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
+    unreachable = report.rate_unreachable(sc)
+    if unreachable:
+        print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
     tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit)
              for r in range(sc.runs)]
     out = args.out.resolve()

@@ -21,7 +21,7 @@ from ocp.transcription import OCPOptions, WholeHorizonOCP, target_path
 from rhao import make_policy
 from rhao import run as run_policy
 
-from .tables import per_slot_rows, run_row, trajectory_rows
+from .tables import PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS, error_row, per_slot_rows, run_row, trajectory_rows
 
 BASELINES = ("rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
@@ -102,36 +102,70 @@ def solve_references(sc: Scenario, real, rhao_plan, modes, information: str, tim
     return out
 
 
+def _fault(exc: Exception) -> str:
+    """One-line status of a method that raised: ``error: <type>: <message>``."""
+    text = " ".join(str(exc).split())
+    return f"error: {type(exc).__name__}" + (f": {text[:200]}" if text else "")
+
+
 def run_task(task: Task) -> RunResult:
-    """Run every method of `task` on its realisation and score each plan with the one evaluator."""
+    """Run every method of `task` on its realisation and score each plan with the one evaluator.
+
+    A method that raises (a bug, a solver crash, a plan the evaluator rejects) does not stop the run:
+    its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
+    and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
+    """
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
-    plans, times = {}, {}
+    plans, times, errors = {}, {}, {}
     needed = list(task.methods)
-    if ocp_modes(task.ocp) and "rhao" not in needed:
+    modes = ocp_modes(task.ocp)
+    if modes and "rhao" not in needed:
         needed.append("rhao")                     # the OCP's warm start and fixed admission come from RHAO
     for name in needed:
         t0 = time.perf_counter()
-        plans[name] = run_policy(sc, real, _policy(name, sc))
+        try:
+            plans[name] = run_policy(sc, real, _policy(name, sc))
+        except Exception as exc:
+            errors[name] = _fault(exc)
         times[name] = time.perf_counter() - t0
-    if ocp_modes(task.ocp):
-        refs = solve_references(sc, real, plans["rhao"], ocp_modes(task.ocp), task.information,
-                                task.ocp_time_limit)
-        for name, plan in refs.items():
-            plans[name] = plan
-            times[name] = plan.info.wall_time
+    if modes:
+        names = [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes)
+        if "rhao" in errors:
+            errors.update({n: f"error: no RHAO plan to start from ({errors['rhao']})" for n in names})
+        else:
+            t0 = time.perf_counter()
+            try:
+                refs = solve_references(sc, real, plans["rhao"], modes, task.information, task.ocp_time_limit)
+            except Exception as exc:
+                errors.update({n: _fault(exc) for n in names})
+                times.update({n: time.perf_counter() - t0 for n in names})
+            else:
+                for name, plan in refs.items():
+                    plans[name] = plan
+                    times[name] = plan.info.wall_time
     traj, slots, rows = [], [], []
-    for name, plan in plans.items():
-        if name not in task.methods and not name.startswith("ocp-"):
-            continue
-        m = evaluate(plan, real.target_positions, sc)
-        traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
-        slots.append(per_slot_rows(name, task.run, m))
-        rows.append(run_row(name, task.run, plan, m))
-    timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": v} for k, v in times.items()
-                           if k in task.methods or k.startswith("ocp-")])
-    return RunResult(task.run, pd.concat(traj, ignore_index=True), pd.concat(slots, ignore_index=True),
+    wanted = [n for n in [*plans, *errors] if n in task.methods or n.startswith("ocp-")]
+    for name in dict.fromkeys(wanted):
+        if name in plans:
+            try:
+                m = evaluate(plans[name], real.target_positions, sc)
+            except Exception as exc:
+                errors[name] = _fault(exc)
+            else:
+                traj.append(trajectory_rows(name, task.run, plans[name], m, real.target_positions))
+                slots.append(per_slot_rows(name, task.run, m))
+                rows.append(run_row(name, task.run, plans[name], m))
+                continue
+        rows.append(error_row(name, task.run, errors[name]))
+    timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}
+                           for k in dict.fromkeys(wanted)])
+    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS),
                      pd.DataFrame(rows), timing)
+
+
+def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
 def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], None] | None = None,

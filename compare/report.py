@@ -5,9 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ocp import Scenario
+from ocp import Scenario, model
 
 from .tables import scenario_summary
+
+# What each constraint of (P) is, for the feasibility table
+CONSTRAINT_NAMES = {"C1": "uplink rate", "C2": "MUAV battery", "C3": "CUAV battery", "C4a": "binary admission",
+                    "C4b": "one MUAV per CUAV", "C4c": "one CUAV per MUAV", "C5a": "WPT power", "C5b": "WPT range",
+                    "C6a": "MUAV speed", "C6b": "CUAV speed", "C7a": "MUAV separation", "C7b": "CUAV separation",
+                    "C8": "time split"}
+# Statuses that are not worth a line in the report: a clean solve, and RHAO's SCA stopping at its iteration cap
+ROUTINE_STATUSES = {"ok", "optimal", "Solve_Succeeded", "Solved_To_Acceptable_Level", "max_iter"}
 
 # Paper, Sec. IV-C: mean rho (m^2) and mean position bound (m) over 10 runs
 PAPER = {"rhao": (74.5, 4.5), "b1-static": (400.6, 15.4), "b2-fixed-delta": (1246.8, 22.3),
@@ -53,22 +61,82 @@ def paper_markdown(summary: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def best_uplink_capacity(sc: Scenario) -> float:
+    """The largest uplink capacity any position at the altitude H reaches (right above the BS), bit/s."""
+    bs = np.asarray(sc.radio.bs_position, dtype=float)
+    return float(model.uplink_capacity(np.array([bs[0], bs[1], sc.fleet.altitude]), sc.radio))
+
+
+def rate_unreachable(sc: Scenario) -> str:
+    """A one-line reason when no position can meet R_th (C1 then fails in every slot of every plan), else ''."""
+    best = best_uplink_capacity(sc)
+    if sc.radio.rate_min <= best:
+        return ""
+    return (f"radio.rate_min = {sc.radio.rate_min:g} bit/s exceeds the largest uplink capacity any position "
+            f"reaches ({best:.4g} bit/s, right above the BS at H = {sc.fleet.altitude:g} m): delta* = 0 and C1 "
+            "still fails in every slot of every plan")
+
+
+def _runs_text(runs) -> str:
+    runs = sorted(set(int(r) for r in runs))
+    return ", ".join(map(str, runs))
+
+
+def feasibility_markdown(runs: pd.DataFrame, order: list[str]) -> str:
+    """Per method: infeasible runs and why, who ran dry when, SOCP fallbacks, unusual solver statuses."""
+    lines = ["| method | infeasible runs | violated constraints: runs | first MUAV to run dry | "
+             "SOCP failures (safe action) | solver status: runs |", "|---|---|---|---|---|---|"]
+    for method in order:
+        g = runs[runs["method"] == method]
+        if g.empty:
+            continue
+        bad = g[~g["feasible"].astype(bool)]
+        reasons: dict[str, list[int]] = {}
+        for r in bad.itertuples():
+            for item in str(r.violations).split(";") if isinstance(r.violations, str) and r.violations else []:
+                reasons.setdefault(item.split(":")[0], []).append(r.run)
+        reason = "; ".join(f"{c} ({CONSTRAINT_NAMES.get(c, c)}): {_runs_text(v)}" for c, v in reasons.items())
+        dry = "; ".join(f"run {r.run}: {r.first_depletion}" for r in g.itertuples()
+                        if isinstance(r.first_depletion, str) and r.first_depletion)
+        socp = int(g["socp_failures"].sum()) if "socp_failures" in g else 0
+        statuses: dict[str, list[int]] = {}
+        for r in g.itertuples():
+            for st in str(r.status).split(","):
+                if st not in ROUTINE_STATUSES:
+                    statuses.setdefault(st, []).append(r.run)
+        status = "; ".join(f"{k}: {_runs_text(v)}" for k, v in statuses.items())
+        lines.append(f"| {method} | {len(bad)}/{len(g)} | {reason} | {dry} | {socp or ''} | {status} |")
+    return "\n".join(lines)
+
+
 def report_markdown(sc: Scenario, summary: pd.DataFrame, runs: pd.DataFrame, timing: pd.DataFrame,
                     command: str, wall: float, versions: dict[str, str]) -> str:
-    flagged = runs[runs["beats_reference"]]
+    flagged = runs[runs["beats_reference"].astype(bool)]
     no_ref = sorted(set(runs.loc[runs["reference"] == "", "run"]))
-    infeasible = runs[~runs["feasible"]]
+    order = list(summary["method"])
     notes = []
+    unreachable = rate_unreachable(sc)
+    if unreachable:
+        notes.append(f"**Scenario infeasible (C1, uplink rate):** {unreachable}.")
     if len(flagged):
-        notes.append("**Reference beaten:** " + ", ".join(f"{r.method} on run {r.run} (gap {100 * r.gap:.3g} %)"
-                                                          for r in flagged.itertuples())
-                     + ". The whole-horizon solve did not find the best plan on these runs; the gap is negative.")
-    if no_ref:
+        notes.append("**Reference beaten:** " + ", ".join(
+            f"{r.method} on run {r.run} (gap {100 * r.gap:.3g} %, "
+            + ("feasible" if r.feasible else f"infeasible: {r.violations}") + f"; reference {r.reference})"
+            for r in flagged.itertuples())
+            + ". The whole-horizon reference is worse than a method on these runs (a local or truncated solve, "
+              "or a causal method that beats a nominal plan); the gap is negative and is kept as it is.")
+    if not runs["method"].str.startswith("ocp-").any():
+        notes.append("**No reference** was solved (`--ocp none`): the gaps are empty.")
+    elif no_ref:
         notes.append(f"**No feasible reference** on runs {no_ref}: their gaps are empty.")
-    if len(infeasible):
-        notes.append("**Constraint violations** (constraint:slots): " + "; ".join(
-            f"{r.method} run {r.run}: {r.violations}" + (f" ({r.first_depletion} ran dry)" if r.first_depletion else "")
-            for r in infeasible.itertuples()))
+    socp = int(runs["socp_failures"].sum()) if "socp_failures" in runs else 0
+    if socp:
+        notes.append(f"**SOCP failures**: {socp} slots fell back to the safe action (the last SOCP solution of "
+                     "the slot, or hovering, with delta*); see the table below and `socp_failures` in `runs.csv`.")
+    errors = runs[runs["status"].astype(str).str.startswith("error")]
+    if len(errors):
+        notes.append("**Methods that raised** (no plan, no scores): " + "; ".join(
+            f"{r.method} run {r.run}: {r.status}" for r in errors.itertuples()))
     return f"""# rhao-bench comparison
 
 Scenario: {scenario_summary(sc)}; {runs['run'].nunique()} runs.  Reproduce with:
@@ -87,6 +155,13 @@ gap = mean_rho / reference - 1.  Every plan is scored by the same evaluator agai
 {summary_markdown(summary, timing)}
 
 {chr(10).join('- ' + n for n in notes)}
+
+## Feasibility, faults and solver statuses
+
+A plan is feasible when every residual of C1-C8 is at most 1e-6 (`ocp.evaluate`).  Each infeasible run is
+listed under every constraint it breaks; "run dry" is the first (slot, MUAV) with a negative charge.
+
+{feasibility_markdown(runs, order)}
 
 ## Beside the paper (Sec. IV-C)
 

@@ -53,6 +53,9 @@ def _kind_order(col: pd.Series) -> pd.Series:
     return col.map({"target": 0, "muav": 1, "cuav": 2}) if col.name == "kind" else col
 
 
+PER_SLOT_COLUMNS = ["method", "run", "slot", "rho", "pos_bound", "min_muav_battery", "min_cuav_battery"]
+
+
 def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
     T1 = len(metrics.rho)
     return pd.DataFrame({
@@ -74,7 +77,15 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
         "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
         "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
         "status": plan.info.status, "iterations": int(plan.info.iterations),
+        "socp_failures": int(sum(s.get("socp_failures", 0) for s in plan.info.slots)),
     }
+
+
+def error_row(method: str, run: int, status: str) -> dict:
+    """The row of a (method, run) that raised instead of producing a plan: no scores, not feasible."""
+    return {"method": method, "run": run, "mean_rho": np.nan, "mean_pos_bound": np.nan, "min_muav_battery": np.nan,
+            "feasible": False, "worst_constraint": "", "worst_residual": np.nan, "violations": "",
+            "first_depletion": "", "status": status, "iterations": 0, "socp_failures": 0}
 
 
 def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:

@@ -214,6 +214,7 @@ class SCAResult:
     surrogate_path: list[float]    # rho~^(0) = rho_t(q^(0)), then rho~^(l) at each SOCP solution
     status: str
     solve_time: float              # s, inside the SOCP solver calls
+    socp_failures: int = 0         # failed SOCPs (0 or 1: the SCA stops at the first), see `sca_trajectory`
 
     @property
     def monotone(self) -> bool:
@@ -229,8 +230,16 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
 
     The SCA starts at q^(0) = q[t-1] = `start`.  Choice (the paper leaves it open): the returned
     delta is delta* at the returned positions, since eq. delta_opt is a function of q_n[t]; the
-    value from the last iteration's start point could break C1.  If a SOCP fails, the last
-    feasible iterate is kept and the status says so.
+    value from the last iteration's start point could break C1.
+
+    Solver faults.  A SOCP that raises, returns a non-optimal status (e.g. Clarabel's
+    ``NumericalError``, ``MaxIterations``) or non-finite positions ends the slot's SCA with the *safe
+    action*: the last iterate that was a SOCP solution, or, if the first SOCP fails, hovering at
+    q[t-1], in both cases with delta* there.  Every such iterate satisfies C6a (it lies in the speed
+    balls) and C7a (the linearised separation is a lower bound of the convex ||q_n - q_n'||^2, and
+    hovering repeats the previous slot's separations).  The failure is counted in
+    ``SCAResult.socp_failures`` and the status reads ``socp_failed: <status or exception type>``.
+    Only `Exception` is caught: Ctrl-C still stops the run.
     """
     H = sc.fleet.altitude
 
@@ -244,15 +253,18 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     delta, psi, rho = at(q)
     rho_path = [rho]
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
-    status, solve_time, it = "optimal", 0.0, 0
+    status, solve_time, it, failures = "optimal", 0.0, 0, 0
     while it < max_iter:
         w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
-        new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+        try:
+            new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+        except Exception as exc:                  # a solver fault: fall back to the safe action
+            new_xy, st = None, type(exc).__name__
         solve_time += time.perf_counter() - t0
         it += 1
-        if new_xy is None:
-            status = st
+        if new_xy is None or not np.all(np.isfinite(new_xy)):
+            status, failures = f"socp_failed: {st if new_xy is None else 'non-finite solution'}", 1
             break
         new = np.column_stack([new_xy, np.full(len(q), H)])
         surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
@@ -263,7 +275,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
             break
     else:
         status = "max_iter"
-    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time)
+    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time, failures)
 
 
 # ---------------------------------------------------------------------------------------------

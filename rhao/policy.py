@@ -127,6 +127,7 @@ class RHAO(Policy):
                          obs.cuav_battery, sc)
         t4 = time.perf_counter()
         log = dict(sca_iterations=sca.iterations, monotone=sca.monotone, status=sca.status,
+                   socp_failures=sca.socp_failures,
                    solve_time=sca.solve_time, rho_path=sca.rho_path, outer_iterations=1, pairs=pairs,
                    block_time=(t1 - t0, t2 - t1, t3 - t2, t4 - t3))
         return Decision(sca.positions, sca.delta, cuav_now, a, p, log)
