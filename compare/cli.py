@@ -2,13 +2,16 @@
 
 Results are written to a temporary sibling folder and moved into place only when complete, so an
 interrupted or failed run never leaves a folder that looks finished, and an existing output folder is
-replaced as a whole.
+replaced as a whole.  Meanwhile every finished run is checkpointed in ``DIR.partial/``
+(`compare.checkpoint`); after Ctrl-C (or SIGTERM) that folder is kept and ``compare --resume DIR``
+completes the comparison without recomputing the finished runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -21,7 +24,7 @@ import pandas as pd
 from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
 
-from . import plots, report, tables, tomlio
+from . import checkpoint, plots, report, tables, tomlio
 from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
 
 INFORMATION = ("clairvoyant", "nominal")
@@ -56,7 +59,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("results"), help="output folder (replaced when complete)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (results identical to --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="complete the interrupted comparison whose output folder is DIR, from the finished runs "
+                        "kept in DIR.partial/ (its settings are reused; only --jobs and --quiet may be given)")
     return p
+
+
+_UNSET = object()
+RESUMABLE = ("jobs", "quiet", "resume")            # options that may differ between a run and its resumption
+
+
+def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
+    """Parse `argv`; also return the options the user gave explicitly (argparse fills in the others)."""
+    parser = build_parser()
+    ns = argparse.Namespace(**{a.dest: _UNSET for a in parser._actions if a.dest != "help"})
+    parser.parse_args(argv, namespace=ns)
+    given = {k for k, v in vars(ns).items() if v is not _UNSET}
+    for a in parser._actions:
+        if getattr(ns, a.dest, None) is _UNSET:
+            setattr(ns, a.dest, a.default)
+    return ns, given
 
 
 def _check(args) -> Scenario:
@@ -76,6 +98,8 @@ def _check(args) -> Scenario:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
                          f"{', '.join(BASELINES)}")
     args.methods = tuple(dict.fromkeys(methods))
+    if args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: is a file; allowed a folder (new, or one to replace)")
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
     return sc.replace(**overrides) if overrides else sc
@@ -102,9 +126,9 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def _progress(total: int, quiet: bool):
+def _progress(total: int, quiet: bool, done: int = 0):
     start = time.perf_counter()
-    count = [0]
+    count = [done]
 
     def on_done(res: RunResult):
         count[0] += 1
@@ -168,34 +192,165 @@ def _replace_folder(tmp: Path, out: Path) -> None:
         tmp.rename(out)
 
 
+def _settings(args) -> dict:
+    return {k: getattr(args, k) for k in checkpoint.SETTINGS}
+
+
+def _first_difference(a: dict, b: dict, prefix: str = "") -> str:
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            found = _first_difference(x, y, f"{prefix}{key}.")
+            if found:
+                return found
+        elif x != y:
+            return f"{prefix}{key} = {x!r}, the interrupted run's {y!r}"
+    return ""
+
+
+def _resume_args(args, given: set[str]):
+    """The scenario and settings of the interrupted run named by ``--resume``; conflicting options exit 2."""
+    out = checkpoint.output_folder(args.resume).resolve()
+    partial = checkpoint.partial_folder(out)
+    if not partial.is_dir():
+        state = f"{out} is complete" if out.is_dir() else f"{partial} does not exist"
+        raise UsageError(f"--resume {args.resume}: no interrupted comparison to resume ({state})")
+    stored = checkpoint.load(partial)
+    sc = stored.scenario
+    if "out" in given and args.out.resolve() != out:
+        raise UsageError(f"--out {args.out} conflicts with --resume {args.resume}: the results go to {out}")
+    for key in sorted(given - set(RESUMABLE) - {"out"}):
+        if key in ("config", "horizon", "runs"):
+            continue
+        value = _check_value(key, getattr(args, key))
+        if value != stored.settings[key]:
+            raise UsageError(f"--{key.replace('_', '-')} = {value!r} conflicts with the interrupted run's "
+                             f"{stored.settings[key]!r} ({partial / 'task.toml'}); drop it to resume, or start afresh")
+    if given & {"config", "horizon", "runs"}:
+        mine = load_scenario(args.config if "config" in given else None)
+        mine = mine.replace(horizon=args.horizon if "horizon" in given else sc.horizon,
+                            runs=args.runs if "runs" in given else sc.runs)
+        if "config" not in given:                  # --horizon / --runs alone: compare them only
+            mine = sc.replace(horizon=mine.horizon, runs=mine.runs)
+        diff = _first_difference(scenario_to_dict(mine), scenario_to_dict(sc))
+        if diff:
+            raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "
+                             "or start afresh")
+    commit = _git_commit()
+    if commit != stored.git_commit:
+        raise UsageError(f"--resume {args.resume}: the code changed since the interrupted run (commit "
+                         f"{stored.git_commit}, now {commit}); its finished runs would mix two versions: "
+                         f"delete {partial} and start afresh")
+    for key, value in stored.settings.items():
+        setattr(args, key, value)
+    args.out = out
+    return sc, stored.command
+
+
+def _check_value(key: str, value):
+    """A setting as the stored task holds it (methods normalised like `_check` does)."""
+    if key == "methods":
+        return tuple(dict.fromkeys(m.strip() for m in value.split(",") if m.strip()))
+    return value
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
     try:
-        args = build_parser().parse_args(argv)
-        sc = _check(args)
+        args, given = _parse(argv)
+        if args.resume is not None:
+            if args.jobs < 1:
+                raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+            sc, command = _resume_args(args, given)
+        else:
+            sc = _check(args)
+            command = "compare " + " ".join(argv) if argv else "compare"
+            partial = checkpoint.partial_folder(args.out.resolve())
+            if partial.exists():
+                raise UsageError(f"--out {args.out}: {partial} holds an interrupted comparison; complete it with "
+                                 f"'compare --resume {args.out}', or delete it to start afresh")
     except (UsageError, ScenarioError) as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:                             # not the main thread: leave SIGTERM alone
+        previous = None
+    try:
+        return _run(args, sc, command, start)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args, sc: Scenario, command: str, start: float) -> int:
     unreachable = report.rate_unreachable(sc)
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
     tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit)
              for r in range(sc.runs)]
     out = args.out.resolve()
+    partial = checkpoint.partial_folder(out)
     tmp = None
+    finished: dict[int, RunResult] = {}
+    created = False                                # did this session make the partial folder?
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
+        before = 0.0
+        if args.resume is None:
+            checkpoint.create(partial, sc, _settings(args), command, _git_commit())
+            created = True
+        else:
+            finished, before, damaged = checkpoint.load_runs(partial, range(sc.runs))
+            for r in damaged:
+                print(f"compare: warning: the checkpoint of run {r} in {partial} is damaged; recomputing it",
+                      file=sys.stderr)
+            if not args.quiet:
+                print(f"compare: resuming {out}: {len(finished)} of {len(tasks)} runs already finished",
+                      file=sys.stderr)
+        progress = _progress(len(tasks), args.quiet, len(finished))
+        clock = time.perf_counter()
+
+        def on_done(res: RunResult):
+            checkpoint.save_run(partial, res, before + time.perf_counter() - clock)
+            finished[res.run] = res
+            progress(res)
+
+        run_tasks([t for t in tasks if t.run not in finished], args.jobs, on_done=on_done)
+        results = [finished[t.run] for t in tasks]
+        wall = before + time.perf_counter() - clock
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-        results = run_tasks(tasks, args.jobs, on_done=_progress(len(tasks), args.quiet))
-        wall = time.perf_counter() - start
-        command = "compare " + " ".join(argv) if argv else "compare"
         summary, timing = write_outputs(tmp, sc, args, results, command, wall)
         _replace_folder(tmp, out)
         tmp = None
-    except KeyboardInterrupt:
-        print(f"\ncompare: interrupted; {out} was left as it was", file=sys.stderr)
+        shutil.rmtree(partial, ignore_errors=True)
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, _Terminated) else "interrupted"
+        if partial.is_dir() and (finished or not created):
+            print(f"\ncompare: {what} after {len(finished)} of {len(tasks)} runs; {out} was left as it was. "
+                  f"The finished runs are kept in {partial}: complete them with 'compare --resume {out}'",
+                  file=sys.stderr)
+        else:
+            if created:
+                shutil.rmtree(partial, ignore_errors=True)
+            print(f"\ncompare: {what} before any run finished; {out} was left as it was and nothing was kept",
+                  file=sys.stderr)
         return 130
+    except OSError as exc:
+        if created and not finished:
+            shutil.rmtree(partial, ignore_errors=True)
+        kept = f"; the finished runs are kept in {partial}" if partial.is_dir() and finished else ""
+        print(f"compare: error: cannot write the results: {exc}{kept}", file=sys.stderr)
+        return 1
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -7,9 +7,11 @@ whichever process computes them; `run_tasks` returns results in run order for an
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import signal
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,9 +170,21 @@ def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
+def _worker_signals() -> None:
+    """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the pool), and SIGTERM, which
+    `Pool.terminate` sends, ends the worker quietly (not through a handler inherited from the parent)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], None] | None = None,
               executor: Executor | None = None) -> list[RunResult]:
-    """Run tasks in `jobs` processes (or on a given executor); results in task order."""
+    """Run tasks in `jobs` processes (or on a given executor); results in task order.
+
+    `on_done` is called in this process as each run finishes (in completion order).  With ``jobs > 1``
+    the workers ignore SIGINT; on Ctrl-C here the pool is terminated at once, so no worker keeps
+    computing, and the KeyboardInterrupt propagates after the runs already passed to `on_done`.
+    """
     done: dict[int, RunResult] = {}
 
     def collect(results: Iterable[RunResult]):
@@ -181,11 +195,9 @@ def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], N
 
     if executor is not None:
         collect(executor.map(run_task, tasks))
-    elif jobs <= 1:
+    elif jobs <= 1 or len(tasks) <= 1:
         collect(map(run_task, tasks))
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(run_task, t) for t in tasks]
-            from concurrent.futures import as_completed
-            collect(f.result() for f in as_completed(futures))
+        with multiprocessing.Pool(min(jobs, len(tasks)), initializer=_worker_signals) as pool:
+            collect(pool.imap_unordered(run_task, tasks, chunksize=1))
     return [done[t.run] for t in tasks]
