@@ -23,7 +23,14 @@ from ocp.transcription import OCPOptions, WholeHorizonOCP, target_path
 from rhao import make_policy
 from rhao import run as run_policy
 
-from .tables import PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS, error_row, per_slot_rows, run_row, trajectory_rows
+from .tables import (
+    PER_SLOT_COLUMNS,
+    TRAJECTORY_COLUMNS,
+    error_row,
+    per_slot_rows,
+    run_row,
+    trajectory_rows,
+)
 
 BASELINES = ("rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
@@ -157,7 +164,7 @@ def run_task(task: Task) -> RunResult:
             else:
                 traj.append(trajectory_rows(name, task.run, plans[name], m, real.target_positions))
                 slots.append(per_slot_rows(name, task.run, m))
-                rows.append(run_row(name, task.run, plans[name], m))
+                rows.append(run_row(name, task.run, plans[name], m, sc))
                 continue
         rows.append(error_row(name, task.run, errors[name]))
     timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}

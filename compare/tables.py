@@ -64,12 +64,17 @@ def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
         "min_cuav_battery": metrics.cuav_battery.min(axis=1) if metrics.cuav_battery.shape[1] else np.nan})
 
 
-def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
-    """The scores of one (method, run) that do not need the other methods."""
+def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | None = None) -> dict:
+    """The scores of one (method, run) that do not need the other methods.
+
+    ``first_depletion`` names the first (slot, MUAV) whose charge is below zero by more than the
+    evaluator's tolerance (C2's residual above `metrics.tol`; pass `sc` for B^max, else any negative charge).
+    """
     table = metrics.constraint_table()
     violated = table[table["violated_slots"] > 0]
     worst_c, worst_r = metrics.worst_violation()
-    depleted = np.argwhere(metrics.muav_battery < 0)
+    floor = -metrics.tol * sc.energy.muav_battery_max if sc is not None else 0.0
+    depleted = np.argwhere(metrics.muav_battery < floor)
     return {
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),

@@ -1,13 +1,19 @@
 """Injected solver faults: a failed SOCP inside RHAO's SCA, Ipopt stopping early; neither stops a comparison."""
 
+import dataclasses
+
 import cvxpy as cp
 import numpy as np
 import pandas as pd
 import pytest
 
+import compare.experiment as experiment
+import ocp.reference as reference
 from compare.cli import main
-from ocp import Scenario, draw_realisation, evaluate
+from ocp import Scenario, draw_realisation, evaluate, static_plan
+from ocp.transcription import OCPOptions, WholeHorizonOCP
 from rhao import RHAO, RHAOSettings, simulate
+from rhao.baselines import B4Random
 from rhao.blocks import ClarabelTrajectorySOCP, delta_star
 
 SC = Scenario(horizon=6)
@@ -66,3 +72,95 @@ def test_socp_failures_are_counted_in_runs_csv_and_the_report(monkeypatch, tmp_p
     assert list(runs.loc["b1-static", "socp_failures"]) == [0, 0]
     assert set(runs.loc["rhao", "status"]) == {"socp_failed: RuntimeError"}
     assert "**SOCP failures**" in (out / "report.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole-horizon reference: Ipopt stopping early, failing, raising; a reference worse than a method
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def fresh_nlps():
+    """NLPs are cached per process: build the patched ones afresh and drop them afterwards."""
+    def clear():
+        for holder, name in ((experiment, "_ocp"), (reference, "build_ocp")):
+            cached = getattr(holder, name, None)
+            if cached is not None and hasattr(cached, "cache_clear"):
+                cached.cache_clear()
+    clear()
+    yield
+    clear()
+
+
+def _compare(tmp_path, *extra):
+    out = tmp_path / "r"
+    assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao", "--out", str(out), "--quiet", *extra]) == 0
+    runs = pd.read_csv(out / "runs.csv", keep_default_na=False).set_index("method")
+    return runs, (out / "report.md").read_text()
+
+
+def test_ipopt_iteration_limit_is_a_reported_status(fresh_nlps, monkeypatch, tmp_path):
+    """Injected through the options: Ipopt's max_iter = 2."""
+    init = WholeHorizonOCP.__init__
+
+    def two_iterations(self, sc, horizon, mode="relaxed", options=None):
+        init(self, sc, horizon, mode, dataclasses.replace(options or OCPOptions(), max_iter=2))
+
+    monkeypatch.setattr(WholeHorizonOCP, "__init__", two_iterations)
+    runs, report = _compare(tmp_path)
+    for method in ("ocp-relaxed", "ocp-fixed", "ocp-rounded"):
+        assert "Maximum_Iterations_Exceeded" in runs.loc[method, "status"]
+    assert "Maximum_Iterations_Exceeded" in report
+
+
+def test_ipopt_wall_time_limit_is_a_reported_status(tmp_path):
+    runs, _ = _compare(tmp_path, "--ocp", "fixed", "--ocp-time-limit", "1e-6")
+    assert "Maximum_WallTime_Exceeded" in runs.loc["ocp-fixed", "status"]
+    assert np.isfinite(runs.loc["ocp-fixed", "mean_rho"])                    # the last iterate is still scored
+
+
+def test_ipopt_restoration_failure_is_a_reported_status(monkeypatch, tmp_path):
+    """Ipopt's options cannot force a restoration failure on a healthy instance: the status is injected."""
+    solve = WholeHorizonOCP.solve
+
+    def failed_restoration(self, *args, **kwargs):
+        sol = solve(self, *args, **kwargs)
+        sol.plan.info.status, sol.success = "Restoration_Failed", False
+        return sol
+
+    monkeypatch.setattr(WholeHorizonOCP, "solve", failed_restoration)
+    runs, report = _compare(tmp_path, "--ocp", "fixed")
+    assert "Restoration_Failed" in runs.loc["ocp-fixed", "status"] and "Restoration_Failed: 0" in report
+
+
+def test_a_reference_solver_that_raises_leaves_the_comparison_standing(monkeypatch, tmp_path):
+    monkeypatch.setattr(WholeHorizonOCP, "solve", _raise)
+    runs, report = _compare(tmp_path)
+    for method in ("ocp-relaxed", "ocp-fixed", "ocp-rounded"):
+        assert runs.loc[method, "status"] == "error: RuntimeError: injected solver fault"
+        assert str(runs.loc[method, "feasible"]) == "False" and runs.loc[method, "mean_rho"] == ""
+    assert np.isfinite(float(runs.loc["rhao", "mean_rho"])) and runs.loc["rhao", "gap"] == ""
+    assert "**Methods that raised**" in report and "**No feasible reference** on runs [0]" in report
+
+
+def test_a_method_that_raises_leaves_the_others_standing(monkeypatch, tmp_path):
+    monkeypatch.setattr(B4Random, "step", _raise)
+    out = tmp_path / "r"
+    assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--out", str(out), "--quiet"]) == 0
+    runs = pd.read_csv(out / "runs.csv").set_index("method")
+    assert list(runs.loc["b4-random", "status"]) == ["error: RuntimeError: injected solver fault"] * 2
+    assert runs.drop(index="b4-random")["mean_rho"].notna().all()
+    assert "b4-random" not in set(pd.read_csv(out / "per_slot.csv")["method"])
+
+
+def test_a_reference_worse_than_a_method_is_flagged(monkeypatch, tmp_path):
+    """The 'reference' is made to be the static formation, which RHAO beats: flagged in runs.csv and the report."""
+    def static_reference(sc, real, rhao_plan, modes, information, time_limit=60.0):
+        return {"ocp-fixed": dataclasses.replace(static_plan(sc), method="ocp-fixed")}
+
+    monkeypatch.setattr(experiment, "solve_references", static_reference)
+    runs, report = _compare(tmp_path, "--ocp", "fixed")
+    assert str(runs.loc["ocp-fixed", "feasible"]) == "True" and runs.loc["rhao", "reference"] == "ocp-fixed"
+    assert str(runs.loc["rhao", "beats_reference"]) == "True" and float(runs.loc["rhao", "gap"]) < 0
+    assert "**Reference beaten:** rhao on run 0 (gap -" in report
+    summary = pd.read_csv(tmp_path / "r" / "summary.csv").set_index("method")
+    assert summary.loc["rhao", "runs_beating_reference"] == 1

@@ -1,0 +1,68 @@
+"""Valid edge scenarios run end to end; an unreachable R_th is reported as infeasible per method, with its reason."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.cli import main
+
+RUN = ["--horizon", "4", "--runs", "1", "--quiet"]
+
+
+def _compare(tmp_path, toml, *extra):
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(toml)
+    out = tmp_path / "results"
+    assert main([*RUN, "--config", str(cfg), "--out", str(out), *extra]) == 0
+    return out, pd.read_csv(out / "runs.csv"), (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("toml, n, m", [
+    ("[fleet]\nn_cuav = 0\n", 3, 0),                          # M = 0: no charging at all
+    ("[fleet]\nn_muav = 1\nn_cuav = 1\n", 1, 1),              # N = 1: no collision pairs
+])
+def test_fleet_edge_cases_run_with_the_reference(toml, n, m, tmp_path):
+    out, runs, _ = _compare(tmp_path, toml)
+    assert set(runs["method"]) == {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", "ocp-relaxed",
+                                   "ocp-fixed", "ocp-rounded"}
+    assert not runs["status"].str.startswith("error").any()
+    assert np.isfinite(runs["mean_rho"]).all()
+    traj = pd.read_csv(out / "trajectories.csv")
+    assert traj[traj["kind"] == "muav"]["index"].nunique() == n
+    assert traj[traj["kind"] == "cuav"]["index"].nunique() == m
+    if m == 0:
+        assert (traj["wpt_power"].fillna(0) == 0).all()
+
+
+def test_a_target_that_leaves_the_area(tmp_path):
+    out, runs, _ = _compare(tmp_path, "area = [400.0, 400.0]\n[target]\ninitial_velocity = [40.0, 30.0, 0.0]\n",
+                            "--ocp", "none")
+    traj = pd.read_csv(out / "trajectories.csv")
+    target = traj[(traj["kind"] == "target") & (traj["method"] == "rhao")]
+    assert target["x"].iloc[-1] > 400 and target["y"].iloc[-1] > 400        # it left the 400 m x 400 m area
+    assert np.isfinite(runs["mean_rho"]).all() and (out / "paths.png").stat().st_size > 0
+
+
+def test_batteries_that_run_out_are_reported_with_the_muav_and_slot(tmp_path):
+    out, runs, report = _compare(tmp_path, "[energy]\nmuav_battery_init = 800\nb_trig = 500\n", "--ocp", "none")
+    rhao = runs.set_index("method").loc["rhao"]
+    assert not rhao["feasible"] and "C2:" in rhao["violations"]
+    assert rhao["first_depletion"] == "muav 0 slot 4"
+    per_muav = pd.read_csv(out / "trajectories.csv").query("method == 'rhao' and kind == 'muav' and slot == 4")
+    assert per_muav.set_index("index").loc[0, "battery"] < 0
+    assert "| rhao | 1/1 | C2 (MUAV battery): 0 | run 0: muav 0 slot 4 |" in report
+
+
+def test_an_unreachable_rate_is_infeasible_for_every_method_and_the_comparison_completes(tmp_path, capsys):
+    out, runs, report = _compare(tmp_path, "[radio]\nrate_min = 1e9\n")
+    err = capsys.readouterr().err
+    assert "warning: radio.rate_min = 1e+09 bit/s exceeds the largest uplink capacity" in err
+    assert len(runs) == 8 and not runs["feasible"].any()
+    assert all(v.split(";")[0] == "C1:4" for v in runs["violations"])          # C1 broken in every slot
+    assert (runs["worst_constraint"] == "C1").all()
+    assert runs["gap"].isna().all()                                             # no feasible reference
+    assert "**Scenario infeasible (C1, uplink rate):**" in report
+    for method in runs["method"]:
+        assert f"| {method} | 1/1 | C1 (uplink rate): 0" in report
+    ocp = runs[runs["method"].str.startswith("ocp-")]
+    assert not ocp["status"].isin(["Solve_Succeeded", "Solved_To_Acceptable_Level"]).any()   # and it says so
