@@ -258,8 +258,56 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like Ctrl-C."""
 
 
-def _on_sigterm(signum, frame):
-    raise _Terminated()
+class _Signals:
+    """SIGINT and SIGTERM handlers that also *remember* the signal.
+
+    CasADi catches a KeyboardInterrupt raised while Ipopt runs, stops that solve and returns its last
+    iterate as if it had merely stopped early, so the exception never reaches us, and the run would go
+    on with its remaining solves.  Hence, with ``jobs = 1`` (the runs in this process), a received
+    signal also starts a 50 ms SIGALRM timer whose handler raises again while the stack is inside
+    `run_tasks`: every later solve stops at once and the exception finally surfaces in Python code.
+    Outside `run_tasks` (clean-up, messages) the timer does nothing.  And the interrupted run must not
+    be checkpointed as finished: `raise_if_signalled` is called before each checkpoint.
+    With ``jobs > 1`` the workers ignore SIGINT and the pool is terminated, so no timer is needed.
+    """
+
+    NUDGE = 0.05                                   # s
+
+    def __init__(self, in_process: bool):
+        self.in_process = in_process
+        self.received: list[int] = []
+        self.previous: dict[int, object] = {}
+
+    def __enter__(self):
+        try:
+            for sig, handler in ((signal.SIGINT, self._handle), (signal.SIGTERM, self._handle),
+                                 (signal.SIGALRM, self._nudge)):
+                self.previous[sig] = signal.signal(sig, handler)
+        except ValueError:                         # not the main thread: leave the signals alone
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if signal.SIGALRM in self.previous:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def _handle(self, signum, frame):
+        self.received.append(signum)
+        if self.in_process and len(self.received) == 1 and signal.SIGALRM in self.previous:
+            signal.setitimer(signal.ITIMER_REAL, self.NUDGE, self.NUDGE)
+        self.raise_if_signalled()
+
+    def _nudge(self, signum, frame):
+        while frame is not None:
+            if frame.f_code is run_tasks.__code__:
+                self.raise_if_signalled()
+            frame = frame.f_back
+
+    def raise_if_signalled(self):
+        if self.received:
+            raise _Terminated() if self.received[0] == signal.SIGTERM else KeyboardInterrupt()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -281,18 +329,11 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError) as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
-    try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:                             # not the main thread: leave SIGTERM alone
-        previous = None
-    try:
-        return _run(args, sc, command, start)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    with _Signals(in_process=args.jobs <= 1) as signals:
+        return _run(args, sc, command, start, signals)
 
 
-def _run(args, sc: Scenario, command: str, start: float) -> int:
+def _run(args, sc: Scenario, command: str, start: float, signals: _Signals) -> int:
     unreachable = report.rate_unreachable(sc)
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
@@ -321,6 +362,7 @@ def _run(args, sc: Scenario, command: str, start: float) -> int:
         clock = time.perf_counter()
 
         def on_done(res: RunResult):
+            signals.raise_if_signalled()           # a run interrupted inside Ipopt is not finished
             checkpoint.save_run(partial, res, before + time.perf_counter() - clock)
             finished[res.run] = res
             progress(res)

@@ -178,3 +178,34 @@ def test_a_real_signal_from_outside_stops_cleanly_and_resumes(sig, jobs, uninter
     assert not out.exists()
     assert main(["--resume", str(out), "--quiet"]) == 0
     _same_bytes(out, uninterrupted_closed_loop)
+
+
+def test_an_interrupt_swallowed_inside_a_solver_still_stops_the_run(tmp_path, monkeypatch, capsys):
+    """CasADi catches a KeyboardInterrupt raised during an Ipopt solve and returns normally.  That run must
+    not be checkpointed, and the rest of it must not go on solving: the signal is raised again."""
+    real = experiment.run_task
+    log = []
+
+    def run_task(task):
+        if task.run == 1:
+            try:                                   # what CasADi does with Ctrl-C inside Ipopt
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:
+                log.append("swallowed")
+            try:                                   # the next long solve of the run: stopped by the re-raise
+                deadline = time.monotonic() + 5
+                while time.monotonic() < deadline:
+                    time.sleep(0.01)
+                log.append("not stopped")
+            except KeyboardInterrupt:
+                log.append("stopped again")        # and swallowed again
+            return real(task)
+        return real(task)
+
+    monkeypatch.setattr(experiment, "run_task", run_task)
+    out = tmp_path / "results"
+    assert main([*ARGS, "--ocp", "none", "--out", str(out)]) == 130
+    assert log == ["swallowed", "stopped again"]
+    assert "interrupted after 1 of 3 runs" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler       # handlers restored
