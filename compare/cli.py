@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures.process import BrokenProcessPool
 from importlib import metadata
 from pathlib import Path
 
@@ -387,6 +388,11 @@ def _run(args, sc: Scenario, command: str, start: float, signals: _Signals) -> i
             print(f"\ncompare: {what} before any run finished; {out} was left as it was and nothing was kept",
                   file=sys.stderr)
         return 130
+    except BrokenProcessPool:
+        print(f"\ncompare: error: a worker process died (killed, or out of memory) after {len(finished)} of "
+              f"{len(tasks)} runs; {out} was left as it was. The finished runs are kept in {partial}: complete "
+              f"them with 'compare --resume {out}'", file=sys.stderr)
+        return 1
     except OSError as exc:
         if created and not finished:
             shutil.rmtree(partial, ignore_errors=True)

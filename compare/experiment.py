@@ -7,11 +7,10 @@ whichever process computes them; `run_tasks` returns results in run order for an
 from __future__ import annotations
 
 import functools
-import multiprocessing
 import signal
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Executor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,10 +177,20 @@ def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
 
 
 def _worker_signals() -> None:
-    """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the pool), and SIGTERM, which
-    `Pool.terminate` sends, ends the worker quietly (not through a handler inherited from the parent)."""
+    """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the workers), and SIGTERM, which
+    terminating sends, ends the worker quietly (not through a handler inherited from the parent)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop every worker now (Python >= 3.14 has `terminate_workers`; before, the processes are terminated)."""
+    if hasattr(pool, "terminate_workers"):
+        pool.terminate_workers()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], None] | None = None,
@@ -189,8 +198,9 @@ def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], N
     """Run tasks in `jobs` processes (or on a given executor); results in task order.
 
     `on_done` is called in this process as each run finishes (in completion order).  With ``jobs > 1``
-    the workers ignore SIGINT; on Ctrl-C here the pool is terminated at once, so no worker keeps
-    computing, and the KeyboardInterrupt propagates after the runs already passed to `on_done`.
+    the workers ignore SIGINT; on Ctrl-C (or any exception) here they are terminated at once, so none
+    keeps computing, and the exception propagates.  A worker that dies (killed, out of memory) raises
+    `concurrent.futures.process.BrokenProcessPool` here, after the runs already passed to `on_done`.
     """
     done: dict[int, RunResult] = {}
 
@@ -205,6 +215,12 @@ def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], N
     elif jobs <= 1 or len(tasks) <= 1:
         collect(map(run_task, tasks))
     else:
-        with multiprocessing.Pool(min(jobs, len(tasks)), initializer=_worker_signals) as pool:
-            collect(pool.imap_unordered(run_task, tasks, chunksize=1))
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_worker_signals)
+        try:
+            futures = [pool.submit(run_task, t) for t in tasks]
+            collect(f.result() for f in as_completed(futures))
+        except BaseException:
+            _terminate(pool)
+            raise
+        pool.shutdown()
     return [done[t.run] for t in tasks]

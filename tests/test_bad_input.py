@@ -1,8 +1,6 @@
 """Bad configuration files through the real CLI: exit status 2, one line naming the field, the value and
-what is allowed, no traceback, nothing written.  One table, one mechanism (`ocp.scenario` validation)."""
-
-import subprocess
-import sys
+what is allowed, no traceback, nothing written.  One table, one mechanism (`ocp.scenario` validation).
+The same path from the shell: `tests/test_compare.py::test_malformed_config_from_the_shell`."""
 
 import pytest
 
@@ -98,14 +96,3 @@ def test_config_that_cannot_be_read(tmp_path, capsys):
     assert main(["--config", str(tmp_path / "latin1.toml"), "--out", str(tmp_path / "results"), "--quiet"]) == 2
     assert "not valid TOML" in capsys.readouterr().err
     assert not (tmp_path / "results").exists()
-
-
-@pytest.mark.parametrize("text, field", [("tau = nan\n", "tau"), ("[fleet]\nn_muav = 0\n", "fleet.n_muav")])
-def test_bad_config_from_the_shell(text, field, tmp_path):
-    cfg = tmp_path / "bad.toml"
-    cfg.write_text(text)
-    proc = subprocess.run([sys.executable, "-m", "compare", "--config", str(cfg), "--out", str(tmp_path / "r")],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr
-    assert field in proc.stderr and "allowed" in proc.stderr and "Traceback" not in proc.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]

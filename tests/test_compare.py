@@ -110,6 +110,7 @@ def test_malformed_config_from_the_shell(tmp_path):
 def test_help_explains_every_option():
     proc = subprocess.run([sys.executable, "-m", "compare", "--help"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
-    for opt in ("--horizon", "--runs", "--seed", "--methods", "--ocp", "--config", "--out", "--jobs", "--quiet"):
+    for opt in ("--horizon", "--runs", "--seed", "--methods", "--ocp", "--config", "--out", "--jobs", "--quiet",
+                "--resume"):
         assert opt in proc.stdout
     assert "default" in proc.stdout

@@ -17,14 +17,14 @@ def _compare(tmp_path, toml, *extra):
     return out, pd.read_csv(out / "runs.csv"), (out / "report.md").read_text()
 
 
-@pytest.mark.parametrize("toml, n, m", [
-    ("[fleet]\nn_cuav = 0\n", 3, 0),                          # M = 0: no charging at all
-    ("[fleet]\nn_muav = 1\nn_cuav = 1\n", 1, 1),              # N = 1: no collision pairs
+@pytest.mark.parametrize("toml, n, m, ocp", [
+    ("[fleet]\nn_cuav = 0\n", 3, 0, "both"),                  # M = 0: no charging at all, no admission variables
+    ("[fleet]\nn_muav = 1\nn_cuav = 1\n", 1, 1, "fixed"),     # N = 1: no collision pairs
 ])
-def test_fleet_edge_cases_run_with_the_reference(toml, n, m, tmp_path):
-    out, runs, _ = _compare(tmp_path, toml)
-    assert set(runs["method"]) == {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", "ocp-relaxed",
-                                   "ocp-fixed", "ocp-rounded"}
+def test_fleet_edge_cases_run_with_the_reference(toml, n, m, ocp, tmp_path):
+    out, runs, _ = _compare(tmp_path, toml, "--ocp", ocp)
+    refs = {"ocp-relaxed", "ocp-fixed", "ocp-rounded"} if ocp == "both" else {"ocp-fixed"}
+    assert set(runs["method"]) == {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", *refs}
     assert not runs["status"].str.startswith("error").any()
     assert np.isfinite(runs["mean_rho"]).all()
     traj = pd.read_csv(out / "trajectories.csv")

@@ -151,9 +151,25 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "2"), (signal.SIGTERM, "1")])
+def test_sigterm_stops_like_ctrl_c(tmp_path, monkeypatch, capsys):
+    real = experiment.run_task
+
+    def run_task(task):
+        if task.run == 1:
+            signal.raise_signal(signal.SIGTERM)
+        return real(task)
+
+    monkeypatch.setattr(experiment, "run_task", run_task)
+    assert main([*ARGS, "--ocp", "none", "--out", str(tmp_path / "results")]) == 130
+    err = capsys.readouterr().err
+    assert "terminated after 1 of 3 runs" in err and "compare --resume" in err
+    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+@pytest.mark.parametrize("sig, jobs", [(signal.SIGINT, "2")])
 def test_a_real_signal_from_outside_stops_cleanly_and_resumes(sig, jobs, uninterrupted_closed_loop, tmp_path):
-    """The shell's Ctrl-C (SIGINT to the process group, workers included) or a SIGTERM to the parent."""
+    """The shell's Ctrl-C: SIGINT to the process group, workers included."""
     out = tmp_path / "results"
     proc = subprocess.Popen([sys.executable, "-c", SLOW_AFTER_RUN_0, *ARGS, "--ocp", "none", "--jobs", jobs,
                              "--out", str(out)],
@@ -209,3 +225,32 @@ def test_an_interrupt_swallowed_inside_a_solver_still_stops_the_run(tmp_path, mo
     assert "interrupted after 1 of 3 runs" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler       # handlers restored
+
+
+KILL_A_WORKER = """
+import os, signal, sys, time
+from pathlib import Path
+import compare.experiment as e
+real = e.run_task
+def run_task(task):
+    if task.run == 1:                              # die like an out-of-memory kill, once run 0 is checkpointed
+        first = Path(sys.argv[-1] + ".partial") / "runs" / "run-00000.pkl"
+        while not first.exists():
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real(task)
+e.run_task = run_task
+from compare.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_worker_killed_outright_keeps_the_finished_runs(uninterrupted_closed_loop, tmp_path):
+    out = tmp_path / "results"
+    proc = subprocess.run([sys.executable, "-c", KILL_A_WORKER, *ARGS, "--ocp", "none", "--jobs", "2", "--out",
+                           str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert "a worker process died" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not out.exists() and (tmp_path / "results.partial" / "runs" / "run-00000.pkl").exists()
+    assert main(["--resume", str(out), "--quiet"]) == 0
+    _same_bytes(out, uninterrupted_closed_loop)
