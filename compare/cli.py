@@ -228,11 +228,9 @@ def _resume_args(args, given: set[str]):
             raise UsageError(f"--{key.replace('_', '-')} = {value!r} conflicts with the interrupted run's "
                              f"{stored.settings[key]!r} ({partial / 'task.toml'}); drop it to resume, or start afresh")
     if given & {"config", "horizon", "runs"}:
-        mine = load_scenario(args.config if "config" in given else None)
-        mine = mine.replace(horizon=args.horizon if "horizon" in given else sc.horizon,
+        base = load_scenario(args.config) if "config" in given else sc     # --horizon / --runs alone
+        mine = base.replace(horizon=args.horizon if "horizon" in given else sc.horizon,
                             runs=args.runs if "runs" in given else sc.runs)
-        if "config" not in given:                  # --horizon / --runs alone: compare them only
-            mine = sc.replace(horizon=mine.horizon, runs=mine.runs)
         diff = _first_difference(scenario_to_dict(mine), scenario_to_dict(sc))
         if diff:
             raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "

@@ -154,7 +154,7 @@ def test_a_method_that_raises_leaves_the_others_standing(monkeypatch, tmp_path):
 
 def test_a_reference_worse_than_a_method_is_flagged(monkeypatch, tmp_path):
     """The 'reference' is made to be the static formation, which RHAO beats: flagged in runs.csv and the report."""
-    def static_reference(sc, real, rhao_plan, modes, information, time_limit=60.0):
+    def static_reference(sc, *args, **kwargs):
         return {"ocp-fixed": dataclasses.replace(static_plan(sc), method="ocp-fixed")}
 
     monkeypatch.setattr(experiment, "solve_references", static_reference)
