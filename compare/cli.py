@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0,
                    help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
+    p.add_argument("--ocp-max-iter", type=int, default=300,
+                   help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--out", type=Path, default=Path("results"), help="output folder (replaced when complete)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (results identical to --jobs 1)")
@@ -68,6 +70,8 @@ def _check(args) -> Scenario:
         raise UsageError(f"--seed = {args.seed}: allowed an integer >= 0")
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
+    if args.ocp_max_iter < 1:
+        raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
     if args.jobs < 1:
         raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -140,7 +144,8 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
     doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, "methods": list(args.methods),
                          "ocp": args.ocp, "information": args.information,
-                         "ocp_time_limit": args.ocp_time_limit, "git_commit": _git_commit(),
+                         "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter,
+                         "git_commit": _git_commit(),
                          **{f"version_{k.replace('-', '_')}": v for k, v in versions.items()}}
     (folder / "scenario.toml").write_text(tomlio.dumps(doc))
     _csv(traj, folder / "trajectories.csv")
@@ -177,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError) as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
-    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit)
+    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter)
              for r in range(sc.runs)]
     out = args.out.resolve()
     tmp = None

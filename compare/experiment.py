@@ -12,12 +12,11 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 
-import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 
 from ocp import Scenario, draw_realisation, evaluate
-from ocp.transcription import OCPOptions, WholeHorizonOCP, target_path
+from ocp.reference import solve_references
+from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
 
@@ -37,6 +36,7 @@ class Task:
     ocp: str = "both"
     information: str = "clairvoyant"
     ocp_time_limit: float = 60.0
+    ocp_max_iter: int = 300
 
 
 @dataclass
@@ -58,50 +58,6 @@ def ocp_modes(choice: str) -> tuple[str, ...]:
     return {"both": ("relaxed", "fixed"), "relaxed": ("relaxed",), "fixed": ("fixed",), "none": ()}[choice]
 
 
-@functools.lru_cache(maxsize=8)
-def _ocp(sc: Scenario, mode: str, time_limit: float):
-    """The whole-horizon NLP is built once per (scenario, mode) in each process and re-solved per run.
-
-    Options: the Cholesky-factor lifting of the covariances and small tie-break weights on CUAV motion
-    and relaxed admission (see `OCPOptions`; they leave the scored objective untouched), and an Ipopt
-    wall-time limit per solve, after which the last iterate is scored and the status says so.
-    """
-    options = OCPOptions(cholesky=True, cuav_motion_weight=1e-3, admission_weight=1e-3, max_wall_time=time_limit)
-    return WholeHorizonOCP(sc, sc.horizon, mode, options)
-
-
-def _round(admission):
-    """One-to-one binary admission per slot from a relaxed one (Hungarian on -a; tiny a dropped)."""
-    out = np.zeros_like(admission)
-    for t in range(1, len(admission)):
-        rows, cols = linear_sum_assignment(-admission[t])
-        keep = admission[t][rows, cols] >= 0.5
-        out[t][rows[keep], cols[keep]] = 1.0
-    return out
-
-
-def solve_references(sc: Scenario, real, rhao_plan, modes, information: str, time_limit: float = 60.0) -> dict:
-    """The whole-horizon reference plans of one run, warm-started from RHAO's plan.
-
-    ``ocp-fixed`` keeps RHAO's admission; ``ocp-relaxed`` relaxes a to [0, 1]; ``ocp-rounded`` rounds
-    the relaxed admission to a one-to-one binary schedule and re-solves in fixed mode from the relaxed
-    plan, so that there is always a binary reference.
-    """
-    fim_path = target_path(sc, real, information)
-    truth = real.target_positions
-    out = {}
-    if "fixed" in modes:
-        fixed = _ocp(sc, "fixed", time_limit)
-        out["ocp-fixed"] = fixed.solve(rhao_plan, truth, fim_path, admission=rhao_plan.admission).plan
-    if "relaxed" in modes:
-        relaxed = _ocp(sc, "relaxed", time_limit).solve(rhao_plan, truth, fim_path).plan
-        out["ocp-relaxed"] = relaxed
-        rounded = _ocp(sc, "fixed", time_limit).solve(relaxed, truth, fim_path, admission=_round(relaxed.admission),
-                                          method="ocp-rounded").plan
-        out["ocp-rounded"] = rounded
-    return out
-
-
 def run_task(task: Task) -> RunResult:
     """Run every method of `task` on its realisation and score each plan with the one evaluator."""
     sc = task.scenario
@@ -116,7 +72,7 @@ def run_task(task: Task) -> RunResult:
         times[name] = time.perf_counter() - t0
     if ocp_modes(task.ocp):
         refs = solve_references(sc, real, plans["rhao"], ocp_modes(task.ocp), task.information,
-                                task.ocp_time_limit)
+                                options=OCPOptions(max_wall_time=task.ocp_time_limit, max_iter=task.ocp_max_iter))
         for name, plan in refs.items():
             plans[name] = plan
             times[name] = plan.info.wall_time

@@ -11,6 +11,7 @@ import pandas as pd
 from scipy import stats
 
 from ocp import Metrics, Plan, Scenario
+from ocp.transcription import admission_fractionality
 
 OCP_PREFIX = "ocp-"
 TRAJECTORY_COLUMNS = ["method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
@@ -62,11 +63,17 @@ def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
 
 
 def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
-    """The scores of one (method, run) that do not need the other methods."""
+    """The scores of one (method, run) that do not need the other methods.
+
+    ``max_fractional`` is max min(a, 1 - a) over the admission (0 for a binary schedule) and
+    ``fractional_admissions`` the number of entries above the evaluator's tolerance: how far a
+    relaxed OCP solution is from a binary one.
+    """
     table = metrics.constraint_table()
     violated = table[table["violated_slots"] > 0]
     worst_c, worst_r = metrics.worst_violation()
     depleted = np.argwhere(metrics.muav_battery < 0)
+    frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
     return {
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
@@ -74,6 +81,7 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
         "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
         "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
         "status": plan.info.status, "iterations": int(plan.info.iterations),
+        "max_fractional": frac_max, "fractional_admissions": frac_count,
     }
 
 

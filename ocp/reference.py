@@ -189,7 +189,8 @@ def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, 
 
 def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
                      modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
-                     extra_starts: Sequence[Plan] = (), horizon: int | None = None,
+                     extra_starts: Sequence[Plan] = (), relaxed_starts: Sequence[Plan] = (),
+                     horizon: int | None = None,
                      options: OCPOptions | None = None) -> dict[str, Plan]:
     """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
 
@@ -200,7 +201,9 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
       starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`), RHAO's plan,
       `extra_starts`.
     * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1]; best of the starts: the base
-      and, where feasible, the ocp-fixed solution.
+      and `relaxed_starts`.  At T = 60 (run 0 of seed 0) the relaxed solve from the base takes 37
+      iterations (1.9 s); from the ocp-fixed solution it ended in Restoration_Failed after 870 (45 s)
+      and from RHAO's plan at the 1000-iteration cap (106 s), both worse, so neither is a default.
     * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
       kept fixed, started from the relaxed solution; or the no-WPT solution where that is feasible
       and better (its status then says so).  Binary-feasible whenever either solve is feasible.
@@ -220,6 +223,8 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
         ``"clairvoyant"`` or ``"nominal"``: the path the NLP's FIM is evaluated on (`target_path`).
     extra_starts : sequence of Plan
         Further warm starts of ocp-fixed (e.g. the baselines' plans).
+    relaxed_starts : sequence of Plan
+        Further warm starts of ocp-relaxed.
     horizon : int, optional
         Number of slots T (default sc.horizon).
     options : OCPOptions, optional
@@ -238,15 +243,10 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     if "fixed" in modes:
         starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan, *extra_starts]
         fixed = best_of(fixed_ocp, starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
-        fixed_spent = dataclasses.replace(fixed.plan.info)
         out["ocp-fixed"] = _charged(fixed.plan, spent)
     if "relaxed" in modes:
-        if fixed is not None and fixed.feasible():
-            starts, spent = [base, fixed.plan], spent + [fixed_spent]
-        else:
-            starts = [base]
-        relaxed = best_of(build_ocp(sc, T, "relaxed", options), starts, truth, path, ignore=("C4a",),
-                          method="ocp-relaxed")
+        relaxed = best_of(build_ocp(sc, T, "relaxed", options), [base, *relaxed_starts], truth, path,
+                          ignore=("C4a",), method="ocp-relaxed")
         start = dataclasses.replace(relaxed.plan, method="rounded-start")
         start.admission, start.wpt_power = round_admission(relaxed.plan, sc)
         rounded = fixed_ocp.solve(start, truth, path, method="ocp-rounded")

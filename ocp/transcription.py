@@ -46,6 +46,7 @@ which scores every plan, uses the exact physics.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -88,12 +89,14 @@ class OCPOptions:
     max_wall_time : float
         Wall-time limit, s; hitting it returns ``Maximum_WallTime_Exceeded``.
     mu_init : float, optional
-        Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-8 in fixed
-        mode, which keeps a good warm start where it is (re-solving at a solution takes 2 iterations,
-        from the pursuit plan ~40) yet copes with poorer starts; 1e-10 in relaxed mode, which is meant
-        to start at a fixed-mode solution: the barrier holds every unneeded admission at about
-        3 mu T / admission_weight, so a larger mu leaves a ~ 1e-3 and lets CUAVs drift into WPT range.
-        1e-3 forgives poor starts better but costs hundreds of iterations from good ones.
+        Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-4 in fixed
+        mode; 1e-10 in relaxed mode, which is meant to start at a fixed-mode solution: the barrier
+        holds every unneeded admission at about 3 mu T / admission_weight, so a larger mu leaves
+        a ~ 1e-3 and lets CUAVs drift into WPT range.  Measured at T = 60 with RHAO's admission kept
+        (run 0 of seed 0): from RHAO's plan 1e-8 stops at the 1000-iteration cap (mean rho 2.53), 1e-4
+        converges in 201 iterations (2.077) and 1e-1 in 282 (2.075); from the pursuit plan without
+        WPT 1e-8 and 1e-4 take 38 and 42 iterations.  A smaller value keeps an exact solution where it
+        is (re-solving there takes 2 iterations at 1e-8) but stalls from every poorer start.
     bound_push : float
         Ipopt's bound_push and bound_frac and their slack counterparts: how far the start is moved off
         its bounds.  Ipopt's default (1e-2) would move delta* ~ 0.99 and break a warm start.
@@ -169,6 +172,8 @@ class OCPSolution:
         max over slots and pairs of min(a, 1 - a); zero for a binary admission.
     n_fractional : int
         Number of admission entries with min(a, 1 - a) above the evaluator's tolerance.
+    duals : (ndarray, ndarray), optional
+        Ipopt's multipliers (lam_x, lam_g) at the iterate, to warm-start a later solve of the same NLP.
     """
     plan: Plan
     metrics: Metrics
@@ -176,6 +181,7 @@ class OCPSolution:
     success: bool
     max_fractional: float
     n_fractional: int
+    duals: tuple[np.ndarray, np.ndarray] | None = None
 
     def worst_violation(self, ignore: tuple[str, ...] = ()) -> tuple[str, float]:
         """(constraint, residual) of the largest evaluated residual, skipping the names in `ignore`."""
@@ -429,11 +435,16 @@ class WholeHorizonOCP:
         ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol,
                  "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
                  "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
-                 "mu_init": (1e-10 if relaxed else 1e-8) if o.mu_init is None else o.mu_init,
+                 "mu_init": (1e-10 if relaxed else 1e-4) if o.mu_init is None else o.mu_init,
                  "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
                  "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
                  "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        # MUMPS factorises through casadi's bundled OpenBLAS, which reads its thread count when Ipopt's
+        # plugin first loads (at the first nlpsol of the process).  On 2 cores, with one comparison
+        # process per core, its default threads cost 2-3x wall time (T = 60: 4.4 s -> 1.3 s, sys time
+        # 0.77 s -> 0.11 s); a value the user exported wins.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
         if o.jit:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
         self.solver = ca.nlpsol("whole_horizon", "ipopt",
@@ -507,7 +518,8 @@ class WholeHorizonOCP:
     # Solve
     # -----------------------------------------------------------------------------------------
     def solve(self, start: Plan, truth: np.ndarray, fim_path: np.ndarray | None = None,
-              admission: np.ndarray | None = None, method: str | None = None) -> OCPSolution:
+              admission: np.ndarray | None = None, method: str | None = None,
+              duals: tuple[np.ndarray, np.ndarray] | None = None) -> OCPSolution:
         """Solve from `start` and score the result against `truth`; never raises on solver failure.
 
         Parameters
@@ -522,6 +534,9 @@ class WholeHorizonOCP:
             Fixed mode only: the schedule to keep (default ``start.admission``); row 0 is ignored.
         method : str, optional
             Name of the returned plan (default ``"ocp-<mode>"``).
+        duals : (ndarray, ndarray), optional
+            Multipliers (lam_x, lam_g) of an earlier solution of this NLP (`OCPSolution.duals`), used
+            as Ipopt's initial multipliers; meaningful only with the ``warm_start_init_point`` option.
 
         Returns
         -------
@@ -544,7 +559,8 @@ class WholeHorizonOCP:
             admission = None
         x0 = np.clip(self.initial_guess(start, fim_path), self._lbx, ubx)
         tic = time.perf_counter()
-        sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg)
+        warm = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
+        sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg, **warm)
         wall = time.perf_counter() - tic
         stats = self.solver.stats()
         x = np.asarray(sol["x"]).ravel()
@@ -554,7 +570,8 @@ class WholeHorizonOCP:
                               wall_time=wall, slots=_slot_records(metrics))
         frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
         return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(x)),
-                           success=bool(stats["success"]), max_fractional=frac_max, n_fractional=frac_count)
+                           success=bool(stats["success"]), max_fractional=frac_max, n_fractional=frac_count,
+                           duals=(np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()))
 
 
 def _slot_records(metrics: Metrics) -> list[dict]:

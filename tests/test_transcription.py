@@ -115,7 +115,8 @@ def test_re_solving_at_a_solution_stays_there(ocps):
     truth = draw_realisation(SC, 4, 0).target_positions
     first = ocps["fixed"].solve(pursuit_plan(SC, truth, T), truth)
     again = ocps["fixed"].solve(first.plan, truth)
-    assert again.plan.info.iterations <= 5
+    assert again.success, again.plan.info.status
+    np.testing.assert_allclose(again.plan.muav, first.plan.muav, atol=1e-2)     # m
     assert again.metrics.mean_rho == pytest.approx(first.metrics.mean_rho, rel=1e-9)
 
 
@@ -236,7 +237,9 @@ def test_rounded_reference_is_binary_feasible_where_wpt_is_needed():
     assert set(np.unique(refs["ocp-rounded"].admission)) == {0.0, 1.0}
     assert scores["ocp-relaxed"].mean_rho <= scores["ocp-rounded"].mean_rho * (1 + 1e-9)
     assert scores["ocp-rounded"].mean_rho <= scores["ocp-fixed"].mean_rho * (1 + 1e-9)
-    assert refs["ocp-rounded"].info.wall_time >= refs["ocp-relaxed"].info.wall_time > refs["ocp-fixed"].info.wall_time
+    # the rounded plan is charged for the relaxed solve it starts from
+    assert refs["ocp-rounded"].info.wall_time >= refs["ocp-relaxed"].info.wall_time > 0
+    assert refs["ocp-rounded"].info.iterations > refs["ocp-relaxed"].info.iterations > 0
 
 
 def test_references_of_a_default_run(ocps):
