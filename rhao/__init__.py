@@ -1,7 +1,7 @@
-"""Per-slot closed-loop methods: the EKF, RHAO's four blocks, RHAO and baselines B1-B4."""
+"""Per-slot closed-loop methods: the EKF, RHAO's four blocks, RHAO, rhao-mm and baselines B1-B4."""
 
-from .policy import RHAO, Decision, Observation, Policy, RHAOSettings
+from .policy import RHAO, Decision, Observation, Policy, RHAOMonotone, RHAOSettings
 from .simulate import POLICIES, Trace, make_policy, run, simulate
 
-__all__ = ["POLICIES", "RHAO", "Decision", "Observation", "Policy", "RHAOSettings", "Trace", "make_policy",
-           "run", "simulate"]
+__all__ = ["POLICIES", "RHAO", "Decision", "Observation", "Policy", "RHAOMonotone", "RHAOSettings", "Trace",
+           "make_policy", "run", "simulate"]

@@ -12,7 +12,7 @@ Block 4  `wpt_power`            WPT power (eq. wpt_power) with our battery caps
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import clarabel
 import cvxpy as cp
@@ -204,16 +204,50 @@ class ClarabelTrajectorySOCP:
         return start + x, "optimal" if status == "Solved" else "optimal_inaccurate"
 
 
+@dataclass(frozen=True)
+class LineSearch:
+    """Armijo backtracking on the true rho_t along the SCA step (``rhao-mm``; see `sca_trajectory`).
+
+    Attributes
+    ----------
+    c1 : float
+        Sufficient-decrease fraction: a step of length s is accepted when
+        rho_t(q + s d) <= rho_t(q) - c1 s w^T d (and rho_t strictly decreases), where w^T d >= 0 is the
+        decrease the linear surrogate predicts for the full step d.
+    shrink : float
+        Backtracking factor, 0 < shrink < 1: the trial lengths are 1, shrink, shrink^2, ...
+    max_backtracks : int
+        Trials after the full step before the step is rejected (the smallest length is
+        shrink^max_backtracks; 0.5^20 ~ 1e-6 of a step at most 50 m long, i.e. ~50 um).
+    """
+    c1: float = 1e-4
+    shrink: float = 0.5
+    max_backtracks: int = 20
+
+    def __post_init__(self):
+        if not 0 < self.c1 < 1:
+            raise ValueError(f"LineSearch.c1 = {self.c1}: allowed 0 < c1 < 1")
+        if not 0 < self.shrink < 1:
+            raise ValueError(f"LineSearch.shrink = {self.shrink}: allowed 0 < shrink < 1")
+        if self.max_backtracks < 0:
+            raise ValueError(f"LineSearch.max_backtracks = {self.max_backtracks}: allowed an integer >= 0")
+
+
 @dataclass
 class SCAResult:
     """Outcome of Block 2 for one slot."""
     positions: np.ndarray          # q_n[t], (N, 3)
     delta: np.ndarray              # delta*_n at q_n[t], (N,)
-    iterations: int
-    rho_path: list[float]          # true rho_t (at the predicted target) at q^(0), q^(1), ...
-    surrogate_path: list[float]    # rho~^(0) = rho_t(q^(0)), then rho~^(l) at each SOCP solution
+    iterations: int                # SOCPs solved (with the line search: the rejected last one included)
+    rho_path: list[float]          # true rho_t (at the predicted target) at q^(0) and each accepted iterate
+    surrogate_path: list[float]    # rho~^(0) = rho_t(q^(0)), then rho~^(l) at each accepted point
     status: str
     solve_time: float              # s, inside the SOCP solver calls
+    steps: list[float] = field(default_factory=list)   # step length per SOCP: 1 without the line search,
+                                                       # the accepted Armijo length with it (0 = rejected)
+    stop: str = ""                 # "tolerance", "max_iter", "socp_failed"; with the line search also
+                                   # "rejected" (no length in the backtracking passed) or "stationary"
+                                   # (the SOCP predicts no decrease: w^T d <= 0)
 
     @property
     def monotone(self) -> bool:
@@ -223,7 +257,8 @@ class SCAResult:
 
 
 def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.ndarray, xi_hat: np.ndarray,
-                   start: np.ndarray, sc: Scenario, eps: float, max_iter: int) -> SCAResult:
+                   start: np.ndarray, sc: Scenario, eps: float, max_iter: int,
+                   line_search: LineSearch | None = None) -> SCAResult:
     """Block 2 as Algorithm 1 states it: delta* at the iterate, sensing gradient, SOCP, until
     |rho~^(l) - rho~^(l-1)| <= eps or `max_iter` SOCPs.
 
@@ -231,6 +266,29 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     delta is delta* at the returned positions, since eq. delta_opt is a function of q_n[t]; the
     value from the last iteration's start point could break C1.  If a SOCP fails, the last
     feasible iterate is kept and the status says so.
+
+    With `line_search` (``rhao-mm``) the SOCP is the same, but its solution q^+ is only a search
+    direction d = q^+ - q^(l): the next iterate is q^(l) + s d with the first s in 1, shrink, shrink^2, ...
+    that passes the Armijo test on the *true* rho_t (delta* re-evaluated at the trial point, the same
+    quantity as `rho_path`); if none passes, the step is rejected and q^(l) is returned.  The loop stops
+    when the step is rejected, when w^T d <= 0, when the relative true decrease
+    (rho^(l-1) - rho^(l)) / rho^(l-1) is <= eps, or after `max_iter` SOCPs.  rho_t therefore never
+    increases across the SCA iterations (strictly decreases at every accepted one).
+
+    Why a line search and not a proximal / trust-region term: it keeps the SOCP (and its exact
+    closed-form shortcut) untouched, needs no Lipschitz or curvature constant of rho_t (a proximal term
+    makes the surrogate an upper bound only with such a constant, unknown and slot dependent), and a
+    backtrack costs one 6x6 inverse instead of an SOCP.
+
+    Feasibility of the accepted point.  Every point of the segment [q^(l), q^+] is feasible:
+    (C6a) both ends lie in the convex speed balls around q[t-1]; (C7a) both ends satisfy the SAME
+    linearisation at q^(l), 2 d_nn'^T (q_n - q_n') >= d_safe^2 + ||d_nn'||^2 -- q^+ because the SOCP
+    imposes it, q^(l) itself because there it reads ||d_nn'||^2 >= d_safe^2, i.e. q^(l) is truly
+    collision free (q^(0) = q[t-1] is, by induction, and so is every accepted iterate) -- and a
+    half-space is convex; since ||x||^2 >= 2 d^T x - ||d||^2 for all x, the linearised constraint is an
+    inner approximation of the true one, so the true C7a holds on the whole segment.  C1 holds through
+    delta* at the returned positions, and the WPT range (C5b) is not part of Block 2 at all: Block 4
+    admits a pair only within d_wpt of the final positions.
     """
     H = sc.fleet.altitude
 
@@ -244,7 +302,8 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     delta, psi, rho = at(q)
     rho_path = [rho]
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
-    status, solve_time, it = "optimal", 0.0, 0
+    steps: list[float] = []
+    status, stop, solve_time, it = "optimal", "tolerance", 0.0, 0
     while it < max_iter:
         w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
@@ -252,18 +311,45 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         solve_time += time.perf_counter() - t0
         it += 1
         if new_xy is None:
-            status = st
+            status, stop = st, "socp_failed"
             break
         new = np.column_stack([new_xy, np.full(len(q), H)])
-        surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
-        q = new
-        delta, psi, rho = at(q)
+        if line_search is None:
+            surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
+            q = new
+            delta, psi, rho = at(q)
+            rho_path.append(rho)
+            steps.append(1.0)
+            if abs(surrogate[-1] - surrogate[-2]) <= eps:
+                break
+            continue
+        direction = new - q
+        predicted = float(np.sum(w * direction))  # surrogate decrease of the full step, >= 0 (q^(l) is feasible)
+        if predicted <= 0.0:
+            steps.append(0.0)
+            stop = "stationary"
+            break
+        s = 1.0
+        for _ in range(line_search.max_backtracks + 1):
+            trial = q + s * direction
+            t_delta, t_psi, t_rho = at(trial)
+            if t_rho < rho and t_rho <= rho - line_search.c1 * s * predicted:
+                break
+            s *= line_search.shrink
+        else:
+            steps.append(0.0)
+            stop = "rejected"
+            break
+        steps.append(s)
+        surrogate.append(rho - s * predicted)
+        decrease = rho - t_rho
+        q, delta, psi, rho = trial, t_delta, t_psi, t_rho
         rho_path.append(rho)
-        if abs(surrogate[-1] - surrogate[-2]) <= eps:
+        if decrease <= eps * rho_path[-2]:
             break
     else:
-        status = "max_iter"
-    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time)
+        status = stop = "max_iter"
+    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time, steps, stop)
 
 
 # ---------------------------------------------------------------------------------------------

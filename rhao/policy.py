@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -9,7 +10,15 @@ import numpy as np
 
 from ocp.scenario import Scenario
 
-from .blocks import ClarabelTrajectorySOCP, TrajectorySOCP, assign_chargers, rendezvous, sca_trajectory, wpt_power
+from .blocks import (
+    ClarabelTrajectorySOCP,
+    LineSearch,
+    TrajectorySOCP,
+    assign_chargers,
+    rendezvous,
+    sca_trajectory,
+    wpt_power,
+)
 
 
 @dataclass(frozen=True)
@@ -84,16 +93,27 @@ class RHAOSettings:
     Attributes
     ----------
     eps : float
-        SCA stopping tolerance on |rho~^(l) - rho~^(l-1)|, m^2 (Algorithm 1's epsilon).
+        SCA stopping tolerance on |rho~^(l) - rho~^(l-1)|, m^2 (Algorithm 1's epsilon).  With
+        `line_search` the same number is a *relative* tolerance on the true decrease,
+        (rho^(l-1) - rho^(l)) / rho^(l-1) <= eps.
     max_iter : int
         Maximum SOCPs per slot (the paper reports 5-10 in practice).
     socp : str
         ``"clarabel"`` (our assembly through Clarabel's API, the default: ~10x faster) or ``"cvxpy"``
         (the same SOCP as a cvxpy DPP problem, also solved by Clarabel).
+    line_search : bool
+        Make Block 2 a descent method (``rhao-mm``): the SOCP solution is a search direction, and an
+        Armijo backtracking on the true rho_t picks the step, so rho_t never increases across the SCA
+        iterations (`sca_trajectory`).  Off (the default) is RHAO as the paper states it, bit for bit.
+    armijo : LineSearch
+        The backtracking's parameters (sufficient-decrease fraction, shrink factor, maximum
+        backtracks); used only with `line_search`.
     """
     eps: float = 1e-4
     max_iter: int = 30
     socp: str = "clarabel"
+    line_search: bool = False
+    armijo: LineSearch = LineSearch()
 
 
 class RHAO(Policy):
@@ -119,7 +139,8 @@ class RHAO(Policy):
         t0 = time.perf_counter()
         pairs = assign_chargers(obs.muav, obs.cuav, obs.muav_battery, sc.energy.b_trig)          # Block 1
         t1 = time.perf_counter()
-        sca = sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, sc, s.eps, s.max_iter)  # Block 2
+        sca = sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, sc, s.eps, s.max_iter,   # Block 2
+                             s.armijo if s.line_search else None)
         t2 = time.perf_counter()
         cuav_now = rendezvous(obs.cuav, sca.positions, pairs, obs.muav_battery, sc)                 # Block 3
         t3 = time.perf_counter()
@@ -127,7 +148,22 @@ class RHAO(Policy):
                          obs.cuav_battery, sc)
         t4 = time.perf_counter()
         log = dict(sca_iterations=sca.iterations, monotone=sca.monotone, status=sca.status,
-                   solve_time=sca.solve_time, rho_path=sca.rho_path, outer_iterations=1, pairs=pairs,
+                   solve_time=sca.solve_time, rho_path=sca.rho_path, steps=sca.steps, stop=sca.stop,
+                   outer_iterations=1, pairs=pairs,
                    block_time=(t1 - t0, t2 - t1, t3 - t2, t4 - t3))
         return Decision(sca.positions, sca.delta, cuav_now, a, p, log)
 
+
+
+class RHAOMonotone(RHAO):
+    """``rhao-mm``: RHAO with Block 2 made a descent method (``RHAOSettings.line_search`` on).
+
+    Everything else -- Blocks 1, 3, 4, the SOCP, the gradient, delta* -- is RHAO's; only the step of
+    the SCA changes: an Armijo backtracking on the true rho_t along the segment from the iterate to
+    the SOCP solution, which keeps rho_t non-increasing across SCA iterations (see `sca_trajectory`).
+    """
+
+    name = "rhao-mm"
+
+    def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
+        super().__init__(sc, dataclasses.replace(settings or RHAOSettings(), line_search=True))

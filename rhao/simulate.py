@@ -20,9 +20,10 @@ from ocp.evaluate import slot_batteries
 
 from .baselines import B1Static, B2FixedDelta, B3Greedy, B4Random
 from .ekf import RangeEKF
-from .policy import RHAO, Observation, Policy
+from .policy import RHAO, Observation, Policy, RHAOMonotone
 
-POLICIES: dict[str, type[Policy]] = {cls.name: cls for cls in (RHAO, B1Static, B2FixedDelta, B3Greedy, B4Random)}
+POLICIES: dict[str, type[Policy]] = {cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta, B3Greedy,
+                                                                 B4Random)}
 
 
 def make_policy(name: str, sc: Scenario) -> Policy:
