@@ -20,6 +20,7 @@ import pandas as pd
 
 from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
+from rhao import POLICIES
 
 from . import plots, report, tables, tomlio
 from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
@@ -45,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mission horizon T in slots (default: the scenario's, 60)")
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo realisations (default: the scenario's, 10)")
     p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses SeedSequence([seed, r])")
-    p.add_argument("--methods", default=",".join(BASELINES), help="comma list of closed-loop methods")
+    p.add_argument("--methods", default=",".join(BASELINES),
+                   help=f"comma list of closed-loop methods, of {', '.join(POLICIES)}")
     p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
                    help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair)")
     p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
@@ -71,10 +73,10 @@ def _check(args) -> Scenario:
     if args.jobs < 1:
         raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in BASELINES]
+    unknown = [m for m in methods if m not in POLICIES]
     if unknown or not methods:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
-                         f"{', '.join(BASELINES)}")
+                         f"{', '.join(POLICIES)}")
     args.methods = tuple(dict.fromkeys(methods))
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}

@@ -15,8 +15,9 @@ from ocp import Scenario  # noqa: E402
 
 from .tables import mean_ci  # noqa: E402
 
-STYLE = {"rhao": ("C0", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"), "b3-greedy": ("C3", "--"),
-         "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"), "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-.")}
+STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
+         "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"),
+         "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-.")}
 
 
 def _style(method: str):
