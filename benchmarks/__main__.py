@@ -4,9 +4,10 @@ import argparse
 import sys
 import time
 
-from . import rhao_mm, rhao_scaling, socp_backends
+from . import compare_e2e, ocp_scaling, rhao_mm, rhao_scaling, socp_backends
 
-STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "socp": socp_backends.main}
+STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "socp": socp_backends.main, "ocp": ocp_scaling.main,
+           "compare": compare_e2e.main}
 
 
 def main(argv=None) -> int:
