@@ -5,6 +5,10 @@
 * ``warm``: as `ocp.reference.solve_references` starts.  Fixed mode (no admission) from the pursuit
   plan (`ocp.reference.pursuit_plan`); relaxed mode from that fixed solution.
 * ``cold``: the static plan (everyone hovers at the start), both modes.
+* ``rhao`` (fixed mode): RHAO's plan of the same realisation, keeping RHAO's admission schedule —
+  ocp-fixed's first start in `compare`.  At T = 120 no plan without WPT exists (the MUAVs' charge
+  does not last 120 slots), so the ``warm`` rows there are infeasible by construction and this is
+  the row that shows what the reference costs.
 * ``re-solve`` (fixed mode): the NLP already built and solved for run 0, re-solved for run 1 (new
   target path, same NLP) from run 0's solution with the MUAVs shifted by the difference of the two
   target paths: what every further run of a comparison costs.
@@ -38,6 +42,7 @@ import pandas as pd  # noqa: E402
 from ocp import draw_realisation, static_plan  # noqa: E402
 from ocp.reference import pursuit_plan  # noqa: E402
 from ocp.transcription import OCPOptions, OCPSolution, WholeHorizonOCP  # noqa: E402
+from rhao import run  # noqa: E402
 
 from .common import RESULTS, show, swarm, write  # noqa: E402
 
@@ -76,6 +81,8 @@ def case_rows(n: int, T: int) -> list[dict]:
     warm = fixed.solve(pursuit_plan(sc, truth, T), truth, admission=zero)
     rows.append(_row(n, T, "fixed", "warm", fixed_build, fixed, warm))
     rows.append(_row(n, T, "fixed", "cold", fixed_build, fixed, fixed.solve(static_plan(sc), truth, admission=zero)))
+    rhao = run(sc, real, "rhao")
+    rows.append(_row(n, T, "fixed", "rhao", fixed_build, fixed, fixed.solve(rhao, truth)))
     shifted = dataclasses.replace(warm.plan, muav=warm.plan.muav.copy())
     shifted.muav[1:, :, :2] += (other.target_positions - truth)[1:, None, :2]
     rows.append(_row(n, T, "fixed", "re-solve", fixed_build, fixed,
