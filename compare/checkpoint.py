@@ -30,7 +30,7 @@ from .experiment import RunResult
 
 SUFFIX = ".partial"
 FORMAT = 1
-SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit")   # experiment settings besides the scenario
+SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter")   # besides the scenario
 
 
 def partial_folder(out: Path) -> Path:

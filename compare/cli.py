@@ -24,6 +24,7 @@ import pandas as pd
 
 from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
+from rhao import POLICIES
 
 from . import checkpoint, plots, report, tables, tomlio
 from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
@@ -49,13 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mission horizon T in slots (default: the scenario's, 60)")
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo realisations (default: the scenario's, 10)")
     p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses SeedSequence([seed, r])")
-    p.add_argument("--methods", default=",".join(BASELINES), help="comma list of closed-loop methods")
+    p.add_argument("--methods", default=",".join(BASELINES),
+                   help=f"comma list of closed-loop methods, of {', '.join(POLICIES)}")
     p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
                    help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair)")
     p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
                    help="what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0,
                    help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
+    p.add_argument("--ocp-max-iter", type=int, default=300,
+                   help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--out", type=Path, default=Path("results"), help="output folder (replaced when complete)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (results identical to --jobs 1)")
@@ -91,13 +95,15 @@ def _check(args) -> Scenario:
         raise UsageError(f"--seed = {args.seed}: allowed an integer >= 0")
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
+    if args.ocp_max_iter < 1:
+        raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
     if args.jobs < 1:
         raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in BASELINES]
+    unknown = [m for m in methods if m not in POLICIES]
     if unknown or not methods:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
-                         f"{', '.join(BASELINES)}")
+                         f"{', '.join(POLICIES)}")
     args.methods = tuple(dict.fromkeys(methods))
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: is a file; allowed a folder (new, or one to replace)")
@@ -165,7 +171,8 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
     doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, "methods": list(args.methods),
                          "ocp": args.ocp, "information": args.information,
-                         "ocp_time_limit": args.ocp_time_limit, "git_commit": _git_commit(),
+                         "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter,
+                         "git_commit": _git_commit(),
                          **{f"version_{k.replace('-', '_')}": v for k, v in versions.items()}}
     (folder / "scenario.toml").write_text(tomlio.dumps(doc))
     _csv(traj, folder / "trajectories.csv")
@@ -336,7 +343,7 @@ def _run(args, sc: Scenario, command: str, start: float, signals: _Signals) -> i
     unreachable = report.rate_unreachable(sc)
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
-    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit)
+    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter)
              for r in range(sc.runs)]
     out = args.out.resolve()
     partial = checkpoint.partial_folder(out)

@@ -8,10 +8,9 @@ import pandas as pd
 import pytest
 
 import compare.experiment as experiment
-import ocp.reference as reference
 from compare.cli import main
 from ocp import Scenario, draw_realisation, evaluate, static_plan
-from ocp.transcription import OCPOptions, WholeHorizonOCP
+from ocp.transcription import WholeHorizonOCP
 from rhao import RHAO, RHAOSettings, simulate
 from rhao.baselines import B4Random
 from rhao.blocks import ClarabelTrajectorySOCP, delta_star
@@ -78,19 +77,6 @@ def test_socp_failures_are_counted_in_runs_csv_and_the_report(monkeypatch, tmp_p
 # The whole-horizon reference: Ipopt stopping early, failing, raising; a reference worse than a method
 # ---------------------------------------------------------------------------------------------
 
-@pytest.fixture
-def fresh_nlps():
-    """NLPs are cached per process: build the patched ones afresh and drop them afterwards."""
-    def clear():
-        for holder, name in ((experiment, "_ocp"), (reference, "build_ocp")):
-            cached = getattr(holder, name, None)
-            if cached is not None and hasattr(cached, "cache_clear"):
-                cached.cache_clear()
-    clear()
-    yield
-    clear()
-
-
 def _compare(tmp_path, *extra):
     out = tmp_path / "r"
     assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao", "--out", str(out), "--quiet", *extra]) == 0
@@ -98,15 +84,9 @@ def _compare(tmp_path, *extra):
     return runs, (out / "report.md").read_text()
 
 
-def test_ipopt_iteration_limit_is_a_reported_status(fresh_nlps, monkeypatch, tmp_path):
-    """Injected through the options: Ipopt's max_iter = 2."""
-    init = WholeHorizonOCP.__init__
-
-    def two_iterations(self, sc, horizon, mode="relaxed", options=None):
-        init(self, sc, horizon, mode, dataclasses.replace(options or OCPOptions(), max_iter=2))
-
-    monkeypatch.setattr(WholeHorizonOCP, "__init__", two_iterations)
-    runs, report = _compare(tmp_path)
+def test_ipopt_iteration_limit_is_a_reported_status(tmp_path):
+    """Injected through the options: Ipopt's max_iter = 2 (`--ocp-max-iter`)."""
+    runs, report = _compare(tmp_path, "--ocp-max-iter", "2")
     for method in ("ocp-relaxed", "ocp-fixed", "ocp-rounded"):
         assert "Maximum_Iterations_Exceeded" in runs.loc[method, "status"]
     assert "Maximum_Iterations_Exceeded" in report
