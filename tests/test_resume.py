@@ -88,6 +88,7 @@ CONFLICTS = [
     (["--ocp", "fixed"], "--ocp = 'fixed'"),
     (["--information", "nominal"], "--information = 'nominal'"),
     (["--ocp-time-limit", "5"], "--ocp-time-limit = 5.0"),
+    (["--ocp-max-iter", "7"], "--ocp-max-iter = 7"),
     (["--horizon", "6"], "horizon = 6"),
     (["--out", "elsewhere"], "--out elsewhere"),
     (["--config", "CFG"], "energy.b_trig = 5000.0"),
