@@ -7,21 +7,29 @@ whichever process computes them; `run_tasks` returns results in run order for an
 from __future__ import annotations
 
 import functools
+import signal
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import linear_sum_assignment
 
 from ocp import Scenario, draw_realisation, evaluate
-from ocp.transcription import OCPOptions, WholeHorizonOCP, target_path
+from ocp.reference import solve_references
+from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
 
-from .tables import per_slot_rows, run_row, trajectory_rows
+from .tables import (
+    PER_SLOT_COLUMNS,
+    TRAJECTORY_COLUMNS,
+    error_row,
+    per_slot_rows,
+    run_row,
+    trajectory_rows,
+)
 
 BASELINES = ("rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
@@ -37,6 +45,7 @@ class Task:
     ocp: str = "both"
     information: str = "clairvoyant"
     ocp_time_limit: float = 60.0
+    ocp_max_iter: int = 300
 
 
 @dataclass
@@ -58,85 +67,100 @@ def ocp_modes(choice: str) -> tuple[str, ...]:
     return {"both": ("relaxed", "fixed"), "relaxed": ("relaxed",), "fixed": ("fixed",), "none": ()}[choice]
 
 
-@functools.lru_cache(maxsize=8)
-def _ocp(sc: Scenario, mode: str, time_limit: float):
-    """The whole-horizon NLP is built once per (scenario, mode) in each process and re-solved per run.
-
-    Options: the Cholesky-factor lifting of the covariances and small tie-break weights on CUAV motion
-    and relaxed admission (see `OCPOptions`; they leave the scored objective untouched), and an Ipopt
-    wall-time limit per solve, after which the last iterate is scored and the status says so.
-    """
-    options = OCPOptions(cholesky=True, cuav_motion_weight=1e-3, admission_weight=1e-3, max_wall_time=time_limit)
-    return WholeHorizonOCP(sc, sc.horizon, mode, options)
-
-
-def _round(admission):
-    """One-to-one binary admission per slot from a relaxed one (Hungarian on -a; tiny a dropped)."""
-    out = np.zeros_like(admission)
-    for t in range(1, len(admission)):
-        rows, cols = linear_sum_assignment(-admission[t])
-        keep = admission[t][rows, cols] >= 0.5
-        out[t][rows[keep], cols[keep]] = 1.0
-    return out
-
-
-def solve_references(sc: Scenario, real, rhao_plan, modes, information: str, time_limit: float = 60.0) -> dict:
-    """The whole-horizon reference plans of one run, warm-started from RHAO's plan.
-
-    ``ocp-fixed`` keeps RHAO's admission; ``ocp-relaxed`` relaxes a to [0, 1]; ``ocp-rounded`` rounds
-    the relaxed admission to a one-to-one binary schedule and re-solves in fixed mode from the relaxed
-    plan, so that there is always a binary reference.
-    """
-    fim_path = target_path(sc, real, information)
-    truth = real.target_positions
-    out = {}
-    if "fixed" in modes:
-        fixed = _ocp(sc, "fixed", time_limit)
-        out["ocp-fixed"] = fixed.solve(rhao_plan, truth, fim_path, admission=rhao_plan.admission).plan
-    if "relaxed" in modes:
-        relaxed = _ocp(sc, "relaxed", time_limit).solve(rhao_plan, truth, fim_path).plan
-        out["ocp-relaxed"] = relaxed
-        rounded = _ocp(sc, "fixed", time_limit).solve(relaxed, truth, fim_path, admission=_round(relaxed.admission),
-                                          method="ocp-rounded").plan
-        out["ocp-rounded"] = rounded
-    return out
+def _fault(exc: Exception) -> str:
+    """One-line status of a method that raised: ``error: <type>: <message>``."""
+    text = " ".join(str(exc).split())
+    return f"error: {type(exc).__name__}" + (f": {text[:200]}" if text else "")
 
 
 def run_task(task: Task) -> RunResult:
-    """Run every method of `task` on its realisation and score each plan with the one evaluator."""
+    """Run every method of `task` on its realisation and score each plan with the one evaluator.
+
+    A method that raises (a bug, a solver crash, a plan the evaluator rejects) does not stop the run:
+    its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
+    and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
+    """
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
-    plans, times = {}, {}
+    plans, times, errors = {}, {}, {}
     needed = list(task.methods)
-    if ocp_modes(task.ocp) and "rhao" not in needed:
+    modes = ocp_modes(task.ocp)
+    if modes and "rhao" not in needed:
         needed.append("rhao")                     # the OCP's warm start and fixed admission come from RHAO
     for name in needed:
         t0 = time.perf_counter()
-        plans[name] = run_policy(sc, real, _policy(name, sc))
+        try:
+            plans[name] = run_policy(sc, real, _policy(name, sc))
+        except Exception as exc:
+            errors[name] = _fault(exc)
         times[name] = time.perf_counter() - t0
-    if ocp_modes(task.ocp):
-        refs = solve_references(sc, real, plans["rhao"], ocp_modes(task.ocp), task.information,
-                                task.ocp_time_limit)
-        for name, plan in refs.items():
-            plans[name] = plan
-            times[name] = plan.info.wall_time
+    if modes:
+        names = [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes)
+        if "rhao" in errors:
+            errors.update({n: f"error: no RHAO plan to start from ({errors['rhao']})" for n in names})
+        else:
+            t0 = time.perf_counter()
+            try:
+                refs = solve_references(sc, real, plans["rhao"], modes, task.information,
+                                        options=OCPOptions(max_wall_time=task.ocp_time_limit,
+                                                           max_iter=task.ocp_max_iter))
+            except Exception as exc:
+                errors.update({n: _fault(exc) for n in names})
+                times.update({n: time.perf_counter() - t0 for n in names})
+            else:
+                for name, plan in refs.items():
+                    plans[name] = plan
+                    times[name] = plan.info.wall_time
     traj, slots, rows = [], [], []
-    for name, plan in plans.items():
-        if name not in task.methods and not name.startswith("ocp-"):
-            continue
-        m = evaluate(plan, real.target_positions, sc)
-        traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
-        slots.append(per_slot_rows(name, task.run, m))
-        rows.append(run_row(name, task.run, plan, m))
-    timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": v} for k, v in times.items()
-                           if k in task.methods or k.startswith("ocp-")])
-    return RunResult(task.run, pd.concat(traj, ignore_index=True), pd.concat(slots, ignore_index=True),
+    wanted = [n for n in [*plans, *errors] if n in task.methods or n.startswith("ocp-")]
+    for name in dict.fromkeys(wanted):
+        if name in plans:
+            try:
+                m = evaluate(plans[name], real.target_positions, sc)
+            except Exception as exc:
+                errors[name] = _fault(exc)
+            else:
+                traj.append(trajectory_rows(name, task.run, plans[name], m, real.target_positions))
+                slots.append(per_slot_rows(name, task.run, m))
+                rows.append(run_row(name, task.run, plans[name], m, sc))
+                continue
+        rows.append(error_row(name, task.run, errors[name]))
+    timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}
+                           for k in dict.fromkeys(wanted)])
+    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS),
                      pd.DataFrame(rows), timing)
+
+
+def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
+
+
+def _worker_signals() -> None:
+    """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the workers), and SIGTERM, which
+    terminating sends, ends the worker quietly (not through a handler inherited from the parent)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop every worker now (Python >= 3.14 has `terminate_workers`; before, the processes are terminated)."""
+    if hasattr(pool, "terminate_workers"):
+        pool.terminate_workers()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], None] | None = None,
               executor: Executor | None = None) -> list[RunResult]:
-    """Run tasks in `jobs` processes (or on a given executor); results in task order."""
+    """Run tasks in `jobs` processes (or on a given executor); results in task order.
+
+    `on_done` is called in this process as each run finishes (in completion order).  With ``jobs > 1``
+    the workers ignore SIGINT; on Ctrl-C (or any exception) here they are terminated at once, so none
+    keeps computing, and the exception propagates.  A worker that dies (killed, out of memory) raises
+    `concurrent.futures.process.BrokenProcessPool` here, after the runs already passed to `on_done`.
+    """
     done: dict[int, RunResult] = {}
 
     def collect(results: Iterable[RunResult]):
@@ -147,11 +171,15 @@ def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], N
 
     if executor is not None:
         collect(executor.map(run_task, tasks))
-    elif jobs <= 1:
+    elif jobs <= 1 or len(tasks) <= 1:
         collect(map(run_task, tasks))
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_worker_signals)
+        try:
             futures = [pool.submit(run_task, t) for t in tasks]
-            from concurrent.futures import as_completed
             collect(f.result() for f in as_completed(futures))
+        except BaseException:
+            _terminate(pool)
+            raise
+        pool.shutdown()
     return [done[t.run] for t in tasks]

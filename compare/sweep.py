@@ -347,7 +347,8 @@ def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], poi
     doc["grid"] = dict(grid)                         # dotted keys: reads back as [grid] tables of the scenario
     doc["experiment"] = {"swept_fields": list(grid), "points": len(points), "seed": args.seed, "runs": base.runs,
                          "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
-                         "ocp_time_limit": args.ocp_time_limit, "git_commit": _git_commit(),
+                         "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter,
+                         "git_commit": _git_commit(),
                          **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
     (folder / "sweep.toml").write_text(tomlio.dumps(doc))
     _csv(rows, folder / "sweep.csv")
@@ -394,6 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
                    help="what the OCP plans on: the realised target path or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0, help="Ipopt wall-time limit per OCP solve, s")
+    p.add_argument("--ocp-max-iter", type=int, default=300, help="Ipopt iteration limit per OCP solve")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides: the base point")
     p.add_argument("--out", type=Path, default=None, help="output folder, replaced when complete "
                    "(default results/sweep)")
@@ -449,11 +451,11 @@ def prepare(argv: list[str]) -> Prepared:
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
-                                      args.ocp_time_limit))
+                                      args.ocp_time_limit, args.ocp_max_iter))
              for p, (combo, sc) in enumerate(pts) for r in range(base.runs)]
     settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
                 "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
-                "ocp_time_limit": args.ocp_time_limit}
+                "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter}
     resume_argv = [a for a in argv if a != "--quiet"]
     return Prepared(args, base, grid, points, tasks, settings, resume_argv)
 

@@ -11,6 +11,7 @@ import pandas as pd
 from scipy import stats
 
 from ocp import Metrics, Plan, Scenario
+from ocp.transcription import admission_fractionality
 
 OCP_PREFIX = "ocp-"
 TRAJECTORY_COLUMNS = ["method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
@@ -53,6 +54,9 @@ def _kind_order(col: pd.Series) -> pd.Series:
     return col.map({"target": 0, "muav": 1, "cuav": 2}) if col.name == "kind" else col
 
 
+PER_SLOT_COLUMNS = ["method", "run", "slot", "rho", "pos_bound", "min_muav_battery", "min_cuav_battery"]
+
+
 def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
     T1 = len(metrics.rho)
     return pd.DataFrame({
@@ -61,12 +65,21 @@ def per_slot_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
         "min_cuav_battery": metrics.cuav_battery.min(axis=1) if metrics.cuav_battery.shape[1] else np.nan})
 
 
-def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
-    """The scores of one (method, run) that do not need the other methods."""
+def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | None = None) -> dict:
+    """The scores of one (method, run) that do not need the other methods.
+
+    ``max_fractional`` is max min(a, 1 - a) over the admission (0 for a binary schedule) and
+    ``fractional_admissions`` the number of entries above the evaluator's tolerance: how far a
+    relaxed OCP solution is from a binary one.  ``first_depletion`` names the first (slot, MUAV) whose
+    charge is below zero by more than the evaluator's tolerance (C2's residual above `metrics.tol`;
+    pass `sc` for B^max, else any negative charge counts).
+    """
     table = metrics.constraint_table()
     violated = table[table["violated_slots"] > 0]
     worst_c, worst_r = metrics.worst_violation()
-    depleted = np.argwhere(metrics.muav_battery < 0)
+    floor = -metrics.tol * sc.energy.muav_battery_max if sc is not None else 0.0
+    depleted = np.argwhere(metrics.muav_battery < floor)
+    frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
     return {
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
@@ -74,7 +87,16 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics) -> dict:
         "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
         "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
         "status": plan.info.status, "iterations": int(plan.info.iterations),
+        "max_fractional": frac_max, "fractional_admissions": frac_count,
+        "socp_failures": int(sum(s.get("socp_failures", 0) for s in plan.info.slots)),
     }
+
+
+def error_row(method: str, run: int, status: str) -> dict:
+    """The row of a (method, run) that raised instead of producing a plan: no scores, not feasible."""
+    return {"method": method, "run": run, "mean_rho": np.nan, "mean_pos_bound": np.nan, "min_muav_battery": np.nan,
+            "feasible": False, "worst_constraint": "", "worst_residual": np.nan, "violations": "",
+            "first_depletion": "", "status": status, "iterations": 0, "socp_failures": 0}
 
 
 def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
