@@ -41,7 +41,7 @@ from ocp.scenario import SECTIONS, scenario_to_dict
 
 from . import plots, tables, tomlio
 from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, package_versions
-from .experiment import BASELINES, OCP_CHOICES, Task, run_task
+from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, run_task
 from .report import _fmt
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
@@ -205,11 +205,15 @@ def open_executor(jobs: int, scheduler: str | None) -> Iterator[Executor | None]
         finally:
             client.close()
     elif jobs > 1:
-        pool = ProcessPoolExecutor(max_workers=jobs)
+        # compare's worker policy: workers ignore Ctrl-C, the parent terminates them at once
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
         try:
             yield pool
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        except BaseException:
+            _terminate(pool)
+            raise
+        else:
+            pool.shutdown(wait=True)
     else:
         yield None
 
@@ -262,6 +266,10 @@ def open_checkpoint(partial: Path, settings: dict, resume: bool) -> dict[tuple[i
     if saved != settings:
         raise UsageError(f"--resume: {partial} is another sweep ({_first_difference(saved, settings)}); "
                          "use the same arguments, or delete it to start over")
+    stored_commit, commit = json.loads(manifest.read_text()).get("git_commit"), _git_commit()
+    if stored_commit != commit:                   # as compare --resume: never mix two versions of the code
+        raise UsageError(f"--resume: the code changed since the interrupted sweep (commit {stored_commit}, now "
+                         f"{commit}); delete {partial} and start afresh")
     done = {}
     for path in sorted((partial / "tasks").glob("point*-run*.pkl")):
         with path.open("rb") as fh:
@@ -275,7 +283,8 @@ def start_checkpoint(partial: Path, settings: dict, argv: list[str]) -> None:
     (partial / "tasks").mkdir(parents=True, exist_ok=True)
     manifest = partial / "checkpoint.json"
     if not manifest.exists():
-        _atomic_write(manifest, json.dumps({"settings": settings, "argv": argv}, indent=1).encode())
+        _atomic_write(manifest, json.dumps({"settings": settings, "argv": argv, "git_commit": _git_commit()},
+                                           indent=1).encode())
 
 
 def save_checkpoint(partial: Path, res: SweepResult) -> None:
