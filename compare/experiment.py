@@ -31,7 +31,7 @@ from .tables import (
     trajectory_rows,
 )
 
-BASELINES = ("rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
+BASELINES = ("rhao", "rhao-mm", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
 
 
