@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ocp-max-iter", type=int, default=300,
                    help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
-    p.add_argument("--out", type=Path, default=Path("results"), help="output folder (replaced when complete)")
+    p.add_argument("--out", type=Path, default=Path("results/compare"),
+                   help="output folder (replaced as a whole when complete)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (results identical to --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
