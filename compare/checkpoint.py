@@ -59,7 +59,7 @@ def create(folder: Path, sc: Scenario, settings: dict, command: str, git_commit:
     doc = scenario_to_dict(sc)
     doc["compare"] = {"format": FORMAT, "command": command, "git_commit": git_commit,
                       **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
-    _atomic_write(folder / "task.toml", tomlio.dumps(doc).encode())
+    atomic_write(folder / "task.toml", tomlio.dumps(doc).encode())
 
 
 def load(folder: Path) -> Stored:
@@ -83,7 +83,7 @@ def _run_file(folder: Path, run: int) -> Path:
 
 def save_run(folder: Path, result: RunResult, elapsed: float) -> None:
     """Checkpoint one finished run (atomically) with the wall time spent so far, s."""
-    _atomic_write(_run_file(folder, result.run),
+    atomic_write(_run_file(folder, result.run),
                   pickle.dumps({"result": result, "elapsed": elapsed}, protocol=pickle.HIGHEST_PROTOCOL))
 
 
@@ -107,7 +107,8 @@ def load_runs(folder: Path, runs: range) -> tuple[dict[int, RunResult], float, l
     return done, elapsed, damaged
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write `data` to a temporary sibling and rename it into place: a file that exists is complete."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_bytes(data)
     os.replace(tmp, path)

@@ -21,7 +21,6 @@ import dataclasses
 import difflib
 import itertools
 import json
-import os
 import pickle
 import shutil
 import sys
@@ -39,7 +38,7 @@ import pandas as pd
 from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
 
-from . import plots, tables, tomlio
+from . import checkpoint, plots, tables, tomlio
 from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, package_versions
 from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, run_task
 from .report import _fmt
@@ -219,12 +218,11 @@ def open_executor(jobs: int, scheduler: str | None) -> Iterator[Executor | None]
 
 
 # ---------------------------------------------------------------------------------------------
-# Checkpoints: one file per finished task in OUT.partial/ (to be unified with `compare --resume`)
+# Checkpoints: one file per finished (point, run) task in OUT.partial/tasks/, beside a manifest;
+# the folder and the atomic writes are `compare.checkpoint`'s, as for `compare --resume`
 # ---------------------------------------------------------------------------------------------
 
-def partial_dir(out: Path) -> Path:
-    """Where an unfinished sweep keeps its finished tasks: the sibling ``OUT.partial``."""
-    return out.with_name(out.name + ".partial")
+partial_dir = checkpoint.partial_folder
 
 
 def _task_file(partial: Path, point: int, run: int) -> Path:
@@ -283,19 +281,14 @@ def start_checkpoint(partial: Path, settings: dict, argv: list[str]) -> None:
     (partial / "tasks").mkdir(parents=True, exist_ok=True)
     manifest = partial / "checkpoint.json"
     if not manifest.exists():
-        _atomic_write(manifest, json.dumps({"settings": settings, "argv": argv, "git_commit": _git_commit()},
+        checkpoint.atomic_write(manifest, json.dumps({"settings": settings, "argv": argv, "git_commit": _git_commit()},
                                            indent=1).encode())
 
 
 def save_checkpoint(partial: Path, res: SweepResult) -> None:
     """Checkpoint one finished task (written to a temporary file, then renamed: never half a file)."""
-    _atomic_write(_task_file(partial, res.point, res.run), pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL))
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    checkpoint.atomic_write(_task_file(partial, res.point, res.run),
+                            pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 # ---------------------------------------------------------------------------------------------
