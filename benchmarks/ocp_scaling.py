@@ -48,7 +48,7 @@ from .common import RESULTS, show, swarm, write  # noqa: E402
 
 HORIZONS = (10, 20, 40, 60, 120)
 SWARMS = (3, 5, 10)
-TIME_LIMIT = 120.0        # s per solve
+TIME_LIMIT = 60.0         # s per solve
 MAX_ITER = 3000
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
