@@ -108,6 +108,37 @@ class Metrics:
         return self.worst_violation()[1] <= self.tol
 
 
+@dataclass(frozen=True)
+class InitialState:
+    """The state at slot 0 of a plan: positions, charges and the prior covariance.
+
+    The default (`InitialState.default`) is the scenario's: its initial layout, B_n[0], B_m^c[0] and
+    P[0] = J0^-1.  A receding-horizon window (`rhao.mpc`) starts from the closed loop's current state
+    instead; its plans are scored against that state by the same evaluator.
+
+    Attributes
+    ----------
+    muav, cuav : ndarray (N, 3), (M, 3)
+        Positions at slot 0, m.
+    muav_battery, cuav_battery : ndarray (N,), (M,)
+        Charge at slot 0, J.
+    covariance : ndarray (6, 6)
+        P[0] = J[0]^-1, symmetric positive definite.
+    """
+    muav: np.ndarray
+    cuav: np.ndarray
+    muav_battery: np.ndarray
+    cuav_battery: np.ndarray
+    covariance: np.ndarray
+
+    @classmethod
+    def default(cls, sc: Scenario) -> InitialState:
+        _, _, J0 = model.dynamics(sc)
+        return cls(np.array(sc.muav_initial, dtype=float), np.array(sc.cuav_initial, dtype=float),
+                   np.full(sc.n, float(sc.energy.muav_battery_init)), np.full(sc.m, float(sc.energy.cuav_battery_init)),
+                   np.linalg.inv(J0))
+
+
 def _scale(x: float, unit: float = 1.0) -> float:
     return x if x > 0 else unit
 
@@ -125,12 +156,14 @@ def _pair_gaps(pos: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pos[:, i] - pos[:, j], axis=-1)
 
 
-def pcrb_trajectory(sc: Scenario, muav: np.ndarray, delta: np.ndarray, target_pos: np.ndarray) -> np.ndarray:
-    """J[t] for t = 0..T by eq. pcrb_update, sensing at muav[t] on the target at target_pos[t]."""
+def pcrb_trajectory(sc: Scenario, muav: np.ndarray, delta: np.ndarray, target_pos: np.ndarray,
+                    j0: np.ndarray | None = None) -> np.ndarray:
+    """J[t] for t = 0..T by eq. pcrb_update, sensing at muav[t] on the target at target_pos[t];
+    J[0] = `j0` (default the scenario's prior J0)."""
     F, Q, J0 = model.dynamics(sc)
     T = delta.shape[0] - 1
     J = np.empty((T + 1, 6, 6))
-    J[0] = J0
+    J[0] = J0 if j0 is None else j0
     for t in range(1, T + 1):
         J[t] = model.pcrb_update(J[t - 1], F, Q, model.measurement_fim(muav[t], target_pos[t], delta[t], sc.radio))
     return J
@@ -148,20 +181,23 @@ def slot_batteries(sc: Scenario, muav_prev, muav_now, cuav_prev, cuav_now, admis
             model.cuav_battery_step(b_cuav, v2c, flow.sum(axis=0), sc))
 
 
-def battery_trajectories(sc: Scenario, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
-    """MUAV and CUAV charge after each slot, unclipped, J."""
+def battery_trajectories(sc: Scenario, plan: Plan, initial: InitialState | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """MUAV and CUAV charge after each slot, unclipped, J; row 0 is the scenario's initial charge
+    (or `initial`'s)."""
     T = plan.horizon
     bm = np.empty((T + 1, sc.n))
     bc = np.empty((T + 1, sc.m))
-    bm[0] = sc.energy.muav_battery_init
-    bc[0] = sc.energy.cuav_battery_init
+    bm[0] = sc.energy.muav_battery_init if initial is None else initial.muav_battery
+    bc[0] = sc.energy.cuav_battery_init if initial is None else initial.cuav_battery
     for t in range(1, T + 1):
         bm[t], bc[t] = slot_batteries(sc, plan.muav[t - 1], plan.muav[t], plan.cuav[t - 1], plan.cuav[t],
                                       plan.admission[t], plan.wpt_power[t], bm[t - 1], bc[t - 1])
     return bm, bc
 
 
-def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFAULT_TOL) -> Metrics:
+def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFAULT_TOL,
+             initial: InitialState | None = None) -> Metrics:
     """Score `plan` against the realised target positions `target_pos` (shape (T + 1, 3), m).
 
     Parameters
@@ -173,6 +209,10 @@ def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFA
     sc : Scenario
     tol : float
         Residuals above `tol` count as violations.
+    initial : InitialState, optional
+        The state at slot 0 (default: the scenario's layout, charges and prior J0).  Only a
+        receding-horizon window (`rhao.mpc`) passes another one; a mission plan is always scored
+        from the scenario's.
 
     Returns
     -------
@@ -181,19 +221,22 @@ def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFA
     T = plan.horizon
     if np.any(~np.isfinite(plan.delta[1:])):
         raise ValueError(f"plan '{plan.method}': delta is not finite in slots 1..{T}")
-    if not (np.allclose(plan.muav[0], sc.muav_initial, rtol=0, atol=1e-9)
-            and np.allclose(plan.cuav[0], sc.cuav_initial, rtol=0, atol=1e-9)):
-        raise ValueError(f"plan '{plan.method}': slot 0 positions differ from the scenario's initial layout")
+    muav0, cuav0 = (sc.muav_initial, sc.cuav_initial) if initial is None else (initial.muav, initial.cuav)
+    if not (np.allclose(plan.muav[0], muav0, rtol=0, atol=1e-9)
+            and np.allclose(plan.cuav[0], cuav0, rtol=0, atol=1e-9)):
+        raise ValueError(f"plan '{plan.method}': slot 0 positions differ from the "
+                         f"{'scenario' if initial is None else 'given'}'s initial layout")
     target_pos = np.asarray(target_pos)[: T + 1]
     if target_pos.shape != (T + 1, 3):
         raise ValueError(f"target path has shape {target_pos.shape}, expected ({T + 1}, 3) or longer")
     delta = np.clip(plan.delta, 0.0, 1.0)
     delta[0] = np.nan
 
-    J = pcrb_trajectory(sc, plan.muav, delta, target_pos)
+    J = pcrb_trajectory(sc, plan.muav, delta, target_pos,
+                        None if initial is None else np.linalg.inv(initial.covariance))
     rho = np.array([model.rho(j) for j in J])
     pos = np.array([model.position_bound(j) for j in J])
-    bm, bc = battery_trajectories(sc, plan)
+    bm, bc = battery_trajectories(sc, plan, initial)
     rate = np.array([[model.uplink_rate(plan.muav[t, n], delta[t, n], sc.radio) for n in range(sc.n)]
                      for t in range(T + 1)])
 

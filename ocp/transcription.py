@@ -54,7 +54,7 @@ import casadi as ca
 import numpy as np
 
 from . import model
-from .evaluate import CONSTRAINTS, Metrics, battery_trajectories, evaluate, pcrb_trajectory
+from .evaluate import CONSTRAINTS, InitialState, Metrics, battery_trajectories, evaluate, pcrb_trajectory
 from .plan import Plan, SolveInfo
 from .realisation import Realisation
 from .scenario import Scenario
@@ -124,6 +124,20 @@ class OCPOptions:
     admission_snap : float
         Relaxed mode: admissions below this are returned as a = p = 0.  They are the barrier's residue
         (about 3 mu T / admission_weight, see mu_init), and their flow a p P^max is below 1e-5 W.
+    parametric_initial : bool
+        Make the initial state (slot-0 positions, charges and P[0]) parameters of each solve
+        (`WholeHorizonOCP.solve`'s ``initial=``) instead of the scenario's constants.  Off by default:
+        the constants are folded into the NLP at build time, and the same expressions with symbolic
+        values round differently in the last bits (measured: a relaxed T = 8 solve then takes 95
+        iterations instead of 77 and ends 8e-4 m away), so the default keeps every existing solve bit
+        for bit.  `rhao.mpc` builds its windows with it on.
+    cov_scale : str
+        The covariance scale D_t of the lifting (module docstring).  ``"nominal"`` (default): fixed
+        at build time from the formation translating with the noise-free target path from P[0] =
+        J0^-1, right for a solve from the scenario's start.  ``"warm-start"``: a parameter of each
+        solve, D_t = sqrt(diag P_t) of the warm start's own covariances (from the given initial
+        state), for solves that start later in the mission, where P is orders of magnitude smaller
+        than the nominal scale (`rhao.mpc`).
     jit : bool
         Compile the NLP's functions to C with gcc before the first solve.
     print_level : int
@@ -147,6 +161,8 @@ class OCPOptions:
     cuav_motion_weight: float = 1e-3
     admission_snap: float = 1e-4
     cholesky: bool = True
+    parametric_initial: bool = False
+    cov_scale: str = "nominal"
     jit: bool = False
     print_level: int = 0
     ipopt: tuple = ()
@@ -335,6 +351,12 @@ class WholeHorizonOCP:
         x = ca.SX.sym("x", lay.size)
         xi = ca.SX.sym("xi", 3, T)                                          # FIM target path, m
         a_fixed = ca.SX.sym("a", N * M, T)                                  # fixed-mode admission
+        # the initial state (slot 0), a parameter of each solve (`InitialState`)
+        q0, u0 = ca.SX.sym("q0", 2, N), ca.SX.sym("u0", 2, M)               # horizontal positions, m
+        bm0, bc0 = ca.SX.sym("bm0", N), ca.SX.sym("bc0", M)                 # charges, kJ
+        p0 = ca.SX.sym("p0", 21)                                            # tril of P[0]
+        per_solve_scale = o.cov_scale == "warm-start"
+        scale = ca.SX.sym("scale", 6, T) if per_solve_scale else None       # D_t (warm-start scale)
         block = {name: [x[lay.index[name][t].tolist()] for t in range(T)] for name in sizes}
 
         rate_scale = _positive(r.rate_min, 1e6)                             # bit/s
@@ -356,11 +378,18 @@ class WholeHorizonOCP:
             kinds.extend([kind] * expr.numel())
 
         objective, tie_break = 0, 0
-        cov_prev = ca.DM(self._P0)
-        q_prev = [ca.DM(v) for v in sc.muav_initial]
-        u_prev = [ca.DM(v) for v in sc.cuav_initial]
-        bm_prev = [e.muav_battery_init / ENERGY] * N
-        bc_prev = [e.cuav_battery_init / ENERGY] * M
+        if o.parametric_initial:
+            cov_prev = _from_tril(p0, symmetric=True)
+            q_prev = [ca.vertcat(q0[0, n], q0[1, n], fl.altitude) for n in range(N)]
+            u_prev = [ca.vertcat(u0[0, m], u0[1, m], fl.altitude) for m in range(M)]
+            bm_prev = [bm0[n] for n in range(N)]
+            bc_prev = [bc0[m] for m in range(M)]
+        else:                                                              # the scenario's, folded in
+            cov_prev = ca.DM(self._P0)
+            q_prev = [ca.DM(v) for v in sc.muav_initial]
+            u_prev = [ca.DM(v) for v in sc.cuav_initial]
+            bm_prev = [e.muav_battery_init / ENERGY] * N
+            bc_prev = [e.cuav_battery_init / ENERGY] * M
         for t in range(T):
             qs = [point(block["q"][t], n) for n in range(N)]
             us = [point(block["u"][t], m) for m in range(M)]
@@ -369,7 +398,10 @@ class WholeHorizonOCP:
             flow = ca.reshape(a * block["p"][t] * e.p_wpt_max, M, N).T        # (N, M): a_nm p_nm, W
 
             # -- PCRB, lifted (eq. pcrb_update) ---------------------------------------------------
-            D, D_inv = ca.DM(np.diag(self._cov_scale[t])), ca.DM(np.diag(1 / self._cov_scale[t]))
+            if per_solve_scale:
+                D, D_inv = ca.diag(scale[:, t]), ca.diag(1 / scale[:, t])
+            else:
+                D, D_inv = ca.DM(np.diag(self._cov_scale[t])), ca.DM(np.diag(1 / self._cov_scale[t]))
             if o.cholesky:
                 chol = _from_tril(block["cov"][t], symmetric=False)
                 cov = D @ chol @ chol.T @ D
@@ -427,11 +459,14 @@ class WholeHorizonOCP:
                         add(model.sumsq(pts[i] - pts[j]) / safe2, fl.d_safe ** 2 / safe2, ca.inf, kind)
             q_prev, u_prev = qs, us
 
-        params = ca.vec(xi) if relaxed else ca.vertcat(ca.vec(xi), ca.vec(a_fixed))
+        params = [ca.vec(xi)] + ([] if relaxed else [ca.vec(a_fixed)]) \
+            + ([ca.vec(q0), ca.vec(u0), bm0, bc0, p0] if o.parametric_initial else []) \
+            + ([ca.vec(scale)] if per_solve_scale else [])
+        params = ca.vertcat(*params)
         self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
         self._c5b_rows = np.flatnonzero(np.array(kinds) == "C5b")
         self._lbx, self._ubx = self._bounds()
-        self._objective = ca.Function("objective", [x], [objective])
+        self._objective = ca.Function("objective", [x, params], [objective])
         ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol,
                  "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
                  "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
@@ -467,17 +502,23 @@ class WholeHorizonOCP:
     # -----------------------------------------------------------------------------------------
     # Plans <-> decision vectors
     # -----------------------------------------------------------------------------------------
-    def initial_guess(self, plan: Plan, fim_path: np.ndarray) -> np.ndarray:
+    def initial_guess(self, plan: Plan, fim_path: np.ndarray, initial: InitialState | None = None,
+                      scale: np.ndarray | None = None) -> np.ndarray:
         """Decision vector of `plan`; batteries and covariance factors by the numpy recursions.
 
         Parameters
         ----------
         plan : Plan
-            Over this OCP's horizon.
+            Over this OCP's horizon; row 0 is ignored (the start is `initial`).
         fim_path : ndarray (>= T + 1, 3)
             Target positions the FIM is evaluated on, m.
+        initial : InitialState, optional
+            Slot 0's positions, charges and P[0] (default: the scenario's, `InitialState.default`).
+        scale : ndarray (T, 6), optional
+            The covariance scale D_t (default: `covariance_scale(plan, fim_path, initial)`).
         """
         sc, T, lay = self.sc, self.horizon, self.layout
+        initial = InitialState.default(sc) if initial is None else initial
         if plan.horizon != T:
             raise ValueError(f"plan '{plan.method}' has horizon {plan.horizon}, the OCP {T}")
         x = np.zeros(lay.size)
@@ -488,19 +529,48 @@ class WholeHorizonOCP:
         lay.put(x, "p", plan.wpt_power[1:] / _positive(sc.energy.p_wpt_max, 1.0))
         if "a" in lay.index:
             lay.put(x, "a", plan.admission[1:])
-        bm, bc = battery_trajectories(sc, plan)
+        plan = self._started(plan, initial)
+        bm, bc = battery_trajectories(sc, plan, initial)
         lay.put(x, "bm", bm[1:] / ENERGY)
         lay.put(x, "bc", bc[1:] / ENERGY)
-        cov = np.linalg.inv(pcrb_trajectory(sc, plan.muav, delta, np.asarray(fim_path)[: T + 1]))[1:]
-        scaled = cov / (self._cov_scale[:, :, None] * self._cov_scale[:, None, :])
+        cov = self._covariances(plan, delta, fim_path, initial)
+        scale = self.covariance_scale(plan, fim_path, initial) if scale is None else scale
+        scaled = cov / (scale[:, :, None] * scale[:, None, :])
         if self.options.cholesky:
             scaled = np.linalg.cholesky(scaled)
         lay.put(x, "cov", scaled[:, _TRIL[0], _TRIL[1]])
         return x
 
-    def _plan(self, x: np.ndarray, admission: np.ndarray | None, method: str) -> Plan:
+    def _started(self, plan: Plan, initial: InitialState) -> Plan:
+        """`plan` with row 0's positions replaced by `initial`'s (a copy; `plan` itself if they agree)."""
+        if np.array_equal(plan.muav[0], initial.muav) and np.array_equal(plan.cuav[0], initial.cuav):
+            return plan
+        muav, cuav = plan.muav.copy(), plan.cuav.copy()
+        muav[0], cuav[0] = initial.muav, initial.cuav
+        return Plan(plan.method, muav, cuav, plan.delta, plan.admission, plan.wpt_power, plan.info)
+
+    def _covariances(self, plan: Plan, delta: np.ndarray, fim_path: np.ndarray, initial: InitialState) -> np.ndarray:
+        """P_t = J[t]^-1 for t = 1..T of `plan` from `initial`'s P[0] by the numpy recursion, (T, 6, 6)."""
+        j0 = np.linalg.inv(initial.covariance)
+        return np.linalg.inv(pcrb_trajectory(self.sc, plan.muav, delta, np.asarray(fim_path)[: self.horizon + 1],
+                                             j0))[1:]
+
+    def covariance_scale(self, plan: Plan, fim_path: np.ndarray, initial: InitialState | None = None) -> np.ndarray:
+        """D_t for a solve from `plan` (T, 6): the build-time nominal scale, or with
+        ``OCPOptions.cov_scale = "warm-start"`` sqrt(diag P_t) of `plan` itself from `initial`."""
+        if self.options.cov_scale != "warm-start":
+            return self._cov_scale
+        initial = InitialState.default(self.sc) if initial is None else initial
+        plan = self._started(plan, initial)
+        cov = self._covariances(plan, np.clip(plan.delta, 0.0, 1.0), fim_path, initial)
+        return np.sqrt(np.einsum("tii->ti", cov))
+
+    def _plan(self, x: np.ndarray, admission: np.ndarray | None, method: str,
+              initial: InitialState | None = None) -> Plan:
         sc, T, lay = self.sc, self.horizon, self.layout
         plan = Plan.empty(method, sc, T)
+        if initial is not None:
+            plan.muav[0], plan.cuav[0] = initial.muav, initial.cuav
         plan.muav[1:, :, :2] = lay.get(x, "q").reshape(T, sc.n, 2) * LENGTH
         plan.cuav[1:, :, :2] = lay.get(x, "u").reshape(T, sc.m, 2) * LENGTH
         # clipping undoes Ipopt's 1e-8 relaxation of the bounds
@@ -519,7 +589,8 @@ class WholeHorizonOCP:
     # -----------------------------------------------------------------------------------------
     def solve(self, start: Plan, truth: np.ndarray, fim_path: np.ndarray | None = None,
               admission: np.ndarray | None = None, method: str | None = None,
-              duals: tuple[np.ndarray, np.ndarray] | None = None) -> OCPSolution:
+              duals: tuple[np.ndarray, np.ndarray] | None = None,
+              initial: InitialState | None = None) -> OCPSolution:
         """Solve from `start` and score the result against `truth`; never raises on solver failure.
 
         Parameters
@@ -537,6 +608,9 @@ class WholeHorizonOCP:
         duals : (ndarray, ndarray), optional
             Multipliers (lam_x, lam_g) of an earlier solution of this NLP (`OCPSolution.duals`), used
             as Ipopt's initial multipliers; meaningful only with the ``warm_start_init_point`` option.
+        initial : InitialState, optional
+            The state at slot 0: positions, charges and P[0] (default: the scenario's layout, charges
+            and J0^-1).  The returned plan starts there (row 0) and is scored from it.
 
         Returns
         -------
@@ -557,21 +631,47 @@ class WholeHorizonOCP:
             ubg[self._c5b_rows] = np.where(admission[1:].ravel() > 0, 0.0, np.inf)    # C5b where admitted
         else:
             admission = None
-        x0 = np.clip(self.initial_guess(start, fim_path), self._lbx, ubx)
+        init = InitialState.default(sc) if initial is None else initial
+        if self.options.parametric_initial:
+            params.append(self._initial_params(init))
+        elif initial is not None and not _same_state(initial, InitialState.default(sc)):
+            raise ValueError("this OCP was built with the scenario's initial state folded in; "
+                             "build it with OCPOptions(parametric_initial=True) to solve from another one")
+        scale = self.covariance_scale(start, fim_path, init)
+        if self.options.cov_scale == "warm-start":
+            params.append(scale.ravel())                    # column-major (6, T) = row-major (T, 6)
+        x0 = np.clip(self.initial_guess(start, fim_path, init, scale), self._lbx, ubx)
         tic = time.perf_counter()
         warm = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
         sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg, **warm)
         wall = time.perf_counter() - tic
         stats = self.solver.stats()
         x = np.asarray(sol["x"]).ravel()
-        plan = self._plan(x, admission, method or f"ocp-{self.mode}")
-        metrics = evaluate(plan, truth, sc)
+        plan = self._plan(x, admission, method or f"ocp-{self.mode}", initial)
+        metrics = evaluate(plan, truth, sc, initial=initial)
         plan.info = SolveInfo(status=stats["return_status"], iterations=int(stats["iter_count"]),
                               wall_time=wall, slots=_slot_records(metrics))
         frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
-        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(x)),
+        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(x, np.concatenate(params))),
                            success=bool(stats["success"]), max_fractional=frac_max, n_fractional=frac_count,
                            duals=(np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()))
+
+
+    def _initial_params(self, initial: InitialState) -> np.ndarray:
+        """The parameters of slot 0: positions (m), charges (kJ), the lower triangle of P[0]."""
+        sc = self.sc
+        muav, cuav = np.asarray(initial.muav, dtype=float), np.asarray(initial.cuav, dtype=float)
+        cov = np.asarray(initial.covariance, dtype=float)
+        if muav.shape != (sc.n, 3) or cuav.shape != (sc.m, 3) or cov.shape != (6, 6):
+            raise ValueError(f"initial state: positions must be ({sc.n}, 3) and ({sc.m}, 3), the covariance (6, 6)")
+        return np.concatenate([muav[:, :2].ravel(), cuav[:, :2].ravel(),
+                               np.asarray(initial.muav_battery, dtype=float) / ENERGY,
+                               np.asarray(initial.cuav_battery, dtype=float) / ENERGY, cov[_TRIL]])
+
+
+def _same_state(a: InitialState, b: InitialState) -> bool:
+    return all(np.array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+               for f in ("muav", "cuav", "muav_battery", "cuav_battery", "covariance"))
 
 
 def _slot_records(metrics: Metrics) -> list[dict]:
