@@ -10,6 +10,7 @@ runs the EKF update.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -20,18 +21,35 @@ from ocp.evaluate import slot_batteries
 
 from .baselines import B1Static, B2FixedDelta, B3Greedy, B4Random
 from .ekf import RangeEKF
+from .mpc import MPC, parse_window
 from .policy import RHAO, Observation, Policy, RHAOMonotone
 
-POLICIES: dict[str, type[Policy]] = {cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta, B3Greedy,
-                                                                 B4Random)}
+
+class _Registry(dict):
+    """Policy classes by name; also holds every ``mpc-W`` (W >= 1) without listing it: ``"mpc-5" in
+    POLICIES`` is true and ``POLICIES["mpc-5"](sc)`` builds `MPC` with W = 5."""
+
+    def __contains__(self, name) -> bool:
+        return super().__contains__(name) or (isinstance(name, str) and parse_window(name) is not None)
+
+    def __missing__(self, name):
+        window = parse_window(name) if isinstance(name, str) else None
+        if window is None:
+            raise KeyError(name)
+        return functools.partial(MPC, window=window)
+
+
+POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta,
+                                                                           B3Greedy, B4Random)})
+METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>"
 
 
 def make_policy(name: str, sc: Scenario) -> Policy:
-    """Build the named policy for a scenario (once; reuse it across realisations)."""
+    """Build the named policy for a scenario (once; reuse it across realisations); ``mpc-W`` is `MPC`."""
     try:
         return POLICIES[name](sc)
     except KeyError:
-        raise ValueError(f"unknown method '{name}': allowed {', '.join(POLICIES)}") from None
+        raise ValueError(f"unknown method '{name}': allowed {METHOD_NAMES}") from None
 
 
 @dataclass
