@@ -21,6 +21,8 @@ import pandas as pd
 from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
 from rhao import POLICIES
+from rhao.mpc import parse_window
+from rhao.simulate import METHOD_NAMES
 
 from . import plots, report, tables, tomlio
 from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
@@ -47,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo realisations (default: the scenario's, 10)")
     p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses SeedSequence([seed, r])")
     p.add_argument("--methods", default=",".join(BASELINES),
-                   help=f"comma list of closed-loop methods, of {', '.join(POLICIES)}")
+                   help=f"comma list of closed-loop methods, of {METHOD_NAMES} (e.g. mpc-5)")
     p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
                    help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair)")
     p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
@@ -80,7 +82,7 @@ def _check(args) -> Scenario:
     unknown = [m for m in methods if m not in POLICIES]
     if unknown or not methods:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
-                         f"{', '.join(POLICIES)}")
+                         f"{METHOD_NAMES}")
     args.methods = tuple(dict.fromkeys(methods))
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
@@ -160,6 +162,8 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     plots.battery_figure(per_slot, folder / "battery.png", order, sc)
     plots.gap_figure(runs, folder / "gap.png", order)
     plots.paths_figure(traj, folder / "paths.png", sc, int(runs["run"].min()), order)
+    if windows := {m: w for m in args.methods if (w := parse_window(m))}:
+        plots.window_figure(runs, folder / "gap_vs_window.png", windows)
     (folder / "report.md").write_text(report.report_markdown(sc, summary, runs, timing, command, wall, versions))
     return summary, timing
 

@@ -86,6 +86,40 @@ def gap_figure(runs: pd.DataFrame, path: Path, order: list[str]) -> None:
     plt.close(fig)
 
 
+def window_figure(runs: pd.DataFrame, path: Path, windows: dict[str, int]) -> None:
+    """``gap_vs_window.png``: each mpc-W's gap (mean, 95 % CI) against W, with RHAO, rhao-mm and the
+    reference (gap 0) as horizontal lines.  Without a reference (``--ocp none``) the mean rho is drawn
+    instead, and there is no reference line."""
+    gaps = np.isfinite(runs["gap"]).any() if "gap" in runs else False
+    column, unit = ("gap", 100.0) if gaps else ("mean_rho", 1.0)
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    pts = sorted((w, mean_ci(runs.loc[runs["method"] == m, column].dropna() * unit)) for m, w in windows.items())
+    if pts:
+        w = np.array([p[0] for p in pts], dtype=float)
+        m, lo, hi = (np.array([p[1][k] for p in pts]) for k in range(3))
+        ax.errorbar(w, m, yerr=[m - lo, hi - m], fmt="o-", color="C6", capsize=3, label="mpc-W")
+        ax.set_xscale("log")
+        ax.minorticks_off()
+        ax.set_xticks(w, [str(int(x)) for x in w])
+    for method in ("rhao", "rhao-mm"):
+        g = runs.loc[runs["method"] == method, column].dropna() * unit
+        if len(g):
+            colour, _ = _style(method)
+            mean, lo, hi = mean_ci(g)
+            ax.axhline(mean, color=colour, ls="--", label=method)
+            ax.axhspan(lo, hi, color=colour, alpha=0.1, lw=0)
+    if gaps:
+        ax.axhline(0.0, color="k", lw=1, label="reference (whole-horizon OCP)")
+    ax.set_xlabel("window W [slots]")
+    ax.set_ylabel("gap to the whole-horizon reference [%]" if gaps else r"mean $\rho$ [m$^2$]")
+    ax.set_title("mpc-W: gap against the window W (mean over runs, 95 % CI)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def paths_figure(traj: pd.DataFrame, path: Path, sc: Scenario, run: int, methods: list[str]) -> None:
     """Horizontal paths in one run: target, MUAVs and CUAVs, charging events, the base station."""
     methods = [m for m in methods if m in set(traj["method"])]

@@ -131,6 +131,11 @@ class MPC(Policy):
             self._ocps[length] = WholeHorizonOCP(self.sc, length, "fixed", self.options)
         return self._ocps[length]
 
+    def prepare(self) -> None:
+        """Build every window NLP the mission will use (L = 1..min(W, T)), e.g. before timing slots."""
+        for length in range(1, min(self.window, self.sc.horizon) + 1):
+            self.ocp(length)
+
     def window_length(self, t: int) -> int:
         """L = min(W, T - t + 1), at least 1."""
         return max(1, min(self.window, self.sc.horizon - t + 1))

@@ -187,3 +187,19 @@ def test_mpc_names_are_registered():
     assert isinstance(pol, MPC) and pol.window == 5 and pol.name == "mpc-5"
     with pytest.raises(ValueError, match="mpc-<W>"):
         make_policy("mpc-0", SC)
+
+
+def test_compare_runs_mpc_methods_and_draws_the_window_figure(tmp_path):
+    import pandas as pd
+
+    from compare.cli import main
+    out = tmp_path / "results"
+    assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao,rhao-mm,mpc-1,mpc-2", "--ocp", "fixed",
+                 "--out", str(out), "--quiet"]) == 0
+    runs = pd.read_csv(out / "runs.csv")
+    assert {"mpc-1", "mpc-2", "rhao", "rhao-mm", "ocp-fixed"} <= set(runs["method"])
+    assert runs.loc[runs["method"] == "mpc-2", "gap"].notna().all()
+    assert (out / "gap_vs_window.png").stat().st_size > 0
+    assert main(["--horizon", "3", "--runs", "1", "--methods", "rhao", "--ocp", "none", "--out", str(out),
+                 "--quiet"]) == 0
+    assert not (out / "gap_vs_window.png").exists()
