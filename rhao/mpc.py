@@ -26,9 +26,14 @@ What the window NLP is given (everything causal, from the `Observation`):
   start's own covariances, a parameter of each solve (P late in the mission is orders of magnitude
   below the build-time nominal scale).
 
-Warm start: the previous window's chosen plan shifted by one slot (its last slot repeated); at
-t = 1, after a fallback, and always for W = 1, RHAO's step (Blocks 1-4 as RHAO) followed by hovering
-with the same time split.  RHAO's step is computed every slot (it also gives the fallback).
+Warm start: the better (by the evaluator on the window, feasible first) of two starts: the previous
+window's chosen plan shifted by one slot, its last slot repeated (for W = 1: hold the current
+positions with the last split), and RHAO's step (Blocks 1-4 as RHAO) followed by hovering with the
+same split.  At t = 1 there is only RHAO's step.  RHAO's step is computed every slot (it is also
+the fallback).  Why both: with RHAO's step as the only start, W = 1 lost 0.7 % on run 0 (T = 60) to
+rhao-mm although it is the exact one-slot optimum: where RHAO's surrogate step lands far off
+(full-speed jumps), Ipopt converges to a poor local optimum near it (measured at T = 25, slot 25:
+the three MUAVs bunched on one side of the target, rho_t 0.693 against 0.668 from holding).
 
 Choice of the applied slot ("kept best of"): among the Ipopt solution (only if Ipopt reports
 success), the warm start and RHAO's step (+ hover), each scored by `ocp.evaluate` on the window
@@ -42,7 +47,8 @@ tie-breaks and solver-internal quantities never reach a score: the closed loop's
 by the evaluator like every method.
 
 Per-slot log: ``status`` ("ok" or Ipopt's failure status, or ``prior-not-spd``), ``ipopt_status``,
-``ipopt_iterations``, ``solve_time`` (Ipopt's wall time), ``window``, ``choice`` ("nlp", "warm",
+``ipopt_iterations``, ``solve_time`` (Ipopt's wall time), ``window``, ``warm_start`` ("warm" = the
+shift, "rhao"), ``choice`` ("nlp", "warm",
 "rhao", "rhao-infeasible"), ``window_rho`` (the applied window's mean rho on the predicted path),
 ``rho_slot`` (its rho_t), ``pairs``.
 """
@@ -157,7 +163,7 @@ class MPC(Policy):
     def shifted(self, obs: Observation, length: int) -> Plan | None:
         """The previous window's plan shifted by one slot, its last slot repeated to `length` slots."""
         prev = self._prev
-        if prev is None or prev.horizon < 2 or not np.allclose(prev.muav[1], obs.muav, rtol=0, atol=1e-9):
+        if prev is None or not np.allclose(prev.muav[1], obs.muav, rtol=0, atol=1e-9):
             return None
         plan = self._window_plan(obs, length)
         rows = np.minimum(np.arange(2, length + 2), prev.horizon)
@@ -183,18 +189,19 @@ class MPC(Policy):
         path = predicted_path(obs.state_pred, self._F, length)
 
         rhao_plan = self.hold_after(obs, length, rhao.muav, rhao.delta)
-        warm = (self.shifted(obs, length) if self.window > 1 else None) or rhao_plan
+        starts = [("rhao", rhao_plan, evaluate(rhao_plan, path, sc, initial=initial))]
+        shifted = self.shifted(obs, length)
+        if shifted is not None:
+            starts.insert(0, ("warm", shifted, evaluate(shifted, path, sc, initial=initial)))
+        usable = [c for c in starts if c[2].feasible] or starts
+        warm_from, warm, _ = min(usable, key=lambda c: c[2].mean_rho)          # the shift wins ties
         ocp = self.ocp(length)
         sol = ocp.solve(warm, path, path, np.zeros((length + 1, sc.n, sc.m)), method=self.name, initial=initial)
-        log |= dict(ipopt_status=sol.plan.info.status, ipopt_iterations=sol.plan.info.iterations,
+        log |= dict(warm_start=warm_from, ipopt_status=sol.plan.info.status, ipopt_iterations=sol.plan.info.iterations,
                     solve_time=sol.plan.info.wall_time, status="ok" if sol.success else sol.plan.info.status)
 
-        candidates: list[tuple[str, Plan, Metrics]] = []
-        if sol.success:
-            candidates.append(("nlp", sol.plan, sol.metrics))
-        if warm is not rhao_plan:
-            candidates.append(("warm", warm, evaluate(warm, path, sc, initial=initial)))
-        candidates.append(("rhao", rhao_plan, evaluate(rhao_plan, path, sc, initial=initial)))
+        candidates: list[tuple[str, Plan, Metrics]] = [("nlp", sol.plan, sol.metrics)] if sol.success else []
+        candidates += starts
         feasible = [c for c in candidates if c[2].feasible]
         if feasible:
             choice, plan, metrics = min(feasible, key=lambda c: c[2].mean_rho)    # first wins ties
