@@ -4,9 +4,9 @@ import argparse
 import sys
 import time
 
-from . import rhao_mm, rhao_scaling, socp_backends
+from . import mpc_window, rhao_mm, rhao_scaling, socp_backends
 
-STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "socp": socp_backends.main}
+STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main}
 
 
 def main(argv=None) -> int:

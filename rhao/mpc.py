@@ -91,6 +91,12 @@ def prior_covariance(j_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.nda
     return P
 
 
+def feasible(metrics: Metrics) -> bool:
+    """`Metrics.feasible` without its pandas table (the same test: worst residual <= tol)."""
+    worst = [np.nanmax(r[1:]) for r in metrics.residuals.values() if np.isfinite(r[1:]).any()]
+    return max(worst) <= metrics.tol
+
+
 def predicted_path(state_pred: np.ndarray, F: np.ndarray, length: int) -> np.ndarray:
     """Rows k = 0..L of the window's target path: row k >= 1 is [F^(k-1) state_pred]_{1:3} (slot t+k-1);
     row 0 ([F^-1 state_pred]_{1:3}) is never used by the FIM."""
@@ -193,7 +199,7 @@ class MPC(Policy):
         shifted = self.shifted(obs, length)
         if shifted is not None:
             starts.insert(0, ("warm", shifted, evaluate(shifted, path, sc, initial=initial)))
-        usable = [c for c in starts if c[2].feasible] or starts
+        usable = [c for c in starts if feasible(c[2])] or starts
         warm_from, warm, _ = min(usable, key=lambda c: c[2].mean_rho)          # the shift wins ties
         ocp = self.ocp(length)
         sol = ocp.solve(warm, path, path, np.zeros((length + 1, sc.n, sc.m)), method=self.name, initial=initial)
@@ -202,9 +208,9 @@ class MPC(Policy):
 
         candidates: list[tuple[str, Plan, Metrics]] = [("nlp", sol.plan, sol.metrics)] if sol.success else []
         candidates += starts
-        feasible = [c for c in candidates if c[2].feasible]
-        if feasible:
-            choice, plan, metrics = min(feasible, key=lambda c: c[2].mean_rho)    # first wins ties
+        ok = [c for c in candidates if feasible(c[2])]
+        if ok:
+            choice, plan, metrics = min(ok, key=lambda c: c[2].mean_rho)          # first wins ties
         else:
             choice, plan, metrics = "rhao-infeasible", rhao_plan, candidates[-1][2]
         self._prev = plan

@@ -10,7 +10,7 @@ from ocp.reference import pursuit_plan
 from ocp.transcription import OCPOptions, WholeHorizonOCP
 from rhao import POLICIES, RHAO, Observation, Policy, make_policy, simulate
 from rhao.blocks import slot_rho
-from rhao.mpc import MPC, mpc_options, predicted_path, prior_covariance
+from rhao.mpc import MPC, feasible, mpc_options, predicted_path, prior_covariance
 
 SC = Scenario().replace(horizon=6)
 F, Q, J0 = model.dynamics(SC)
@@ -136,8 +136,12 @@ def test_mpc_2_closed_loop_is_feasible_and_scored_by_the_evaluator():
     assert [s["window"] for s in plan.info.slots] == [2, 2, 2, 2, 2, 1]
     assert all(s["status"] == "ok" for s in plan.info.slots)
     assert plan.info.status == "ok"
+    assert plan.info.slots[0]["warm_start"] == "rhao"                 # no earlier window at t = 1
+    assert {s["warm_start"] for s in plan.info.slots[1:]} <= {"warm", "rhao"}
     rhao = evaluate(simulate(SC, r, "rhao").plan, r.target_positions, SC)
     assert m.mean_rho < rhao.mean_rho
+    bad = evaluate(simulate(SC, r, "b2-fixed-delta").plan, r.target_positions, SC)
+    assert feasible(m) == m.feasible and feasible(bad) == bad.feasible and not bad.feasible
 
 
 def test_window_shrinks_and_the_warm_start_shifts():
