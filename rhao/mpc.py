@@ -26,29 +26,31 @@ What the window NLP is given (everything causal, from the `Observation`):
   start's own covariances, a parameter of each solve (P late in the mission is orders of magnitude
   below the build-time nominal scale).
 
-Warm start: the better (by the evaluator on the window, feasible first) of two starts: the previous
+Warm start: the best (by the evaluator on the window, feasible first) of three starts: the previous
 window's chosen plan shifted by one slot, its last slot repeated (for W = 1: hold the current
-positions with the last split), and RHAO's step (Blocks 1-4 as RHAO) followed by hovering with the
-same split.  At t = 1 there is only RHAO's step.  RHAO's step is computed every slot (it is also
-the fallback).  Why both: with RHAO's step as the only start, W = 1 lost 0.7 % on run 0 (T = 60) to
-rhao-mm although it is the exact one-slot optimum: where RHAO's surrogate step lands far off
-(full-speed jumps), Ipopt converges to a poor local optimum near it (measured at T = 25, slot 25:
-the three MUAVs bunched on one side of the target, rho_t 0.693 against 0.668 from holding).
+positions with the last split); rhao-mm's step; and RHAO's step (Blocks 1-4 as RHAO), each of the
+two steps followed by hovering with the same split.  At t = 1 there is no shift.  Both steps are
+computed every slot (~2 ms for rhao-mm, ~20 ms for RHAO at N = 3; RHAO's is also the fallback).  Why
+three: the one-slot problem has poor local optima.  From RHAO's step alone mpc-1 lost 0.7 % to
+rhao-mm on run 0 (T = 60); from the better of the shift and RHAO's step it still lost up to 1.8 %
+(run 4): at slot 25 Ipopt moved the three MUAVs from an even spread into a cluster on the BS side of
+the target (rho_t 0.691 on the prediction, where rhao-mm's spread reaches 0.669) and every later
+exact one-slot step stayed in that basin.
 
 Choice of the applied slot ("kept best of"): among the Ipopt solution (only if Ipopt reports
-success), the warm start and RHAO's step (+ hover), each scored by `ocp.evaluate` on the window
+success) and the three starts, each scored by `ocp.evaluate` on the window
 (predicted path, from the current state), the feasible one with the lowest window mean rho is
 applied.  So a window never does worse on its own exact objective than its warm start or RHAO's
 step, and for W = 1 the applied slot's rho_t is never above RHAO's step's from the same
 observation (`tests/test_mpc.py`).  A failed Ipopt solve (any status but success) is not used; its
-status is logged and the slot falls back to the better feasible of the warm start and RHAO's step
-(RHAO's step when neither is feasible on the window: ``choice = "rhao-infeasible"``).  The OCP's
+status is logged and the slot falls back to the best feasible start
+(RHAO's step when none is feasible on the window: ``choice = "rhao-infeasible"``).  The OCP's
 tie-breaks and solver-internal quantities never reach a score: the closed loop's plan is scored
 by the evaluator like every method.
 
 Per-slot log: ``status`` ("ok" or Ipopt's failure status, or ``prior-not-spd``), ``ipopt_status``,
 ``ipopt_iterations``, ``solve_time`` (Ipopt's wall time), ``window``, ``warm_start`` ("warm" = the
-shift, "rhao"), ``choice`` ("nlp", "warm",
+shift, "rhao-mm", "rhao"), ``choice`` ("nlp", "warm", "rhao-mm",
 "rhao", "rhao-infeasible"), ``window_rho`` (the applied window's mean rho on the predicted path),
 ``rho_slot`` (its rho_t), ``pairs``.
 """
@@ -64,7 +66,7 @@ from ocp.evaluate import InitialState, Metrics
 from ocp.scenario import Scenario
 from ocp.transcription import OCPOptions, WholeHorizonOCP
 
-from .policy import RHAO, Decision, Observation, Policy
+from .policy import RHAO, Decision, Observation, Policy, RHAOMonotone
 
 NAME = re.compile(r"mpc-([1-9][0-9]*)")
 
@@ -128,7 +130,7 @@ class MPC(Policy):
         self.options = mpc_options() if options is None else options
         if not self.options.parametric_initial:
             raise ValueError("mpc-W needs OCPOptions(parametric_initial=True)")
-        self.rhao = RHAO(sc)
+        self.rhao, self.rhao_mm = RHAO(sc), RHAOMonotone(sc)
         self._ocps: dict[int, WholeHorizonOCP] = {}
         self._F, self._Q, _ = model.dynamics(sc)
         self._prev: Plan | None = None
@@ -195,7 +197,10 @@ class MPC(Policy):
         path = predicted_path(obs.state_pred, self._F, length)
 
         rhao_plan = self.hold_after(obs, length, rhao.muav, rhao.delta)
-        starts = [("rhao", rhao_plan, evaluate(rhao_plan, path, sc, initial=initial))]
+        mm = self.rhao_mm.step(obs)
+        mm_plan = self.hold_after(obs, length, mm.muav, mm.delta)
+        starts = [("rhao-mm", mm_plan, evaluate(mm_plan, path, sc, initial=initial)),
+                  ("rhao", rhao_plan, evaluate(rhao_plan, path, sc, initial=initial))]
         shifted = self.shifted(obs, length)
         if shifted is not None:
             starts.insert(0, ("warm", shifted, evaluate(shifted, path, sc, initial=initial)))
@@ -215,7 +220,7 @@ class MPC(Policy):
             choice, plan, metrics = "rhao-infeasible", rhao_plan, candidates[-1][2]
         self._prev = plan
         log |= dict(choice=choice, window_rho=metrics.mean_rho, rho_slot=float(metrics.rho[1]))
-        if choice.startswith("rhao"):
+        if choice in ("rhao", "rhao-infeasible"):
             return Decision(rhao.muav, rhao.delta, rhao.cuav, rhao.admission, rhao.wpt_power, log)
         muav_now, delta = plan.muav[1].copy(), plan.delta[1].copy()
         cuav_now, a, p = self.charge(obs, muav_now, pairs)                  # Blocks 3 and 4 at the MPC's q[t]

@@ -136,8 +136,8 @@ def test_mpc_2_closed_loop_is_feasible_and_scored_by_the_evaluator():
     assert [s["window"] for s in plan.info.slots] == [2, 2, 2, 2, 2, 1]
     assert all(s["status"] == "ok" for s in plan.info.slots)
     assert plan.info.status == "ok"
-    assert plan.info.slots[0]["warm_start"] == "rhao"                 # no earlier window at t = 1
-    assert {s["warm_start"] for s in plan.info.slots[1:]} <= {"warm", "rhao"}
+    assert plan.info.slots[0]["warm_start"] in ("rhao-mm", "rhao")     # no earlier window at t = 1
+    assert {s["warm_start"] for s in plan.info.slots[1:]} <= {"warm", "rhao-mm", "rhao"}
     rhao = evaluate(simulate(SC, r, "rhao").plan, r.target_positions, SC)
     assert m.mean_rho < rhao.mean_rho
     bad = evaluate(simulate(SC, r, "b2-fixed-delta").plan, r.target_positions, SC)
@@ -176,12 +176,13 @@ def test_a_failed_solve_falls_back_and_is_logged():
     slots = trace.plan.info.slots
     assert all(s["ipopt_status"] == "Maximum_Iterations_Exceeded" for s in slots)
     assert all(s["status"] == "Maximum_Iterations_Exceeded" for s in slots)
-    assert all(s["choice"] in ("warm", "rhao") for s in slots)
+    assert all(s["choice"] in ("warm", "rhao-mm", "rhao") for s in slots)
     assert "Maximum_Iterations_Exceeded" in trace.plan.info.status
     m = evaluate(trace.plan, r.target_positions, SC)
     assert m.feasible
-    # the fallback's first slot is RHAO's step while the warm start is RHAO's (+ hover)
-    np.testing.assert_allclose(trace.plan.muav[1], simulate(SC, r, "rhao").plan.muav[1])
+    # at t = 1 the fallback is the better of the two steps (+ hover) on the window
+    first = slots[0]["choice"]
+    np.testing.assert_allclose(trace.plan.muav[1], simulate(SC, r, first).plan.muav[1])
 
 
 def test_mpc_names_are_registered():
