@@ -26,7 +26,8 @@ P_t = J[t]^-1 = (Pp_t^-1 + J_M,t)^-1 is the unique symmetric solution of
 (for Pp_t > 0 the operator X -> B X + X B^T, B = (I + Pp_t J_M,t) / 2, has eigenvalues >= 1), so 21
 local equations per slot replace the dense chain of 6x6 inverses whose exact Hessian couples every
 slot.  By default P_t = D_t L_t L_t^T D_t, the 21 variables being the lower-triangular L_t (diagonal
->= 0), with D_t = diag(sqrt(diag P_t)) of a reference plan (P spans ~200 m^2 down to ~0.05 (m/s)^2).
+>= 0), with D_t = diag(sqrt(diag P_t)) of a reference plan (P spans ~200 m^2 down to ~0.05 (m/s)^2);
+with ``OCPOptions.cov_scale = "warm-start"`` D_t is that of each solve's warm start, a parameter.
 The Cholesky form keeps every iterate's covariance positive semi-definite; with ``cholesky=False``
 the variables are the lower triangle of D_t^-1 P_t D_t^-1 itself, and Ipopt can wander into
 indefinite covariances where the operator above is singular and stall there ("infeasible").  The
@@ -518,7 +519,6 @@ class WholeHorizonOCP:
             The covariance scale D_t (default: `covariance_scale(plan, fim_path, initial)`).
         """
         sc, T, lay = self.sc, self.horizon, self.layout
-        initial = InitialState.default(sc) if initial is None else initial
         if plan.horizon != T:
             raise ValueError(f"plan '{plan.method}' has horizon {plan.horizon}, the OCP {T}")
         x = np.zeros(lay.size)
@@ -529,7 +529,7 @@ class WholeHorizonOCP:
         lay.put(x, "p", plan.wpt_power[1:] / _positive(sc.energy.p_wpt_max, 1.0))
         if "a" in lay.index:
             lay.put(x, "a", plan.admission[1:])
-        plan = self._started(plan, initial)
+        plan = plan if initial is None else self._started(plan, initial)
         bm, bc = battery_trajectories(sc, plan, initial)
         lay.put(x, "bm", bm[1:] / ENERGY)
         lay.put(x, "bc", bc[1:] / ENERGY)
@@ -549,9 +549,11 @@ class WholeHorizonOCP:
         muav[0], cuav[0] = initial.muav, initial.cuav
         return Plan(plan.method, muav, cuav, plan.delta, plan.admission, plan.wpt_power, plan.info)
 
-    def _covariances(self, plan: Plan, delta: np.ndarray, fim_path: np.ndarray, initial: InitialState) -> np.ndarray:
-        """P_t = J[t]^-1 for t = 1..T of `plan` from `initial`'s P[0] by the numpy recursion, (T, 6, 6)."""
-        j0 = np.linalg.inv(initial.covariance)
+    def _covariances(self, plan: Plan, delta: np.ndarray, fim_path: np.ndarray,
+                     initial: InitialState | None) -> np.ndarray:
+        """P_t = J[t]^-1 for t = 1..T of `plan` from `initial`'s P[0] (default J0^-1) by the numpy
+        recursion, (T, 6, 6)."""
+        j0 = None if initial is None else np.linalg.inv(initial.covariance)
         return np.linalg.inv(pcrb_trajectory(self.sc, plan.muav, delta, np.asarray(fim_path)[: self.horizon + 1],
                                              j0))[1:]
 
@@ -560,8 +562,7 @@ class WholeHorizonOCP:
         ``OCPOptions.cov_scale = "warm-start"`` sqrt(diag P_t) of `plan` itself from `initial`."""
         if self.options.cov_scale != "warm-start":
             return self._cov_scale
-        initial = InitialState.default(self.sc) if initial is None else initial
-        plan = self._started(plan, initial)
+        plan = plan if initial is None else self._started(plan, initial)
         cov = self._covariances(plan, np.clip(plan.delta, 0.0, 1.0), fim_path, initial)
         return np.sqrt(np.einsum("tii->ti", cov))
 
@@ -631,16 +632,17 @@ class WholeHorizonOCP:
             ubg[self._c5b_rows] = np.where(admission[1:].ravel() > 0, 0.0, np.inf)    # C5b where admitted
         else:
             admission = None
-        init = InitialState.default(sc) if initial is None else initial
+        if initial is not None and _same_state(initial, InitialState.default(sc)):
+            initial = None                                  # the scenario's own start, with J0 itself
         if self.options.parametric_initial:
-            params.append(self._initial_params(init))
-        elif initial is not None and not _same_state(initial, InitialState.default(sc)):
+            params.append(self._initial_params(InitialState.default(sc) if initial is None else initial))
+        elif initial is not None:
             raise ValueError("this OCP was built with the scenario's initial state folded in; "
                              "build it with OCPOptions(parametric_initial=True) to solve from another one")
-        scale = self.covariance_scale(start, fim_path, init)
+        scale = self.covariance_scale(start, fim_path, initial)
         if self.options.cov_scale == "warm-start":
             params.append(scale.ravel())                    # column-major (6, T) = row-major (T, 6)
-        x0 = np.clip(self.initial_guess(start, fim_path, init, scale), self._lbx, ubx)
+        x0 = np.clip(self.initial_guess(start, fim_path, initial, scale), self._lbx, ubx)
         tic = time.perf_counter()
         warm = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
         sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg, **warm)
