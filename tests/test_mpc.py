@@ -104,7 +104,7 @@ def test_prior_covariance_inverts_the_prediction(observations):
 # ---------------------------------------------------------------------------------------------
 
 def test_mpc_1_is_never_worse_than_rhaos_step_on_its_own_one_slot_objective(observations):
-    better = 0
+    better = skipped = 0
     for sc, obs in observations:
         mpc, rhao = MPC(sc, 1), RHAO(sc)
         ref = rhao.step(obs)
@@ -112,13 +112,15 @@ def test_mpc_1_is_never_worse_than_rhaos_step_on_its_own_one_slot_objective(obse
                             prior_covariance(obs.j_pred, F, Q))
         warm = mpc.hold_after(obs, 1, ref.muav, ref.delta)
         if not evaluate(warm, predicted_path(obs.state_pred, F, 1), sc, initial=init).feasible:
-            pytest.skip(f"RHAO's step at slot {obs.t} is not a feasible start of the one-slot NLP")
+            skipped += 1           # RHAO's step is not a feasible point of the one-slot NLP: no claim
+            continue
         dec = mpc.step(obs)
         mine = slot_rho(obs.j_pred, dec.muav, obs.xi_pred, dec.delta, sc)
         theirs = slot_rho(obs.j_pred, ref.muav, obs.xi_pred, ref.delta, sc)
         assert mine <= theirs * (1 + 1e-9), (obs.t, mine, theirs, dec.log["choice"])
         assert dec.log["rho_slot"] == pytest.approx(mine, rel=1e-9)
         better += mine < theirs * (1 - 1e-6)
+    assert skipped == 0                               # none so far on these 9 observations
     assert better >= len(observations) // 2          # and the exact solve usually improves on it
 
 
