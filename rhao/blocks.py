@@ -248,6 +248,7 @@ class SCAResult:
     stop: str = ""                 # "tolerance", "max_iter", "socp_failed"; with the line search also
                                    # "rejected" (no length in the backtracking passed) or "stationary"
                                    # (the SOCP predicts no decrease: w^T d <= 0)
+    socp_failures: int = 0         # failed SOCPs (0 or 1: the SCA stops at the first), see `sca_trajectory`
 
     @property
     def monotone(self) -> bool:
@@ -264,8 +265,16 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
 
     The SCA starts at q^(0) = q[t-1] = `start`.  Choice (the paper leaves it open): the returned
     delta is delta* at the returned positions, since eq. delta_opt is a function of q_n[t]; the
-    value from the last iteration's start point could break C1.  If a SOCP fails, the last
-    feasible iterate is kept and the status says so.
+    value from the last iteration's start point could break C1.
+
+    Solver faults.  A SOCP that raises, returns a non-optimal status (e.g. Clarabel's
+    ``NumericalError``, ``MaxIterations``) or non-finite positions ends the slot's SCA with the *safe
+    action*: the last accepted iterate of the slot, or, if the first SOCP fails, hovering at q[t-1],
+    in both cases with delta* there.  Every such iterate satisfies C6a (it lies in the speed balls) and
+    C7a (the linearised separation is a lower bound of the convex ||q_n - q_n'||^2, and hovering
+    repeats the previous slot's separations; with the line search, see below).  The failure is counted in
+    ``SCAResult.socp_failures`` and the status reads ``socp_failed: <status or exception type>``.
+    Only `Exception` is caught: Ctrl-C still stops the run.
 
     With `line_search` (``rhao-mm``) the SOCP is the same, but its solution q^+ is only a search
     direction d = q^+ - q^(l): the next iterate is q^(l) + s d with the first s in 1, shrink, shrink^2, ...
@@ -303,15 +312,18 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     rho_path = [rho]
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
     steps: list[float] = []
-    status, stop, solve_time, it = "optimal", "tolerance", 0.0, 0
+    status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
     while it < max_iter:
         w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
-        new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+        try:
+            new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+        except Exception as exc:                  # a solver fault: fall back to the safe action
+            new_xy, st = None, type(exc).__name__
         solve_time += time.perf_counter() - t0
         it += 1
-        if new_xy is None:
-            status, stop = st, "socp_failed"
+        if new_xy is None or not np.all(np.isfinite(new_xy)):
+            status, stop, failures = f"socp_failed: {st if new_xy is None else 'non-finite solution'}", "socp_failed", 1
             break
         new = np.column_stack([new_xy, np.full(len(q), H)])
         if line_search is None:
@@ -349,7 +361,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
             break
     else:
         status = stop = "max_iter"
-    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time, steps, stop)
+    return SCAResult(q, delta, it, rho_path, surrogate, status, solve_time, steps, stop, socp_failures=failures)
 
 
 # ---------------------------------------------------------------------------------------------
