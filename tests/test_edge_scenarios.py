@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
+from compare.experiment import BASELINES
 
 RUN = ["--horizon", "4", "--runs", "1", "--quiet"]
 
@@ -24,7 +25,7 @@ def _compare(tmp_path, toml, *extra):
 def test_fleet_edge_cases_run_with_the_reference(toml, n, m, ocp, tmp_path):
     out, runs, _ = _compare(tmp_path, toml, "--ocp", ocp)
     refs = {"ocp-relaxed", "ocp-fixed", "ocp-rounded"} if ocp == "both" else {"ocp-fixed"}
-    assert set(runs["method"]) == {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", *refs}
+    assert set(runs["method"]) == {*BASELINES, *refs}
     assert not runs["status"].str.startswith("error").any()
     assert np.isfinite(runs["mean_rho"]).all()
     traj = pd.read_csv(out / "trajectories.csv")
@@ -57,7 +58,7 @@ def test_an_unreachable_rate_is_infeasible_for_every_method_and_the_comparison_c
     out, runs, report = _compare(tmp_path, "[radio]\nrate_min = 1e9\n")
     err = capsys.readouterr().err
     assert "warning: radio.rate_min = 1e+09 bit/s exceeds the largest uplink capacity" in err
-    assert len(runs) == 8 and not runs["feasible"].any()
+    assert len(runs) == len(BASELINES) + 3 and not runs["feasible"].any()
     assert all(v.split(";")[0] == "C1:4" for v in runs["violations"])          # C1 broken in every slot
     assert (runs["worst_constraint"] == "C1").all()
     assert runs["gap"].isna().all()                                             # no feasible reference
