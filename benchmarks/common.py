@@ -47,6 +47,22 @@ def swarm(n: int, horizon: int = 60) -> Scenario:
                                           "fleet.cuav_ring_radius": r_cuav})
 
 
+def closed_loop(sc: Scenario, policy, runs: int) -> tuple[list[dict], list[float], int]:
+    """Run `policy` on realisations 0..runs-1 (seed 0): its per-slot logs, mean rho per run, feasible runs."""
+    from ocp import draw_realisation, evaluate
+    from rhao import run
+
+    logs, rhos, feasible = [], [], 0
+    for r in range(runs):
+        real = draw_realisation(sc, 0, r)
+        plan = run(sc, real, policy)
+        m = evaluate(plan, real.target_positions, sc)
+        logs += plan.info.slots
+        rhos.append(m.mean_rho)
+        feasible += m.feasible
+    return logs, rhos, feasible
+
+
 def write(name: str, df: pd.DataFrame) -> Path:
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.csv"

@@ -14,10 +14,9 @@ import time
 import numpy as np
 import pandas as pd
 
-from ocp import draw_realisation, evaluate
-from rhao import make_policy, run
+from rhao import make_policy
 
-from .common import show, swarm, write
+from .common import closed_loop, show, swarm, write
 
 
 def study(windows=(1, 5, 10, 20), n: int = 3, horizon: int = 60, runs: int = 1) -> pd.DataFrame:
@@ -28,14 +27,7 @@ def study(windows=(1, 5, 10, 20), n: int = 3, horizon: int = 60, runs: int = 1) 
         t0 = time.perf_counter()
         policy.prepare()
         build = time.perf_counter() - t0
-        logs, rhos, feasible = [], [], 0
-        for r in range(runs):
-            real = draw_realisation(sc, 0, r)
-            plan = run(sc, real, policy)
-            m = evaluate(plan, real.target_positions, sc)
-            logs += plan.info.slots
-            rhos.append(m.mean_rho)
-            feasible += m.feasible
+        logs, rhos, feasible = closed_loop(sc, policy, runs)
         step = 1e3 * np.array([s["step_time"] for s in logs])
         rows.append({"N": n, "W": w, "slots": len(logs), "build_s": build,
                      "slot_ms_median": np.median(step), "slot_ms_p10": np.percentile(step, 10),

@@ -13,10 +13,9 @@ import math
 import numpy as np
 import pandas as pd
 
-from ocp import draw_realisation, evaluate
-from rhao import make_policy, run
+from rhao import make_policy
 
-from .common import show, swarm, write
+from .common import closed_loop, show, swarm, write
 
 METHODS = ("rhao", "rhao-mm")
 
@@ -27,14 +26,7 @@ def study(sizes=(3, 10), horizon: int = 60, runs: int = 3) -> pd.DataFrame:
         sc = swarm(n, horizon)
         for name in METHODS:
             policy = make_policy(name, sc)
-            logs, rhos, feasible = [], [], 0
-            for r in range(runs):
-                real = draw_realisation(sc, 0, r)
-                plan = run(sc, real, policy)
-                m = evaluate(plan, real.target_positions, sc)
-                logs += plan.info.slots
-                rhos.append(m.mean_rho)
-                feasible += m.feasible
+            logs, rhos, feasible = closed_loop(sc, policy, runs)
             step = 1e3 * np.array([s["step_time"] for s in logs])
             its = np.array([s["sca_iterations"] for s in logs])
             rows.append({"N": n, "M": math.ceil(n / 2), "method": name, "slots": len(logs),

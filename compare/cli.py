@@ -160,6 +160,13 @@ def _csv(df: pd.DataFrame, path: Path) -> None:
     df.to_csv(path, index=False, float_format="%.17g", lineterminator="\n")
 
 
+def experiment_record(args) -> dict:
+    """The settings, git commit and package versions written beside every comparison's or sweep's outputs."""
+    return {"methods": list(args.methods), "ocp": args.ocp, "information": args.information,
+            "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "git_commit": _git_commit(),
+            **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
+
+
 def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float):
     """Write every file of the output folder; returns the summary table."""
     order = list(args.methods) + [f"ocp-{m}" for m in ("relaxed", "fixed", "rounded")]
@@ -174,11 +181,7 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     versions = package_versions()
     doc = scenario_to_dict(sc)
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
-    doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, "methods": list(args.methods),
-                         "ocp": args.ocp, "information": args.information,
-                         "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter,
-                         "git_commit": _git_commit(),
-                         **{f"version_{k.replace('-', '_')}": v for k, v in versions.items()}}
+    doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, **experiment_record(args)}
     (folder / "scenario.toml").write_text(tomlio.dumps(doc))
     _csv(traj, folder / "trajectories.csv")
     _csv(per_slot, folder / "per_slot.csv")

@@ -39,7 +39,7 @@ from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
 
 from . import checkpoint, plots, tables, tomlio
-from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, package_versions
+from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, experiment_record
 from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, run_task
 from .report import _fmt
 
@@ -348,10 +348,7 @@ def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], poi
     doc = scenario_to_dict(base)
     doc["grid"] = dict(grid)                         # dotted keys: reads back as [grid] tables of the scenario
     doc["experiment"] = {"swept_fields": list(grid), "points": len(points), "seed": args.seed, "runs": base.runs,
-                         "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
-                         "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter,
-                         "git_commit": _git_commit(),
-                         **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
+                         **experiment_record(args)}
     (folder / "sweep.toml").write_text(tomlio.dumps(doc))
     _csv(rows, folder / "sweep.csv")
     _csv(summary, folder / "sweep_summary.csv")
