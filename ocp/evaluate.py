@@ -98,10 +98,12 @@ class Metrics:
         return pd.DataFrame(rows)
 
     def worst_violation(self) -> tuple[str, float]:
-        """(constraint, residual) of the largest residual over all constraints."""
-        table = self.constraint_table().dropna(subset=["worst"])
-        row = table.loc[table["worst"].idxmax()]
-        return str(row["constraint"]), float(row["worst"])
+        """(constraint, residual) of the largest residual over slots 1..T and all constraints (the first
+        constraint in `CONSTRAINTS` order on a tie); plain numpy, since policies call it per slot."""
+        worst = {name: float(np.nanmax(self.residuals[name][1:])) for name in CONSTRAINTS
+                 if not np.all(np.isnan(self.residuals[name][1:]))}
+        name = max(worst, key=worst.get)
+        return name, worst[name]
 
     @property
     def feasible(self) -> bool:

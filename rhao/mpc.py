@@ -64,7 +64,7 @@ import numpy as np
 from ocp import Plan, evaluate, model
 from ocp.evaluate import InitialState, Metrics
 from ocp.scenario import Scenario
-from ocp.transcription import OCPOptions, WholeHorizonOCP
+from ocp.transcription import OCPOptions, WholeHorizonOCP, prior_mean_path
 
 from .policy import RHAO, Decision, Observation, Policy, RHAOMonotone
 
@@ -93,19 +93,11 @@ def prior_covariance(j_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.nda
     return P
 
 
-def feasible(metrics: Metrics) -> bool:
-    """`Metrics.feasible` without its pandas table (the same test: worst residual <= tol)."""
-    worst = [np.nanmax(r[1:]) for r in metrics.residuals.values() if np.isfinite(r[1:]).any()]
-    return max(worst) <= metrics.tol
-
-
-def predicted_path(state_pred: np.ndarray, F: np.ndarray, length: int) -> np.ndarray:
+def predicted_path(sc: Scenario, state_pred: np.ndarray, length: int) -> np.ndarray:
     """Rows k = 0..L of the window's target path: row k >= 1 is [F^(k-1) state_pred]_{1:3} (slot t+k-1);
     row 0 ([F^-1 state_pred]_{1:3}) is never used by the FIM."""
-    states = [np.linalg.solve(F, state_pred), np.asarray(state_pred, dtype=float)]
-    for _ in range(length - 1):
-        states.append(F @ states[-1])
-    return np.array(states)[:, :3]
+    F = model.transition_matrix(sc.tau)
+    return prior_mean_path(sc, np.linalg.solve(F, state_pred), length)
 
 
 class MPC(Policy):
@@ -194,7 +186,7 @@ class MPC(Policy):
                             log | dict(status="prior-not-spd", choice="rhao-infeasible", window_rho=np.nan,
                                        rho_slot=np.nan))
         initial = InitialState(obs.muav, obs.cuav, obs.muav_battery, obs.cuav_battery, P_prev)
-        path = predicted_path(obs.state_pred, self._F, length)
+        path = predicted_path(self.sc, obs.state_pred, length)
 
         rhao_plan = self.hold_after(obs, length, rhao.muav, rhao.delta)
         mm = self.rhao_mm.step(obs)
@@ -204,7 +196,7 @@ class MPC(Policy):
         shifted = self.shifted(obs, length)
         if shifted is not None:
             starts.insert(0, ("warm", shifted, evaluate(shifted, path, sc, initial=initial)))
-        usable = [c for c in starts if feasible(c[2])] or starts
+        usable = [c for c in starts if c[2].feasible] or starts
         warm_from, warm, _ = min(usable, key=lambda c: c[2].mean_rho)          # the shift wins ties
         ocp = self.ocp(length)
         sol = ocp.solve(warm, path, path, np.zeros((length + 1, sc.n, sc.m)), method=self.name, initial=initial)
@@ -213,7 +205,7 @@ class MPC(Policy):
 
         candidates: list[tuple[str, Plan, Metrics]] = [("nlp", sol.plan, sol.metrics)] if sol.success else []
         candidates += starts
-        ok = [c for c in candidates if feasible(c[2])]
+        ok = [c for c in candidates if c[2].feasible]
         if ok:
             choice, plan, metrics = min(ok, key=lambda c: c[2].mean_rho)          # first wins ties
         else:

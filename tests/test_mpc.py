@@ -10,7 +10,7 @@ from ocp.reference import pursuit_plan
 from ocp.transcription import OCPOptions, WholeHorizonOCP
 from rhao import POLICIES, RHAO, Observation, Policy, make_policy, simulate
 from rhao.blocks import slot_rho
-from rhao.mpc import MPC, feasible, mpc_options, predicted_path, prior_covariance
+from rhao.mpc import MPC, mpc_options, predicted_path, prior_covariance
 
 SC = Scenario().replace(horizon=6)
 F, Q, J0 = model.dynamics(SC)
@@ -71,7 +71,7 @@ def test_objective_is_the_pcrb_trace_from_a_non_default_prior(observations):
     P0 = prior_covariance(obs.j_pred, F, Q)
     assert np.trace(P0) < 0.1 * np.trace(np.linalg.inv(J0))          # far from the scenario's prior
     init = InitialState(obs.muav, obs.cuav, obs.muav_battery - 500.0, obs.cuav_battery, P0)
-    path = predicted_path(obs.state_pred, F, L)
+    path = predicted_path(sc, obs.state_pred, L)
     ocp = WholeHorizonOCP(sc, L, "fixed", mpc_options())
     start = MPC(sc, L).hold_after(obs, L, obs.muav, np.array([model.delta_opt(q, sc.radio) for q in obs.muav]))
     sol = ocp.solve(start, path, path, np.zeros((L + 1, sc.n, sc.m)), initial=init)
@@ -111,7 +111,7 @@ def test_mpc_1_is_never_worse_than_rhaos_step_on_its_own_one_slot_objective(obse
         init = InitialState(obs.muav, obs.cuav, obs.muav_battery, obs.cuav_battery,
                             prior_covariance(obs.j_pred, F, Q))
         warm = mpc.hold_after(obs, 1, ref.muav, ref.delta)
-        if not evaluate(warm, predicted_path(obs.state_pred, F, 1), sc, initial=init).feasible:
+        if not evaluate(warm, predicted_path(sc, obs.state_pred, 1), sc, initial=init).feasible:
             skipped += 1           # RHAO's step is not a feasible point of the one-slot NLP: no claim
             continue
         dec = mpc.step(obs)
@@ -143,7 +143,11 @@ def test_mpc_2_closed_loop_is_feasible_and_scored_by_the_evaluator():
     rhao = evaluate(simulate(SC, r, "rhao").plan, r.target_positions, SC)
     assert m.mean_rho < rhao.mean_rho
     bad = evaluate(simulate(SC, r, "b2-fixed-delta").plan, r.target_positions, SC)
-    assert feasible(m) == m.feasible and feasible(bad) == bad.feasible and not bad.feasible
+    assert not bad.feasible
+    for metrics in (m, bad):            # worst_violation (numpy) is the constraint table's maximum
+        table = metrics.constraint_table().dropna(subset=["worst"])
+        row = table.loc[table["worst"].idxmax()]
+        assert metrics.worst_violation() == (row["constraint"], row["worst"])
 
 
 def test_window_shrinks_and_the_warm_start_shifts():
