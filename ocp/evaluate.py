@@ -97,11 +97,11 @@ class Metrics:
                              violated_slots=int(np.sum(r > self.tol))))
         return pd.DataFrame(rows)
 
-    def worst_violation(self) -> tuple[str, float]:
-        """(constraint, residual) of the largest residual over slots 1..T and all constraints (the first
-        constraint in `CONSTRAINTS` order on a tie); plain numpy, since policies call it per slot."""
+    def worst_violation(self, ignore: tuple[str, ...] = ()) -> tuple[str, float]:
+        """(constraint, residual) of the largest residual over slots 1..T and all constraints but those in
+        `ignore` (the first in `CONSTRAINTS` order on a tie); plain numpy, since policies call it per slot."""
         worst = {name: float(np.nanmax(self.residuals[name][1:])) for name in CONSTRAINTS
-                 if not np.all(np.isnan(self.residuals[name][1:]))}
+                 if name not in ignore and not np.all(np.isnan(self.residuals[name][1:]))}
         name = max(worst, key=worst.get)
         return name, worst[name]
 

@@ -202,10 +202,7 @@ class OCPSolution:
 
     def worst_violation(self, ignore: tuple[str, ...] = ()) -> tuple[str, float]:
         """(constraint, residual) of the largest evaluated residual, skipping the names in `ignore`."""
-        table = self.metrics.constraint_table().dropna(subset=["worst"])
-        table = table[~table["constraint"].isin(ignore)]
-        row = table.loc[table["worst"].idxmax()]
-        return str(row["constraint"]), float(row["worst"])
+        return self.metrics.worst_violation(ignore)
 
     def feasible(self, ignore: tuple[str, ...] = ()) -> bool:
         """Every constraint of (P) but those in `ignore` holds within the evaluator's tolerance."""
