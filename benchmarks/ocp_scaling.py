@@ -96,7 +96,7 @@ def case_rows(n: int, T: int) -> list[dict]:
 def growth(df: pd.DataFrame) -> pd.DataFrame:
     """Exponent k of solve_s ~ c T^k per (N, mode, start), fitted on the converged rows."""
     out = []
-    for (n, mode, start), g in df[df["status"].isin(CONVERGED)].groupby(["N", "mode", "start"]):
+    for (n, mode, start), g in df[df["status"].str.startswith(CONVERGED)].groupby(["N", "mode", "start"]):
         if g["T"].nunique() >= 2:
             k = np.polyfit(np.log(g["T"]), np.log(g["solve_s"]), 1)[0]
             k_iter = np.polyfit(np.log(g["T"]), np.log(g["ms_per_iter"]), 1)[0]
@@ -111,7 +111,7 @@ def figure(df: pd.DataFrame) -> None:
     for (n, mode, start), g in df.groupby(["N", "mode", "start"]):
         g = g.sort_values("T")
         line, = ax.plot(g["T"], g["solve_s"], "-", lw=1, label=f"N={n} {mode} {start}")
-        ok = g["status"].isin(CONVERGED)
+        ok = g["status"].str.startswith(CONVERGED)
         ax.plot(g["T"][ok], g["solve_s"][ok], "o", color=line.get_color(), ms=4)
         ax.plot(g["T"][~ok], g["solve_s"][~ok], "o", mfc="none", color=line.get_color(), ms=6)
     ax.axhline(10, color="r", lw=0.8, ls=":", label="target T = 60: 10 s")

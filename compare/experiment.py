@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ocp import Scenario, draw_realisation, evaluate
+from ocp.plan import Plan
 from ocp.reference import solve_references
 from ocp.transcription import OCPOptions
 from rhao import make_policy
@@ -102,6 +103,7 @@ def run_task(task: Task) -> RunResult:
             t0 = time.perf_counter()
             try:
                 refs = solve_references(sc, real, plans["rhao"], modes, task.information,
+                                        schedule_starts=_best_feasible(plans, real, sc),
                                         options=OCPOptions(max_wall_time=task.ocp_time_limit,
                                                            max_iter=task.ocp_max_iter))
             except Exception as exc:
@@ -129,6 +131,14 @@ def run_task(task: Task) -> RunResult:
                            for k in dict.fromkeys(wanted)])
     return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS),
                      pd.DataFrame(rows), timing)
+
+
+def _best_feasible(plans: dict[str, Plan], real, sc: Scenario) -> list[Plan]:
+    """The run's feasible heuristic plan with the lowest mean rho (none if none is feasible): its
+    schedule is one of the reference's bases (`ocp.reference.solve_references`)."""
+    scored = [(m.mean_rho, name) for name, plan in plans.items()
+              if (m := evaluate(plan, real.target_positions, sc)).feasible]
+    return [plans[min(scored)[1]]] if scored else []
 
 
 def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:

@@ -1,9 +1,10 @@
 """The whole-horizon reference of a run: starts, multi-start solves and the rounded repair.
 
 `solve_references` is what `compare` calls per realisation.  It solves (P) with the admission fixed
-to RHAO's schedule; it also solves without WPT from the pursuit plan, relaxes the admission from
-that solution, rounds the relaxed admission to a one-to-one binary schedule and re-solves with it
-fixed, so a binary-feasible reference exists whenever one of those solves is feasible.  Every
+to RHAO's schedule; it also solves the binary schedules at hand (no WPT, and those of the plans it is
+given) in fixed mode, relaxes the admission from the best of them, rounds the relaxed admission to a
+one-to-one binary schedule and re-solves with it fixed, so a binary-feasible reference exists whenever
+one of those solves is feasible.  Every
 candidate is scored by `ocp.evaluate` against the true target path.  The NLPs are built once per
 (scenario, horizon, mode, options) and process (`build_ocp`).
 """
@@ -141,9 +142,9 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
     Candidates are ranked by mean rho on the NLP's own path `fim_path` (what the solver optimises, so
     a nominal-information reference never peeks at the truth) among those feasible in every
     constraint but `ignore`; without a feasible one, by the smallest worst violation.  A feasible start
-    that keeps the schedule (fixed mode) and beats every solve is returned in their place, its status
-    saying so (local solves are not monotone; the reference is the best plan found).  The returned
-    plan's ``info.wall_time`` and ``info.iterations`` are summed over all solves.
+    that keeps the schedule (fixed mode) and beats every solve by more than 1e-6 relative is returned
+    in their place, its status saying so (local solves are not monotone; the reference is the best
+    plan found).  The returned plan's ``info.wall_time`` and ``info.iterations`` are summed over all solves.
 
     Parameters
     ----------
@@ -170,7 +171,10 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
         if ocp.mode == "fixed" and not np.array_equal(start.admission[1:], schedule[1:]):
             continue
         kept = _kept_start(start, truth, path, sc, method or f"ocp-{ocp.mode}", best.plan.info)
-        if kept.feasible(ignore) and rank(kept) < rank(best):
+        # a solve may end up to 1e-6 relative above a start that meets the constraints only within
+        # tolerance (`WholeHorizonOCP._trust_region`); the start replaces it only if clearly better
+        kept_rank, best_rank = rank(kept), rank(best)
+        if kept.feasible(ignore) and (best_rank[0] or kept_rank[1] < best_rank[1] * (1 - 1e-6)):
             best = kept
     best.plan.info = dataclasses.replace(best.plan.info, wall_time=wall, iterations=iters)
     return best
@@ -190,23 +194,25 @@ def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, 
 def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
                      modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
                      extra_starts: Sequence[Plan] = (), relaxed_starts: Sequence[Plan] = (),
-                     horizon: int | None = None,
+                     schedule_starts: Sequence[Plan] = (), horizon: int | None = None,
                      options: OCPOptions | None = None) -> dict[str, Plan]:
     """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
 
-    The base start is the no-WPT solution (fixed mode, zero admission, started from the pursuit plan
-    on the FIM path), or the pursuit plan itself where `needs_wpt` proves that solve infeasible.
+    First the *base*: the best feasible of the fixed-mode solves of every binary schedule at hand, each
+    started from its own plan: no WPT at all (zero admission, from the pursuit plan on the FIM path;
+    skipped where `needs_wpt` proves it infeasible) and the schedule of each of `schedule_starts`.
+    Without a feasible one the base is the pursuit plan itself.  At T = 120 no plan without WPT
+    exists, so a schedule start (``compare`` passes the run's best feasible heuristic plan) is what
+    gives the relaxed solve a feasible start.
 
     * ``ocp-fixed`` (mode ``"fixed"``): admission fixed to RHAO's schedule; best (`best_of`) of the
       starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`), RHAO's plan,
       `extra_starts`.
     * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1]; best of the starts: the base
-      and `relaxed_starts`.  At T = 60 (run 0 of seed 0) the relaxed solve from the base takes 37
-      iterations (1.9 s); from the ocp-fixed solution it ended in Restoration_Failed after 870 (45 s)
-      and from RHAO's plan at the 1000-iteration cap (106 s), both worse, so neither is a default.
+      and `relaxed_starts`.
     * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
-      kept fixed, started from the relaxed solution; or the no-WPT solution where that is feasible
-      and better (its status then says so).  Binary-feasible whenever either solve is feasible.
+      kept fixed, started from the relaxed solution; or the base solve where that is feasible and
+      better (its status then says so).  Binary-feasible whenever either is feasible.
 
     Each plan's ``info.wall_time`` and ``info.iterations`` cover every solve that produced it.
 
@@ -225,6 +231,8 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
         Further warm starts of ocp-fixed (e.g. the baselines' plans).
     relaxed_starts : sequence of Plan
         Further warm starts of ocp-relaxed.
+    schedule_starts : sequence of Plan
+        Plans whose own schedules are solved in fixed mode as candidates of the base.
     horizon : int, optional
         Number of slots T (default sc.horizon).
     options : OCPOptions, optional
@@ -233,13 +241,15 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     truth = realisation.target_positions[: T + 1]
     path = target_path(sc, realisation, information, T)
     fixed_ocp = build_ocp(sc, T, "fixed", options)
-    base = pursuit_plan(sc, path, T)
-    no_wpt = None if needs_wpt(sc, T) else \
-        fixed_ocp.solve(base, truth, path, np.zeros_like(rhao_plan.admission), method="ocp-rounded")
-    if no_wpt is not None:
-        base = no_wpt.plan
-    out, fixed = {}, None
-    spent = [] if no_wpt is None else [no_wpt.plan.info]           # solves every reference builds on
+    pursuit = pursuit_plan(sc, path, T)
+    bases = [] if needs_wpt(sc, T) else \
+        [fixed_ocp.solve(pursuit, truth, path, np.zeros_like(rhao_plan.admission), method="ocp-rounded")]
+    bases += [fixed_ocp.solve(plan, truth, path, method="ocp-rounded") for plan in schedule_starts]
+    spent = [b.plan.info for b in bases]                           # solves every reference builds on
+    feasible_bases = [b for b in bases if b.feasible()]
+    base_sol = min(feasible_bases, key=lambda b: evaluate(b.plan, path, sc).mean_rho) if feasible_bases else None
+    base = pursuit if base_sol is None else base_sol.plan
+    out = {}
     if "fixed" in modes:
         starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan, *extra_starts]
         fixed = best_of(fixed_ocp, starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
@@ -250,15 +260,17 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
         start = dataclasses.replace(relaxed.plan, method="rounded-start")
         start.admission, start.wpt_power = round_admission(relaxed.plan, sc)
         rounded = fixed_ocp.solve(start, truth, path, method="ocp-rounded")
-        spent.append(dataclasses.replace(relaxed.plan.info))
-        out["ocp-relaxed"] = _charged(relaxed.plan, spent[:-1])
-        candidates = [s for s in (rounded, no_wpt) if s is not None and s.feasible()]
+        relaxed_info = dataclasses.replace(relaxed.plan.info)
+        out["ocp-relaxed"] = _charged(relaxed.plan, spent)
+        candidates = [s for s in (rounded, base_sol) if s is not None and s.feasible()]
         best = min(candidates, key=lambda s: evaluate(s.plan, path, sc).mean_rho) if candidates else rounded
-        if best is no_wpt:
-            best.plan.info = dataclasses.replace(best.plan.info, wall_time=0.0, iterations=0)
-            if start.admission.any():
-                best.plan.info.status += " (no-WPT schedule: better than the rounded one)"
-        out["ocp-rounded"] = _charged(best.plan, spent + [rounded.plan.info])
+        rounded_info = dataclasses.replace(rounded.plan.info)
+        # charged for every solve behind it: the bases, the relaxed solve and the rounded re-solve
+        own = dataclasses.replace(best.plan.info, wall_time=0.0, iterations=0)
+        best.plan = dataclasses.replace(best.plan, info=own)
+        if best is base_sol and not np.array_equal(start.admission, base_sol.plan.admission):
+            best.plan.info.status += " (base schedule: better than the rounded one)"
+        out["ocp-rounded"] = _charged(best.plan, spent + [relaxed_info, rounded_info])
     return out
 
 

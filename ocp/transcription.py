@@ -47,6 +47,7 @@ which scores every plan, uses the exact physics.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -86,9 +87,16 @@ class OCPOptions:
         stops at such an acceptable point (status ``Solved_To_Acceptable_Level``) instead of entering a
         restoration phase that can wreck a near-optimal iterate.  1e-6 is the evaluator's tolerance.
     max_iter : int
-        Iteration limit; hitting it returns status ``Maximum_Iterations_Exceeded``.
+        Iteration limit of one `WholeHorizonOCP.solve`, summed over its trust-region solves; hitting it
+        returns status ``Maximum_Iterations_Exceeded``.
     max_wall_time : float
-        Wall-time limit, s; hitting it returns ``Maximum_WallTime_Exceeded``.
+        Wall-time limit of one `WholeHorizonOCP.solve`, s; hitting it returns ``Maximum_WallTime_Exceeded``.
+    trust_radius : float or None
+        Initial radius of the trust region on the MUAV and CUAV positions, m (`WholeHorizonOCP.solve`);
+        None solves the NLP once, unboxed.  Measured on run 0 of seed 0 at T = 120, fixed mode with
+        rhao-mm's schedule from its plan (mean rho 1.3720): unboxed, Ipopt's default path ended at mean
+        rho 5.07 after 1064 iterations (90 s); with a 5 m box it converged in 17 iterations (1.2 s) to
+        1.36965 with the box inactive, i.e. at a local solution of the unboxed NLP.
     mu_init : float, optional
         Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-4 in fixed
         mode; 1e-10 in relaxed mode, which is meant to start at a fixed-mode solution: the barrier
@@ -153,6 +161,7 @@ class OCPOptions:
     acceptable_constr_viol_tol: float = 1e-6
     max_iter: int = 3000
     max_wall_time: float = 600.0
+    trust_radius: float | None = 5.0
     mu_init: float | None = None
     bound_push: float = 1e-8
     hessian: str = "exact"
@@ -302,6 +311,77 @@ class _Layout:
 
     def put(self, x: np.ndarray, name: str, values) -> None:
         x[self.index[name]] = np.reshape(values, self.index[name].shape)
+
+
+@dataclass
+class _Iterate:
+    """A decision vector with its multipliers, NLP objective and worst residual (`WholeHorizonOCP._iterate`)."""
+    x: np.ndarray
+    lam_x: np.ndarray | None
+    lam_g: np.ndarray | None
+    f: float
+    violation: float
+    status: str = ""
+    success: bool = False
+    iterations: int = 0
+
+    def better_than(self, other: _Iterate, tol: float, margin: float = 0.0) -> bool:
+        """Feasible (worst residual <= tol) and `other` infeasible or self.f <= other.f - margin |other.f|
+        (a negative margin tolerates a rise); both infeasible: a smaller worst residual."""
+        if self.violation <= tol:
+            return other.violation > tol or self.f <= other.f - margin * abs(other.f)
+        return other.violation > tol and self.violation < other.violation
+
+
+class _BestIterate(ca.Callback):
+    """Ipopt's iteration callback: keeps the iterate with the lowest NLP objective among those whose
+    constraints hold within `tol` (bounds included), with its multipliers.
+
+    Ipopt is not monotone in the objective: from a feasible warm start it can pass near-optimal
+    feasible iterates and then wander (at T = 120 one fixed-mode solve from a plan with mean rho 1.372
+    ended at 5.07 after 1064 iterations).  `WholeHorizonOCP.solve` returns the recorded iterate when
+    it scores better than the final one.
+    """
+
+    def __init__(self, nx: int, ng: int, np_: int, tol: float):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.np, self.tol = nx, ng, np_, tol
+        self.reset(np.zeros(nx), np.zeros(nx), np.zeros(ng), np.zeros(ng))
+        self.construct("best_iterate", {})
+
+    def reset(self, lbx, ubx, lbg, ubg, deadline: float = np.inf, max_iter: float = np.inf) -> None:
+        """Forget the recorded iterate; the bounds of the next solve, and when to stop it
+        (`time.perf_counter` value, iterations): Ipopt then returns ``User_Requested_Stop``."""
+        self.bounds = (lbx, ubx, lbg, ubg)
+        self.deadline, self.max_iter = deadline, max_iter
+        self.best, self.iteration = None, -1
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        size = {"f": 1, "x": self.nx, "lam_x": self.nx, "g": self.ng, "lam_g": self.ng, "lam_p": self.np}
+        return ca.Sparsity.dense(size.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg):
+        self.iteration += 1
+        x, f, g = (np.asarray(arg[k]).ravel() for k in (0, 1, 2))
+        lbx, ubx, lbg, ubg = self.bounds
+        viol = max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
+                   np.max(lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
+        if viol <= self.tol and (self.best is None or f[0] < self.best[0]):
+            self.best = (f[0], x.copy(), np.asarray(arg[3]).ravel().copy(), np.asarray(arg[4]).ravel().copy(),
+                         self.iteration)
+        return [int(self.iteration >= self.max_iter or time.perf_counter() > self.deadline)]
 
 
 class WholeHorizonOCP:
@@ -462,9 +542,11 @@ class WholeHorizonOCP:
             + ([ca.vec(scale)] if per_solve_scale else [])
         params = ca.vertcat(*params)
         self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
-        self._c5b_rows = np.flatnonzero(np.array(kinds) == "C5b")
+        self.kinds = np.array(kinds)                                        # constraint name per row of g
+        self._c5b_rows = np.flatnonzero(self.kinds == "C5b")
         self._lbx, self._ubx = self._bounds()
         self._objective = ca.Function("objective", [x, params], [objective])
+        self._merit = ca.Function("merit", [x, params], [objective + tie_break, ca.vertcat(*g)])
         ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol,
                  "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
                  "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
@@ -472,7 +554,8 @@ class WholeHorizonOCP:
                  "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
                  "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
                  "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        self._best = _BestIterate(lay.size, len(lbg), int(params.numel()), o.acceptable_constr_viol_tol)
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "iteration_callback": self._best}
         # MUMPS factorises through casadi's bundled OpenBLAS, which reads its thread count when Ipopt's
         # plugin first loads (at the first nlpsol of the process).  On 2 cores, with one comparison
         # process per core, its default threads cost 2-3x wall time (T = 60: 4.4 s -> 1.3 s, sys time
@@ -640,21 +723,104 @@ class WholeHorizonOCP:
         if self.options.cov_scale == "warm-start":
             params.append(scale.ravel())                    # column-major (6, T) = row-major (T, 6)
         x0 = np.clip(self.initial_guess(start, fim_path, initial, scale), self._lbx, ubx)
+        p = np.concatenate(params)
         tic = time.perf_counter()
-        warm = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
-        sol = self.solver(x0=x0, p=np.concatenate(params), lbx=self._lbx, ubx=ubx, lbg=self._lbg, ubg=ubg, **warm)
+        result = self._trust_region(x0, p, ubx, ubg, duals)
         wall = time.perf_counter() - tic
-        stats = self.solver.stats()
-        x = np.asarray(sol["x"]).ravel()
-        plan = self._plan(x, admission, method or f"ocp-{self.mode}", initial)
+        plan = self._plan(result.x, admission, method or f"ocp-{self.mode}", initial)
         metrics = evaluate(plan, truth, sc, initial=initial)
-        plan.info = SolveInfo(status=stats["return_status"], iterations=int(stats["iter_count"]),
-                              wall_time=wall, slots=_slot_records(metrics))
+        plan.info = SolveInfo(status=result.status, iterations=result.iterations, wall_time=wall,
+                              slots=_slot_records(metrics))
         frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
-        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(x, np.concatenate(params))),
-                           success=bool(stats["success"]), max_fractional=frac_max, n_fractional=frac_count,
-                           duals=(np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()))
+        return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(result.x, p)),
+                           success=result.success, max_fractional=frac_max, n_fractional=frac_count,
+                           duals=(result.lam_x, result.lam_g))
 
+    def _trust_region(self, x0: np.ndarray, p: np.ndarray, ubx: np.ndarray, ubg: np.ndarray,
+                      duals: tuple[np.ndarray, np.ndarray] | None) -> _Iterate:
+        """Ipopt inside a trust region on the positions, re-centred on every improving solve.
+
+        Each solve keeps the MUAV and CUAV positions within `OCPOptions.trust_radius` (a box, in m) of
+        the current iterate.  A solve is accepted if it is feasible (NLP residuals within
+        acceptable_constr_viol_tol) and does not raise the NLP objective, or, from an infeasible iterate,
+        if it lowers the worst residual; then the box is re-centred there and doubled if the solution
+        touches it.  A rejected solve quarters the radius.  The loop ends when a solve converges strictly
+        inside its box (a local solution of the unboxed NLP: ``success``; a rise of 1e-6 relative is
+        accepted, so a start that is already a solution converges), when the budget
+        (max_iter, max_wall_time, summed over the solves) is spent, or when the radius falls below 1 mm
+        (``Trust_Region_Stalled``).  Without a radius: one unboxed solve, returned as it ends.
+        """
+        o = self.options
+        deadline = time.perf_counter() + o.max_wall_time
+        pos = np.concatenate([self.layout.index["q"].ravel(), self.layout.index["u"].ravel()])
+        radius = None if o.trust_radius is None else o.trust_radius / LENGTH
+        lam_x, lam_g = (None, None) if duals is None else duals
+        current = self._iterate(x0, lam_x, lam_g, p, ubx, ubg)
+        iterations, status, success = 0, "", False
+        self.trace = []                      # one record per solve, for diagnostics and benchmarks
+        while True:
+            lbx, box_ubx = self._lbx, ubx
+            if radius is not None:
+                lbx, box_ubx = self._lbx.copy(), ubx.copy()
+                lbx[pos] = np.maximum(lbx[pos], current.x[pos] - radius)
+                box_ubx[pos] = np.minimum(box_ubx[pos], current.x[pos] + radius)
+            new = self._ipopt(current, p, lbx, box_ubx, ubx, ubg, deadline, o.max_iter - iterations)
+            iterations += new.iterations
+            status = new.status
+            if radius is None:
+                return dataclasses.replace(new, iterations=iterations)
+            touches = np.max(np.abs(new.x[pos] - current.x[pos]), initial=0.0) > radius * (1 - 1e-3)
+            accepted = new.better_than(current, self.options.acceptable_constr_viol_tol, margin=-1e-6)
+            self.trace.append({"radius_m": radius * LENGTH, "status": new.status, "iterations": new.iterations,
+                               "objective": new.f, "violation": new.violation, "touches": bool(touches),
+                               "accepted": bool(accepted)})
+            moved = True
+            if accepted:
+                moved = not np.array_equal(new.x, current.x)
+                current = new
+                if new.success and not touches:
+                    success = True
+                    break
+                radius *= 2 if touches else 1
+            else:
+                radius /= 4
+            late = time.perf_counter() > deadline
+            if late or iterations >= o.max_iter:
+                status = "Maximum_WallTime_Exceeded" if late else "Maximum_Iterations_Exceeded"
+                break
+            if not moved or radius * LENGTH < 1e-3:
+                status = f"Trust_Region_Stalled (last solve: {status})"
+                break
+        return dataclasses.replace(current, status=status, success=success, iterations=iterations)
+
+    def _iterate(self, x, lam_x, lam_g, p, ubx, ubg, status: str = "", success: bool = False,
+                 iterations: int = 0) -> _Iterate:
+        """`x` with its NLP objective (tie-breaks included) and worst residual against the true bounds."""
+        f, g = (np.asarray(v).ravel() for v in self._merit(x, p))
+        viol = max(np.max(self._lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
+                   np.max(self._lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
+        return _Iterate(x, lam_x, lam_g, float(f[0]), float(viol), status, success, iterations)
+
+    def _ipopt(self, start: _Iterate, p, lbx, ubx, true_ubx, ubg, deadline: float, max_iter: int) -> _Iterate:
+        """One Ipopt solve from `start` within [lbx, ubx]: its final iterate, or the best feasible one
+        it passed (`_BestIterate`) where that is better."""
+        warm = {} if start.lam_x is None else {"lam_x0": start.lam_x, "lam_g0": start.lam_g}
+        self._best.reset(lbx, ubx, self._lbg, ubg, deadline, max_iter)
+        sol = self.solver(x0=start.x, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=ubg, **warm)
+        stats = self.solver.stats()
+        status = stats["return_status"]
+        if status == "User_Requested_Stop":
+            status = "Maximum_WallTime_Exceeded" if time.perf_counter() > deadline else "Maximum_Iterations_Exceeded"
+        final = self._iterate(np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(),
+                              np.asarray(sol["lam_g"]).ravel(), p, true_ubx, ubg, status, bool(stats["success"]),
+                              int(stats["iter_count"]))
+        if self._best.best is not None:
+            _, x, lam_x, lam_g, k = self._best.best
+            best = self._iterate(x, lam_x, lam_g, p, true_ubx, ubg, f"{status} (best feasible iterate {k} returned)",
+                                 final.success, final.iterations)
+            if best.better_than(final, self.options.acceptable_constr_viol_tol, margin=1e-6):
+                return best
+        return final
 
     def _initial_params(self, initial: InitialState) -> np.ndarray:
         """The parameters of slot 0: positions (m), charges (kJ), the lower triangle of P[0]."""

@@ -236,7 +236,8 @@ def test_rounded_reference_is_binary_feasible_where_wpt_is_needed():
     assert scores["ocp-rounded"].feasible, scores["ocp-rounded"].worst_violation()
     assert set(np.unique(refs["ocp-rounded"].admission)) == {0.0, 1.0}
     assert scores["ocp-relaxed"].mean_rho <= scores["ocp-rounded"].mean_rho * (1 + 1e-9)
-    assert scores["ocp-rounded"].mean_rho <= scores["ocp-fixed"].mean_rho * (1 + 1e-9)
+    # ocp-fixed starts from the schedule's own plan; local solves from other starts may land either side
+    assert scores["ocp-fixed"].mean_rho <= evaluate(charging, real.target_positions, sc).mean_rho * (1 + 1e-9)
     # the rounded plan is charged for the relaxed solve it starts from
     assert refs["ocp-rounded"].info.wall_time >= refs["ocp-relaxed"].info.wall_time > 0
     assert refs["ocp-rounded"].info.iterations > refs["ocp-relaxed"].info.iterations > 0
@@ -255,3 +256,27 @@ def test_references_of_a_default_run(ocps):
     np.testing.assert_array_equal(refs["ocp-fixed"].admission, start.admission)
     assert np.all(np.linalg.inv(pcrb_trajectory(SC, refs["ocp-rounded"].muav, refs["ocp-rounded"].delta,
                                                 real.target_positions)).diagonal(axis1=1, axis2=2) > 0)
+
+
+def test_trust_region_solution_is_a_local_solution_of_the_unboxed_nlp():
+    """A trust-region solve that reports success ended strictly inside its box: an unboxed solve from
+    it finds nothing better, and from an infeasible start the trust region still ends feasible."""
+    T = 6
+    sc = SC.replace(horizon=T)
+    real = draw_realisation(sc, 0, 0)
+    start = pytest.importorskip("rhao.simulate").run(sc, real, "rhao")
+    boxed = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=2.0))
+    sol = boxed.solve(start, real.target_positions)
+    assert sol.success and sol.feasible(), sol.plan.info.status
+    assert not any(r["touches"] for r in boxed.trace[-1:])
+    assert all(r["accepted"] <= (r["violation"] <= 1e-6) for r in boxed.trace)
+    unboxed = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=None))
+    again = unboxed.solve(sol.plan, real.target_positions)
+    assert again.success
+    assert again.metrics.mean_rho >= sol.metrics.mean_rho * (1 - 1e-6)
+    # an infeasible start (every MUAV displaced 40 m, beyond one 2 m box and one C6 step)
+    bad = dataclasses.replace(start, muav=start.muav.copy())
+    bad.muav[1:, :, 0] += 40.0
+    assert not evaluate(bad, real.target_positions, sc).feasible
+    fixed = boxed.solve(bad, real.target_positions)
+    assert fixed.feasible(), fixed.worst_violation()
