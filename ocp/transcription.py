@@ -39,6 +39,11 @@ p <= a (fixed); C5b as a (||q - u||^2 - d_wpt^2) / d_wpt^2 <= `OCPOptions.c5b_re
 or, for the admitted pairs only, (||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 (fixed); C6 as
 ||step||^2 / (v_max tau)^2 <= 1; C7 as ||q_n - q_n'||^2 / d_safe^2 >= 1.
 
+Globalisation: `WholeHorizonOCP.solve` runs Ipopt inside a trust region on the positions
+(`OCPOptions.trust_radius`, `WholeHorizonOCP._trust_region`) and keeps the best feasible iterate of
+each Ipopt solve (`_BestIterate`); a solve succeeds only at a point strictly inside its box, i.e. at a
+local solution of the unboxed NLP.
+
 Hover smoothing: `model.propulsion_power` contains v2^1.5, whose Hessian in the positions is 0/0 at
 hover.  The NLP passes v2 + `OCPOptions.hover_eps` (default 1e-8 (m/s)^2) to it; the power changes by
 at most 1.4e-8 W (the induced term's slope at hover), i.e. < 1e-5 J over 120 slots.  The evaluator,
@@ -734,7 +739,7 @@ class WholeHorizonOCP:
         frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
         return OCPSolution(plan=plan, metrics=metrics, objective=float(self._objective(result.x, p)),
                            success=result.success, max_fractional=frac_max, n_fractional=frac_count,
-                           duals=(result.lam_x, result.lam_g))
+                           duals=None if result.lam_x is None else (result.lam_x, result.lam_g))
 
     def _trust_region(self, x0: np.ndarray, p: np.ndarray, ubx: np.ndarray, ubg: np.ndarray,
                       duals: tuple[np.ndarray, np.ndarray] | None) -> _Iterate:
