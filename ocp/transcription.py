@@ -100,7 +100,7 @@ class OCPOptions:
         Initial radius of the trust region on the MUAV and CUAV positions, m (`WholeHorizonOCP.solve`);
         None solves the NLP once, unboxed.  Measured on run 0 of seed 0 at T = 120, fixed mode with
         rhao-mm's schedule from its plan (mean rho 1.3720): unboxed, Ipopt's default path ended at mean
-        rho 5.07 after 1064 iterations (90 s); with a 5 m box it converged in 17 iterations (1.2 s) to
+        rho 5.07 after 1064 iterations (90 s); with a 5 m box it converged in 17 iterations (1.1 s) to
         1.36965 with the box inactive, i.e. at a local solution of the unboxed NLP.
     mu_init : float, optional
         Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-4 in fixed
@@ -318,6 +318,12 @@ class _Layout:
         x[self.index[name]] = np.reshape(values, self.index[name].shape)
 
 
+def _worst_residual(x, g, lbx, ubx, lbg, ubg) -> float:
+    """Largest violation of the NLP's bounds lbg <= g <= ubg and lbx <= x <= ubx (0 when all hold)."""
+    return float(max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
+                     np.max(lbx - x, initial=0.0), np.max(x - ubx, initial=0.0)))
+
+
 @dataclass
 class _Iterate:
     """A decision vector with its multipliers, NLP objective and worst residual (`WholeHorizonOCP._iterate`)."""
@@ -380,10 +386,7 @@ class _BestIterate(ca.Callback):
     def eval(self, arg):
         self.iteration += 1
         x, f, g = (np.asarray(arg[k]).ravel() for k in (0, 1, 2))
-        lbx, ubx, lbg, ubg = self.bounds
-        viol = max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
-                   np.max(lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
-        if viol <= self.tol and (self.best is None or f[0] < self.best[0]):
+        if _worst_residual(x, g, *self.bounds) <= self.tol and (self.best is None or f[0] < self.best[0]):
             self.best = (f[0], x.copy(), np.asarray(arg[3]).ravel().copy(), np.asarray(arg[4]).ravel().copy(),
                          self.iteration)
         return [int(self.iteration >= self.max_iter or time.perf_counter() > self.deadline)]
@@ -802,9 +805,8 @@ class WholeHorizonOCP:
                  iterations: int = 0) -> _Iterate:
         """`x` with its NLP objective (tie-breaks included) and worst residual against the true bounds."""
         f, g = (np.asarray(v).ravel() for v in self._merit(x, p))
-        viol = max(np.max(self._lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
-                   np.max(self._lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
-        return _Iterate(x, lam_x, lam_g, float(f[0]), float(viol), status, success, iterations)
+        viol = _worst_residual(x, g, self._lbx, ubx, self._lbg, ubg)
+        return _Iterate(x, lam_x, lam_g, float(f[0]), viol, status, success, iterations)
 
     def _ipopt(self, start: _Iterate, p, lbx, ubx, true_ubx, ubg, deadline: float, max_iter: int) -> _Iterate:
         """One Ipopt solve from `start` within [lbx, ubx]: its final iterate, or the best feasible one
