@@ -52,8 +52,11 @@ which scores every plan, uses the exact physics.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -569,10 +572,17 @@ class WholeHorizonOCP:
         # process per core, its default threads cost 2-3x wall time (T = 60: 4.4 s -> 1.3 s, sys time
         # 0.77 s -> 0.11 s); a value the user exported wins.
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        folder = os.getcwd()
         if o.jit:
-            opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
-        self.solver = ca.nlpsol("whole_horizon", "ipopt",
-                                {"x": x, "p": params, "f": objective + tie_break, "g": ca.vertcat(*g)}, opts)
+            opts |= {"jit": True, "compiler": "shell", "jit_cleanup": True,
+                     "jit_options": {"flags": ["-O1"], "verbose": False}}
+            # CasADi writes the generated C next to the current directory: build in a temporary folder instead
+            folder = tempfile.mkdtemp(prefix="rhao-bench-jit-")
+        with contextlib.chdir(folder):
+            self.solver = ca.nlpsol("whole_horizon", "ipopt",
+                                    {"x": x, "p": params, "f": objective + tie_break, "g": ca.vertcat(*g)}, opts)
+        if o.jit:
+            shutil.rmtree(folder, ignore_errors=True)            # the compiled code is loaded by now
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: C2, C3, C8, the admission box, 0 <= p <= 1 (units of P^max), and a
