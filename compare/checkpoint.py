@@ -3,7 +3,7 @@
 While `compare --out DIR` runs, ``DIR.partial/`` (a sibling of DIR) holds
 
 * ``task.toml``: the resolved scenario (every field) and the experiment settings: seed, runs, horizon,
-  methods, OCP choice, information pattern, OCP time limit, the command line and the git commit;
+  methods, OCP choice, information pattern, OCP limits, the bound switch, the command line and the git commit;
 * ``runs/run-00007.pkl``: the rows of each finished run (a pickled `RunResult`), written to a temporary
   name and renamed, so a file that exists is complete.
 
@@ -29,8 +29,9 @@ from . import tomlio
 from .experiment import RunResult
 
 SUFFIX = ".partial"
-FORMAT = 1
-SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter")   # besides the scenario
+FORMAT = 2
+SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
+            "ocp_starts")
 
 
 def partial_folder(out: Path) -> Path:

@@ -23,6 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from ocp import Scenario, ScenarioError, load_scenario, model
+from ocp.reference import DEFAULT_STARTS
 from ocp.scenario import scenario_to_dict
 from rhao import POLICIES
 from rhao.mpc import parse_window
@@ -32,6 +33,7 @@ from . import checkpoint, plots, report, tables, tomlio
 from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
 
 INFORMATION = ("clairvoyant", "nominal")
+MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
 VERSIONED = ("rhao-bench", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas", "matplotlib")
 
 
@@ -64,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
     p.add_argument("--ocp-max-iter", type=int, default=300,
                    help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
+    p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
+                   help="diverse formations in the reference's multi-start of fixed-mode solves, besides the pursuit "
+                        "plan and the best heuristic's schedule (ocp.reference.diverse_starts)")
+    p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
+                   help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a bracket")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--out", type=Path, default=Path("results/compare"),
                    help="output folder (replaced as a whole when complete)")
@@ -104,6 +111,8 @@ def _check(args) -> Scenario:
         raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
     if args.jobs < 1:
         raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+    if not 0 <= args.ocp_starts <= MAX_STARTS:
+        raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in POLICIES]
     if unknown or not methods:
@@ -163,7 +172,8 @@ def _csv(df: pd.DataFrame, path: Path) -> None:
 def experiment_record(args) -> dict:
     """The settings, git commit and package versions written beside every comparison's or sweep's outputs."""
     return {"methods": list(args.methods), "ocp": args.ocp, "information": args.information,
-            "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "git_commit": _git_commit(),
+            "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
+            "ocp_starts": args.ocp_starts, "git_commit": _git_commit(),
             **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
 
 
@@ -356,8 +366,8 @@ def _run(args, sc: Scenario, command: str, start: float, signals: _Signals) -> i
     unreachable = report.rate_unreachable(sc)
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
-    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter)
-             for r in range(sc.runs)]
+    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter,
+                  args.bound, args.ocp_starts) for r in range(sc.runs)]
     out = args.out.resolve()
     partial = checkpoint.partial_folder(out)
     tmp = None

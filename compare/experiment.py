@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ocp import Scenario, draw_realisation, evaluate
+from ocp import Scenario, draw_realisation, evaluate, lower_bound
 from ocp.plan import Plan
-from ocp.reference import solve_references
+from ocp.reference import DEFAULT_STARTS, solve_references
 from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
@@ -47,6 +47,8 @@ class Task:
     information: str = "clairvoyant"
     ocp_time_limit: float = 60.0
     ocp_max_iter: int = 300
+    bound: bool = True
+    ocp_starts: int = DEFAULT_STARTS
 
 
 @dataclass
@@ -103,7 +105,7 @@ def run_task(task: Task) -> RunResult:
             t0 = time.perf_counter()
             try:
                 refs = solve_references(sc, real, plans["rhao"], modes, task.information,
-                                        schedule_starts=_best_feasible(plans, real, sc),
+                                        schedule_starts=_best_feasible(plans, real, sc), starts=task.ocp_starts,
                                         options=OCPOptions(max_wall_time=task.ocp_time_limit,
                                                            max_iter=task.ocp_max_iter))
             except Exception as exc:
@@ -113,6 +115,10 @@ def run_task(task: Task) -> RunResult:
                 for name, plan in refs.items():
                     plans[name] = plan
                     times[name] = plan.info.wall_time
+    bound = _bound_columns(sc, real) if task.bound else \
+        {"lower_bound": np.nan, "bound_status": "not computed (--no-bound)", "bound_gap": np.nan}
+    if task.bound:
+        times["lower-bound"] = bound.pop("bound_time")
     traj, slots, rows = [], [], []
     wanted = [n for n in [*plans, *errors] if n in task.methods or n.startswith("ocp-")]
     for name in dict.fromkeys(wanted):
@@ -127,10 +133,25 @@ def run_task(task: Task) -> RunResult:
                 rows.append(run_row(name, task.run, plans[name], m, sc))
                 continue
         rows.append(error_row(name, task.run, errors[name]))
+    runs = pd.DataFrame(rows)
+    for col, value in bound.items():
+        runs[col] = value
     timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}
-                           for k in dict.fromkeys(wanted)])
-    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS),
-                     pd.DataFrame(rows), timing)
+                           for k in dict.fromkeys(wanted + ["lower-bound"] * task.bound)])
+    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS), runs, timing)
+
+
+def _bound_columns(sc: Scenario, real) -> dict:
+    """The run's certified lower bound (`ocp.lower_bound`) as the columns every row of the run carries:
+    ``lower_bound`` (NaN unless certified), ``bound_status`` and ``bound_gap`` (Clarabel's duality gap);
+    ``bound_time`` goes to timing.csv.  A solver that raises is a status, not a crash."""
+    t0 = time.perf_counter()
+    try:
+        b = lower_bound(sc, real)
+    except Exception as exc:
+        return {"lower_bound": np.nan, "bound_status": _fault(exc), "bound_gap": np.nan,
+                "bound_time": time.perf_counter() - t0}
+    return {"lower_bound": b.value, "bound_status": b.status, "bound_gap": b.duality_gap, "bound_time": b.wall_time}
 
 
 def _best_feasible(plans: dict[str, Plan], real, sc: Scenario) -> list[Plan]:

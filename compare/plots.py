@@ -67,18 +67,30 @@ def battery_figure(per_slot, path, order, sc: Scenario):
 
 
 def gap_figure(runs: pd.DataFrame, path: Path, order: list[str]) -> None:
-    methods = [m for m in order if m in set(runs["method"]) and np.isfinite(runs.loc[runs["method"] == m, "gap"]).any()]
+    """``gap.png``: per method and run, the bracket of the true gap to the optimum of (P): from the gap to the
+    reference (dot; the optimum is at most the reference) up to the gap to the certified lower bound
+    (triangle; the optimum is at least the bound).  Without a bound only the dots are drawn."""
+    has = lambda m, c: c in runs and np.isfinite(runs.loc[runs["method"] == m, c]).any()  # noqa: E731
+    methods = [m for m in order if m in set(runs["method"]) and (has(m, "gap") or has(m, "gap_to_bound"))]
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    data = [100 * runs.loc[runs["method"] == m, "gap"].dropna().to_numpy() for m in methods]
+    rng = np.random.default_rng(0)
+    for i, m in enumerate(methods, start=1):
+        g = runs[runs["method"] == m]
+        x = i + rng.uniform(-0.15, 0.15, len(g))
+        lo = 100 * g["gap"].to_numpy(float)
+        hi = 100 * g["gap_to_bound"].to_numpy(float) if "gap_to_bound" in g else np.full(len(g), np.nan)
+        colour = _style(m)[0] or f"C{i % 10}"
+        ax.vlines(x, lo, hi, color=colour, lw=1.2, alpha=0.7)
+        ax.scatter(x, lo, s=14, color=colour, zorder=3, label="gap to the reference" if i == 1 else None)
+        ax.scatter(x, hi, s=22, marker="v", facecolors="none", edgecolors=colour, zorder=3,
+                   label="gap to the certified bound" if i == 1 else None)
     if methods:
-        ax.boxplot(data, tick_labels=methods, showfliers=False)
-        rng = np.random.default_rng(0)
-        for i, d in enumerate(data, start=1):
-            ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=12, color="k", alpha=0.6, zorder=3)
+        ax.set_xticks(range(1, len(methods) + 1), methods)
         ax.set_yscale("symlog", linthresh=1.0)
+        ax.legend(loc="upper left", fontsize=8)
     ax.axhline(0, color="0.5", lw=1)
-    ax.set_ylabel("gap to the whole-horizon reference [%]")
-    ax.set_title("Optimality gap per run: mean_rho / mean_rho(reference) - 1")
+    ax.set_ylabel("gap to the optimum of (P) [%]")
+    ax.set_title("True gap per run lies on the bar: [gap to reference, gap to lower bound]")
     ax.tick_params(axis="x", labelrotation=20)
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()

@@ -37,11 +37,13 @@ def _ci(row, col, scale=1.0, spec=".3g"):
 
 def summary_markdown(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
     wall = timing.groupby("method")["wall_time"].mean()
-    lines = ["| method | mean rho [m^2] (95 % CI) | gap to reference [%] (95 % CI) | position bound [m] | "
+    lines = ["| method | mean rho [m^2] (95 % CI) | gap to reference [%] (95 % CI) | gap to bound [%] (95 % CI) | "
+             "excess over reference [m^2] | excess over bound [m^2] | position bound [m] | "
              "ratio to RHAO | lowest MUAV battery [kJ] | feasible runs | wall time / run [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in summary.iterrows():
         lines.append(f"| {r['method']} | {_ci(r, 'mean_rho')} | {_ci(r, 'gap', 100, '.3g')} | "
+                     f"{_ci(r, 'gap_to_bound', 100, '.3g')} | {_ci(r, 'excess')} | {_ci(r, 'excess_to_bound')} | "
                      f"{_ci(r, 'mean_pos_bound')} | {_fmt(r['ratio_to_rhao'])} | "
                      f"{_fmt(r['min_muav_battery'] / 1e3, '.2f')} | {r['feasible_runs']}/{r['runs']} | "
                      f"{_fmt(wall.get(r['method'], np.nan), '.3g')} |")
@@ -58,6 +60,19 @@ def paper_markdown(summary: pd.DataFrame) -> str:
         o = ours.loc[method]
         lines.append(f"| {method} | {rho:g} | {_fmt(o['mean_rho'])} | {_fmt(pos)} | {_fmt(o['mean_pos_bound'])} | "
                      f"{rho / PAPER['rhao'][0]:.3g} | {_fmt(o['ratio_to_rhao'])} |")
+    return "\n".join(lines)
+
+
+def bracket_markdown(runs: pd.DataFrame) -> str:
+    """Per run: the certified lower bound, the reference, and the reference's own slack (reference / bound - 1)."""
+    lines = ["| run | lower bound [m^2] | bound status | reference [m^2] | reference method | "
+             "reference slack [%] |", "|---|---|---|---|---|---|"]
+    for run, g in runs.groupby("run", sort=True):
+        first = g.iloc[0]
+        ref = g.loc[g["method"] == first["reference"], "mean_rho"] if first["reference"] else pd.Series(dtype=float)
+        lines.append(f"| {run} | {_fmt(first['lower_bound'], '.5g')} | {first.get('bound_status', '')} | "
+                     f"{_fmt(float(ref.iloc[0]) if len(ref) else np.nan, '.5g')} | {first['reference']} | "
+                     f"{_fmt(100 * first['reference_slack'], '.3g')} |")
     return "\n".join(lines)
 
 
@@ -125,6 +140,11 @@ def report_markdown(sc: Scenario, summary: pd.DataFrame, runs: pd.DataFrame, tim
             for r in flagged.itertuples())
             + ". The whole-horizon reference is worse than a method on these runs (a local or truncated solve, "
               "or a causal method that beats a nominal plan); the gap is negative and is kept as it is.")
+    unbounded = sorted(set(runs.loc[~np.isfinite(runs["lower_bound"].astype(float)), "run"]))
+    if unbounded:
+        statuses = sorted(set(runs.loc[runs["run"].isin(unbounded), "bound_status"].astype(str)))
+        notes.append(f"**No certified lower bound** on runs {unbounded} (status: {'; '.join(statuses)}): their "
+                     "gaps to the bound are empty.")
     if not runs["method"].str.startswith("ocp-").any():
         notes.append("**No reference** was solved (`--ocp none`): the gaps are empty.")
     elif no_ref:
@@ -149,10 +169,25 @@ Wall time: {wall:.1f} s.  Package versions: {', '.join(f'{k} {v}' for k, v in ve
 
 ## Summary
 
-The reference of a run is the lowest evaluated mean rho among its feasible whole-horizon (OCP) plans;
-gap = mean_rho / reference - 1.  Every plan is scored by the same evaluator against the realised target path.
+Every plan is scored by the same evaluator against the realised target path.  Two numbers frame the optimum
+of (P) on each run:
+
+- the **reference**: the lowest evaluated mean rho among the run's feasible whole-horizon (OCP) plans, the
+  best plan found by local solves (not proven optimal), so the optimum is at most the reference;
+- the **lower bound**: the optimum of a convex relaxation of (P) (`ocp.lower_bound`), certified by Clarabel's
+  dual objective (status `Solved`, tolerance 1e-7), so the optimum is at least the bound.
+
+A method's true gap to the optimum therefore lies in the bracket [gap to reference, gap to bound], with
+gap = mean_rho / reference - 1 and gap to bound = mean_rho / lower_bound - 1.  The excesses are the same
+brackets in absolute terms (mean_rho - reference, mean_rho - lower bound, m^2): slot 1, about half of the
+reference's mean rho at T = 60 and nearly the same for every method, inflates the denominator of a relative
+gap but not an excess.
 
 {summary_markdown(summary, timing)}
+
+Per run, the bracket of the optimum itself (reference slack = reference / lower bound - 1):
+
+{bracket_markdown(runs)}
 
 {chr(10).join('- ' + n for n in notes)}
 
@@ -189,11 +224,12 @@ other CSVs are byte-reproducible).
 
 def terminal_summary(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
     wall = timing.groupby("method")["wall_time"].mean()
-    head = f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'pos [m]':>8s} {'min B [kJ]':>10s} " \
-           f"{'feasible':>8s} {'s/run':>7s}"
+    head = f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'to bound %':>10s} {'pos [m]':>8s} " \
+           f"{'min B [kJ]':>10s} {'feasible':>8s} {'s/run':>7s}"
     lines = [head, "-" * len(head)]
     for _, r in summary.iterrows():
         lines.append(f"{r['method']:16s} {_fmt(r['mean_rho']):>10s} {_fmt(100 * r['gap']):>10s} "
+                     f"{_fmt(100 * r['gap_to_bound']):>10s} "
                      f"{_fmt(r['mean_pos_bound']):>8s} {_fmt(r['min_muav_battery'] / 1e3, '.2f'):>10s} "
                      f"{str(r['feasible_runs']) + '/' + str(r['runs']):>8s} {_fmt(wall.get(r['method'], np.nan)):>7s}")
     return "\n".join(lines)

@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from ocp import Scenario, ScenarioError
+from ocp.reference import DEFAULT_STARTS
 from ocp.scenario import SECTIONS, scenario_to_dict
 
 from . import checkpoint, plots, tables, tomlio
@@ -395,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the OCP plans on: the realised target path or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0, help="Ipopt wall-time limit per OCP solve, s")
     p.add_argument("--ocp-max-iter", type=int, default=300, help="Ipopt iteration limit per OCP solve")
+    p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
+                   help="compute each run's certified lower bound on (P) (ocp.lower_bound)")
+    p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
+                   help="diverse formations in the reference's multi-start (ocp.reference.diverse_starts)")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides: the base point")
     p.add_argument("--out", type=Path, default=None, help="output folder, replaced when complete "
                    "(default results/sweep)")
@@ -450,11 +455,12 @@ def prepare(argv: list[str]) -> Prepared:
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
-                                      args.ocp_time_limit, args.ocp_max_iter))
+                                      args.ocp_time_limit, args.ocp_max_iter, args.bound, args.ocp_starts))
              for p, (combo, sc) in enumerate(pts) for r in range(base.runs)]
     settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
                 "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
-                "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter}
+                "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
+                "ocp_starts": args.ocp_starts}
     resume_argv = [a for a in argv if a != "--quiet"]
     return Prepared(args, base, grid, points, tasks, settings, resume_argv)
 

@@ -70,7 +70,10 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
 
     ``max_fractional`` is max min(a, 1 - a) over the admission (0 for a binary schedule) and
     ``fractional_admissions`` the number of entries above the evaluator's tolerance: how far a
-    relaxed OCP solution is from a binary one.  ``first_depletion`` names the first (slot, MUAV) whose
+    relaxed OCP solution is from a binary one.  For a whole-horizon reference, ``starts`` counts the
+    solves of its multi-start (`ocp.reference.solve_references`), ``starts_feasible`` the feasible ones and
+    ``start_spread`` = worst / best - 1 of their evaluated mean rho: how far apart the local optima the
+    starts reached are.  ``first_depletion`` names the first (slot, MUAV) whose
     charge is below zero by more than the evaluator's tolerance (C2's residual above `metrics.tol`;
     pass `sc` for B^max, else any negative charge counts).
     """
@@ -80,6 +83,8 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     floor = -metrics.tol * sc.energy.muav_battery_max if sc is not None else 0.0
     depleted = np.argwhere(metrics.muav_battery < floor)
     frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
+    optima = np.asarray(plan.info.local_optima, dtype=float)
+    found = optima[np.isfinite(optima)]
     return {
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
@@ -89,6 +94,8 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
         "status": plan.info.status, "iterations": int(plan.info.iterations),
         "max_fractional": frac_max, "fractional_admissions": frac_count,
         "socp_failures": int(sum(s.get("socp_failures", 0) for s in plan.info.slots)),
+        "starts": len(optima), "starts_feasible": len(found),
+        "start_spread": float(found.max() / found.min() - 1) if len(found) else np.nan,
     }
 
 
@@ -100,9 +107,24 @@ def error_row(method: str, run: int, status: str) -> dict:
 
 
 def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
-    """Per run, the reference is the lowest evaluated mean rho among that run's *feasible* OCP plans;
-    gap = mean_rho / reference - 1 (likewise for the position bound); ratio_to_rhao = mean_rho / RHAO's."""
+    """Gaps of every row to its run's reference and certified lower bound.
+
+    Per run, the reference is the lowest evaluated mean rho among that run's *feasible* OCP plans (the best
+    plan found, not proven optimal) and ``lower_bound`` the certified bound below every feasible plan
+    (`ocp.lower_bound`).  The optimum lies in [lower_bound, reference], so a method's true gap to the
+    optimum lies in [gap, gap_to_bound]:
+
+    * gap = mean_rho / reference - 1, gap_to_bound = mean_rho / lower_bound - 1 (likewise pos_gap for the
+      position bound, against the reference only);
+    * excess = mean_rho - reference and excess_to_bound = mean_rho - lower_bound, m^2: absolute gaps,
+      which slot 1 (about half of the reference's mean rho at T = 60, and nearly the same for every
+      method) does not shrink the way it shrinks a relative gap;
+    * reference_slack = reference / lower_bound - 1: how far the reference itself can be from the optimum;
+    * ratio_to_rhao = mean_rho / RHAO's.
+    """
     out = runs.copy()
+    if "lower_bound" not in out:
+        out["lower_bound"] = np.nan
     ocp = out[out["method"].str.startswith(OCP_PREFIX) & out["feasible"]]
     best = ocp.loc[ocp.groupby("run")["mean_rho"].idxmin()] if len(ocp) else ocp
     ref = best.set_index("run")
@@ -111,6 +133,10 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     ref_rho = out["run"].map(ref["mean_rho"]) if len(ref) else np.nan
     ref_pos = out["run"].map(ref["mean_pos_bound"]) if len(ref) else np.nan
     out["gap"] = out["mean_rho"] / ref_rho - 1
+    out["gap_to_bound"] = out["mean_rho"] / out["lower_bound"] - 1
+    out["excess"] = out["mean_rho"] - ref_rho
+    out["excess_to_bound"] = out["mean_rho"] - out["lower_bound"]
+    out["reference_slack"] = ref_rho / out["lower_bound"] - 1
     out["pos_gap"] = out["mean_pos_bound"] / ref_pos - 1
     rhao = out[out["method"] == "rhao"].set_index("run")["mean_rho"]
     out["ratio_to_rhao"] = out["mean_rho"] / out["run"].map(rhao) if len(rhao) else np.nan
@@ -132,6 +158,10 @@ def mean_ci(values: pd.Series, level: float = 0.95) -> tuple[float, float, float
     return m, float(lo), float(hi)
 
 
+SUMMARY_MEANS = ("mean_rho", "mean_pos_bound", "gap", "gap_to_bound", "excess", "excess_to_bound", "pos_gap",
+                 "ratio_to_rhao", "reference_slack")
+
+
 def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
     """One row per method over runs: means with 95 % CIs, worst battery, feasibility count."""
     rows = []
@@ -140,10 +170,11 @@ def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
         if g.empty:
             continue
         row = {"method": method, "runs": len(g)}
-        for col in ("mean_rho", "mean_pos_bound", "gap", "pos_gap", "ratio_to_rhao"):
+        for col in SUMMARY_MEANS:
             m, lo, hi = mean_ci(g[col])
             row.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi})
-        row.update({"min_muav_battery": float(g["min_muav_battery"].min()),
+        row.update({"runs_with_bound": int(np.isfinite(g["lower_bound"]).sum()),
+                    "min_muav_battery": float(g["min_muav_battery"].min()),
                     "feasible_runs": int(g["feasible"].sum()),
                     "runs_beating_reference": int(g["beats_reference"].sum()),
                     "iterations": float(g["iterations"].mean())})

@@ -21,11 +21,13 @@ from .scenario import Scenario
 
 @dataclass
 class SolveInfo:
-    """How a plan was obtained: solver status, iterations, wall time and per-slot records."""
+    """How a plan was obtained: solver status, iterations, wall time, per-slot records and, for a
+    whole-horizon reference, the evaluated mean rho of each solve of its multi-start (NaN: infeasible)."""
     status: str = "ok"
     iterations: int = 0
     wall_time: float = 0.0
     slots: list[dict] = field(default_factory=list)
+    local_optima: tuple[float, ...] = ()
 
 
 @dataclass

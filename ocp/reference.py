@@ -25,6 +25,8 @@ from .realisation import Realisation
 from .scenario import Scenario
 from .transcription import OCPOptions, OCPSolution, WholeHorizonOCP, admission_fractionality, target_path
 
+DEFAULT_STARTS = 4          # diverse formations in the base's multi-start (`solve_references`)
+
 
 @functools.lru_cache(maxsize=8)
 def build_ocp(sc: Scenario, horizon: int, mode: str, options: OCPOptions | None = None) -> WholeHorizonOCP:
@@ -56,13 +58,20 @@ def pursuit_plan(sc: Scenario, path: np.ndarray, horizon: int | None = None, rad
     """
     T = sc.horizon if horizon is None else horizon
     rel = sc.muav_initial[:, :2] - path[0, :2]
-    dist = np.linalg.norm(rel, axis=1)
-    bearing = rel / np.maximum(dist, 1e-9)[:, None]
+    bearing = rel / np.maximum(np.linalg.norm(rel, axis=1), 1e-9)[:, None]
+    return _pursuit_with_bearings(sc, path, T, bearing, method, radius)
+
+
+def _pursuit_with_bearings(sc: Scenario, path: np.ndarray, T: int, bearing: np.ndarray, method: str,
+                           radius: float | None = None) -> Plan:
+    """`_pursue` on unit bearings (N, 2); radius None: the one minimising mean rho on `path`, by a bounded
+    scalar search between the smallest ring that keeps d_safe between neighbouring bearings and the
+    largest initial distance to the target."""
     if radius is None:
         angles = np.sort(np.arctan2(bearing[:, 1], bearing[:, 0]))
         gaps = np.diff(np.append(angles, angles[0] + 2 * np.pi)) if sc.n > 1 else np.array([np.pi])
         r_min = sc.fleet.d_safe / (2 * np.sin(min(gaps.min(), np.pi) / 2))
-        r_max = max(float(dist.max()), r_min)
+        r_max = max(float(np.linalg.norm(sc.muav_initial[:, :2] - path[0, :2], axis=1).max()), r_min)
         res = minimize_scalar(lambda r: evaluate(_pursue(sc, path, T, bearing, r, method), path, sc).mean_rho,
                               bounds=(r_min, r_max), method="bounded", options={"xatol": 0.5})
         radius = float(res.x)
@@ -78,6 +87,43 @@ def _pursue(sc: Scenario, path: np.ndarray, T: int, bearing: np.ndarray, radius:
         plan.muav[t, :, :2] = plan.muav[t - 1, :, :2] + step * np.minimum(1.0, step_max / np.maximum(length, 1e-12))
         plan.delta[t] = [float(model.delta_opt(q, sc.radio)) for q in plan.muav[t]]
     return plan
+
+
+def diverse_starts(sc: Scenario, path: np.ndarray, horizon: int, count: int) -> list[Plan]:
+    """`count` pursuit plans (`pursuit_plan`) with the MUAVs' bearings around the target laid out anew.
+
+    Start k takes the k-th pattern of this fixed sequence: bearings spread evenly over 360, 180 or 120 deg
+    (N = 2: 180, 90 and 60 deg apart; range-only sensing is blind across the plane of two ranges, and a
+    fixed ring keeps that blind direction fixed, so at N = 2 the narrower spreads are the better starts),
+    each at rotations 0, 1/2, 1/4 and 3/4 of the spacing from the initial bearing of MUAV 0 (beyond 12
+    starts the sequence repeats at offsets of 1/24 of the spacing).  MUAVs are matched to bearings by
+    `linear_sum_assignment` on the angular distance from their initial bearings (so their paths do not
+    cross); each plan's ring radius minimises its own mean rho on `path`.  Deterministic: the same
+    (scenario, path, count) give the same plans.
+
+    Parameters
+    ----------
+    sc : Scenario
+    path : ndarray (>= T + 1, 3)
+        Target positions to pursue, m.
+    horizon : int
+        Number of slots T.
+    count : int
+        Number of starts (0 gives none).
+    """
+    rel = sc.muav_initial[:, :2] - path[0, :2]
+    own = np.arctan2(rel[:, 1], rel[:, 0])                                  # initial bearings, rad
+    patterns = [(spread, rot) for rot in (0.0, 0.5, 0.25, 0.75) for spread in (2 * np.pi, np.pi, 2 * np.pi / 3)]
+    plans = []
+    for k in range(count):
+        spread, rot = patterns[k % len(patterns)]
+        step = spread / sc.n
+        angles = own[0] + (rot + k // len(patterns) / (2 * len(patterns))) * step + step * np.arange(sc.n)
+        cost = np.abs(np.angle(np.exp(1j * (own[:, None] - angles[None, :]))))
+        rows, cols = linear_sum_assignment(cost)
+        bearing = np.column_stack([np.cos(angles[cols]), np.sin(angles[cols])])[np.argsort(rows)]
+        plans.append(_pursuit_with_bearings(sc, path, horizon, bearing, f"start-{k}"))
+    return plans
 
 
 def rendezvous_plan(plan: Plan, admission: np.ndarray, wpt_power: np.ndarray, sc: Scenario,
@@ -193,23 +239,23 @@ def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, 
 
 def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
                      modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
-                     extra_starts: Sequence[Plan] = (), relaxed_starts: Sequence[Plan] = (),
-                     schedule_starts: Sequence[Plan] = (), horizon: int | None = None,
+                     schedule_starts: Sequence[Plan] = (), starts: int = DEFAULT_STARTS, horizon: int | None = None,
                      options: OCPOptions | None = None) -> dict[str, Plan]:
     """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
 
-    First the *base*: the best feasible of the fixed-mode solves of every binary schedule at hand, each
-    started from its own plan: no WPT at all (zero admission, from the pursuit plan on the FIM path;
-    skipped where `needs_wpt` proves it infeasible) and the schedule of each of `schedule_starts`.
-    Without a feasible one the base is the pursuit plan itself.  At T = 120 no plan without WPT
-    exists, so a schedule start (``compare`` passes the run's best feasible heuristic plan) is what
-    gives the relaxed solve a feasible start.
+    First the *base*: the best feasible of a multi-start of fixed-mode solves.  Its starts are the
+    pursuit plan on the FIM path and `starts` diverse formations (`diverse_starts`), all without WPT
+    (zero admission), and the plans of `schedule_starts` with their own schedules.  Where `needs_wpt`
+    proves that no plan without WPT exists (T = 120 by default), the pursuit and diverse starts take the
+    schedule of the first of `schedule_starts` instead (``compare`` passes the run's best feasible
+    heuristic plan), with CUAVs re-routed to it (`rendezvous_plan`), or are skipped without one.  Without
+    a feasible solve the base is the pursuit plan itself.  Every plan returned carries, in
+    ``info.local_optima``, the evaluated mean rho of each multi-start solve (NaN where infeasible): their
+    spread shows how much the reference depends on its starts.
 
     * ``ocp-fixed`` (mode ``"fixed"``): admission fixed to RHAO's schedule; best (`best_of`) of the
-      starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`), RHAO's plan,
-      `extra_starts`.
-    * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1]; best of the starts: the base
-      and `relaxed_starts`.
+      starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`) and RHAO's plan.
+    * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1], started from the base.
     * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
       kept fixed, started from the relaxed solution; or the base solve where that is feasible and
       better (its status then says so).  Binary-feasible whenever either is feasible.
@@ -227,12 +273,10 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
         Any of ``"relaxed"``, ``"fixed"``.
     information : str
         ``"clairvoyant"`` or ``"nominal"``: the path the NLP's FIM is evaluated on (`target_path`).
-    extra_starts : sequence of Plan
-        Further warm starts of ocp-fixed (e.g. the baselines' plans).
-    relaxed_starts : sequence of Plan
-        Further warm starts of ocp-relaxed.
     schedule_starts : sequence of Plan
         Plans whose own schedules are solved in fixed mode as candidates of the base.
+    starts : int
+        Number of diverse formations in the base's multi-start (`diverse_starts`).
     horizon : int, optional
         Number of slots T (default sc.horizon).
     options : OCPOptions, optional
@@ -242,20 +286,29 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     path = target_path(sc, realisation, information, T)
     fixed_ocp = build_ocp(sc, T, "fixed", options)
     pursuit = pursuit_plan(sc, path, T)
-    bases = [] if needs_wpt(sc, T) else \
-        [fixed_ocp.solve(pursuit, truth, path, np.zeros_like(rhao_plan.admission), method="ocp-rounded")]
+    formations = [pursuit, *diverse_starts(sc, path, T, starts)]
+    if not needs_wpt(sc, T):
+        zero = np.zeros_like(rhao_plan.admission)
+        bases = [fixed_ocp.solve(p, truth, path, zero, method="ocp-rounded") for p in formations]
+    elif schedule_starts:
+        lead = schedule_starts[0]
+        bases = [fixed_ocp.solve(rendezvous_plan(p, lead.admission, lead.wpt_power, sc), truth, path,
+                                 method="ocp-rounded") for p in formations]
+    else:
+        bases = []
     bases += [fixed_ocp.solve(plan, truth, path, method="ocp-rounded") for plan in schedule_starts]
+    optima = tuple(b.metrics.mean_rho if b.feasible() else np.nan for b in bases)
     spent = [b.plan.info for b in bases]                           # solves every reference builds on
     feasible_bases = [b for b in bases if b.feasible()]
     base_sol = min(feasible_bases, key=lambda b: evaluate(b.plan, path, sc).mean_rho) if feasible_bases else None
     base = pursuit if base_sol is None else base_sol.plan
     out = {}
     if "fixed" in modes:
-        starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan, *extra_starts]
-        fixed = best_of(fixed_ocp, starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
+        fixed_starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan]
+        fixed = best_of(fixed_ocp, fixed_starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
         out["ocp-fixed"] = _charged(fixed.plan, spent)
     if "relaxed" in modes:
-        relaxed = best_of(build_ocp(sc, T, "relaxed", options), [base, *relaxed_starts], truth, path,
+        relaxed = best_of(build_ocp(sc, T, "relaxed", options), [base], truth, path,
                           ignore=("C4a",), method="ocp-relaxed")
         start = dataclasses.replace(relaxed.plan, method="rounded-start")
         start.admission, start.wpt_power = round_admission(relaxed.plan, sc)
@@ -271,6 +324,8 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
         if best is base_sol and not np.array_equal(start.admission, base_sol.plan.admission):
             best.plan.info.status += " (base schedule: better than the rounded one)"
         out["ocp-rounded"] = _charged(best.plan, spent + [relaxed_info, rounded_info])
+    for plan in out.values():
+        plan.info.local_optima = optima
     return out
 
 

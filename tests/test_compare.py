@@ -36,7 +36,42 @@ def test_every_file_exists_with_the_stated_columns(short_run):
             "worst_constraint", "status", "iterations"} <= set(runs.columns)
     assert {"rhao", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random", "ocp-relaxed", "ocp-fixed",
             "ocp-rounded"} <= set(runs["method"])
-    assert set(pd.read_csv(short_run / "timing.csv")["method"]) == set(runs["method"])
+    assert set(pd.read_csv(short_run / "timing.csv")["method"]) == set(runs["method"]) | {"lower-bound"}
+
+
+def test_every_gap_is_a_bracket_with_a_certified_end(short_run):
+    """The run's lower bound is one value on every row, below every feasible plan, so each method's gap to
+    the bound is at least its gap to the reference; the summary carries both with CIs."""
+    runs = pd.read_csv(short_run / "runs.csv")
+    for _, g in runs.groupby("run"):
+        assert g["lower_bound"].nunique() == 1 and set(g["bound_status"]) == {"Solved"}
+        bound = g["lower_bound"].iloc[0]
+        assert np.isfinite(bound)
+        assert (g.loc[g["feasible"], "mean_rho"] >= bound).all()
+        np.testing.assert_allclose(g["gap_to_bound"], g["mean_rho"] / bound - 1, rtol=1e-12)
+        np.testing.assert_allclose(g["excess_to_bound"], g["mean_rho"] - bound, rtol=1e-12)
+        ref = g.loc[g["method"] == g["reference"].iloc[0], "mean_rho"].iloc[0]
+        np.testing.assert_allclose(g["excess"], g["mean_rho"] - ref, rtol=1e-12, atol=1e-15)
+        assert g["reference_slack"].iloc[0] == pytest.approx(ref / bound - 1, rel=1e-12)
+        assert (g["gap_to_bound"] >= g["gap"]).all() and g["reference_slack"].iloc[0] >= 0
+    summary = pd.read_csv(short_run / "summary.csv")
+    for col in ("gap_to_bound", "excess", "excess_to_bound", "reference_slack"):
+        assert {col, f"{col}_ci_low", f"{col}_ci_high"} <= set(summary.columns)
+    rhao = summary.set_index("method").loc["rhao"]
+    assert rhao["gap_to_bound"] == pytest.approx(runs.loc[runs["method"] == "rhao", "gap_to_bound"].mean(), rel=1e-12)
+    assert rhao["runs_with_bound"] == 2
+    report = (short_run / "report.md").read_text()
+    assert "gap to bound [%]" in report and "reference slack" in report
+
+
+def test_no_bound_leaves_the_bound_columns_empty(tmp_path):
+    out = tmp_path / "nb"
+    assert main(["--horizon", "3", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "rhao", "--out",
+                 str(out), "--quiet"]) == 0
+    runs = pd.read_csv(out / "runs.csv")
+    assert runs["lower_bound"].isna().all() and runs["gap_to_bound"].isna().all()
+    assert set(runs["bound_status"]) == {"not computed (--no-bound)"}
+    assert "lower-bound" not in set(pd.read_csv(out / "timing.csv")["method"])
 
 
 def test_gaps_recompute_from_per_slot(short_run):

@@ -9,8 +9,9 @@ from scipy.optimize import minimize
 
 from ocp import Plan, Scenario, draw_realisation, evaluate, model, static_plan
 from ocp.evaluate import pcrb_trajectory
-from ocp.reference import best_of, needs_wpt, pursuit_plan, round_admission, solve_references
+from ocp.reference import best_of, diverse_starts, needs_wpt, pursuit_plan, round_admission, solve_references
 from ocp.transcription import OCPOptions, WholeHorizonOCP, posterior_residual, predict_covariance, target_path
+from rhao.simulate import run as run_policy
 
 T = 6
 SC = Scenario().replace(horizon=T)
@@ -264,7 +265,7 @@ def test_trust_region_solution_is_a_local_solution_of_the_unboxed_nlp():
     T = 6
     sc = SC.replace(horizon=T)
     real = draw_realisation(sc, 0, 0)
-    start = pytest.importorskip("rhao.simulate").run(sc, real, "rhao")
+    start = run_policy(sc, real, "rhao")
     boxed = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=2.0))
     sol = boxed.solve(start, real.target_positions)
     assert sol.success and sol.feasible(), sol.plan.info.status
@@ -280,3 +281,39 @@ def test_trust_region_solution_is_a_local_solution_of_the_unboxed_nlp():
     assert not evaluate(bad, real.target_positions, sc).feasible
     fixed = boxed.solve(bad, real.target_positions)
     assert fixed.feasible(), fixed.worst_violation()
+
+
+# ---------------------------------------------------------------------------------------------
+# The reference's multi-start
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("n_muav", [2, 3])
+def test_diverse_starts_lay_out_distinct_feasible_formations(n_muav):
+    H = 30                                                                    # long enough to reach the rings
+    sc = SC.replace(horizon=H, **{"fleet.n_muav": n_muav})
+    truth = draw_realisation(sc, 0, 0).target_positions
+    starts = diverse_starts(sc, truth, H, 6)
+    again = diverse_starts(sc, truth, H, 6)
+    assert [s.method for s in starts] == [f"start-{k}" for k in range(6)]
+    layouts = set()
+    for s, s2 in zip(starts, again, strict=True):
+        np.testing.assert_array_equal(s.muav, s2.muav)                        # deterministic
+        m = evaluate(s, truth, sc)
+        for c in ("C1", "C6a", "C8"):
+            assert np.nanmax(m.residuals[c][1:]) <= m.tol, (s.method, c)
+        rel = s.muav[-1, :, :2] - truth[H, :2]
+        layouts.add(tuple(np.round(np.sort(np.degrees(np.arctan2(rel[:, 1], rel[:, 0]))))))
+    assert len(layouts) == 6                                                  # six different bearing patterns
+    if n_muav == 2:                                                           # 180, 90 and 60 deg apart
+        assert {180, 90, 60} <= {min(abs(a - b), 360 - abs(a - b)) for a, b in layouts}
+
+
+def test_reference_is_at_least_as_good_as_every_start_of_its_multi_start():
+    sc = SC.replace(**{"fleet.n_muav": 2})
+    real = draw_realisation(sc, 0, 0)
+    refs = solve_references(sc, real, run_policy(sc, real, "rhao"), starts=3)
+    optima = np.array(refs["ocp-rounded"].info.local_optima)
+    assert len(optima) == 1 + 3 and np.isfinite(optima).any()
+    best = evaluate(refs["ocp-rounded"], real.target_positions, sc)
+    assert best.feasible and best.mean_rho <= np.nanmin(optima) * (1 + 1e-9)
+    assert all(p.info.local_optima == tuple(optima) for p in refs.values())
