@@ -1,41 +1,62 @@
-"""The partial folder of a running comparison: its settings and every finished run, so it can be resumed.
+"""The checkpoint store of a running `compare` or `compare sweep`: its task and every finished run, as data.
 
-While `compare --out DIR` runs, ``DIR.partial/`` (a sibling of DIR) holds
+While a command writes into ``OUT``, the sibling ``OUT.partial/`` holds
 
-* ``task.toml``: the resolved scenario (every field) and the experiment settings: seed, runs, horizon,
-  methods, OCP choice, information pattern, OCP limits, the bound switch, the command line and the git commit;
-* ``runs/run-00007.pkl``: the rows of each finished run (a pickled `RunResult`), written to a temporary
-  name and renamed, so a file that exists is complete.
+* ``checkpoint.json``: the store's format, the command (``compare`` or ``sweep``), the name of the task
+  file and its sha256;
+* the task file (``task.toml`` for `compare`, ``task.json`` for a sweep): the resolved scenario and
+  settings, the command line and the git commit, so ``--resume`` can continue with the same settings;
+* ``lock``: the PID of the process writing the folder, ``fcntl``-locked while it runs
+  (`compare.engine.FolderLock`);
+* ``runs/<key>/``: one folder per finished task: a CSV per table of its result (floats written with
+  ``%.17g``, read back exactly) and ``manifest.json`` with each column's dtype, the missing cells of
+  its text columns, each file's sha256, the task's fingerprint (sha256 of its scenario and settings) and
+  the wall time spent so far.  The folder is written under a temporary name and renamed, so one that
+  exists is complete.
 
-DIR itself is written only when every run has finished (`compare.cli`); the partial folder is then
-removed.  After an interruption, ``compare --resume DIR`` re-reads ``task.toml``, skips the runs that
-have a file and computes the rest; a run is a pure function of the task, so the CSVs are the same
-bytes as those of an uninterrupted run.  The pickles are our own files, read back only from the folder
-the user names.
+Nothing is pickled and nothing read back is executed: a checkpoint is CSV and JSON only.  On resume the
+task file must match its hash (else `CheckpointError`, exit 2: the partial was edited), and each run is
+reused only if its files match their hashes and its fingerprint matches the task about to run; a
+damaged or foreign run is recomputed (the commands warn).  A run is a pure function of its task, so the
+outputs of a resumed command are the same bytes as those of an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import pickle
+import shutil
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_from_dict, scenario_to_dict
 
 from . import tomlio
-from .experiment import RunResult
+from .engine import FolderLock, UsageError, write_csv
+from .experiment import RunResult, Task
 
 SUFFIX = ".partial"
-FORMAT = 2
+FORMAT = 3
+MANIFEST = "checkpoint.json"
 SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
             "ocp_starts")
+RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing")
+# pandas >= 3 parses floats exactly by default (and deprecates the option); before, round_trip is needed
+_EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
+
+
+class CheckpointError(UsageError):
+    """A partial folder that cannot be resumed (another format or command, an edited task file): exit 2."""
 
 
 def partial_folder(out: Path) -> Path:
-    """Where the finished runs of a comparison into `out` are kept until it completes."""
+    """Where the finished runs of a command writing `out` are kept until it completes."""
     return out.with_name(out.name + SUFFIX)
 
 
@@ -44,68 +65,17 @@ def output_folder(path: Path) -> Path:
     return path.with_name(path.name[: -len(SUFFIX)]) if path.name.endswith(SUFFIX) else path
 
 
-@dataclass
-class Stored:
-    """What ``task.toml`` holds."""
-    scenario: Scenario
-    settings: dict          # the keys of SETTINGS
-    command: str
-    git_commit: str
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
-def create(folder: Path, sc: Scenario, settings: dict, command: str, git_commit: str) -> None:
-    """Make the partial folder (it must not exist) with its ``task.toml`` and an empty ``runs/``."""
-    folder.mkdir()
-    (folder / "runs").mkdir()
-    doc = scenario_to_dict(sc)
-    doc["compare"] = {"format": FORMAT, "command": command, "git_commit": git_commit,
-                      **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
-    atomic_write(folder / "task.toml", tomlio.dumps(doc).encode())
-
-
-def load(folder: Path) -> Stored:
-    """Read ``task.toml`` back; a missing or damaged file raises `ScenarioError` (one line)."""
-    path = folder / "task.toml"
-    try:
-        doc = tomllib.loads(path.read_text())
-        meta = doc.pop("compare")
-        if meta.get("format") != FORMAT:
-            raise ScenarioError(f"{path}: written by another version of compare (format {meta.get('format')})")
-        settings = {k: tuple(meta[k]) if isinstance(meta[k], list) else meta[k] for k in SETTINGS}
-        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"])
-    except (OSError, tomllib.TOMLDecodeError, KeyError) as exc:
-        raise ScenarioError(f"{path} cannot be read ({type(exc).__name__}: {exc}); the partial folder is "
-                            "damaged: delete it and start afresh") from None
-
-
-def _run_file(folder: Path, run: int) -> Path:
-    return folder / "runs" / f"run-{run:05d}.pkl"
-
-
-def save_run(folder: Path, result: RunResult, elapsed: float) -> None:
-    """Checkpoint one finished run (atomically) with the wall time spent so far, s."""
-    atomic_write(_run_file(folder, result.run),
-                  pickle.dumps({"result": result, "elapsed": elapsed}, protocol=pickle.HIGHEST_PROTOCOL))
-
-
-def load_runs(folder: Path, runs: range) -> tuple[dict[int, RunResult], float, list[int]]:
-    """The finished runs among `runs`, the wall time spent on them so far (s), and the unreadable ones."""
-    done, elapsed, damaged = {}, 0.0, []
-    for r in runs:
-        path = _run_file(folder, r)
-        if not path.exists():
-            continue
-        try:
-            payload = pickle.loads(path.read_bytes())
-            result = payload["result"]
-            if not isinstance(result, RunResult) or result.run != r:
-                raise ValueError("not this run's rows")
-        except Exception:                          # damaged: recompute the run
-            damaged.append(r)
-            continue
-        done[r] = result
-        elapsed = max(elapsed, float(payload.get("elapsed", 0.0)))
-    return done, elapsed, damaged
+def task_fingerprint(task: Task, **extra) -> str:
+    """sha256 of everything a task's result depends on: its scenario, run index and settings (and `extra`)."""
+    doc = {"scenario": scenario_to_dict(task.scenario), "seed": task.seed, "run": task.run,
+           "methods": list(task.methods), "ocp": task.ocp, "information": task.information,
+           "ocp_time_limit": task.ocp_time_limit, "ocp_max_iter": task.ocp_max_iter, "bound": task.bound,
+           "ocp_starts": task.ocp_starts, **extra}
+    return sha256(json.dumps(doc, sort_keys=True, default=repr).encode())
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -113,3 +83,232 @@ def atomic_write(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_bytes(data)
     os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables as CSV, exactly: the dtypes and the missing text cells go to the manifest
+# ---------------------------------------------------------------------------------------------
+
+def _is_text(dtype) -> bool:
+    return isinstance(dtype, pd.StringDtype)
+
+
+def _plain(v):
+    """A cell of an object column as a JSON value (numpy scalars as Python ones)."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def write_frame(df: pd.DataFrame, path: Path) -> dict:
+    """Write `df` as CSV; returns what `read_frame` needs to rebuild it exactly (dtypes, missing cells, hash)."""
+    spec = {"columns": [str(c) for c in df.columns], "dtypes": [str(t) for t in df.dtypes], "missing": {},
+            "json": []}
+    out = df.reset_index(drop=True).copy()
+    for c, t in zip(df.columns, df.dtypes, strict=True):
+        if _is_text(t):
+            missing = np.flatnonzero(out[c].isna().to_numpy()).tolist()
+            if missing:
+                spec["missing"][str(c)] = missing
+        elif pd.api.types.is_object_dtype(t):      # mixed cells (e.g. booleans and NaN): one JSON value each
+            out[c] = [json.dumps(_plain(v)) for v in out[c]]
+            spec["json"].append(str(c))
+    write_csv(out, path)
+    spec["sha256"] = sha256(path.read_bytes())
+    return spec
+
+
+def read_frame(path: Path, spec: dict) -> pd.DataFrame:
+    """The table `write_frame` wrote to `path`; ValueError if the file does not match its hash."""
+    data = path.read_bytes()
+    if sha256(data) != spec["sha256"]:
+        raise ValueError(f"{path.name}: content does not match its hash")
+    columns, dtypes = spec["columns"], spec["dtypes"]
+    text = {c for c, t in zip(columns, dtypes, strict=True) if t in ("str", "string") or c in spec["json"]}
+    read_as = {c: ("str" if c in text else t) for c, t in zip(columns, dtypes, strict=True) if t != "object"}
+    read_as.update({c: "str" for c in spec["json"]})
+    df = pd.read_csv(path, dtype=read_as, keep_default_na=False, na_values={c: [""] for c in columns if c not in text},
+                     **_EXACT)
+    if list(df.columns) != columns:
+        raise ValueError(f"{path.name}: columns differ from the manifest")
+    for c in spec["json"]:
+        df[c] = pd.Series([json.loads(v) for v in df[c]], index=df.index, dtype=object)
+    for c, rows in spec["missing"].items():
+        df.loc[rows, c] = np.nan
+    for c, t in zip(columns, dtypes, strict=True):
+        if str(df[c].dtype) != t:
+            df[c] = df[c].astype(t)
+    return df
+
+
+# ---------------------------------------------------------------------------------------------
+# The store
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Loaded:
+    """One finished task read back: its tables and the wall time spent when it was saved, s."""
+    frames: dict[str, pd.DataFrame]
+    elapsed: float
+
+
+class Store:
+    """The partial folder of one command; `create` or `open` it, which also takes its lock."""
+
+    def __init__(self, folder: Path, lock: FolderLock, task_name: str):
+        self.folder = folder
+        self.lock = lock
+        self.task_name = task_name
+
+    # --- the folder and its task ---------------------------------------------------------------
+    @classmethod
+    def create(cls, folder: Path, command: str, task_name: str, task: bytes) -> Store:
+        """Make the partial folder (it must not exist), lock it and write its task file and manifest."""
+        folder.mkdir()
+        lock = FolderLock(folder).acquire()
+        (folder / "runs").mkdir()
+        atomic_write(folder / task_name, task)
+        atomic_write(folder / MANIFEST, json.dumps({"tool": "rhao-bench", "format": FORMAT, "command": command,
+                                                   "task_file": task_name, "task_sha256": sha256(task)},
+                                                  indent=1).encode())
+        return cls(folder, lock, task_name)
+
+    @classmethod
+    def open(cls, folder: Path, command: str) -> Store:
+        """Lock an existing partial folder and check its manifest and task hash (`CheckpointError` if not)."""
+        lock = FolderLock(folder).acquire()
+        try:
+            name = cls.verify(folder, command)
+        except BaseException:
+            lock.release()
+            raise
+        return cls(folder, lock, name)
+
+    @staticmethod
+    def verify(folder: Path, command: str) -> str:
+        """Check `folder`'s manifest (format, command) and its task file's hash; the task file's name."""
+        manifest = folder / MANIFEST
+        try:
+            meta = json.loads(manifest.read_text())
+            fmt, kind, name, digest = meta["format"], meta["command"], meta["task_file"], meta["task_sha256"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise CheckpointError(f"{manifest} is missing or damaged (or {folder} was written by an older "
+                                  f"version); delete {folder} and start afresh") from None
+        if fmt != FORMAT:
+            raise CheckpointError(f"{folder}: written by another version of compare (checkpoint format {fmt}, "
+                                  f"this one reads {FORMAT}); delete it and start afresh")
+        if kind != command:
+            mine, theirs = (("compare sweep", "a sweep") if kind == "sweep" else ("compare", "a comparison"))
+            raise CheckpointError(f"{folder} holds {theirs}: resume it with '{mine} --resume'")
+        path = folder / Path(str(name)).name
+        if not path.is_file() or sha256(path.read_bytes()) != digest:
+            raise CheckpointError(f"{path} does not match the hash in {manifest} (edited or damaged): refusing "
+                                  "to resume; delete the partial folder and start afresh")
+        return path.name
+
+    def task(self) -> bytes:
+        """The task file's bytes (verified against the manifest when the store was opened)."""
+        return (self.folder / self.task_name).read_bytes()
+
+    def close(self) -> None:
+        self.lock.release()
+
+    def remove(self) -> None:
+        """Delete the partial folder (the command completed, or nothing worth keeping was finished)."""
+        shutil.rmtree(self.folder, ignore_errors=True)
+        self.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- finished tasks ------------------------------------------------------------------------
+    def save(self, key: str, fingerprint: str, frames: dict[str, pd.DataFrame], elapsed: float) -> None:
+        """Checkpoint one finished task (a folder written aside and renamed into place)."""
+        runs = self.folder / "runs"
+        runs.mkdir(exist_ok=True)                  # deleted while running: start it again
+        tmp = runs / f".{key}.tmp-{os.getpid()}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        specs = {name: write_frame(df, tmp / f"{name}.csv") for name, df in frames.items()}
+        (tmp / "manifest.json").write_text(json.dumps({"format": FORMAT, "key": key, "fingerprint": fingerprint,
+                                                       "elapsed": elapsed, "frames": specs}))
+        final = runs / key
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.rename(final)
+
+    def load(self, key: str, fingerprint: str) -> tuple[Loaded | None, str]:
+        """The finished task `key` if it is intact and of this task: (result, ""); else (None, why).
+
+        `why` is "" when there is no checkpoint of the task, else a few words for a warning."""
+        folder = self.folder / "runs" / key
+        if not (folder / "manifest.json").is_file():
+            return None, ""
+        try:
+            meta = json.loads((folder / "manifest.json").read_text())
+            if meta["format"] != FORMAT or meta["key"] != key:
+                return None, "damaged"
+            if meta["fingerprint"] != fingerprint:
+                return None, "of another task (its scenario or settings differ)"
+            frames = {name: read_frame(folder / f"{name}.csv", spec) for name, spec in meta["frames"].items()}
+            return Loaded(frames, float(meta["elapsed"])), ""
+        except (OSError, ValueError, KeyError, TypeError, pd.errors.ParserError):
+            return None, "damaged"
+
+
+# ---------------------------------------------------------------------------------------------
+# `compare`'s task file and runs
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Stored:
+    """What `compare`'s ``task.toml`` holds."""
+    scenario: Scenario
+    settings: dict          # the keys of SETTINGS
+    command: str
+    git_commit: str
+
+
+def task_toml(sc: Scenario, settings: dict, command: str, git_commit: str) -> bytes:
+    """`compare`'s task file: the resolved scenario and a [compare] table of the settings."""
+    doc = scenario_to_dict(sc)
+    doc["compare"] = {"command": command, "git_commit": git_commit,
+                      **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
+    return tomlio.dumps(doc).encode()
+
+
+def read_task_toml(store: Store) -> Stored:
+    """`compare`'s task back from an opened store; `ScenarioError` (one line) if it cannot be read."""
+    path = store.folder / store.task_name
+    try:
+        doc = tomllib.loads(store.task().decode())
+        meta = doc.pop("compare")
+        settings = {k: tuple(meta[k]) if isinstance(meta[k], list) else meta[k] for k in SETTINGS}
+        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"])
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError) as exc:
+        raise ScenarioError(f"{path} cannot be read ({type(exc).__name__}: {exc}); the partial folder is "
+                            "damaged: delete it and start afresh") from None
+
+
+def run_key(run: int) -> str:
+    return f"run-{run:05d}"
+
+
+def save_run(store: Store, task: Task, result: RunResult, elapsed: float) -> None:
+    """Checkpoint one finished run of `compare` with the wall time spent so far, s."""
+    store.save(run_key(result.run), task_fingerprint(task), {n: getattr(result, n) for n in RUN_FRAMES}, elapsed)
+
+
+def load_runs(store: Store, tasks: list[Task]) -> tuple[dict[int, RunResult], float, dict[int, str]]:
+    """The finished runs among `tasks`, the wall time spent on them so far (s), and why others were not reused."""
+    done, elapsed, rejected = {}, 0.0, {}
+    for task in tasks:
+        loaded, why = store.load(run_key(task.run), task_fingerprint(task))
+        if loaded is None:
+            if why:
+                rejected[task.run] = why
+            continue
+        done[task.run] = RunResult(task.run, *(loaded.frames[n] for n in RUN_FRAMES))
+        elapsed = max(elapsed, loaded.elapsed)
+    return done, elapsed, rejected

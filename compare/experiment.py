@@ -6,11 +6,11 @@ whichever process computes them; `run_tasks` returns results in run order for an
 
 from __future__ import annotations
 
+import contextlib
 import functools
-import signal
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from collections.abc import Callable
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +23,7 @@ from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
 
+from . import engine
 from .tables import (
     PER_SLOT_COLUMNS,
     TRAJECTORY_COLUMNS,
@@ -166,51 +167,21 @@ def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
-def _worker_signals() -> None:
-    """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the workers), and SIGTERM, which
-    terminating sends, ends the worker quietly (not through a handler inherited from the parent)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    """Stop every worker now (Python >= 3.14 has `terminate_workers`; before, the processes are terminated)."""
-    if hasattr(pool, "terminate_workers"):
-        pool.terminate_workers()
-        return
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        proc.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
 def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], None] | None = None,
               executor: Executor | None = None) -> list[RunResult]:
     """Run tasks in `jobs` processes (or on a given executor); results in task order.
 
-    `on_done` is called in this process as each run finishes (in completion order).  With ``jobs > 1``
-    the workers ignore SIGINT; on Ctrl-C (or any exception) here they are terminated at once, so none
-    keeps computing, and the exception propagates.  A worker that dies (killed, out of memory) raises
+    `on_done` is called in this process as each run finishes (in completion order).  The executor and the
+    worker policy are `compare.engine`'s: on Ctrl-C (or any exception) here the workers are terminated at
+    once and the exception propagates; a worker that dies (killed, out of memory) raises
     `concurrent.futures.process.BrokenProcessPool` here, after the runs already passed to `on_done`.
     """
     done: dict[int, RunResult] = {}
-
-    def collect(results: Iterable[RunResult]):
-        for res in results:
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(engine.open_executor(jobs, tasks=len(tasks)))
+        for res in engine.execute(run_task, tasks, executor):
             done[res.run] = res
             if on_done:
                 on_done(res)
-
-    if executor is not None:
-        collect(executor.map(run_task, tasks))
-    elif jobs <= 1 or len(tasks) <= 1:
-        collect(map(run_task, tasks))
-    else:
-        pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_worker_signals)
-        try:
-            futures = [pool.submit(run_task, t) for t in tasks]
-            collect(f.result() for f in as_completed(futures))
-        except BaseException:
-            _terminate(pool)
-            raise
-        pool.shutdown()
     return [done[t.run] for t in tasks]

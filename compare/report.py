@@ -22,8 +22,12 @@ PAPER = {"rhao": (74.5, 4.5), "b1-static": (400.6, 15.4), "b2-fixed-delta": (124
          "b3-greedy": (644.8, np.nan), "b4-random": (1204.6, np.nan)}
 
 
-def _fmt(x, spec=".3g"):
+def format_number(x, spec=".3g"):
+    """`x` in `spec`, or "" for a missing or non-finite value (a table cell)."""
     return "" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, spec)
+
+
+_fmt = format_number
 
 
 def _ci(row, col, scale=1.0, spec=".3g"):

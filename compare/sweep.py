@@ -16,18 +16,13 @@ final folder is written to a temporary sibling and moved into place only when co
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import difflib
 import itertools
 import json
-import pickle
 import shutil
 import sys
-import tempfile
 import time
-from collections.abc import Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -36,19 +31,18 @@ import numpy as np
 import pandas as pd
 
 from ocp import Scenario, ScenarioError
-from ocp.reference import DEFAULT_STARTS
 from ocp.scenario import SECTIONS, scenario_to_dict
 
-from . import checkpoint, plots, tables, tomlio
-from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, experiment_record
-from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, run_task
-from .report import _fmt
+from . import checkpoint, engine, plots, tables, tomlio
+from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
+from .experiment import BASELINES, Task, run_task
+from .options import HelpFormatter, check, common_parser
+from .report import format_number
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
 ALIASES = {"N": "fleet.n_muav", "M": "fleet.n_cuav", "T": "horizon", "R_th": "radio.rate_min",
            "d_wpt": "energy.d_wpt", "B_trig": "energy.b_trig"}
 NOT_SWEPT = {"runs": "the number of realisations is --runs, the same at every point"}
-CLUSTER_HINT = "pip install 'rhao-bench[cluster]'"
 OCP_METHODS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
 
 
@@ -177,57 +171,20 @@ def run_sweep_task(st: SweepTask) -> SweepResult:
     return SweepResult(st.point, st.task.run, rows, res.timing)
 
 
-def _execute(executor: Executor | None, tasks: list[SweepTask]) -> Iterator[SweepResult]:
-    """Results as they finish (in this process when `executor` is None)."""
-    if executor is None:
-        yield from map(run_sweep_task, tasks)
-        return
-    futures = [executor.submit(run_sweep_task, t) for t in tasks]
-    try:
-        for f in as_completed(futures):
-            yield f.result()
-    finally:
-        for f in futures:
-            f.cancel()
-
-
-@contextlib.contextmanager
-def open_executor(jobs: int, scheduler: str | None) -> Iterator[Executor | None]:
-    """The executor of a sweep: a Dask cluster's, a local process pool, or None (this process)."""
-    if scheduler:
-        from distributed import Client  # checked importable in `prepare`
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            yield client.get_executor(pure=False)
-        finally:
-            client.close()
-    elif jobs > 1:
-        # compare's worker policy: workers ignore Ctrl-C, the parent terminates them at once
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_signals)
-        try:
-            yield pool
-        except BaseException:
-            _terminate(pool)
-            raise
-        else:
-            pool.shutdown(wait=True)
-    else:
-        yield None
-
-
 # ---------------------------------------------------------------------------------------------
-# Checkpoints: one file per finished (point, run) task in OUT.partial/tasks/, beside a manifest;
-# the folder and the atomic writes are `compare.checkpoint`'s, as for `compare --resume`
+# Checkpoints: `compare.checkpoint`'s store, one entry per finished (point, run) task, beside task.json
 # ---------------------------------------------------------------------------------------------
 
 partial_dir = checkpoint.partial_folder
 
 
-def _task_file(partial: Path, point: int, run: int) -> Path:
-    return partial / "tasks" / f"point{point:04d}-run{run:04d}.pkl"
+def sweep_key(point: int, run: int) -> str:
+    return f"point{point:04d}-run{run:04d}"
+
+
+def sweep_fingerprint(st: SweepTask) -> str:
+    """What a checkpointed task must match to be reused: its scenario, settings, run and grid point."""
+    return checkpoint.task_fingerprint(st.task, point=st.point, values=[repr(v) for v in st.values])
 
 
 def _first_difference(a, b, path="") -> str:
@@ -238,59 +195,76 @@ def _first_difference(a, b, path="") -> str:
     return f"{path}: {a!r} then, {b!r} now"
 
 
+def read_task(partial: Path) -> dict:
+    """The task file of an interrupted sweep (hash verified): its settings, arguments and git commit."""
+    if not partial.is_dir():
+        raise UsageError(f"--resume: no sweep to resume in {partial}; give the sweep's FIELD=V1,V2,... "
+                         "to start one")
+    name = checkpoint.Store.verify(partial, "sweep")
+    try:
+        doc = json.loads((partial / name).read_text())
+        if not isinstance(doc["argv"], list) or not isinstance(doc["settings"], dict):
+            raise TypeError("not a sweep's task")
+        return doc
+    except (OSError, ValueError, KeyError, TypeError):
+        raise checkpoint.CheckpointError(f"{partial / name} cannot be read; delete {partial} and start "
+                                         "afresh") from None
+
+
 def read_checkpoint_argv(partial: Path) -> list[str]:
     """The command-line arguments an interrupted sweep was started with."""
-    try:
-        return json.loads((partial / "checkpoint.json").read_text())["argv"]
-    except (OSError, ValueError, KeyError):
-        raise UsageError(f"--resume: no sweep to resume in {partial}; give the sweep's FIELD=V1,V2,... "
-                         "to start one") from None
+    return [str(a) for a in read_task(partial)["argv"]]
 
 
-def open_checkpoint(partial: Path, settings: dict, resume: bool) -> dict[tuple[int, int], Any]:
-    """The finished tasks of `partial` if resuming the same sweep (else start an empty one).
+def open_checkpoint(partial: Path, settings: dict, resume: bool) -> checkpoint.Store | None:
+    """The locked store of the interrupted sweep in `partial` if resuming the same sweep (None: none yet).
 
-    Refuses (UsageError) to resume a sweep with other settings, and to overwrite a partial sweep
-    without --resume.  Only reads and checks; `start_checkpoint` creates the folder.
-    """
-    manifest = partial / "checkpoint.json"
+    Refuses (UsageError) to resume a sweep with other settings or code, and to overwrite a partial sweep
+    without --resume (naming the process if one is writing it).  Only reads, checks and locks."""
     if not partial.exists():
-        return {}
+        return None
     if not resume:
+        pid = engine.is_locked(partial) if partial.is_dir() else None
+        if pid is not None:
+            raise UsageError(f"{partial} is in use by another compare process (PID {pid}); wait for it to finish, "
+                             "or stop it first")
         raise UsageError(f"{partial} holds an interrupted sweep: add --resume to continue it, or delete it")
+    store = checkpoint.Store.open(partial, "sweep")
     try:
-        saved = json.loads(manifest.read_text())["settings"]
-    except (OSError, ValueError, KeyError):
-        raise UsageError(f"--resume: {manifest} is missing or unreadable; delete {partial} to start over") from None
-    if saved != settings:
-        raise UsageError(f"--resume: {partial} is another sweep ({_first_difference(saved, settings)}); "
-                         "use the same arguments, or delete it to start over")
-    stored_commit, commit = json.loads(manifest.read_text()).get("git_commit"), _git_commit()
-    if stored_commit != commit:                   # as compare --resume: never mix two versions of the code
-        raise UsageError(f"--resume: the code changed since the interrupted sweep (commit {stored_commit}, now "
-                         f"{commit}); delete {partial} and start afresh")
-    done = {}
-    for path in sorted((partial / "tasks").glob("point*-run*.pkl")):
-        with path.open("rb") as fh:
-            res = pickle.load(fh)
-        done[(res.point, res.run)] = res
-    return done
+        doc = read_task(partial)
+        if doc["settings"] != settings:
+            raise UsageError(f"--resume: {partial} is another sweep ({_first_difference(doc['settings'], settings)}"
+                             "); use the same arguments, or delete it to start over")
+        commit = git_commit()
+        if doc.get("git_commit") != commit:        # as compare --resume: never mix two versions of the code
+            raise UsageError(f"--resume: the code changed since the interrupted sweep (commit "
+                             f"{doc.get('git_commit')}, now {commit}); delete {partial} and start afresh")
+    except BaseException:
+        store.close()
+        raise
+    return store
 
 
-def start_checkpoint(partial: Path, settings: dict, argv: list[str]) -> None:
-    """Create `partial` with its manifest: the settings a resume must match and the arguments to reuse."""
-    (partial / "tasks").mkdir(parents=True, exist_ok=True)
-    manifest = partial / "checkpoint.json"
-    if not manifest.exists():
-        checkpoint.atomic_write(manifest, json.dumps({"settings": settings, "argv": argv, "git_commit": _git_commit()},
-                                           indent=1).encode())
+def task_json(settings: dict, argv: list[str]) -> bytes:
+    """A sweep's task file: the settings a resume must match and the arguments to reuse."""
+    return json.dumps({"settings": settings, "argv": argv, "git_commit": git_commit()}, indent=1).encode()
 
 
-def save_checkpoint(partial: Path, res: SweepResult) -> None:
-    """Checkpoint one finished task (written to a temporary file, then renamed: never half a file)."""
-    checkpoint.atomic_write(_task_file(partial, res.point, res.run),
-                            pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL))
+def save_result(store: checkpoint.Store, st: SweepTask, res: SweepResult) -> None:
+    store.save(sweep_key(res.point, res.run), sweep_fingerprint(st), {"rows": res.rows, "timing": res.timing}, 0.0)
 
+
+def load_results(store: checkpoint.Store, tasks: list[SweepTask]) -> tuple[dict, dict]:
+    """The reusable finished tasks {(point, run): result} and why others were not reused {(point, run): why}."""
+    done, rejected = {}, {}
+    for st in tasks:
+        key = (st.point, st.task.run)
+        loaded, why = store.load(sweep_key(*key), sweep_fingerprint(st))
+        if loaded is not None:
+            done[key] = SweepResult(st.point, st.task.run, loaded.frames["rows"], loaded.frames["timing"])
+        elif why:
+            rejected[key] = why
+    return done, rejected
 
 # ---------------------------------------------------------------------------------------------
 # Outputs
@@ -351,9 +325,9 @@ def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], poi
     doc["experiment"] = {"swept_fields": list(grid), "points": len(points), "seed": args.seed, "runs": base.runs,
                          **experiment_record(args)}
     (folder / "sweep.toml").write_text(tomlio.dumps(doc))
-    _csv(rows, folder / "sweep.csv")
-    _csv(summary, folder / "sweep_summary.csv")
-    _csv(timing, folder / "sweep_timing.csv")
+    write_csv(rows, folder / "sweep.csv")
+    write_csv(summary, folder / "sweep_summary.csv")
+    write_csv(timing, folder / "sweep_timing.csv")
     for field in grid:
         plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], folder / _figure_name(field),
                                figure_methods(order))
@@ -368,7 +342,8 @@ def summary_text(summary: pd.DataFrame, grid: dict[str, list]) -> str:
     for _, r in summary.iterrows():
         shift = 0.0 if use_gap else 1.0
         ci = [100 * (r[c] - shift) for c in (col, f"{col}_ci_low", f"{col}_ci_high")]
-        text = f"{_fmt(ci[0])} [{_fmt(ci[1])}, {_fmt(ci[2])}]" if np.isfinite(ci[0]) else "no reference"
+        fmt = format_number
+        text = f"{fmt(ci[0])} [{fmt(ci[1])}, {fmt(ci[2])}]" if np.isfinite(ci[0]) else "no reference"
         lines.append("  ".join([*(f"{r[f]!s:>14}" for f in grid), f"{r['method']:>15}", f"{text:>28}",
                                 f"{r['feasible_runs']}/{r['runs']}", f"{r['runs_with_reference']}/{r['runs']}"]))
     return "\n".join(lines)
@@ -378,40 +353,28 @@ def summary_text(summary: pd.DataFrame, grid: dict[str, list]) -> str:
 # Command line
 # ---------------------------------------------------------------------------------------------
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="compare sweep", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                description="Run the comparison at every point of a grid of scenario fields, every point with "
-                            "the same seeds, and plot each method's gap against each swept field.")
+DESCRIPTION = ("Run the comparison at every point of a grid of scenario fields, every point with the same seeds, "
+               "and plot each method's gap against each swept field.")
+
+
+def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the sweep's own options to `p` (a parser with `compare.options.common_parser` as parent)."""
     p.add_argument("grid", nargs="*", metavar="FIELD=V1,V2,...",
                    help="a scenario field (dotted name, e.g. fleet.n_muav, energy.d_wpt, radio.rate_min, horizon; "
                         f"aliases {', '.join(f'{k}={v}' for k, v in ALIASES.items())}) and its values; "
-                        "several fields make a full grid")
-    p.add_argument("--horizon", type=int, default=None, help="mission horizon T (default: the scenario's, 60)")
-    p.add_argument("--runs", type=int, default=None, help="realisations per point (default: the scenario's, 10)")
-    p.add_argument("--seed", type=int, default=0, help="run r of every point uses SeedSequence([seed, r])")
-    p.add_argument("--methods", default=",".join(BASELINES), help="comma list of closed-loop methods")
-    p.add_argument("--ocp", default="both", choices=OCP_CHOICES, help="whole-horizon reference (none: no gaps; "
-                   "the ratio to each run's best method is plotted instead)")
-    p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
-                   help="what the OCP plans on: the realised target path or the prior-mean path")
-    p.add_argument("--ocp-time-limit", type=float, default=60.0, help="Ipopt wall-time limit per OCP solve, s")
-    p.add_argument("--ocp-max-iter", type=int, default=300, help="Ipopt iteration limit per OCP solve")
-    p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
-                   help="compute each run's certified lower bound on (P) (ocp.lower_bound)")
-    p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
-                   help="diverse formations in the reference's multi-start (ocp.reference.diverse_starts)")
-    p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides: the base point")
-    p.add_argument("--out", type=Path, default=None, help="output folder, replaced when complete "
-                   "(default results/sweep)")
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (1: this process)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
-                        f"instead of local processes; needs {CLUSTER_HINT}")
+                        "several fields make a full grid (--config gives the base point)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default results/sweep): a new one, or an output folder of rhao-bench, "
+                        "replaced when complete; any other existing folder is refused")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the interrupted sweep of output folder DIR from DIR.partial; without "
                         "FIELD=... the sweep's own arguments are reused")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
     return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    return configure_parser(Parser(prog="compare sweep", formatter_class=HelpFormatter, parents=[common_parser()],
+                                   description=DESCRIPTION))
 
 
 @dataclass
@@ -431,27 +394,22 @@ def prepare(argv: list[str]) -> Prepared:
     args = parser.parse_args(argv)
     if args.resume is not None and not args.grid:
         # `compare sweep --resume DIR [--jobs J | --scheduler A]`: the sweep's own arguments, a new executor
-        stored = read_checkpoint_argv(partial_dir(args.resume.resolve()))
+        stored = read_checkpoint_argv(partial_dir(checkpoint.output_folder(args.resume).resolve()))
         new = args
         args = parser.parse_args(stored)
         args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
         argv = stored
     if args.resume is not None:
+        args.resume = checkpoint.output_folder(args.resume)
         if args.out is not None and args.out.resolve() != args.resume.resolve():
             raise UsageError(f"--out {args.out} and --resume {args.resume}: allowed the same folder or only one")
         args.out = args.resume
     args.out = args.out if args.out is not None else Path("results/sweep")
-    if args.scheduler is not None:
-        if args.jobs != 1:
-            raise UsageError("--jobs and --scheduler: allowed one of them (the cluster decides its own workers)")
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            raise UsageError(f"--scheduler needs Dask distributed: {CLUSTER_HINT}") from None
     grid = parse_grid(args.grid)
     if "horizon" in grid and args.horizon is not None:
         raise UsageError("--horizon and the sweep field 'horizon': allowed one of them")
-    base = _check(args)
+    base = check(args)
+    engine.check_output_folder(args.out)
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
@@ -465,22 +423,6 @@ def prepare(argv: list[str]) -> Prepared:
     return Prepared(args, base, grid, points, tasks, settings, resume_argv)
 
 
-def _progress(total: int, already: int, quiet: bool):
-    start = time.perf_counter()
-    count = [already]
-
-    def on_done(res: SweepResult):
-        count[0] += 1
-        if quiet:
-            return
-        fill = int(30 * count[0] / total)
-        print(f"\r[{'#' * fill}{'.' * (30 - fill)}] task {count[0]}/{total} ({time.perf_counter() - start:.0f} s)"
-              f"  point {res.point}, run {res.run}", end="", file=sys.stderr, flush=True)
-        if count[0] == total:
-            print(file=sys.stderr)
-    return on_done
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
@@ -489,35 +431,67 @@ def main(argv: list[str] | None = None) -> int:
         args = prep.args
         out = args.out.resolve()
         partial = partial_dir(out)
-        done = open_checkpoint(partial, prep.settings, args.resume is not None)
+        store = open_checkpoint(partial, prep.settings, args.resume is not None)
     except (UsageError, ScenarioError) as exc:
         print(f"compare sweep: error: {exc}", file=sys.stderr)
         return 2
-    todo = [t for t in prep.tasks if (t.point, t.task.run) not in done]
-    if args.resume is not None and not args.quiet:
-        print(f"compare sweep: resuming, {len(done)} of {len(prep.tasks)} tasks already done", file=sys.stderr)
+    with engine.Signals(in_process=args.jobs <= 1 and args.scheduler is None) as signals:
+        return _run(prep, store, start, signals)
+
+
+def _run(prep: Prepared, store: checkpoint.Store | None, start: float, signals: engine.Signals) -> int:
+    args = prep.args
+    out = args.out.resolve()
+    partial = partial_dir(out)
+    created = store is None
+    done: dict[tuple[int, int], SweepResult] = {}
     tmp = None
     try:
-        with open_executor(args.jobs, args.scheduler) as executor:
+        if store is not None:
+            done, rejected = load_results(store, prep.tasks)
+            for (p, r), why in rejected.items():
+                print(f"compare sweep: warning: the checkpoint of point {p}, run {r} in {partial} is {why}; "
+                      "recomputing it", file=sys.stderr)
+        todo = [t for t in prep.tasks if (t.point, t.task.run) not in done]
+        by_key = {(t.point, t.task.run): t for t in todo}
+        if args.resume is not None and not args.quiet:
+            print(f"compare sweep: resuming, {len(done)} of {len(prep.tasks)} tasks already done", file=sys.stderr)
+        with engine.open_executor(args.jobs, args.scheduler, len(todo)) as executor:
+            signals.in_process = executor is None
             out.parent.mkdir(parents=True, exist_ok=True)
-            start_checkpoint(partial, prep.settings, prep.argv)
-            on_done = _progress(len(prep.tasks), len(done), args.quiet)
-            for res in _execute(executor, todo):
-                save_checkpoint(partial, res)
+            if store is None:
+                try:
+                    store = checkpoint.Store.create(partial, "sweep", "task.json", task_json(prep.settings, prep.argv))
+                except FileExistsError:            # another sweep started in between
+                    open_checkpoint(partial, prep.settings, False)
+                    raise
+            on_done = engine.progress(len(prep.tasks), len(done), args.quiet, "task",
+                                      lambda res: f"point {res.point}, run {res.run}")
+            for res in engine.execute(run_sweep_task, todo, executor):
+                signals.raise_if_signalled()       # a task interrupted inside Ipopt is not finished
+                save_result(store, by_key[(res.point, res.run)], res)
                 done[(res.point, res.run)] = res
                 on_done(res)
         results = [done[(t.point, t.task.run)] for t in prep.tasks]
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        tmp = engine.new_output_folder(out)
         summary = write_sweep_outputs(tmp, prep.base, prep.grid, prep.points, args, results)
-        _replace_folder(tmp, out)
+        engine.replace_folder(tmp, out)
         tmp = None
-        shutil.rmtree(partial, ignore_errors=True)
-    except UsageError as exc:                       # the scheduler could not be reached: nothing was written
+        store.remove()
+    except UsageError as exc:                       # the scheduler could not be reached, or --out changed meanwhile
         print(f"compare sweep: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"\ncompare sweep: interrupted; {len(done)} of {len(prep.tasks)} tasks are saved in {partial}; "
-              f"continue with: compare sweep --resume {args.out}", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        signals.stop_nudging()
+        what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
+        if partial.is_dir() and (done or not created):
+            print(f"\ncompare sweep: {what}; {len(done)} of {len(prep.tasks)} tasks are saved in {partial}; "
+                  f"continue with: compare sweep --resume {args.out}", file=sys.stderr)
+        else:
+            if created and store is not None:
+                store.remove()
+            print(f"\ncompare sweep: {what} before any task finished; {out} was left as it was and nothing was "
+                  "kept", file=sys.stderr)
         return 130
     except Exception as exc:  # noqa: BLE001 - a failed task: keep the finished ones, say how to continue
         print(f"\ncompare sweep: a task failed ({type(exc).__name__}: {exc}); {len(done)} of {len(prep.tasks)} "
@@ -526,6 +500,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+        if store is not None:
+            store.close()
     if not args.quiet:
         print(summary_text(summary, prep.grid))
         print(f"\n{len(prep.tasks)} tasks ({len(prep.points)} points x {prep.base.runs} runs) in "

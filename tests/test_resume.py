@@ -55,7 +55,7 @@ def _interrupt_after_one_run(tmp_path, monkeypatch, capsys, extra=()):
     assert calls == [0, 1]
     assert not out.exists()                                   # no half-written output folder
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.partial"]
-    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
+    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000"]
     monkeypatch.undo()
     return out
 
@@ -117,7 +117,7 @@ def test_a_fresh_run_does_not_overwrite_an_interrupted_one(tmp_path, monkeypatch
     assert main([*ARGS, "--ocp", "none", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "holds an interrupted comparison" in err and "--resume" in err
-    assert (tmp_path / "results.partial" / "runs" / "run-00000.pkl").exists()
+    assert (tmp_path / "results.partial" / "runs" / "run-00000").exists()
 
 
 def test_resume_errors(tmp_path, capsys):
@@ -164,7 +164,7 @@ def test_sigterm_stops_like_ctrl_c(tmp_path, monkeypatch, capsys):
     assert main([*ARGS, "--ocp", "none", "--out", str(tmp_path / "results")]) == 130
     err = capsys.readouterr().err
     assert "terminated after 1 of 3 runs" in err and "compare --resume" in err
-    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
+    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000"]
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
@@ -175,7 +175,7 @@ def test_a_real_signal_from_outside_stops_cleanly_and_resumes(sig, jobs, uninter
     proc = subprocess.Popen([sys.executable, "-c", SLOW_AFTER_RUN_0, *ARGS, "--ocp", "none", "--jobs", jobs,
                              "--out", str(out)],
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    first = tmp_path / "results.partial" / "runs" / "run-00000.pkl"
+    first = tmp_path / "results.partial" / "runs" / "run-00000"
     deadline = time.monotonic() + 120
     while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -224,7 +224,7 @@ def test_an_interrupt_swallowed_inside_a_solver_still_stops_the_run(tmp_path, mo
     assert main([*ARGS, "--ocp", "none", "--out", str(out)]) == 130
     assert log == ["swallowed", "stopped again"]
     assert "interrupted after 1 of 3 runs" in capsys.readouterr().err
-    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000.pkl"]
+    assert sorted(p.name for p in (tmp_path / "results.partial" / "runs").iterdir()) == ["run-00000"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler       # handlers restored
 
 
@@ -235,7 +235,7 @@ import compare.experiment as e
 real = e.run_task
 def run_task(task):
     if task.run == 1:                              # die like an out-of-memory kill, once run 0 is checkpointed
-        first = Path(sys.argv[-1] + ".partial") / "runs" / "run-00000.pkl"
+        first = Path(sys.argv[-1] + ".partial") / "runs" / "run-00000"
         while not first.exists():
             time.sleep(0.05)
         os.kill(os.getpid(), signal.SIGKILL)
@@ -252,6 +252,6 @@ def test_a_worker_killed_outright_keeps_the_finished_runs(uninterrupted_closed_l
                            str(out)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "a worker process died" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert not out.exists() and (tmp_path / "results.partial" / "runs" / "run-00000.pkl").exists()
+    assert not out.exists() and (tmp_path / "results.partial" / "runs" / "run-00000").exists()
     assert main(["--resume", str(out), "--quiet"]) == 0
     _same_bytes(out, uninterrupted_closed_loop)

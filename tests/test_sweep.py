@@ -139,7 +139,7 @@ def test_resume_continues_an_interrupted_sweep_to_the_same_bytes(tmp_path, monke
     monkeypatch.setattr(sweep, "run_sweep_task", failing)
     assert _sweep(out, *args) == 130
     partial = sweep.partial_dir(out)
-    assert not out.exists() and len(list((partial / "tasks").glob("*.pkl"))) == 2
+    assert not out.exists() and len(list((partial / "runs").glob("point*"))) == 2
     assert "--resume" in capsys.readouterr().err
     assert _sweep(out, *args) == 2                        # a partial sweep is never silently overwritten
     assert _sweep(out, "N=2,4", *args[1:], "--resume", str(out)) == 2      # another grid

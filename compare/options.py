@@ -1,0 +1,99 @@
+"""The options `compare` and `compare sweep` share: one parent parser, one validation.
+
+Each command adds its own options (``--out``, ``--resume``, the sweep's grid) to a parser built with
+``parents=[common_parser()]``, so a shared option has one name, one default and one help text.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ocp import Scenario, load_scenario
+from ocp.reference import DEFAULT_STARTS
+from rhao import POLICIES
+from rhao.simulate import METHOD_NAMES
+
+from .engine import CLUSTER_HINT, UsageError, check_scheduler
+from .experiment import BASELINES, OCP_CHOICES
+
+INFORMATION = ("clairvoyant", "nominal")
+MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Prints an option's default once: not where the help text already states it, nor for None."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False) or action.default is argparse.SUPPRESS:
+            return text
+        return super()._get_help_string(action)
+
+
+def common_parser() -> argparse.ArgumentParser:
+    """The parent parser of both commands (no --help of its own)."""
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    p.add_argument("--horizon", type=int, default=None,
+                   help="mission horizon T in slots (default: the scenario's, 60)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="Monte-Carlo realisations (per grid point in a sweep; default: the scenario's, 10)")
+    p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses SeedSequence([seed, r])")
+    p.add_argument("--methods", default=",".join(BASELINES),
+                   help=f"comma list of closed-loop methods, of {METHOD_NAMES} (e.g. mpc-5)")
+    p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
+                   help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair); "
+                        "none: no gaps (a sweep plots the ratio to each run's best method instead)")
+    p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
+                   help="what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path")
+    p.add_argument("--ocp-time-limit", type=float, default=60.0,
+                   help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
+    p.add_argument("--ocp-max-iter", type=int, default=300,
+                   help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
+    p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
+                   help="diverse formations in the reference's multi-start of fixed-mode solves, besides the pursuit "
+                        "plan and the best heuristic's schedule (ocp.reference.diverse_starts)")
+    p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
+                   help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
+                        "bracket (default: on)")
+    p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="parallel worker processes (results identical to --jobs 1)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
+                        f"instead of local processes; needs {CLUSTER_HINT}")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    return p
+
+
+def parse_methods(text: str) -> tuple[str, ...]:
+    """A ``--methods`` value as the tuple the tasks hold (stripped, duplicates dropped, order kept)."""
+    return tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
+
+
+def check(args) -> Scenario:
+    """Validate the common options (normalising ``args.methods``); the scenario they select."""
+    if args.horizon is not None and args.horizon < 1:
+        raise UsageError(f"--horizon = {args.horizon}: allowed an integer >= 1")
+    if args.runs is not None and args.runs < 1:
+        raise UsageError(f"--runs = {args.runs}: allowed an integer >= 1")
+    if args.seed < 0:
+        raise UsageError(f"--seed = {args.seed}: allowed an integer >= 0")
+    if not args.ocp_time_limit > 0:
+        raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
+    if args.ocp_max_iter < 1:
+        raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+    if not 0 <= args.ocp_starts <= MAX_STARTS:
+        raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
+    methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
+    unknown = [m for m in methods if m not in POLICIES]
+    if unknown or not methods:
+        raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
+                         f"{METHOD_NAMES}")
+    args.methods = methods
+    check_scheduler(args.scheduler, args.jobs)
+    sc = load_scenario(args.config)
+    overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
+    return sc.replace(**overrides) if overrides else sc
