@@ -12,10 +12,8 @@ else is refused with exit status 2.  Meanwhile every finished run is checkpointe
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import pandas as pd
@@ -24,9 +22,9 @@ from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
 from rhao.mpc import parse_window
 
-from . import checkpoint, engine, plots, report, sweep, tables, tomlio
+from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions, write_csv
-from .experiment import RunResult, Task, run_tasks
+from .experiment import RunResult, Task
 from .options import HelpFormatter, check, common_parser, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
@@ -223,84 +221,27 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
                   args.bound, args.ocp_starts) for r in range(sc.runs)]
     out = args.out.resolve()
     partial = checkpoint.partial_folder(out)
-    tmp = None
-    finished: dict[int, RunResult] = {}
-    created = store is None                        # does this session make the partial folder?
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        before = 0.0
-        if store is None:
-            try:
-                store = checkpoint.Store.create(partial, "compare", "task.toml",
-                                                checkpoint.task_toml(sc, _settings(args), command, git_commit()))
-            except FileExistsError:                # another compare started in between
-                _refuse_partial(partial, args.out)
-        else:
-            finished, before, rejected = checkpoint.load_runs(store, tasks)
-            for r, why in rejected.items():
-                print(f"compare: warning: the checkpoint of run {r} in {partial} is {why}; recomputing it",
-                      file=sys.stderr)
-            if not args.quiet:
-                print(f"compare: resuming {out}: {len(finished)} of {len(tasks)} runs already finished",
-                      file=sys.stderr)
-        progress = engine.progress(len(tasks), len(finished), args.quiet, "run",
-                                   lambda res: f"run {res.run}: {', '.join(res.runs['method'])}")
-        clock = time.perf_counter()
-        todo = [t for t in tasks if t.run not in finished]
 
-        def on_done(res: RunResult):
-            signals.raise_if_signalled()           # a run interrupted inside Ipopt is not finished
-            checkpoint.save_run(store, tasks[res.run], res, before + time.perf_counter() - clock)
-            finished[res.run] = res
-            progress(res)
+    def create() -> checkpoint.Store:
+        try:
+            return checkpoint.Store.create(partial, "compare", "task.toml",
+                                           checkpoint.task_toml(sc, _settings(args), command, git_commit()))
+        except FileExistsError:                    # another compare started in between
+            _refuse_partial(partial, args.out)
+            raise
 
-        with engine.open_executor(args.jobs, args.scheduler, len(todo)) as executor:
-            signals.in_process = executor is None
-            run_tasks(todo, on_done=on_done, executor=executor)
-        results = [finished[t.run] for t in tasks]
-        wall = before + time.perf_counter() - clock
-        tmp = engine.new_output_folder(out)
-        summary, timing = write_outputs(tmp, sc, args, results, command, wall)
-        engine.replace_folder(tmp, out)
-        tmp = None
-        store.remove()
-    except KeyboardInterrupt as exc:
-        signals.stop_nudging()
-        what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
-        if partial.is_dir() and (finished or not created):
-            print(f"\ncompare: {what} after {len(finished)} of {len(tasks)} runs; {out} was left as it was. "
-                  f"The finished runs are kept in {partial}: complete them with 'compare --resume {out}'",
-                  file=sys.stderr)
-        else:
-            if created and store is not None:
-                store.remove()
-            print(f"\ncompare: {what} before any run finished; {out} was left as it was and nothing was kept",
-                  file=sys.stderr)
-        return 130
-    except UsageError as exc:                      # the scheduler is unreachable, or --out changed meanwhile
-        kept = f"; the finished runs are kept in {partial}" if partial.is_dir() and finished else ""
-        print(f"compare: error: {exc}{kept}", file=sys.stderr)
-        return 2
-    except BrokenProcessPool:
-        print(f"\ncompare: error: a worker process died (killed, or out of memory) after {len(finished)} of "
-              f"{len(tasks)} runs; {out} was left as it was. The finished runs are kept in {partial}: complete "
-              f"them with 'compare --resume {out}'", file=sys.stderr)
-        return 1
-    except OSError as exc:
-        if created and not finished and store is not None:
-            store.remove()
-        kept = f"; the finished runs are kept in {partial}" if partial.is_dir() and finished else ""
-        print(f"compare: error: cannot write the results: {exc}{kept}", file=sys.stderr)
-        return 1
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-        if store is not None:
-            store.close()
-    if not args.quiet:
+    job = runner.Job(
+        prog="compare", unit="run", out=out, tasks=tasks, key=lambda t: t.run,
+        function=lambda: experiment.run_task, create=create, save=checkpoint.save_run, load=checkpoint.load_runs,
+        write=lambda folder, results, wall: write_outputs(folder, sc, args, results, command, wall),
+        describe=lambda res: f"run {res.run}: {', '.join(res.runs['method'])}", name=lambda r: f"run {r}",
+        jobs=args.jobs, scheduler=args.scheduler, quiet=args.quiet)
+    code, written = runner.run_job(job, store, signals)
+    if code == 0 and not args.quiet:
+        summary, timing = written
         print(report.terminal_summary(summary, timing))
         print(f"\n{len(tasks)} runs in {time.perf_counter() - start:.1f} s; results in {out}")
-    return 0
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

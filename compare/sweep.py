@@ -20,7 +20,6 @@ import dataclasses
 import difflib
 import itertools
 import json
-import shutil
 import sys
 import time
 from dataclasses import dataclass, fields
@@ -33,7 +32,7 @@ import pandas as pd
 from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
 
-from . import checkpoint, engine, plots, tables, tomlio
+from . import checkpoint, engine, plots, runner, tables, tomlio
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
 from .experiment import BASELINES, Task, run_task
 from .options import HelpFormatter, check, common_parser
@@ -150,6 +149,10 @@ class SweepTask:
     values: tuple
     task: Task
 
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.point, self.task.run
+
 
 @dataclass
 class SweepResult:
@@ -158,6 +161,10 @@ class SweepResult:
     run: int
     rows: pd.DataFrame
     timing: pd.DataFrame
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return self.point, self.run
 
 
 def run_sweep_task(st: SweepTask) -> SweepResult:
@@ -250,21 +257,23 @@ def task_json(settings: dict, argv: list[str]) -> bytes:
     return json.dumps({"settings": settings, "argv": argv, "git_commit": git_commit()}, indent=1).encode()
 
 
-def save_result(store: checkpoint.Store, st: SweepTask, res: SweepResult) -> None:
-    store.save(sweep_key(res.point, res.run), sweep_fingerprint(st), {"rows": res.rows, "timing": res.timing}, 0.0)
+def save_result(store: checkpoint.Store, st: SweepTask, res: SweepResult, elapsed: float) -> None:
+    """Checkpoint one finished (point, run) task with the wall time spent so far, s."""
+    store.save(sweep_key(*res.key), sweep_fingerprint(st), {"rows": res.rows, "timing": res.timing}, elapsed)
 
 
-def load_results(store: checkpoint.Store, tasks: list[SweepTask]) -> tuple[dict, dict]:
-    """The reusable finished tasks {(point, run): result} and why others were not reused {(point, run): why}."""
-    done, rejected = {}, {}
+def load_results(store: checkpoint.Store, tasks: list[SweepTask]) -> tuple[dict, float, dict]:
+    """The reusable finished tasks {(point, run): result}, the wall time spent on them so far (s), and why
+    others were not reused {(point, run): why}."""
+    done, elapsed, rejected = {}, 0.0, {}
     for st in tasks:
-        key = (st.point, st.task.run)
-        loaded, why = store.load(sweep_key(*key), sweep_fingerprint(st))
+        loaded, why = store.load(sweep_key(*st.key), sweep_fingerprint(st))
         if loaded is not None:
-            done[key] = SweepResult(st.point, st.task.run, loaded.frames["rows"], loaded.frames["timing"])
+            done[st.key] = SweepResult(st.point, st.task.run, loaded.frames["rows"], loaded.frames["timing"])
+            elapsed = max(elapsed, loaded.elapsed)
         elif why:
-            rejected[key] = why
-    return done, rejected
+            rejected[st.key] = why
+    return done, elapsed, rejected
 
 # ---------------------------------------------------------------------------------------------
 # Outputs
@@ -443,70 +452,27 @@ def _run(prep: Prepared, store: checkpoint.Store | None, start: float, signals: 
     args = prep.args
     out = args.out.resolve()
     partial = partial_dir(out)
-    created = store is None
-    done: dict[tuple[int, int], SweepResult] = {}
-    tmp = None
-    try:
-        if store is not None:
-            done, rejected = load_results(store, prep.tasks)
-            for (p, r), why in rejected.items():
-                print(f"compare sweep: warning: the checkpoint of point {p}, run {r} in {partial} is {why}; "
-                      "recomputing it", file=sys.stderr)
-        todo = [t for t in prep.tasks if (t.point, t.task.run) not in done]
-        by_key = {(t.point, t.task.run): t for t in todo}
-        if args.resume is not None and not args.quiet:
-            print(f"compare sweep: resuming, {len(done)} of {len(prep.tasks)} tasks already done", file=sys.stderr)
-        with engine.open_executor(args.jobs, args.scheduler, len(todo)) as executor:
-            signals.in_process = executor is None
-            out.parent.mkdir(parents=True, exist_ok=True)
-            if store is None:
-                try:
-                    store = checkpoint.Store.create(partial, "sweep", "task.json", task_json(prep.settings, prep.argv))
-                except FileExistsError:            # another sweep started in between
-                    open_checkpoint(partial, prep.settings, False)
-                    raise
-            on_done = engine.progress(len(prep.tasks), len(done), args.quiet, "task",
-                                      lambda res: f"point {res.point}, run {res.run}")
-            for res in engine.execute(run_sweep_task, todo, executor):
-                signals.raise_if_signalled()       # a task interrupted inside Ipopt is not finished
-                save_result(store, by_key[(res.point, res.run)], res)
-                done[(res.point, res.run)] = res
-                on_done(res)
-        results = [done[(t.point, t.task.run)] for t in prep.tasks]
-        tmp = engine.new_output_folder(out)
-        summary = write_sweep_outputs(tmp, prep.base, prep.grid, prep.points, args, results)
-        engine.replace_folder(tmp, out)
-        tmp = None
-        store.remove()
-    except UsageError as exc:                       # the scheduler could not be reached, or --out changed meanwhile
-        print(f"compare sweep: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        signals.stop_nudging()
-        what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
-        if partial.is_dir() and (done or not created):
-            print(f"\ncompare sweep: {what}; {len(done)} of {len(prep.tasks)} tasks are saved in {partial}; "
-                  f"continue with: compare sweep --resume {args.out}", file=sys.stderr)
-        else:
-            if created and store is not None:
-                store.remove()
-            print(f"\ncompare sweep: {what} before any task finished; {out} was left as it was and nothing was "
-                  "kept", file=sys.stderr)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a failed task: keep the finished ones, say how to continue
-        print(f"\ncompare sweep: a task failed ({type(exc).__name__}: {exc}); {len(done)} of {len(prep.tasks)} "
-              f"tasks are saved in {partial}; continue with: compare sweep --resume {args.out}", file=sys.stderr)
-        return 1
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-        if store is not None:
-            store.close()
-    if not args.quiet:
+
+    def create() -> checkpoint.Store:
+        try:
+            return checkpoint.Store.create(partial, "sweep", "task.json", task_json(prep.settings, prep.argv))
+        except FileExistsError:                    # another sweep started in between
+            open_checkpoint(partial, prep.settings, False)
+            raise
+
+    job = runner.Job(
+        prog="compare sweep", unit="task", out=out, tasks=prep.tasks, key=lambda x: x.key,
+        function=lambda: run_sweep_task, create=create, save=save_result, load=load_results,
+        write=lambda folder, results, wall: write_sweep_outputs(folder, prep.base, prep.grid, prep.points, args,
+                                                                results),
+        describe=lambda res: f"point {res.point}, run {res.run}", name=lambda k: f"point {k[0]}, run {k[1]}",
+        jobs=args.jobs, scheduler=args.scheduler, quiet=args.quiet)
+    code, summary = runner.run_job(job, store, signals)
+    if code == 0 and not args.quiet:
         print(summary_text(summary, prep.grid))
         print(f"\n{len(prep.tasks)} tasks ({len(prep.points)} points x {prep.base.runs} runs) in "
               f"{time.perf_counter() - start:.1f} s; results in {out}")
-    return 0
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -306,7 +306,7 @@ def test_a_sweep_stops_on_a_signal_swallowed_inside_a_solver(sig, word, whole_sw
     assert main([*SWEEP, "--out", str(out)]) == 130
     assert log == ["swallowed", "stopped again"]
     err = capsys.readouterr().err
-    assert f"compare sweep: {word}; 1 of 6 tasks are saved" in err and "Traceback" not in err, err
+    assert f"compare sweep: {word} after 1 of 6 tasks" in err and "Traceback" not in err, err
     assert sorted(p.name for p in (sweep.partial_dir(out) / "runs").iterdir()) == ["point0000-run0000"]
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     monkeypatch.undo()
@@ -479,3 +479,23 @@ def test_sigterm_stops_a_sweep_and_its_workers(tmp_path):
         for pid in workers:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("command", [[], ["sweep", "N=2"]])
+def test_a_task_that_raises_keeps_the_finished_ones(command, tmp_path, monkeypatch, capsys):
+    """A bug outside the per-method guard: one message, exit 1, the finished tasks kept for --resume."""
+    module, name = (sweep, "run_sweep_task") if command else (experiment, "run_task")
+    real = getattr(module, name)
+
+    def fails_second(task):
+        if (task.task.run if command else task.run) == 1:
+            raise RuntimeError("injected\nbug")
+        return real(task)
+
+    monkeypatch.setattr(module, name, fails_second)
+    out = tmp_path / "results"
+    assert main([*command, *TINY, "--out", str(out)]) == 1
+    err = _one_line_error(capsys, "RuntimeError: injected bug", "after 1 of 3", "--resume")
+    assert "failed" in err and not out.exists()
+    monkeypatch.undo()
+    assert main([*command[:1], "--resume", str(out), "--quiet"]) == 0

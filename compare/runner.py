@@ -1,0 +1,124 @@
+"""One run loop for `compare` and `compare sweep`: tasks -> executor -> checkpoint store -> outputs.
+
+A command describes itself as a `Job` (its tasks, how a task is checkpointed and reused, how the
+outputs are written); `run_job` does the rest the same way for both: reuse the finished tasks of a
+resumed store, run the others on the executor (`compare.engine.open_executor`), checkpoint each as it
+finishes, write the outputs into a fresh marked folder, move it into place, remove the partial folder.
+Every fault ends in one message and one exit status (0 done, 1 failed, 2 refused, 130 stopped by a
+signal), with the finished tasks kept for ``--resume`` whenever there are any.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from collections.abc import Callable, Hashable
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import checkpoint, engine
+
+
+@dataclass
+class Job:
+    """What a command runs and how; the callables are the command's, the policy is `run_job`'s."""
+    prog: str                                        # "compare" or "compare sweep", in messages
+    unit: str                                        # what a task is called: "run", "task"
+    out: Path                                        # the resolved output folder
+    tasks: list                                      # in output order
+    key: Callable[[Any], Hashable]                   # a task's or a result's identity
+    function: Callable[[], Callable]                 # -> fn(task) -> result (looked up when the run starts)
+    create: Callable[[], checkpoint.Store]           # the store of a fresh run
+    save: Callable[[checkpoint.Store, Any, Any, float], None]          # (store, task, result, elapsed)
+    load: Callable[[checkpoint.Store, list], tuple[dict, float, dict]]  # -> done, elapsed, {key: why}
+    write: Callable[[Path, list, float], Any]        # (folder, results in task order, wall s) -> summary
+    describe: Callable[[Any], str]                   # a finished result, for the progress bar
+    name: Callable[[Hashable], str]                  # a key in a warning, e.g. "run 3"
+    jobs: int = 1
+    scheduler: str | None = None
+    quiet: bool = False
+
+
+def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -> tuple[int, Any]:
+    """Run `job` (resuming `store` if given); the exit status and, on success, what `job.write` returned."""
+    out, prog, unit = job.out, job.prog, job.unit
+    partial = checkpoint.partial_folder(out)
+    created = store is None
+    done: dict = {}
+    total = len(job.tasks)
+    tmp = None
+    written = None
+    resume = f"'{prog} --resume {out}'"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        before = 0.0
+        if store is not None:
+            done, before, rejected = job.load(store, job.tasks)
+            for key, why in rejected.items():
+                print(f"{prog}: warning: the checkpoint of {job.name(key)} in {partial} is {why}; recomputing it",
+                      file=sys.stderr)
+            if not job.quiet:
+                print(f"{prog}: resuming {out}: {len(done)} of {total} {unit}s already finished", file=sys.stderr)
+        todo = [t for t in job.tasks if job.key(t) not in done]
+        by_key = {job.key(t): t for t in todo}
+        progress = engine.progress(total, len(done), job.quiet, unit, job.describe)
+        clock = time.perf_counter()
+        with engine.open_executor(job.jobs, job.scheduler, len(todo)) as executor:
+            signals.in_process = executor is None
+            if store is None:
+                store = job.create()
+            for res in engine.execute(job.function(), todo, executor):
+                signals.raise_if_signalled()       # a task interrupted inside Ipopt is not finished
+                key = job.key(res)
+                job.save(store, by_key[key], res, before + time.perf_counter() - clock)
+                done[key] = res
+                progress(res)
+        results = [done[job.key(t)] for t in job.tasks]
+        tmp = engine.new_output_folder(out)
+        written = job.write(tmp, results, before + time.perf_counter() - clock)
+        engine.replace_folder(tmp, out)
+        tmp = None
+        store.remove()
+    except KeyboardInterrupt as exc:
+        signals.stop_nudging()
+        what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
+        if partial.is_dir() and (done or not created):
+            print(f"\n{prog}: {what} after {len(done)} of {total} {unit}s; {out} was left as it was. The finished "
+                  f"{unit}s are kept in {partial}: complete them with {resume}", file=sys.stderr)
+        else:
+            if created and store is not None:
+                store.remove()
+            print(f"\n{prog}: {what} before any {unit} finished; {out} was left as it was and nothing was kept",
+                  file=sys.stderr)
+        return 130, None
+    except engine.UsageError as exc:               # a refused folder or an unreachable scheduler
+        print(f"{prog}: error: {exc}{_kept(partial, done, unit, resume)}", file=sys.stderr)
+        return 2, None
+    except BrokenProcessPool:
+        print(f"\n{prog}: error: a worker process died (killed, or out of memory) after {len(done)} of {total} "
+              f"{unit}s; {out} was left as it was{_kept(partial, done, unit, resume)}", file=sys.stderr)
+        return 1, None
+    except OSError as exc:
+        if created and not done and store is not None:
+            store.remove()
+        print(f"{prog}: error: cannot write the results: {exc}{_kept(partial, done, unit, resume)}", file=sys.stderr)
+        return 1, None
+    except Exception as exc:  # noqa: BLE001 - a task that failed: keep the finished ones, say how to continue
+        text = " ".join(str(exc).split())[:300]
+        print(f"\n{prog}: error: a {unit} failed ({type(exc).__name__}: {text}) after {len(done)} of {total} "
+              f"{unit}s{_kept(partial, done, unit, resume)}", file=sys.stderr)
+        return 1, None
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        if store is not None:
+            store.close()
+    return 0, written
+
+
+def _kept(partial: Path, done: dict, unit: str, resume: str) -> str:
+    return f". The finished {unit}s are kept in {partial}: complete them with {resume}" \
+        if partial.is_dir() and done else ""
