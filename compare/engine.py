@@ -22,6 +22,7 @@ import contextlib
 import ctypes
 import difflib
 import fcntl
+import fnmatch
 import json
 import os
 import select
@@ -47,6 +48,7 @@ LEGACY_OUTPUTS = frozenset({
     "scenario.toml", "trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "timing.csv", "report.md",
     "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png",
     "sweep.toml", "sweep.csv", "sweep_summary.csv", "sweep_timing.csv"})
+LEGACY_PATTERNS = ("gap_vs_*.png",)                 # a sweep's figure per swept field
 VERSIONED = ("rhao-bench", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas", "matplotlib")
 CLUSTER_HINT = "pip install 'rhao-bench[cluster]'"
 
@@ -156,7 +158,12 @@ def is_output_folder(folder: Path) -> bool:
         except (OSError, ValueError, AttributeError):
             return False
     entries = list(folder.iterdir())
-    return bool(entries) and all(p.name in LEGACY_OUTPUTS and p.is_file() and not p.is_symlink() for p in entries)
+    return bool(entries) and all(_legacy_output(p) for p in entries)
+
+
+def _legacy_output(path: Path) -> bool:
+    named = path.name in LEGACY_OUTPUTS or any(fnmatch.fnmatchcase(path.name, p) for p in LEGACY_PATTERNS)
+    return named and path.is_file() and not path.is_symlink()
 
 
 def check_output_folder(out: Path, option: str = "--out") -> None:

@@ -137,6 +137,14 @@ def test_an_empty_folder_and_a_pre_marker_output_are_replaced(whole, tmp_path):
     (legacy / engine.MARKER).unlink()
     (legacy / "notes.txt").write_text("mine")       # no marker and a file that is not ours: refused
     assert main([*TINY, "--out", str(legacy)]) == 2
+    grid = tmp_path / "grid"                        # a sweep's output of before: its figures are named by field
+    grid.mkdir()
+    for name in ("sweep.csv", "sweep.toml", "gap_vs_fleet.n_muav.png"):
+        (grid / name).write_text("old")
+    assert engine.is_output_folder(grid)
+    (grid / "gap_vs_fleet.n_muav.png").unlink()
+    (grid / "gap_vs_fleet.n_muav.png").mkdir()      # a folder of that name is not one of our files
+    assert not engine.is_output_folder(grid)
 
 
 def test_the_output_folder_follows_the_umask(tmp_path):
