@@ -70,10 +70,6 @@ def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
     return ns, given
 
 
-def _csv(df: pd.DataFrame, path: Path) -> None:
-    write_csv(df, path)
-
-
 def _check_out(args) -> None:
     """The output folder must be new or ours, and must not hold the --config file (replacing deletes it)."""
     engine.check_output_folder(args.out)
@@ -98,11 +94,11 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
     doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, **experiment_record(args)}
     (folder / "scenario.toml").write_text(tomlio.dumps(doc))
-    _csv(traj, folder / "trajectories.csv")
-    _csv(per_slot, folder / "per_slot.csv")
-    _csv(runs, folder / "runs.csv")
-    _csv(summary, folder / "summary.csv")
-    _csv(timing, folder / "timing.csv")
+    write_csv(traj, folder / "trajectories.csv")
+    write_csv(per_slot, folder / "per_slot.csv")
+    write_csv(runs, folder / "runs.csv")
+    write_csv(summary, folder / "summary.csv")
+    write_csv(timing, folder / "timing.csv")
     plots.rho_figure(per_slot, folder / "rho.png", order)
     plots.pos_bound_figure(per_slot, folder / "pos_bound.png", order)
     plots.battery_figure(per_slot, folder / "battery.png", order, sc)

@@ -507,3 +507,15 @@ def test_a_task_that_raises_keeps_the_finished_ones(command, tmp_path, monkeypat
     assert "failed" in err and not out.exists()
     monkeypatch.undo()
     assert main([*command[:1], "--resume", str(out), "--quiet"]) == 0
+
+
+def test_compare_takes_the_same_executors_as_the_sweep(tmp_path, capsys):
+    """`--scheduler` is a common option: without Dask installed (or with --jobs) both commands say so."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        assert main([*TINY, "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
+        _one_line_error(capsys, "pip install 'rhao-bench[cluster]'")
+    assert main([*TINY, "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "--scheduler")
+    assert list(tmp_path.iterdir()) == []
