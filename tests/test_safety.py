@@ -519,3 +519,10 @@ def test_compare_takes_the_same_executors_as_the_sweep(tmp_path, capsys):
     assert main([*TINY, "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
     _one_line_error(capsys, "--scheduler")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_each_command_resumes_only_its_own_partial(tmp_path, monkeypatch, capsys):
+    out, partial = _interrupted(tmp_path, monkeypatch, capsys, argv=SWEEP, module=sweep, name="run_sweep_task")
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    _one_line_error(capsys, "holds a sweep", "compare sweep --resume")
+    assert (partial / "runs" / "point0000-run0000").is_dir()
