@@ -526,3 +526,11 @@ def test_each_command_resumes_only_its_own_partial(tmp_path, monkeypatch, capsys
     assert main(["--resume", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "holds a sweep", "compare sweep --resume")
     assert (partial / "runs" / "point0000-run0000").is_dir()
+
+
+def test_an_unlockable_partial_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    out, partial = _interrupted(tmp_path, monkeypatch, capsys)
+    (partial / "lock").unlink()
+    (partial / "lock").mkdir()
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    _one_line_error(capsys, "lock")
