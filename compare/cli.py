@@ -25,7 +25,7 @@ from rhao.mpc import parse_window
 from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions, write_csv
 from .experiment import RunResult, Task
-from .options import HelpFormatter, check, common_parser, parse_methods
+from .options import HelpFormatter, check, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
 
@@ -114,18 +114,6 @@ def _settings(args) -> dict:
     return {k: getattr(args, k) for k in checkpoint.SETTINGS}
 
 
-def _first_difference(a: dict, b: dict, prefix: str = "") -> str:
-    for key in sorted(set(a) | set(b)):
-        x, y = a.get(key), b.get(key)
-        if isinstance(x, dict) and isinstance(y, dict):
-            found = _first_difference(x, y, f"{prefix}{key}.")
-            if found:
-                return found
-        elif x != y:
-            return f"{prefix}{key} = {x!r}, the interrupted run's {y!r}"
-    return ""
-
-
 def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store]:
     """The scenario, command and opened (locked) store of the interrupted run named by ``--resume``;
     conflicting options, an edited task file or a folder in use exit 2."""
@@ -152,7 +140,7 @@ def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store
             base = load_scenario(args.config) if "config" in given else sc     # --horizon / --runs alone
             mine = base.replace(horizon=args.horizon if "horizon" in given else sc.horizon,
                                 runs=args.runs if "runs" in given else sc.runs)
-            diff = _first_difference(scenario_to_dict(mine), scenario_to_dict(sc))
+            diff = first_difference(scenario_to_dict(mine), scenario_to_dict(sc))
             if diff:
                 raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "
                                  "or start afresh")

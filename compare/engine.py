@@ -1,5 +1,8 @@
 """The experiment engine shared by `compare` and `compare sweep`: output folders, executors, signals, locks.
 
+The run loop that uses these is `compare.runner`; the checkpoint store is `compare.checkpoint`; the
+options both commands share are `compare.options`.  What is guaranteed is in docs/faults.md.
+
 * **Output folders.** Every folder we write carries the marker file ``.rhao-bench-output``; an existing
   ``--out`` folder is replaced only if it carries the marker (or is empty, or holds nothing but the
   files of an output written before markers existed).  Anything else is refused with `UsageError`:

@@ -97,3 +97,16 @@ def check(args) -> Scenario:
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
     return sc.replace(**overrides) if overrides else sc
+
+
+def first_difference(mine: dict, stored: dict, prefix: str = "") -> str:
+    """The first (dotted) key where the settings given now differ from an interrupted run's ("" if none)."""
+    for key in sorted(set(mine) | set(stored)):
+        x, y = mine.get(key), stored.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            found = first_difference(x, y, f"{prefix}{key}.")
+            if found:
+                return found
+        elif x != y:
+            return f"{prefix}{key} = {x!r}, the interrupted run's {y!r}"
+    return ""

@@ -35,7 +35,7 @@ from ocp.scenario import SECTIONS, scenario_to_dict
 from . import checkpoint, engine, plots, runner, tables, tomlio
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
 from .experiment import BASELINES, Task, run_task
-from .options import HelpFormatter, check, common_parser
+from .options import HelpFormatter, check, common_parser, first_difference
 from .report import format_number
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
@@ -194,14 +194,6 @@ def sweep_fingerprint(st: SweepTask) -> str:
     return checkpoint.task_fingerprint(st.task, point=st.point, values=[repr(v) for v in st.values])
 
 
-def _first_difference(a, b, path="") -> str:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            if a.get(k) != b.get(k):
-                return _first_difference(a.get(k), b.get(k), f"{path}.{k}" if path else k)
-    return f"{path}: {a!r} then, {b!r} now"
-
-
 def read_task(partial: Path) -> dict:
     """The task file of an interrupted sweep (hash verified): its settings, arguments and git commit."""
     if not partial.is_dir():
@@ -240,7 +232,7 @@ def open_checkpoint(partial: Path, settings: dict, resume: bool) -> checkpoint.S
     try:
         doc = read_task(partial)
         if doc["settings"] != settings:
-            raise UsageError(f"--resume: {partial} is another sweep ({_first_difference(doc['settings'], settings)}"
+            raise UsageError(f"--resume: {partial} is another sweep ({first_difference(settings, doc['settings'])}"
                              "); use the same arguments, or delete it to start over")
         commit = git_commit()
         if doc.get("git_commit") != commit:        # as compare --resume: never mix two versions of the code
