@@ -4,7 +4,16 @@ import argparse
 import sys
 import time
 
-from . import certified_gap, compare_e2e, mpc_window, ocp_scaling, ocp_trust_region, rhao_mm, rhao_scaling, socp_backends
+from . import (
+    certified_gap,
+    compare_e2e,
+    mpc_window,
+    ocp_scaling,
+    ocp_trust_region,
+    rhao_mm,
+    rhao_scaling,
+    socp_backends,
+)
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "bracket": certified_gap.main,

@@ -82,6 +82,8 @@ def run_task(task: Task) -> RunResult:
     A method that raises (a bug, a solver crash, a plan the evaluator rejects) does not stop the run:
     its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
     and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
+    With ``task.bound`` the run's certified lower bound (`ocp.lower_bound`) is computed too, also with
+    ``--ocp none``: every row of the run carries it (`_bound_columns`).
     """
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)

@@ -24,14 +24,12 @@ hence below every feasible plan, provided the dual iterate is feasible.  Clarabe
 and dual residuals are below ``tol_feas`` and the duality gap below ``tol_gap_abs`` / ``tol_gap_rel``
 (`SOLVER_OPTIONS`: 1e-7, relative), so the certificate holds to that relative accuracy, far below the
 per-cent brackets it is used for; `Bound` records the status, both objectives, the gap and the residuals.
-Any other status gives ``certified = False`` and a NaN value.  The problem is solved in congruence-scaled coordinates
-(`_relaxation`): unscaled, the FIM spans seven decades and Clarabel's relative residuals certify little
-(measured on a T = 15 instance: unscaled ``Solved`` at a dual objective 4.6e-5 relative above the scaled
-solve's primal, i.e. above the optimum).
+Any other status gives ``certified = False`` and a NaN value.
 
-The problem is rebuilt per realisation rather than kept as a cvxpy DPP problem with Parameters: the cuts
-enter as ~7 N T scalar coefficients, and cvxpy's parametric compilation of that (measured ~100 s at
-T = 60, N = 3) costs far more than compiling the problem with constants (~4 s).
+The problem is solved in congruence-scaled coordinates (`_relaxation`): unscaled, the FIM spans seven
+decades, Clarabel stalls, and its relative residuals certify little.  It is rebuilt per realisation rather
+than kept as a cvxpy DPP problem with Parameters, whose compilation of the ~7 N T cut coefficients costs far
+more than compiling the problem with constants.  Measurements behind both choices: docs/reference.md.
 """
 
 from __future__ import annotations
@@ -48,8 +46,8 @@ from .evaluate import DEFAULT_TOL
 from .realisation import Realisation
 from .scenario import Scenario
 
-# Clarabel's stopping tolerances (relative residuals and gap).  1e-8, its default, sits at the edge of what
-# double precision reaches on this problem: measured, 1 in ~10 instances then ends AlmostSolved.
+# Clarabel's stopping tolerances (relative residuals and gap).  Its default, 1e-8, is at the edge of what
+# double precision reaches here: some instances then end AlmostSolved (docs/reference.md).
 SOLVER_OPTIONS = {"tol_feas": 1e-7, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "max_iter": 500}
 
 

@@ -205,3 +205,20 @@ def test_bad_target_path_is_rejected():
 def test_static_plan_sits_above_the_bound(run0):
     real, b = run0
     assert b.value < evaluate(static_plan(SC, T), real.target_positions, SC).mean_rho
+
+
+def test_long_horizon_bound_is_below_every_closed_loop_plan_that_meets_its_constraints():
+    """T = 120 (where WPT is needed): every closed-loop plan that meets C1, C6a and C8, whatever its batteries,
+    is above the bound, and the best of them within a few per cent (the bound is not vacuous)."""
+    sc = Scenario().replace(horizon=120)
+    real = draw_realisation(sc, 0, 0)
+    b = lower_bound(sc, real)
+    assert b.certified
+    scores = {}
+    for name in ("rhao", "rhao-mm", "b3-greedy"):
+        m = evaluate(run_policy(sc, real, make_policy(name, sc)), real.target_positions, sc)
+        if all(np.nanmax(m.residuals[c][1:]) <= m.tol for c in ("C1", "C6a", "C8")):
+            scores[name] = m.mean_rho
+    assert "rhao-mm" in scores
+    assert all(b.value <= v for v in scores.values()), (b.value, scores)
+    assert min(scores.values()) <= 1.03 * b.value
