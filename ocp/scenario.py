@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import stat
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -27,6 +28,26 @@ PAPER = "paper, Sec. IV-A"
 MAX_HORIZON = 100_000
 MAX_RUNS = 100_000
 MAX_FLEET = 1_000
+MAX_CONFIG_BYTES = 1 << 20        # a scenario file is a few hundred bytes; never read a device or a huge file
+
+# Limits that follow from the physics and from float64 (docs/scenario.md).  Inside them every FIM, rate,
+# power and charge of (P) is a finite float64 for any plan within its speed limits; outside them some value
+# overflows (1e200^2), underflows to zero (a prior J0 = 1/std^2 = 0 is singular) or loses every digit.
+MAX_LENGTH = 1e6                  # m: positions, radii, separations.  The FIM divides by d^6: (1e7 m)^6 = 1e42
+MAX_TARGET_SPEED = 1e4            # m/s: its path over T tau stays far below the lengths float64 can square thrice
+MAX_UAV_SPEED = 1e3               # m/s: the induced power is sqrt(sqrt(1 + a^2) - a), a = v^2 / (2 v_h^2),
+V0_RANGE = (1.0, 1e3)             # m/s: whose two terms cancel; a <= 5e5 keeps a^2 << 2^53, the difference > 0
+MAX_POWER = 1e6                   # W: rotor, WPT and harvest powers; times tau and T far below 1e308
+MAX_ENERGY = 1e12                 # J: battery capacities
+TAU_RANGE = (1e-3, 3600.0)        # s: speeds are steps / tau (tau^2 must not underflow); Q grows like tau^3
+MAX_SIGMA_Q = 1e3                 # m/s^2: Q = sigma_q^2 [[tau^3/3, ...]] next to the FIMs
+PRIOR_STD_RANGE = (1e-3, 1e6)     # m, m/s: J0 = 1/std^2 must be finite and invertible beside the measurement
+#                                   FIMs; std = 1e200 gives J0 = 0 (singular), 1e-200 overflows
+KAPPA_RANGE = (1e-20, 1e3)        # m^-2 W: with P_tx, the range information delta P_tx / (kappa_s d^4) and
+P_TX_RANGE = (1e-9, 1e4)          # W: the uplink SNR P_tx beta0 / (d^2 sigma^2) stay finite and the FIM
+BETA0_RANGE = (1e-20, 1e3)        # -: invertible (p_tx = 1e300 gives an infinite FIM)
+NOISE_RANGE = (1e-30, 1e3)        # W: sigma^2 = 0 or 1e-300 makes the SNR infinite
+MAX_RATE = 1e15                   # bit/s, Hz: bandwidth and R_th
 ZENG = "Zeng et al. 2019 (rotary-wing model)"
 
 
@@ -51,11 +72,13 @@ def _range_text(meta: dict) -> str:
 
 
 def _check_number(path: str, value, meta: dict, kind: type) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)):
         what = "an integer" if kind is int else "a number"
         raise ScenarioError(f"{path} = {value!r}: expected {what}, allowed {_range_text(meta)}")
-    if kind is int and not float(value).is_integer():
-        raise ScenarioError(f"{path} = {value!r}: expected an integer, allowed {_range_text(meta)}")
+    if kind is int and not isinstance(value, (int, np.integer)):
+        # a count is written as one (5, not 5.0 or 1e3): a float here is a typo or a unit mix-up
+        raise ScenarioError(f"{path} = {value!r}: expected an integer (no decimal point or exponent), "
+                            f"allowed {_range_text(meta)}")
     if not math.isfinite(value):
         raise ScenarioError(f"{path} = {value!r}: must be finite, allowed {_range_text(meta)}")
     lo, hi = meta["lo"], meta["hi"]
@@ -117,12 +140,14 @@ class Target(_Section):
     """The aerial target: near-constant-velocity motion (eq. state_evo) and the estimator's prior."""
     _section = "target"
     initial_position: tuple[float, float, float] = param(
-        (300.0, 300.0, 50.0), "m", "true target position at slot 0 (x, y, z)", length=3)
+        (300.0, 300.0, 50.0), "m", "true target position at slot 0 (x, y, z)", length=3,
+        lo=-MAX_LENGTH, hi=MAX_LENGTH)
     initial_velocity: tuple[float, float, float] = param(
         (7.0, 4.0, 0.0), "m/s", "true target velocity at slot 0; the vertical component is our default (0)",
-        length=3)
+        length=3, lo=-MAX_TARGET_SPEED, hi=MAX_TARGET_SPEED)
     sigma_q: float = param(0.5, "m/s^2", "process-noise intensity: Q = sigma_q^2 [[tau^3/3, tau^2/2], "
-                           "[tau^2/2, tau]] per noisy axis (continuous white-noise acceleration)", lo=0.0)
+                           "[tau^2/2, tau]] per noisy axis (continuous white-noise acceleration)", lo=0.0,
+                           hi=MAX_SIGMA_Q)
     vertical_noise: bool = param(
         False, "-", "whether the vertical axis carries process noise.  Default off: with noise on z the "
         "'target at 50 m' drifts by ~130 m (1 sigma) over 60 s and would hit the ground or climb above the UAVs",
@@ -131,11 +156,12 @@ class Target(_Section):
         10.0, "m", "std of the prior on each position component: J0 = diag(I/pos_std^2, I/vel_std^2). "
         "10 m is our choice; prior_velocity_std is then fitted so that rho_1 = 80.3 m^2 for the static "
         "initial formation on the nominal path, as the paper reports (rho_1 ~ 80 m^2)",
-        source="our default, fitted to the paper's rho_1", lo=0.0,
-        lo_open=True)
+        source="our default, fitted to the paper's rho_1", lo=PRIOR_STD_RANGE[0],
+        hi=PRIOR_STD_RANGE[1])
     prior_velocity_std: float = param(
         5.25, "m/s", "std of the prior on each velocity component (see prior_position_std)",
-        source="our default, fitted to the paper's rho_1", lo=0.0, lo_open=True)
+        source="our default, fitted to the paper's rho_1", lo=PRIOR_STD_RANGE[0],
+        hi=PRIOR_STD_RANGE[1])
 
 
 @dataclass(frozen=True)
@@ -143,42 +169,47 @@ class Radio(_Section):
     """Radar ranging (eq. range_crb) and the uplink to the base station (eq. a2g_channel, eq. rate)."""
     _section = "radio"
     kappa_s: float = param(5e-9, "m^-2 W", "radar constant: sigma_n^2 = kappa_s d^4 / (delta P_tx)",
-                           lo=0.0, lo_open=True)
-    p_tx: float = param(1.0, "W", "MUAV transmit power, radar and uplink phases alike", lo=0.0, lo_open=True)
-    bandwidth: float = param(10e6, "Hz", "uplink bandwidth B", lo=0.0, lo_open=True)
-    beta0: float = param(1e-4, "-", "channel gain at 1 m (LoS)", lo=0.0, lo_open=True)
-    noise_power: float = param(4e-13, "W", "receiver noise power sigma^2", lo=0.0, lo_open=True)
-    rate_min: float = param(1e6, "bit/s", "minimum uplink rate R_th (C1)", lo=0.0)
+                           lo=KAPPA_RANGE[0], hi=KAPPA_RANGE[1])
+    p_tx: float = param(1.0, "W", "MUAV transmit power, radar and uplink phases alike",
+                       lo=P_TX_RANGE[0], hi=P_TX_RANGE[1])
+    bandwidth: float = param(10e6, "Hz", "uplink bandwidth B", lo=0.0, lo_open=True, hi=MAX_RATE)
+    beta0: float = param(1e-4, "-", "channel gain at 1 m (LoS)", lo=BETA0_RANGE[0], hi=BETA0_RANGE[1])
+    noise_power: float = param(4e-13, "W", "receiver noise power sigma^2", lo=NOISE_RANGE[0],
+                              hi=NOISE_RANGE[1])
+    rate_min: float = param(1e6, "bit/s", "minimum uplink rate R_th (C1)", lo=0.0, hi=MAX_RATE)
     bs_position: tuple[float, float, float] = param((0.0, 0.0, 0.0), "m", "ground base station position",
-                                                     length=3)
+                                                     length=3, lo=-MAX_LENGTH, hi=MAX_LENGTH)
 
 
 @dataclass(frozen=True)
 class Propulsion(_Section):
     """Rotary-wing propulsion power (eq. prop_power), shared by both tiers."""
     _section = "propulsion"
-    p0: float = param(79.8563, "W", "blade profile power in hover", source=ZENG, lo=0.0)
-    p1: float = param(88.6279, "W", "induced power in hover", source=ZENG, lo=0.0)
-    u_tip: float = param(120.0, "m/s", "rotor blade tip speed", source=ZENG, lo=0.0, lo_open=True)
-    v0: float = param(4.03, "m/s", "mean rotor induced velocity in hover (v_h)", source=ZENG, lo=0.0,
-                      lo_open=True)
-    d0: float = param(0.6, "-", "fuselage drag ratio", source=ZENG, lo=0.0)
-    rho_air: float = param(1.225, "kg/m^3", "air density", source=ZENG, lo=0.0)
-    solidity: float = param(0.05, "-", "rotor solidity s", source=ZENG, lo=0.0)
-    rotor_area: float = param(0.503, "m^2", "rotor disc area A", source=ZENG, lo=0.0)
+    p0: float = param(79.8563, "W", "blade profile power in hover", source=ZENG, lo=0.0, hi=MAX_POWER)
+    p1: float = param(88.6279, "W", "induced power in hover", source=ZENG, lo=0.0, hi=MAX_POWER)
+    u_tip: float = param(120.0, "m/s", "rotor blade tip speed", source=ZENG, lo=1.0, hi=MAX_UAV_SPEED)
+    v0: float = param(4.03, "m/s", "mean rotor induced velocity in hover (v_h)", source=ZENG, lo=V0_RANGE[0],
+                      hi=V0_RANGE[1])
+    d0: float = param(0.6, "-", "fuselage drag ratio", source=ZENG, lo=0.0, hi=1e3)
+    rho_air: float = param(1.225, "kg/m^3", "air density", source=ZENG, lo=0.0, hi=1e3)
+    solidity: float = param(0.05, "-", "rotor solidity s", source=ZENG, lo=0.0, hi=1.0)
+    rotor_area: float = param(0.503, "m^2", "rotor disc area A", source=ZENG, lo=0.0, hi=1e3)
 
 
 @dataclass(frozen=True)
 class Energy(_Section):
     """Batteries, solar harvest and UAV-to-UAV wireless power transfer (eqs. muav_battery, cuav_battery)."""
     _section = "energy"
-    muav_battery_init: float = param(12e3, "J", "MUAV initial charge B_n[0]", lo=0.0)
-    muav_battery_max: float = param(20e3, "J", "MUAV capacity B_n^max (C2)", lo=0.0, lo_open=True)
-    cuav_battery_init: float = param(60e3, "J", "CUAV initial charge B_m^c[0]", lo=0.0)
-    cuav_battery_max: float = param(80e3, "J", "CUAV capacity B_m^c,max (C3)", lo=0.0, lo_open=True)
-    harvest_power: float = param(200.0, "W", "CUAV solar harvest e_m[t], constant", lo=0.0)
-    d_wpt: float = param(50.0, "m", "WPT proximity radius (C5b)", lo=0.0, lo_open=True)
-    p_wpt_max: float = param(500.0, "W", "maximum WPT transmit power (C5a)", lo=0.0)
+    muav_battery_init: float = param(12e3, "J", "MUAV initial charge B_n[0]", lo=0.0, hi=MAX_ENERGY)
+    muav_battery_max: float = param(20e3, "J", "MUAV capacity B_n^max (C2)", lo=0.0, lo_open=True,
+                              hi=MAX_ENERGY)
+    cuav_battery_init: float = param(60e3, "J", "CUAV initial charge B_m^c[0]", lo=0.0, hi=MAX_ENERGY)
+    cuav_battery_max: float = param(80e3, "J", "CUAV capacity B_m^c,max (C3)", lo=0.0, lo_open=True,
+                              hi=MAX_ENERGY)
+    harvest_power: float = param(200.0, "W", "CUAV solar harvest e_m[t], constant", lo=0.0,
+                          hi=MAX_POWER)
+    d_wpt: float = param(50.0, "m", "WPT proximity radius (C5b)", lo=0.0, lo_open=True, hi=MAX_LENGTH)
+    p_wpt_max: float = param(500.0, "W", "maximum WPT transmit power (C5a)", lo=0.0, hi=MAX_POWER)
     wpt_efficiency: float = param(0.8, "-", "end-to-end WPT efficiency zeta", lo=0.0, hi=1.0, lo_open=True)
     b_trig: float = param(6e3, "J", "energy-critical trigger B_n^trig (Block 1 candidate set)",
                           lo=0.0, lo_open=True)
@@ -190,23 +221,28 @@ class Fleet(_Section):
     _section = "fleet"
     n_muav: int = param(3, "-", "number of mission UAVs N", lo=1, hi=MAX_FLEET)
     n_cuav: int = param(2, "-", "number of charging UAVs M", lo=0, hi=MAX_FLEET)
-    altitude: float = param(100.0, "m", "fixed flight altitude H of both tiers", lo=0.0)
-    v_max_muav: float = param(25.0, "m/s", "MUAV speed limit (C6a)", lo=0.0)
-    v_max_cuav: float = param(20.0, "m/s", "CUAV speed limit (C6b)", lo=0.0)
-    d_safe: float = param(20.0, "m", "minimum intra-tier separation (C7a, C7b)", lo=0.0)
+    altitude: float = param(100.0, "m", "fixed flight altitude H of both tiers", lo=0.0,
+                            hi=MAX_LENGTH)
+    v_max_muav: float = param(25.0, "m/s", "MUAV speed limit (C6a)", lo=0.0, hi=MAX_UAV_SPEED)
+    v_max_cuav: float = param(20.0, "m/s", "CUAV speed limit (C6b)", lo=0.0, hi=MAX_UAV_SPEED)
+    d_safe: float = param(20.0, "m", "minimum intra-tier separation (C7a, C7b)", lo=0.0,
+                     hi=MAX_LENGTH)
     formation_radius: float = param(150.0, "m", "MUAVs start on a regular N-gon of this radius centred on "
                                     "the target's start (an equilateral triangle for N = 3)",
-                                    lo=0.0, lo_open=True)
+                                    lo=0.0, lo_open=True, hi=MAX_LENGTH)
     formation_phase_deg: float = param(90.0, "deg", "bearing of MUAV 0 on that N-gon (90 = due +y)",
                                        source="our default")
     cuav_ring_radius: float = param(250.0, "m", "CUAVs start on a regular M-gon of this radius centred on "
-                                    "the target's start", source="our default", lo=0.0)
+                                    "the target's start", source="our default", lo=0.0,
+                                    hi=MAX_LENGTH)
     cuav_ring_phase_deg: float = param(225.0, "deg", "bearing of CUAV 0 on that M-gon (225 = toward the BS)",
                                        source="our default")
     muav_initial_xy: tuple[tuple[float, float], ...] = param(
-        (), "m", "explicit MUAV start (x, y) per UAV; empty = the N-gon above", source="our default")
+        (), "m", "explicit MUAV start (x, y) per UAV; empty = the N-gon above", source="our default",
+        lo=-MAX_LENGTH, hi=MAX_LENGTH)
     cuav_initial_xy: tuple[tuple[float, float], ...] = param(
-        (), "m", "explicit CUAV start (x, y) per UAV; empty = the M-gon above", source="our default")
+        (), "m", "explicit CUAV start (x, y) per UAV; empty = the M-gon above", source="our default",
+        lo=-MAX_LENGTH, hi=MAX_LENGTH)
 
 
 SECTIONS: dict[str, type] = {"target": Target, "radio": Radio, "propulsion": Propulsion,
@@ -217,9 +253,10 @@ SECTIONS: dict[str, type] = {"target": Target, "radio": Radio, "propulsion": Pro
 class Scenario(_Section):
     """Every parameter of problem (P); see the README's model section for conventions."""
     horizon: int = param(60, "slots", "mission horizon T", lo=1, hi=MAX_HORIZON)
-    tau: float = param(1.0, "s", "slot duration", lo=0.0, lo_open=True)
+    tau: float = param(1.0, "s", "slot duration", lo=TAU_RANGE[0], hi=TAU_RANGE[1])
     area: tuple[float, float] = param((1000.0, 1000.0), "m", "mission area (x, y) extent; for plots only, "
-                                      "(P) has no area constraint", lo=0.0, lo_open=True, length=2)
+                                      "(P) has no area constraint", lo=0.0, lo_open=True, hi=MAX_LENGTH,
+                                      length=2)
     runs: int = param(10, "-", "Monte-Carlo realisations of an experiment", lo=1, hi=MAX_RUNS)
     target: Target = field(default_factory=Target)
     radio: Radio = field(default_factory=Radio)
@@ -379,8 +416,17 @@ def load_scenario(path: str | Path | None = None, **overrides) -> Scenario:
     if path is not None:
         p = Path(path)
         try:
+            info = p.stat()
+            if not stat.S_ISREG(info.st_mode):          # a folder, /dev/zero, a FIFO: never read
+                raise ScenarioError(f"config file '{p}' cannot be read: not a regular file")
+            if info.st_size > MAX_CONFIG_BYTES:
+                raise ScenarioError(f"config file '{p}' cannot be read: {info.st_size} bytes, allowed at most "
+                                    f"{MAX_CONFIG_BYTES} (a scenario is a few hundred bytes)")
             with p.open("rb") as fh:
-                data = tomllib.load(fh)
+                text = fh.read(MAX_CONFIG_BYTES + 1)
+            if len(text) > MAX_CONFIG_BYTES:
+                raise ScenarioError(f"config file '{p}' cannot be read: more than {MAX_CONFIG_BYTES} bytes")
+            data = tomllib.loads(text.decode())
         except FileNotFoundError:
             raise ScenarioError(f"config file '{p}' does not exist") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

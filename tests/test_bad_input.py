@@ -17,33 +17,33 @@ BAD_CONFIGS = [
     # wrong types
     ('horizon = "10"\n', "horizon", "1 <= value"),
     ("horizon = 2.5\n", "horizon", "expected an integer"),
-    ("tau = true\n", "tau", "0 < value"),
-    ("tau = 1979-05-27\n", "tau", "0 < value"),
-    ("tau = [1.0]\n", "tau", "0 < value"),
-    ("[tau]\nx = 1\n", "tau", "0 < value"),
+    ("tau = true\n", "tau", "0.001 <= value <= 3600"),
+    ("tau = 1979-05-27\n", "tau", "0.001 <= value <= 3600"),
+    ("tau = [1.0]\n", "tau", "0.001 <= value <= 3600"),
+    ("[tau]\nx = 1\n", "tau", "0.001 <= value <= 3600"),
     ("fleet = 3\n", "fleet", "[fleet] table"),
     ('[target]\nvertical_noise = "no"\n', "target.vertical_noise", "true or false"),
     ('[target]\ninitial_position = "here"\n', "target.initial_position", "list of 3 numbers"),
     ("[target]\ninitial_velocity = [7, 4]\n", "target.initial_velocity", "list of 3 numbers"),
     ("[fleet]\nmuav_initial_xy = [[0, 1, 2]]\n", "fleet.muav_initial_xy", "[x, y] pairs"),
-    ('[radio]\nbs_position = [0, "a", 0]\n', "radio.bs_position[1]", "any finite value"),
+    ('[radio]\nbs_position = [0, "a", 0]\n', "radio.bs_position[1]", "-1e+06 <= value <= 1e+06"),
     # NaN and infinities
-    ("tau = nan\n", "tau", "0 < value"),
-    ("tau = inf\n", "tau", "0 < value"),
-    ("[radio]\np_tx = -inf\n", "radio.p_tx", "0 < value"),
+    ("tau = nan\n", "tau", "0.001 <= value <= 3600"),
+    ("tau = inf\n", "tau", "0.001 <= value <= 3600"),
+    ("[radio]\np_tx = -inf\n", "radio.p_tx", "1e-09 <= value <= 10000"),
     ("[radio]\nrate_min = nan\n", "radio.rate_min", "0 <= value"),
-    ("[target]\ninitial_position = [nan, 300, 50]\n", "target.initial_position[0]", "any finite value"),
+    ("[target]\ninitial_position = [nan, 300, 50]\n", "target.initial_position[0]", "-1e+06 <= value <= 1e+06"),
     ("[energy]\nmuav_battery_max = inf\n", "energy.muav_battery_max", "0 < value"),
     # out of range
     ("horizon = 0\n", "horizon", "1 <= value <= 100000"),
     ("horizon = 1000000000\n", "horizon", "1 <= value <= 100000"),
-    ("tau = 0\n", "tau", "0 < value"),
-    ("tau = -1\n", "tau", "0 < value"),
+    ("tau = 0\n", "tau", "0.001 <= value <= 3600"),
+    ("tau = -1\n", "tau", "0.001 <= value <= 3600"),
     ("runs = 0\n", "runs", "1 <= value"),
     ("[fleet]\nn_muav = 0\n", "fleet.n_muav", "1 <= value <= 1000"),
     ("[fleet]\nn_cuav = -1\n", "fleet.n_cuav", "0 <= value <= 1000"),
     ("[fleet]\nn_muav = 100000\n", "fleet.n_muav", "1 <= value <= 1000"),
-    ("[radio]\np_tx = -1\n", "radio.p_tx", "0 < value"),
+    ("[radio]\np_tx = -1\n", "radio.p_tx", "1e-09 <= value <= 10000"),
     ("[energy]\np_wpt_max = -5\n", "energy.p_wpt_max", "0 <= value"),
     ("[energy]\nharvest_power = -200\n", "energy.harvest_power", "0 <= value"),
     ("[propulsion]\np0 = -1\n", "propulsion.p0", "0 <= value"),
@@ -56,7 +56,20 @@ BAD_CONFIGS = [
     ("[energy]\nmuav_battery_init = 30000\n", "energy.muav_battery_init", "value <= energy.muav_battery_max"),
     ("[energy]\ncuav_battery_init = 90000\n", "energy.cuav_battery_init", "value <= energy.cuav_battery_max"),
     ("[energy]\nmuav_battery_init = -1\n", "energy.muav_battery_init", "0 <= value"),
-    ("[target]\nprior_position_std = 0\n", "target.prior_position_std", "0 < value"),
+    ("[target]\nprior_position_std = 0\n", "target.prior_position_std", "0.001 <= value <= 1e+06"),
+    # in range for a type, out of range for float64 or the physics (docs/scenario.md)
+    ("[target]\nprior_position_std = 1e200\n", "target.prior_position_std", "0.001 <= value <= 1e+06"),
+    ("[target]\nprior_velocity_std = 1e-200\n", "target.prior_velocity_std", "0.001 <= value <= 1e+06"),
+    ("[radio]\np_tx = 1e300\n", "radio.p_tx", "1e-09 <= value <= 10000"),
+    ("[radio]\nnoise_power = 1e-300\n", "radio.noise_power", "1e-30 <= value <= 1000"),
+    ("[fleet]\nv_max_muav = 1e300\n", "fleet.v_max_muav", "0 <= value <= 1000"),
+    ("[energy]\nharvest_power = 1e308\n", "energy.harvest_power", "0 <= value <= 1e+06"),
+    ("tau = 1e-300\n", "tau", "0.001 <= value <= 3600"),
+    ("[target]\ninitial_velocity = [1e300, 0, 0]\n", "target.initial_velocity[0]", "-10000 <= value <= 10000"),
+    # a count written as a float
+    ("horizon = 5.0\n", "horizon", "expected an integer"),
+    ("[fleet]\nn_muav = 1e3\n", "fleet.n_muav", "expected an integer"),
+    ("runs = 1e0\n", "runs", "expected an integer"),
     # inconsistent geometry
     ("[fleet]\nformation_radius = 5\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
     ("[fleet]\nmuav_initial_xy = [[0, 0], [10, 0], [300, 0]]\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
@@ -96,3 +109,20 @@ def test_config_that_cannot_be_read(tmp_path, capsys):
     assert main(["--config", str(tmp_path / "latin1.toml"), "--out", str(tmp_path / "results"), "--quiet"]) == 2
     assert "not valid TOML" in capsys.readouterr().err
     assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("special", ["/dev/zero", "/dev/null"])
+def test_a_config_that_is_not_a_regular_file_is_not_read(special, tmp_path, capsys):
+    assert main(["--config", special, "--out", str(tmp_path / "results"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"compare: error: config file '{special}' cannot be read: not a regular file"
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_huge_config_is_not_read(tmp_path, capsys):
+    big = tmp_path / "big.toml"
+    big.write_text("# padding\n" * 200_000)                     # 2 MB of comments: valid TOML, but no scenario
+    assert main(["--config", str(big), "--out", str(tmp_path / "results"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot be read" in err and "allowed at most 1048576" in err and "\n" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
