@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import signal
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -82,7 +83,15 @@ def run_task(task: Task) -> RunResult:
     A method that raises (a bug, a solver crash, a plan the evaluator rejects) does not stop the run:
     its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
     and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
+    A plan whose score is not finite has status ``error: numerical: ...`` (`tables.run_row`); numpy's
+    floating-point warnings, which would say the same once per operation on stderr, are silenced.
     """
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _run_task(task)
+
+
+def _run_task(task: Task) -> RunResult:
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
     plans, times, errors = {}, {}, {}

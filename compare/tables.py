@@ -85,13 +85,16 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     frac_max, frac_count = admission_fractionality(plan.admission, metrics.tol)
     optima = np.asarray(plan.info.local_optima, dtype=float)
     found = optima[np.isfinite(optima)]
+    status = plan.info.status
+    if metrics.fault:                           # the one numerical-health check (`ocp.evaluate.numerical_fault`)
+        status = f"error: numerical: {metrics.fault}" + (f" (solver: {status})" if status != "ok" else "")
     return {
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
         "worst_constraint": worst_c, "worst_residual": worst_r,
         "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
         "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
-        "status": plan.info.status, "iterations": int(plan.info.iterations),
+        "status": status, "iterations": int(plan.info.iterations),
         "max_fractional": frac_max, "fractional_admissions": frac_count,
         "socp_failures": int(sum(s.get("socp_failures", 0) for s in plan.info.slots)),
         "starts": len(optima), "starts_feasible": len(found),

@@ -61,6 +61,9 @@ class Metrics:
         J[t].
     tol : float
         Residuals above `tol` count as violations.
+    fault : str
+        Empty for a numerically healthy score; else what is not finite (or a non-positive rho) and
+        from which slot (`numerical_fault`).  A plan with a fault is never `feasible`.
     """
     rho: np.ndarray
     pos_bound: np.ndarray
@@ -70,6 +73,7 @@ class Metrics:
     residuals: dict[str, np.ndarray]
     fim: np.ndarray
     tol: float = DEFAULT_TOL
+    fault: str = ""
 
     @property
     def mean_rho(self) -> float:
@@ -102,12 +106,15 @@ class Metrics:
         `ignore` (the first in `CONSTRAINTS` order on a tie); plain numpy, since policies call it per slot."""
         worst = {name: float(np.nanmax(self.residuals[name][1:])) for name in CONSTRAINTS
                  if name not in ignore and not np.all(np.isnan(self.residuals[name][1:]))}
+        if not worst:                                   # every residual NaN: only a numerically failed plan
+            return "", float("nan")
         name = max(worst, key=worst.get)
         return name, worst[name]
 
     @property
     def feasible(self) -> bool:
-        return self.worst_violation()[1] <= self.tol
+        """Every constraint holds within `tol` and the score is numerically sound (no `fault`)."""
+        return not self.fault and self.worst_violation()[1] <= self.tol
 
 
 @dataclass(frozen=True)
@@ -198,6 +205,32 @@ def battery_trajectories(sc: Scenario, plan: Plan, initial: InitialState | None 
     return bm, bc
 
 
+def numerical_fault(plan: Plan, metrics: Metrics) -> str:
+    """What of a scored plan is not a finite float64, from which slot; "" when all is sound.
+
+    The one numerical-health check of every score (docs/scenario.md): positions, powers, admissions,
+    rho and the position bound, both tiers' charges, the uplink rates and the residuals must be finite
+    (a residual may be NaN only where its constraint has no terms), and rho = tr(J^-1) must be positive.
+    A target that flies into a hovering MUAV (range 0: infinite information) fails it, for instance.
+    """
+    checks = (("MUAV positions", plan.muav), ("CUAV positions", plan.cuav), ("WPT powers", plan.wpt_power),
+              ("admission", plan.admission), ("rho", metrics.rho), ("position bound", metrics.pos_bound),
+              ("MUAV battery", metrics.muav_battery), ("CUAV battery", metrics.cuav_battery),
+              ("uplink rate", metrics.rate[1:]))
+    for name, values in checks:
+        bad = ~np.isfinite(np.asarray(values, dtype=float))
+        if bad.any():
+            slot = int(np.argwhere(bad)[0][0]) + (name == "uplink rate")
+            return f"{name} not finite from slot {slot}"
+    for name in CONSTRAINTS:
+        bad = np.isinf(metrics.residuals[name])
+        if bad.any():
+            return f"{name} residual infinite from slot {int(np.argmax(bad))}"
+    if np.any(metrics.rho <= 0):
+        return f"rho <= 0 from slot {int(np.argmax(metrics.rho <= 0))} (J[t] cannot be inverted in float64)"
+    return ""
+
+
 def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFAULT_TOL,
              initial: InitialState | None = None) -> Metrics:
     """Score `plan` against the realised target positions `target_pos` (shape (T + 1, 3), m).
@@ -219,7 +252,14 @@ def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFA
     Returns
     -------
     Metrics
+        With `Metrics.fault` set (and `feasible` False) where the score is not finite.
     """
+    with np.errstate(all="ignore"):          # a non-finite value is reported in `fault`, not as a warning
+        return _evaluate(plan, target_pos, sc, tol, initial)
+
+
+def _evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float, initial: InitialState | None
+              ) -> Metrics:
     T = plan.horizon
     if np.any(~np.isfinite(plan.delta[1:])):
         raise ValueError(f"plan '{plan.method}': delta is not finite in slots 1..{T}")
@@ -269,5 +309,7 @@ def evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float = DEFA
         w[0] = np.nan
         residuals[name] = w
     rate[0] = np.nan
-    return Metrics(rho=rho, pos_bound=pos, muav_battery=bm, cuav_battery=bc, rate=rate,
-                   residuals=residuals, fim=J, tol=tol)
+    metrics = Metrics(rho=rho, pos_bound=pos, muav_battery=bm, cuav_battery=bc, rate=rate,
+                      residuals=residuals, fim=J, tol=tol)
+    metrics.fault = numerical_fault(plan, metrics)
+    return metrics

@@ -222,8 +222,9 @@ class OCPSolution:
         return self.metrics.worst_violation(ignore)
 
     def feasible(self, ignore: tuple[str, ...] = ()) -> bool:
-        """Every constraint of (P) but those in `ignore` holds within the evaluator's tolerance."""
-        return self.worst_violation(ignore)[1] <= self.metrics.tol
+        """Every constraint of (P) but those in `ignore` holds within the evaluator's tolerance, and the
+        evaluated score is numerically sound (`Metrics.fault`)."""
+        return not self.metrics.fault and self.worst_violation(ignore)[1] <= self.metrics.tol
 
 
 # ---------------------------------------------------------------------------------------------
@@ -566,7 +567,10 @@ class WholeHorizonOCP:
                  "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
                  "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
         self._best = _BestIterate(lay.size, len(lbg), int(params.numel()), o.acceptable_constr_viol_tol)
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "iteration_callback": self._best}
+        # NaN/inf evaluations end the solve with Ipopt's status (e.g. Invalid_Number_Detected, in the run's
+        # status column) instead of printing a CasADi warning per evaluation to stderr
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "iteration_callback": self._best,
+                "show_eval_warnings": False}
         # MUMPS factorises through casadi's bundled OpenBLAS, which reads its thread count when Ipopt's
         # plugin first loads (at the first nlpsol of the process).  On 2 cores, with one comparison
         # process per core, its default threads cost 2-3x wall time (T = 60: 4.4 s -> 1.3 s, sys time
