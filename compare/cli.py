@@ -29,16 +29,13 @@ from rhao import POLICIES
 from rhao.mpc import parse_window
 from rhao.simulate import METHOD_NAMES
 
-from . import checkpoint, plots, report, tables, tomlio
-from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, run_tasks
+from . import checkpoint, plots, report, tables, tomlio, validate
+from .experiment import BASELINES, OCP_CHOICES, RunResult, Task, ocp_modes, run_tasks
+from .validate import UsageError
 
 INFORMATION = ("clairvoyant", "nominal")
 MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
 VERSIONED = ("rhao-bench", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas", "matplotlib")
-
-
-class UsageError(Exception):
-    """Bad command-line input: reported in one line with exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -76,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (replaced as a whole when complete)")
     p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (results identical to --jobs 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    p.add_argument("--yes", action="store_true",
+                   help=f"run even above {validate.WORK_CONFIRM:,} agent-slots, sum of (N + M) T over runs "
+                        "(docs/scenario.md)")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="complete the interrupted comparison whose output folder is DIR, from the finished runs "
                         "kept in DIR.partial/ (its settings are reused; only --jobs and --quiet may be given)")
@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-RESUMABLE = ("jobs", "quiet", "resume")            # options that may differ between a run and its resumption
+RESUMABLE = ("jobs", "quiet", "resume", "yes")            # options that may differ between a run and its resumption
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
@@ -103,14 +103,11 @@ def _check(args) -> Scenario:
         raise UsageError(f"--horizon = {args.horizon}: allowed an integer >= 1")
     if args.runs is not None and args.runs < 1:
         raise UsageError(f"--runs = {args.runs}: allowed an integer >= 1")
-    if args.seed < 0:
-        raise UsageError(f"--seed = {args.seed}: allowed an integer >= 0")
+    validate.integer_option("--seed", args.seed, 0, validate.TOML_INT_MAX, "a TOML integer, written to scenario.toml")
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
-    if args.ocp_max_iter < 1:
-        raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+    validate.integer_option("--ocp-max-iter", args.ocp_max_iter, 1, validate.INT_MAX, "Ipopt's int")
+    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -119,8 +116,7 @@ def _check(args) -> Scenario:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
                          f"{METHOD_NAMES}")
     args.methods = tuple(dict.fromkeys(methods))
-    if args.out.exists() and not args.out.is_dir():
-        raise UsageError(f"--out {args.out}: is a file; allowed a folder (new, or one to replace)")
+    validate.output_folder(args.out, "--out")
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
     return sc.replace(**overrides) if overrides else sc
@@ -345,8 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, given = _parse(argv)
         if args.resume is not None:
-            if args.jobs < 1:
-                raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+            validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
+            validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
             sc, command = _resume_args(args, given)
         else:
             sc = _check(args)
@@ -355,9 +351,13 @@ def main(argv: list[str] | None = None) -> int:
             if partial.exists():
                 raise UsageError(f"--out {args.out}: {partial} holds an interrupted comparison; complete it with "
                                  f"'compare --resume {args.out}', or delete it to start afresh")
+        size = validate.scenario_work(sc, len(args.methods), bool(ocp_modes(args.ocp)))
+        work = validate.confirm_work(size, args.yes, "compare")
     except (UsageError, ScenarioError) as exc:
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
+    if work:
+        print(work, file=sys.stderr)
     with _Signals(in_process=args.jobs <= 1) as signals:
         return _run(args, sc, command, start, signals)
 

@@ -39,9 +39,9 @@ from ocp import Scenario, ScenarioError
 from ocp.reference import DEFAULT_STARTS
 from ocp.scenario import SECTIONS, scenario_to_dict
 
-from . import checkpoint, plots, tables, tomlio
+from . import checkpoint, plots, tables, tomlio, validate
 from .cli import INFORMATION, UsageError, _check, _csv, _git_commit, _Parser, _replace_folder, experiment_record
-from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, run_task
+from .experiment import BASELINES, OCP_CHOICES, Task, _terminate, _worker_signals, ocp_modes, run_task
 from .report import _fmt
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
@@ -411,6 +411,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue the interrupted sweep of output folder DIR from DIR.partial; without "
                         "FIELD=... the sweep's own arguments are reused")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    p.add_argument("--yes", action="store_true",
+                   help=f"run even above {validate.WORK_CONFIRM:,} agent-slots, sum of (N + M) T over tasks "
+                        "(docs/scenario.md)")
     return p
 
 
@@ -423,18 +426,24 @@ class Prepared:
     tasks: list[SweepTask]
     settings: dict
     argv: list[str]
+    work: str = ""              # the work-size line to print before a large sweep starts
 
 
 def prepare(argv: list[str]) -> Prepared:
     """Parse and validate everything (every grid point's Scenario included); nothing is run or written."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.resume is not None:
+        validate.output_folder(args.resume, "--resume")
+    if args.scheduler is not None:
+        validate.scheduler_address(args.scheduler)
     if args.resume is not None and not args.grid:
         # `compare sweep --resume DIR [--jobs J | --scheduler A]`: the sweep's own arguments, a new executor
         stored = read_checkpoint_argv(partial_dir(args.resume.resolve()))
         new = args
         args = parser.parse_args(stored)
         args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
+        args.yes = new.yes
         argv = stored
     if args.resume is not None:
         if args.out is not None and args.out.resolve() != args.resume.resolve():
@@ -452,6 +461,9 @@ def prepare(argv: list[str]) -> Prepared:
     if "horizon" in grid and args.horizon is not None:
         raise UsageError("--horizon and the sweep field 'horizon': allowed one of them")
     base = _check(args)
+    # the size of the work before its million scenarios are built (the grid is a full product)
+    size = validate.grid_work(base, grid, len(args.methods), bool(ocp_modes(args.ocp)))
+    work = validate.confirm_work(size, args.yes, "compare sweep")
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
@@ -462,7 +474,7 @@ def prepare(argv: list[str]) -> Prepared:
                 "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
                 "ocp_starts": args.ocp_starts}
     resume_argv = [a for a in argv if a != "--quiet"]
-    return Prepared(args, base, grid, points, tasks, settings, resume_argv)
+    return Prepared(args, base, grid, points, tasks, settings, resume_argv, work)
 
 
 def _progress(total: int, already: int, quiet: bool):
@@ -493,6 +505,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError) as exc:
         print(f"compare sweep: error: {exc}", file=sys.stderr)
         return 2
+    if prep.work:
+        print(prep.work, file=sys.stderr)
     todo = [t for t in prep.tasks if (t.point, t.task.run) not in done]
     if args.resume is not None and not args.quiet:
         print(f"compare sweep: resuming, {len(done)} of {len(prep.tasks)} tasks already done", file=sys.stderr)

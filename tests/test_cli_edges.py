@@ -1,0 +1,126 @@
+"""Command-line edges through the real `compare.cli.main`: every case exits 2 with one line on stderr, no
+traceback, and nothing written (`compare.validate`), before any work starts."""
+
+import os
+
+import pytest
+
+from compare import validate
+from compare.cli import main
+
+SMALL = ["--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static", "--quiet"]
+
+
+def _one_line_error(capsys, prog="compare") -> str:
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.startswith(f"{prog}: error: ") and "\n" not in err and "Traceback" not in err, err
+    assert captured.out == ""
+    return err
+
+
+def _snapshot(*folders):
+    return {f: sorted(os.listdir(f)) for f in folders}
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--out", "/"], "--out /: is the root folder"),
+    (["--resume", "/"], "--resume /: is the root folder"),
+    (["--ocp-max-iter", str(2 ** 31)], "--ocp-max-iter = 2147483648: allowed an integer from 1 to 2147483647"),
+    (["--ocp-max-iter", str(2 ** 32 + 1)], "allowed an integer from 1 to 2147483647 (Ipopt's int)"),
+    (["--seed", str(2 ** 64)], "--seed = 18446744073709551616: allowed an integer from 0 to 9223372036854775807"),
+    (["--jobs", str(10 ** 9)], "--jobs = 1000000000: allowed an integer from 1 to 1024"),
+    (["--config", "/dev/zero"], "config file '/dev/zero' cannot be read: not a regular file"),
+])
+def test_bad_option_exits_2_in_one_line(args, says, tmp_path, capsys):
+    before = _snapshot(tmp_path, "/")
+    out = [] if "--out" in args or "--resume" in args else ["--out", str(tmp_path / "results")]
+    assert main([*SMALL, *out, *args]) == 2
+    assert says in _one_line_error(capsys)
+    assert _snapshot(tmp_path, "/") == before
+
+
+@pytest.mark.parametrize("flag", ["--out", "--resume"])
+def test_an_output_name_the_filesystem_cannot_hold(flag, tmp_path, capsys):
+    long = tmp_path / ("r" * 250)                      # <= 255 bytes, but DIR.partial and .DIR.tmp-* are not
+    assert main([*SMALL, flag, str(long)]) == 2
+    assert "is 250 bytes; allowed at most 239" in _one_line_error(capsys)
+    assert not any(tmp_path.iterdir())
+    assert main([*SMALL, flag, str(tmp_path / ("r" * 300) / "results")]) == 2
+    assert "is 300 bytes" in _one_line_error(capsys)
+
+
+def test_an_output_folder_inside_a_file_or_around_the_current_folder(tmp_path, capsys, monkeypatch):
+    (tmp_path / "plain").write_text("x")
+    assert main([*SMALL, "--out", str(tmp_path / "plain" / "results")]) == 2
+    assert "plain is a file" in _one_line_error(capsys)
+    monkeypatch.chdir(tmp_path)
+    assert main([*SMALL, "--out", "."]) == 2
+    assert "contains the current folder" in _one_line_error(capsys)
+    assert sorted(os.listdir(tmp_path)) == ["plain"]
+
+
+@pytest.mark.parametrize("address, says", [
+    ("", "--scheduler '': empty"),
+    ("not an address", "contains white space"),
+    ("bogus://x", "unknown protocol 'bogus'"),
+    ("tcp://[::1", "not an address (Invalid IPv6 URL)"),
+    ("tcp://host:99999", "not an address (Port out of range"),
+    ("tcp://", "not an address (expected HOST[:PORT])"),
+])
+def test_a_malformed_scheduler_address(address, says, tmp_path, capsys):
+    assert main(["sweep", "fleet.n_muav=2,3", *SMALL, "--out", str(tmp_path / "sweep"), "--scheduler", address]) == 2
+    assert says in _one_line_error(capsys, "compare sweep")
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "10.0.0.5:8786", "tls://[::1]:8786", "inproc://x/1/2",
+                                     "scheduler.example.org"])
+def test_well_formed_scheduler_addresses(address):
+    validate.scheduler_address(address)                # no UsageError
+
+
+def test_sweep_output_checks(tmp_path, capsys):
+    assert main(["sweep", "fleet.n_muav=2,3", *SMALL, "--out", "/"]) == 2
+    assert "--out /: is the root folder" in _one_line_error(capsys, "compare sweep")
+    assert main(["sweep", "fleet.n_muav=2,3", *SMALL, "--resume", "/"]) == 2
+    assert "--resume /: is the root folder" in _one_line_error(capsys, "compare sweep")
+    big = ["--ocp-max-iter", str(2 ** 31)]
+    assert main(["sweep", "fleet.n_muav=2,3", *SMALL, *big, "--out", str(tmp_path / "s")]) == 2
+    assert "Ipopt's int" in _one_line_error(capsys, "compare sweep")
+    assert not any(tmp_path.iterdir())
+
+
+def test_huge_work_needs_yes(tmp_path, capsys):
+    cfg = tmp_path / "big.toml"
+    cfg.write_text("horizon = 100000\n[fleet]\nn_muav = 1000\nformation_radius = 10000.0\n")
+    out = tmp_path / "results"
+    assert main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 2
+    err = _one_line_error(capsys)
+    assert "work: 10 tasks x 6 methods, 1,000,000 slots, 1,002,000,000 agent-slots" in err
+    assert "variables per OCP solve" in err and "add --yes to run it" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
+
+
+def test_a_huge_sweep_grid_is_refused_before_its_scenarios_are_built(tmp_path, capsys):
+    values = ",".join(str(v) for v in range(1, 101))
+    grid = [f"fleet.d_safe={values}", f"energy.d_wpt={values}", f"fleet.formation_radius={values}"]
+    assert main(["sweep", *grid, "--runs", "10", "--out", str(tmp_path / "s")]) == 2
+    err = _one_line_error(capsys, "compare sweep")
+    assert "work: 10,000,000 tasks" in err and "3,000,000,000 agent-slots" in err and "--yes" in err
+    assert not any(tmp_path.iterdir())
+
+
+def test_work_sizes_and_thresholds():
+    size = validate.work_size([60], [3], [2], 1, 10, 6, True)
+    assert (size.tasks, size.slots, size.agent_slots) == (10, 600, 3000)
+    assert size.variables == 60 * (4 * 3 + 3 * 2 + 2 * 3 * 2 + 21)
+    assert validate.confirm_work(size, False, "compare") == ""            # the default: as today
+    grid = validate.work_size([60, 120], [2, 3], [2], 4, 5, 6, False)
+    assert grid.tasks == 2 * 2 * 4 * 5 and grid.agent_slots == (5 * 1 + 2 * 2) * 180 * 20 and grid.variables == 0
+    notice = validate.work_size([3000], [3], [2], 1, 10, 6, False)         # 150,000 agent-slots
+    assert validate.confirm_work(notice, False, "compare").startswith("compare: work: 10 tasks")
+    huge = validate.work_size([100_000], [1000], [0], 1, 1, 6, False)
+    with pytest.raises(validate.UsageError, match="add --yes"):
+        validate.confirm_work(huge, False, "compare")
+    assert "100,000,000 agent-slots" in validate.confirm_work(huge, True, "compare")
