@@ -472,3 +472,26 @@ def defaults_table() -> str:
     for name, cls in SECTIONS.items():
         add(f"{name}.", cls)
     return "\n".join(rows)
+
+
+def ranges_table() -> str:
+    """Markdown table of every field's allowed range (docs/scenario.md), from the same metadata as validation."""
+    rows = ["| field | unit | allowed |", "|---|---|---|"]
+
+    def add(prefix, cls):
+        for f in fields(cls):
+            if f.name in SECTIONS and cls is Scenario:
+                continue
+            m, t = f.metadata, f.type if isinstance(f.type, str) else f.type.__name__
+            if t == "bool":
+                allowed = "true or false"
+            elif t == "str":
+                allowed = "one of " + ", ".join(m["lo"])
+            else:
+                allowed = _range_text(m).replace("value", "each element" if t.startswith("tuple") else "value")
+                allowed += ", an integer" if t == "int" else ""
+            rows.append(f"| `{prefix}{f.name}` | {m['unit']} | {allowed} |")
+    add("", Scenario)
+    for name, cls in SECTIONS.items():
+        add(f"{name}.", cls)
+    return "\n".join(rows)

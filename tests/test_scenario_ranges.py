@@ -9,6 +9,7 @@ the OCP and the bound are in the slow variant."""
 import math
 import re
 from dataclasses import fields
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from hypothesis import strategies as st
 
 from compare.experiment import BASELINES, Task, run_task
 from ocp import Scenario, ScenarioError
-from ocp.scenario import SECTIONS
+from ocp.scenario import SECTIONS, ranges_table
 
 FIELDS = {f.name: f for f in fields(Scenario) if f.name not in SECTIONS}
 FIELDS.update({f"{name}.{g.name}": g for name, cls in SECTIONS.items() for g in fields(cls)})
@@ -118,3 +119,9 @@ def test_just_outside_every_declared_range_is_rejected_naming_the_field(name):
         value = [v] * m["length"] if m["length"] else ([[v, v]] * 2 if "initial_xy" in name else v)
         with pytest.raises(ScenarioError, match=re.escape(name)):
             Scenario().replace(**{name: value})
+
+
+def test_the_docs_list_every_range():
+    """docs/scenario.md's table is generated from the same metadata as validation; keep it in step."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenario.md").read_text()
+    assert ranges_table() in text, "regenerate it: python -c 'from ocp.scenario import ranges_table; ...'"
