@@ -124,3 +124,21 @@ def test_work_sizes_and_thresholds():
     with pytest.raises(validate.UsageError, match="add --yes"):
         validate.confirm_work(huge, False, "compare")
     assert "100,000,000 agent-slots" in validate.confirm_work(huge, True, "compare")
+
+
+def test_a_sweep_value_written_as_a_float_for_an_integer_field(tmp_path, capsys):
+    assert main(["sweep", "T=3,5.0", *SMALL[2:], "--runs", "1", "--out", str(tmp_path / "s")]) == 2
+    assert "horizon = 5.0: expected an integer" in _one_line_error(capsys, "compare sweep")
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_work_line_is_printed_before_a_large_run_starts(tmp_path, capsys, monkeypatch):
+    import compare.cli as cli
+    started = []
+    monkeypatch.setattr(cli, "_run", lambda args, sc, *rest: started.append(sc.horizon) or 0)
+    assert main(["--horizon", "3000", "--runs", "10", "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert started == [3000]                                          # 150,000 agent-slots: no --yes needed
+    assert capsys.readouterr().err == ("compare: work: 10 tasks x 6 methods, 30,000 slots, 150,000 agent-slots "
+                                       "(N + M) T; about 153,000 variables per OCP solve\n")
+    assert main(["--horizon", "60", "--runs", "10", "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""                              # the default size: as today
