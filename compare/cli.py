@@ -2,8 +2,9 @@
 
 Results are written to a temporary sibling folder and moved into place only when complete, so an
 interrupted or failed run never leaves a folder that looks finished.  An existing output folder is
-replaced as a whole, and only if it is one of ours (`compare.engine.check_output_folder`): anything
-else is refused with exit status 2.  Meanwhile every finished run is checkpointed in ``DIR.partial/``
+replaced as a whole, and only if it is one of ours; its name is checked before any work
+(`compare.validate.output_folder`), and anything else is refused with exit status 2.  Meanwhile every
+finished run is checkpointed in ``DIR.partial/``
 (`compare.checkpoint`, data only); after Ctrl-C (or SIGTERM, SIGHUP) that folder is kept and
 ``compare --resume DIR`` completes the comparison without recomputing the finished runs.
 ``compare sweep ...`` is the same engine over a grid of scenarios (`compare.sweep`).
@@ -22,9 +23,9 @@ from ocp import Scenario, ScenarioError, load_scenario, model
 from ocp.scenario import scenario_to_dict
 from rhao.mpc import parse_window
 
-from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio
+from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions, write_csv
-from .experiment import RunResult, Task
+from .experiment import RunResult, Task, ocp_modes
 from .options import HelpFormatter, check, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
@@ -53,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-RESUMABLE = ("jobs", "scheduler", "quiet", "resume")  # options that may differ between a run and its resumption
+RESUMABLE = ("jobs", "scheduler", "quiet", "resume", "yes")  # options that may differ between a run and its resumption
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
@@ -71,8 +72,9 @@ def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
 
 
 def _check_out(args) -> None:
-    """The output folder must be new or ours, and must not hold the --config file (replacing deletes it)."""
-    engine.check_output_folder(args.out)
+    """The output folder must be a usable name, new or ours (`compare.validate.output_folder`), and must not
+    hold the --config file (replacing deletes it)."""
+    validate.output_folder(args.out, "--out")
     if args.config is not None and args.out.is_dir() and args.out.resolve() in args.config.resolve().parents:
         raise UsageError(f"--config {args.config} is inside --out {args.out}, which is replaced when complete; "
                          "move the config or choose another --out")
@@ -117,7 +119,10 @@ def _settings(args) -> dict:
 def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store]:
     """The scenario, command and opened (locked) store of the interrupted run named by ``--resume``;
     conflicting options, an edited task file or a folder in use exit 2."""
-    out = checkpoint.output_folder(args.resume).resolve()
+    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
+    if args.scheduler is not None:
+        validate.scheduler_address(args.scheduler)
+    out = validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
     partial = checkpoint.partial_folder(out)
     if not partial.is_dir():
         state = f"{out} is complete" if out.is_dir() else f"{partial} does not exist"
@@ -149,10 +154,7 @@ def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store
             raise UsageError(f"--resume {args.resume}: the code changed since the interrupted run (commit "
                              f"{stored.git_commit}, now {commit}); its finished runs would mix two versions: "
                              f"delete {partial} and start afresh")
-        engine.check_output_folder(out, "--resume")
         engine.check_scheduler(args.scheduler, args.jobs)
-        if args.jobs < 1:
-            raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
     except BaseException:
         store.close()
         raise
@@ -189,9 +191,15 @@ def main(argv: list[str] | None = None) -> int:
             _check_out(args)
             command = "compare " + " ".join(argv) if argv else "compare"
             _refuse_partial(checkpoint.partial_folder(args.out.resolve()), args.out)
+        size = validate.scenario_work(sc, len(args.methods), bool(ocp_modes(args.ocp)))
+        work = validate.confirm_work(size, args.yes, "compare")
     except (UsageError, ScenarioError) as exc:
+        if store is not None:
+            store.close()
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
+    if work:
+        print(work, file=sys.stderr)
     with engine.Signals(in_process=args.jobs <= 1 and args.scheduler is None) as signals:
         return _run(args, sc, command, store, start, signals)
 

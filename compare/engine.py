@@ -177,7 +177,8 @@ def check_output_folder(out: Path, option: str = "--out") -> None:
     resolved = out.resolve()
     cwd = Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
-        raise UsageError(f"{shown}: is the current folder or contains it; allowed a new folder (e.g. {shown}/results)")
+        raise UsageError(f"{shown}: is or contains the current folder, and the output folder is replaced as a "
+                         "whole; allowed a folder outside it")
     if out.is_dir() and any(out.iterdir()) and not is_output_folder(out):
         raise UsageError(f"{shown}: {resolved} exists and is not an output folder of rhao-bench (no {MARKER} file); "
                          "nothing was changed: choose a new folder, or empty it yourself")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import time
+import warnings
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -84,8 +85,16 @@ def run_task(task: Task) -> RunResult:
     its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
     and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
     With ``task.bound`` the run's certified lower bound (`ocp.lower_bound`) is computed too, also with
-    ``--ocp none``: every row of the run carries it (`_bound_columns`).
+    ``--ocp none``: every row of the run carries it (`_bound_columns`).  A plan whose score is not finite has
+    status ``error: numerical: ...`` (`tables.run_row`); numpy's floating-point warnings, which would say the
+    same once per operation on stderr, are silenced.
     """
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _run_task(task)
+
+
+def _run_task(task: Task) -> RunResult:
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
     plans, times, errors = {}, {}, {}

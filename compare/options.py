@@ -14,6 +14,7 @@ from ocp.reference import DEFAULT_STARTS
 from rhao import POLICIES
 from rhao.simulate import METHOD_NAMES
 
+from . import validate
 from .engine import CLUSTER_HINT, UsageError, check_scheduler
 from .experiment import BASELINES, OCP_CHOICES
 
@@ -63,6 +64,9 @@ def common_parser() -> argparse.ArgumentParser:
                    help="run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
                         f"instead of local processes; needs {CLUSTER_HINT}")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
+    p.add_argument("--yes", action="store_true",
+                   help=f"run even above {validate.WORK_CONFIRM:,} agent-slots, sum of (N + M) T over the runs "
+                        "(docs/scenario.md)")
     return p
 
 
@@ -72,19 +76,17 @@ def parse_methods(text: str) -> tuple[str, ...]:
 
 
 def check(args) -> Scenario:
-    """Validate the common options (normalising ``args.methods``); the scenario they select."""
+    """Validate the common options (normalising ``args.methods``); the scenario they select.  The output
+    folder and the work size are each command's (`compare.validate.output_folder`, `confirm_work`)."""
     if args.horizon is not None and args.horizon < 1:
         raise UsageError(f"--horizon = {args.horizon}: allowed an integer >= 1")
     if args.runs is not None and args.runs < 1:
         raise UsageError(f"--runs = {args.runs}: allowed an integer >= 1")
-    if args.seed < 0:
-        raise UsageError(f"--seed = {args.seed}: allowed an integer >= 0")
+    validate.integer_option("--seed", args.seed, 0, validate.TOML_INT_MAX, "a TOML integer, written to scenario.toml")
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
-    if args.ocp_max_iter < 1:
-        raise UsageError(f"--ocp-max-iter = {args.ocp_max_iter}: allowed an integer >= 1")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs = {args.jobs}: allowed an integer >= 1")
+    validate.integer_option("--ocp-max-iter", args.ocp_max_iter, 1, validate.INT_MAX, "Ipopt's int")
+    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
     methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
@@ -93,6 +95,8 @@ def check(args) -> Scenario:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
                          f"{METHOD_NAMES}")
     args.methods = methods
+    if args.scheduler is not None:
+        validate.scheduler_address(args.scheduler)
     check_scheduler(args.scheduler, args.jobs)
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}

@@ -32,9 +32,9 @@ import pandas as pd
 from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
 
-from . import checkpoint, engine, plots, runner, tables, tomlio
+from . import checkpoint, engine, plots, runner, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
-from .experiment import BASELINES, Task, run_task
+from .experiment import BASELINES, Task, ocp_modes, run_task
 from .options import HelpFormatter, check, common_parser, first_difference
 from .report import format_number
 
@@ -387,18 +387,22 @@ class Prepared:
     tasks: list[SweepTask]
     settings: dict
     argv: list[str]
+    work: str = ""              # the work-size line to print before a large sweep starts
 
 
 def prepare(argv: list[str]) -> Prepared:
     """Parse and validate everything (every grid point's Scenario included); nothing is run or written."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.resume is not None:
+        validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
     if args.resume is not None and not args.grid:
         # `compare sweep --resume DIR [--jobs J | --scheduler A]`: the sweep's own arguments, a new executor
         stored = read_checkpoint_argv(partial_dir(checkpoint.output_folder(args.resume).resolve()))
         new = args
         args = parser.parse_args(stored)
         args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
+        args.yes = new.yes                        # as --jobs: may differ from the interrupted sweep's
         argv = stored
     if args.resume is not None:
         args.resume = checkpoint.output_folder(args.resume)
@@ -410,7 +414,10 @@ def prepare(argv: list[str]) -> Prepared:
     if "horizon" in grid and args.horizon is not None:
         raise UsageError("--horizon and the sweep field 'horizon': allowed one of them")
     base = check(args)
-    engine.check_output_folder(args.out)
+    validate.output_folder(args.out, "--out")
+    # the size of the work before its million scenarios are built (the grid is a full product)
+    size = validate.grid_work(base, grid, len(args.methods), bool(ocp_modes(args.ocp)))
+    work = validate.confirm_work(size, args.yes, "compare sweep")
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
@@ -421,7 +428,7 @@ def prepare(argv: list[str]) -> Prepared:
                 "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
                 "ocp_starts": args.ocp_starts}
     resume_argv = [a for a in argv if a != "--quiet"]
-    return Prepared(args, base, grid, points, tasks, settings, resume_argv)
+    return Prepared(args, base, grid, points, tasks, settings, resume_argv, work)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -436,6 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError) as exc:
         print(f"compare sweep: error: {exc}", file=sys.stderr)
         return 2
+    if prep.work:
+        print(prep.work, file=sys.stderr)
     with engine.Signals(in_process=args.jobs <= 1 and args.scheduler is None) as signals:
         return _run(prep, store, start, signals)
 
