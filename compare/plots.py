@@ -88,6 +88,8 @@ def gap_figure(runs: pd.DataFrame, path: Path, order: list[str]) -> None:
         ax.set_xticks(range(1, len(methods) + 1), methods)
         ax.set_yscale("symlog", linthresh=1.0)
         ax.legend(loc="upper left", fontsize=8)
+        lowest = np.nanmin(100 * runs.loc[runs["method"].isin(methods), "gap"].to_numpy(float), initial=0.0)
+        ax.set_ylim(bottom=min(-0.5, 2 * lowest))               # symlog's own limit reaches far below 0
     ax.axhline(0, color="0.5", lw=1)
     ax.set_ylabel("gap to the optimum of (P) [%]")
     ax.set_title("True gap per run lies on the bar: [gap to reference, gap to lower bound]")
