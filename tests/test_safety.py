@@ -357,6 +357,18 @@ def _children(pid: int) -> set[int]:
     return out
 
 
+def _start_with_workers(args: list[str]) -> tuple[subprocess.Popen, set[int]]:
+    """A parent running `args` with two workers (it sleeps in each task so that they stay busy), and their PIDs."""
+    proc = subprocess.Popen([sys.executable, "-c", SLEEPING_PARENT, *args], cwd=ROOT, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    workers: set[int] = set()
+    deadline = time.monotonic() + 60
+    while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+        workers = _children(proc.pid)
+    return proc, workers
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -368,14 +380,8 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("command", [[], ["sweep", "N=2"]])
 def test_workers_end_when_their_parent_is_killed(command, tmp_path):
-    workers: set[int] = set()
-    proc = subprocess.Popen([sys.executable, "-c", SLEEPING_PARENT, *command, *TINY, "--jobs", "2", "--out",
-                             str(tmp_path / "results")], cwd=ROOT, stderr=subprocess.PIPE, start_new_session=True)
+    proc, workers = _start_with_workers([*command, *TINY, "--jobs", "2", "--out", str(tmp_path / "results")])
     try:
-        deadline = time.monotonic() + 60
-        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-            workers = _children(proc.pid)
         assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
@@ -462,15 +468,8 @@ def test_cli_and_sweep_share_no_private_names():
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_stops_a_sweep_and_its_workers(tmp_path):
     """A sweep with --jobs 2 on SIGTERM: the message, exit 130, and no worker left running."""
-    workers: set[int] = set()
-    proc = subprocess.Popen([sys.executable, "-c", SLEEPING_PARENT, *SWEEP, "--jobs", "2", "--out",
-                             str(tmp_path / "grid")], cwd=ROOT, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc, workers = _start_with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")])
     try:
-        deadline = time.monotonic() + 60
-        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-            workers = _children(proc.pid)
         assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
         proc.send_signal(signal.SIGTERM)
         err = proc.communicate(timeout=20)[1]
