@@ -170,8 +170,11 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
         best_q[..., 0], best_q[..., 1], best_q[..., 2])
     delta_cap = np.clip(1 - r.rate_min * (1 - tol) / capacity, 0.0, 1.0)
     d_lo2 = dz2 + h_lo ** 2
+    # eq. range_crb through `model`: 1/sigma^2 = range_information(d^2, delta), so the largest information per
+    # unit delta at d_lo is range_information(d_lo^2, 1), and delta P / kappa = range_information(1 m^2, delta)
     with np.errstate(divide="ignore"):
-        k = dz2 * np.sqrt(r.kappa_s / (r.p_tx * delta_cap))
+        k = dz2 / np.sqrt(model.range_information(1.0, delta_cap, r))
+        trace_scale = 1 / model.range_information(d_lo2, 1.0, r)
     floor = np.where(delta_cap > 0, k, 0.0) ** (2 / 3)
     cone = np.zeros((T, N, 3))
     outside = dist > radius[:, None]
@@ -182,7 +185,7 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     cone[..., 2] = np.where(outside, e[..., 1] ** 2 - cos2, 0.0)
     centre = np.concatenate([np.broadcast_to(start, (T, N, 2)), np.full((T, N, 1), sc.fleet.altitude)], axis=-1)
     cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2))
-    return Cuts(trace_scale=r.kappa_s * d_lo2 ** 2 / r.p_tx, delta_cap=delta_cap, h_lo2=h_lo ** 2,
+    return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2,
                  h_hi2=h_hi ** 2, dz2=dz2, floor=floor, cone=cone, cone3=cone3)
 
 
