@@ -71,7 +71,7 @@ def resolve_field(name: str) -> str:
         close = difflib.get_close_matches(name, [*known, *ALIASES], n=1, cutoff=0.5)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
         raise UsageError(f"sweep field '{name}' is not a scenario field{hint}; allowed: the dotted names of the "
-                         f"README's scenario table (e.g. fleet.n_muav, energy.d_wpt) or {', '.join(ALIASES)}")
+                         f"scenario table in docs/model.md (e.g. fleet.n_muav, energy.d_wpt) or {', '.join(ALIASES)}")
     if _type_name(known[canonical]) not in ("int", "float", "bool", "str"):
         raise UsageError(f"sweep field '{canonical}' is a list; allowed: fields holding one number, boolean or "
                          "choice")

@@ -5,7 +5,7 @@ CasADi `SX`/`MX`/`DM` values and it returns a CasADi expression.  The closed-loo
 the evaluator and the whole-horizon NLP all call these same functions, so they cannot drift
 apart (`tests/test_model.py` checks both backends agree to 1e-9).
 
-Conventions (also in the README):
+Conventions (also in docs/model.md):
 
 * State ordering: zeta = [xi; xi_dot] (positions first), so F = [[I, tau I], [0, I]].  The paper's
   F = I_3 (x) [[1, tau], [0, 1]] is the same model in interleaved order.

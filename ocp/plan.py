@@ -1,6 +1,6 @@
 """`Plan`: what every method produces, in one shape, with a lossless CSV round trip.
 
-Slot convention (README, "Model conventions"): row 0 of every array is slot 0, the initial state.
+Slot convention (docs/model.md): row 0 of every array is slot 0, the initial state.
 For t = 1..T the UAVs fly from row t-1 to row t during slot t, MUAV n senses at q[t] with split
 delta[t, n], and CUAV m sends wpt_power[t, n, m] watts to MUAV n during slot t when
 admission[t, n, m] = 1.  Row 0 of the decision arrays is unused: delta[0] is NaN, admission[0]

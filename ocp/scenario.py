@@ -2,7 +2,7 @@
 
 A `Scenario` is a frozen tree of small dataclasses.  Every field carries metadata
 (`unit`, `doc`, `source`, allowed range) that drives three things from one place:
-validation (`Scenario.__post_init__`), the README's table of defaults
+validation (`Scenario.__post_init__`), the table of defaults in docs/model.md
 (`defaults_table()`), and TOML round-trips (`load_scenario`, `scenario_to_dict`).
 
 Values given by the paper (Section IV-A) carry ``source="paper"``; everything else is a
@@ -251,7 +251,7 @@ SECTIONS: dict[str, type] = {"target": Target, "radio": Radio, "propulsion": Pro
 
 @dataclass(frozen=True)
 class Scenario(_Section):
-    """Every parameter of problem (P); see the README's model section for conventions."""
+    """Every parameter of problem (P); see docs/model.md for conventions."""
     horizon: int = param(60, "slots", "mission horizon T", lo=1, hi=MAX_HORIZON)
     tau: float = param(1.0, "s", "slot duration", lo=TAU_RANGE[0], hi=TAU_RANGE[1])
     area: tuple[float, float] = param((1000.0, 1000.0), "m", "mission area (x, y) extent; for plots only, "
@@ -455,7 +455,7 @@ def _merge(base: dict, extra: dict) -> dict:
 
 
 def defaults_table() -> str:
-    """Markdown table of every field: name, default, unit, source, meaning (the README's model section)."""
+    """Markdown table of every field: name, default, unit, source, meaning (docs/model.md)."""
     rows = ["| field | default | unit | source | meaning |", "|---|---|---|---|---|"]
 
     def add(prefix, cls):

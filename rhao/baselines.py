@@ -1,7 +1,7 @@
 """Baselines B1-B4 (paper Sec. IV-B), each a small `Policy`.
 
 The paper names each baseline's trajectory and time-split rule; for admission and WPT it says
-only that B1 uses nearest-neighbour admission and B4 random pairs.  Our reading (README):
+only that B1 uses nearest-neighbour admission and B4 random pairs.  Our reading (docs/methods.md):
 B2 and B3 use RHAO's Block 1 (Hungarian admission of energy-critical MUAVs); every baseline then
 uses RHAO's Blocks 3 and 4 (rendezvous flight and capped WPT power) for its pairs.  No baseline
 is repaired when it breaks a constraint: the evaluator reports the violation.

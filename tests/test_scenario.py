@@ -1,4 +1,4 @@
-"""Scenario defaults, validation, TOML loading, the README's table, and realisations."""
+"""Scenario defaults, validation, TOML loading, the table in docs/model.md, and realisations."""
 
 from pathlib import Path
 
@@ -74,9 +74,9 @@ def test_config_file_errors(tmp_path):
         load_scenario(bad)
 
 
-def test_readme_lists_every_default():
-    """The README's model section is generated from the scenario metadata; keep it in step."""
-    readme = (ROOT / "README.md").read_text()
+def test_model_doc_lists_every_default():
+    """docs/model.md's table is generated from the scenario metadata; keep it in step."""
+    readme = (ROOT / "docs" / "model.md").read_text()
     hint = "regenerate it: python -c 'from ocp.scenario import defaults_table; print(defaults_table())'"
     assert defaults_table() in readme, hint
 
