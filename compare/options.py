@@ -7,11 +7,13 @@ Each command adds its own options (``--out``, ``--resume``, the sweep's grid) to
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from pathlib import Path
 
 from ocp import Scenario, load_scenario
 from ocp.reference import DEFAULT_STARTS
-from rhao import POLICIES
+from rhao import method_name
 from rhao.simulate import METHOD_NAMES
 
 from . import validate
@@ -41,7 +43,8 @@ def common_parser() -> argparse.ArgumentParser:
                    help="Monte-Carlo realisations (per grid point in a sweep; default: the scenario's, 10)")
     p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses SeedSequence([seed, r])")
     p.add_argument("--methods", default=",".join(BASELINES),
-                   help=f"comma list of closed-loop methods, of {METHOD_NAMES} (e.g. mpc-5)")
+                   help=f"comma list of closed-loop methods, of {METHOD_NAMES}: e.g. mpc-5, or mypkg.mymod:MyPolicy "
+                        "for any importable rhao.Policy subclass (docs/methods.md)")
     p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
                    help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair); "
                         "none: no gaps (a sweep plots the ratio to each run's best method instead)")
@@ -90,10 +93,19 @@ def check(args) -> Scenario:
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
     methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
-    unknown = [m for m in methods if m not in POLICIES]
-    if unknown or not methods:
-        raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
-                         f"{METHOD_NAMES}")
+    if not methods:
+        raise UsageError(f"--methods: empty; allowed a comma list of {METHOD_NAMES}")
+    if any(":" in m for m in methods) and os.getcwd() not in sys.path:
+        sys.path.insert(1, os.getcwd())   # `module:Class` may name a module in the current folder, as for `python -m`
+    names = {}
+    for m in methods:
+        try:
+            name = method_name(m)
+        except ValueError as exc:
+            raise UsageError(f"--methods: {exc}; allowed a comma list of {METHOD_NAMES}") from None
+        if name in names:
+            raise UsageError(f"--methods: '{m}' and '{names[name]}' are both named '{name}'")
+        names[name] = m
     args.methods = methods
     if args.scheduler is not None:
         validate.scheduler_address(args.scheduler)

@@ -31,10 +31,11 @@ import pandas as pd
 
 from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
+from rhao import method_name
 
 from . import checkpoint, engine, plots, runner, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
-from .experiment import BASELINES, Task, ocp_modes, run_task
+from .experiment import Task, ocp_modes, run_task
 from .options import HelpFormatter, check, common_parser, first_difference
 from .report import format_number
 
@@ -272,7 +273,7 @@ def load_results(store: checkpoint.Store, tasks: list[SweepTask]) -> tuple[dict,
 # ---------------------------------------------------------------------------------------------
 
 def method_order(methods) -> list[str]:
-    return [m for m in BASELINES if m in methods] + list(OCP_METHODS)
+    return [method_name(m) for m in methods] + list(OCP_METHODS)
 
 
 def figure_methods(order: list[str]) -> list[str]:

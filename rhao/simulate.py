@@ -11,6 +11,8 @@ runs the EKF update.
 from __future__ import annotations
 
 import functools
+import importlib
+import re
 import time
 from dataclasses import dataclass
 
@@ -24,15 +26,21 @@ from .ekf import RangeEKF
 from .mpc import MPC, parse_window
 from .policy import RHAO, Observation, Policy, RHAOMonotone
 
+SPEC = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")   # an importable ``package.module:Class``
+
 
 class _Registry(dict):
-    """Policy classes by name; also holds every ``mpc-W`` (W >= 1) without listing it: ``"mpc-5" in
-    POLICIES`` is true and ``POLICIES["mpc-5"](sc)`` builds `MPC` with W = 5."""
+    """Policy classes by name.  Also holds, without listing them, every ``mpc-W`` (W >= 1): ``"mpc-5" in
+    POLICIES`` is true and ``POLICIES["mpc-5"](sc)`` builds `MPC` with W = 5; and every ``module:Class``
+    naming an importable `Policy` subclass (`policy_class`), a researcher's own method."""
 
     def __contains__(self, name) -> bool:
-        return super().__contains__(name) or (isinstance(name, str) and parse_window(name) is not None)
+        return super().__contains__(name) or (isinstance(name, str) and (parse_window(name) is not None
+                                                                         or SPEC.fullmatch(name) is not None))
 
     def __missing__(self, name):
+        if isinstance(name, str) and SPEC.fullmatch(name):
+            return policy_class(name)
         window = parse_window(name) if isinstance(name, str) else None
         if window is None:
             raise KeyError(name)
@@ -41,7 +49,43 @@ class _Registry(dict):
 
 POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta,
                                                                            B3Greedy, B4Random)})
-METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>"
+METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>, module:Class"
+RESERVED = ("ocp-", "lower-bound")          # row names of the reference and the bound
+
+
+def policy_class(spec: str) -> type[Policy]:
+    """The `Policy` subclass named by ``package.module:Class`` (imported here; in a worker process too).
+
+    Its class attribute `name` is the method's name in every table, so it must be set, unique among the
+    built-in methods and not start with ``ocp-``.  Raises ValueError with a one-line reason.
+    """
+    module, _, attr = spec.partition(":")
+    try:
+        found = getattr(importlib.import_module(module), attr)
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"'{spec}': cannot import module '{exc.name}'") from None
+    except AttributeError:
+        raise ValueError(f"'{spec}': module '{module}' has no attribute '{attr}'") from None
+    except Exception as exc:
+        raise ValueError(f"'{spec}': importing '{module}' raised {type(exc).__name__}: {exc}") from None
+    if not (isinstance(found, type) and issubclass(found, Policy)):
+        raise ValueError(f"'{spec}' is not a subclass of rhao.Policy")
+    name = found.name
+    if not isinstance(name, str) or name == Policy.name or not name.strip():
+        raise ValueError(f"'{spec}': set the class attribute `name` (the method's name in the tables)")
+    if dict.__contains__(POLICIES, name) or parse_window(name) is not None or name.startswith(RESERVED):
+        raise ValueError(f"'{spec}': its name '{name}' is taken by a built-in method; choose another `name`")
+    return found
+
+
+def method_name(method: str) -> str:
+    """The name a method's rows carry: its own for built-ins and ``mpc-W``, the class's `name` for
+    ``module:Class``.  Raises ValueError (with the reason) for a method that is not in `POLICIES`."""
+    if SPEC.fullmatch(method):
+        return policy_class(method).name
+    if method not in POLICIES:
+        raise ValueError(f"unknown method '{method}'")
+    return method
 
 
 def make_policy(name: str, sc: Scenario) -> Policy:
