@@ -42,11 +42,11 @@ from .engine import FolderLock, UsageError, write_csv
 from .experiment import RunResult, Task
 
 SUFFIX = ".partial"
-FORMAT = 3
+FORMAT = 4
 MANIFEST = "checkpoint.json"
 SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
             "ocp_starts")
-RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing")
+RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing", "constraints")
 # pandas >= 3 parses floats exactly by default (and deprecates the option); before, round_trip is needed
 _EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
 

@@ -17,14 +17,12 @@ import sys
 import time
 from pathlib import Path
 
-import pandas as pd
-
-from ocp import Scenario, ScenarioError, load_scenario, model
+from ocp import Scenario, ScenarioError, load_scenario
 from ocp.scenario import scenario_to_dict
-from rhao.mpc import parse_window
 
-from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio, validate
-from .engine import Parser, UsageError, experiment_record, git_commit, package_versions, write_csv
+from . import checkpoint, engine, experiment, report, runner, sweep, validate
+from .api import Comparison, settings_of
+from .engine import Parser, UsageError, experiment_record, git_commit, package_versions
 from .experiment import RunResult, Task, ocp_modes
 from .options import HelpFormatter, check, common_parser, first_difference, parse_methods
 
@@ -81,35 +79,10 @@ def _check_out(args) -> None:
 
 
 def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float):
-    """Write every file of the output folder; returns the summary table."""
-    order = list(args.methods) + [f"ocp-{m}" for m in ("relaxed", "fixed", "rounded")]
-    traj = tables.sort_runs(pd.concat([r.trajectories for r in results], ignore_index=True), order)
-    per_slot = tables.sort_runs(pd.concat([r.per_slot for r in results], ignore_index=True), order)
-    runs = tables.sort_runs(tables.add_gaps(pd.concat([r.runs for r in results], ignore_index=True)), order)
-    timing = tables.sort_runs(pd.concat([r.timing for r in results], ignore_index=True), order)
-    order = [m for m in order if m in set(runs["method"])]
-    summary = tables.summary(runs, order)
-
-    F, Q, J0 = model.dynamics(sc)
-    versions = package_versions()
-    doc = scenario_to_dict(sc)
-    doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
-    doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, **experiment_record(args)}
-    (folder / "scenario.toml").write_text(tomlio.dumps(doc))
-    write_csv(traj, folder / "trajectories.csv")
-    write_csv(per_slot, folder / "per_slot.csv")
-    write_csv(runs, folder / "runs.csv")
-    write_csv(summary, folder / "summary.csv")
-    write_csv(timing, folder / "timing.csv")
-    plots.rho_figure(per_slot, folder / "rho.png", order)
-    plots.pos_bound_figure(per_slot, folder / "pos_bound.png", order)
-    plots.battery_figure(per_slot, folder / "battery.png", order, sc)
-    plots.gap_figure(runs, folder / "gap.png", order)
-    plots.paths_figure(traj, folder / "paths.png", sc, int(runs["run"].min()), order)
-    if windows := {m: w for m in args.methods if (w := parse_window(m))}:
-        plots.window_figure(runs, folder / "gap_vs_window.png", windows)
-    (folder / "report.md").write_text(report.report_markdown(sc, summary, runs, timing, command, wall, versions))
-    return summary, timing
+    """Write every file of the output folder (`compare.api.Comparison.write_files`); the summary and timing."""
+    c = Comparison.from_results(sc, settings_of(args), results, command, wall)
+    c.write_files(folder)
+    return c.tables["summary"], c.tables["timing"]
 
 
 def _settings(args) -> dict:

@@ -21,13 +21,15 @@ from ocp import Scenario, draw_realisation, evaluate, lower_bound
 from ocp.plan import Plan
 from ocp.reference import DEFAULT_STARTS, solve_references
 from ocp.transcription import OCPOptions
-from rhao import make_policy
+from rhao import make_policy, method_name
 from rhao import run as run_policy
 
 from . import engine
 from .tables import (
+    CONSTRAINT_COLUMNS,
     PER_SLOT_COLUMNS,
     TRAJECTORY_COLUMNS,
+    constraint_rows,
     error_row,
     per_slot_rows,
     run_row,
@@ -60,6 +62,7 @@ class RunResult:
     per_slot: pd.DataFrame
     runs: pd.DataFrame
     timing: pd.DataFrame
+    constraints: pd.DataFrame
 
 
 @functools.lru_cache(maxsize=16)
@@ -98,14 +101,14 @@ def _run_task(task: Task) -> RunResult:
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
     plans, times, errors = {}, {}, {}
-    needed = list(task.methods)
+    needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
     modes = ocp_modes(task.ocp)
     if modes and "rhao" not in needed:
-        needed.append("rhao")                     # the OCP's warm start and fixed admission come from RHAO
-    for name in needed:
+        needed["rhao"] = "rhao"                   # the OCP's warm start and fixed admission come from RHAO
+    for name, method in needed.items():
         t0 = time.perf_counter()
         try:
-            plans[name] = run_policy(sc, real, _policy(name, sc))
+            plans[name] = run_policy(sc, real, _policy(method, sc))
         except Exception as exc:
             errors[name] = _fault(exc)
         times[name] = time.perf_counter() - t0
@@ -131,8 +134,9 @@ def _run_task(task: Task) -> RunResult:
         {"lower_bound": np.nan, "bound_status": "not computed (--no-bound)", "bound_gap": np.nan}
     if task.bound:
         times["lower-bound"] = bound.pop("bound_time")
-    traj, slots, rows = [], [], []
-    wanted = [n for n in [*plans, *errors] if n in task.methods or n.startswith("ocp-")]
+    traj, slots, rows, checks = [], [], [], []
+    shown = {method_name(m) for m in task.methods}
+    wanted = [n for n in [*plans, *errors] if n in shown or n.startswith("ocp-")]
     for name in dict.fromkeys(wanted):
         if name in plans:
             try:
@@ -143,6 +147,7 @@ def _run_task(task: Task) -> RunResult:
                 traj.append(trajectory_rows(name, task.run, plans[name], m, real.target_positions))
                 slots.append(per_slot_rows(name, task.run, m))
                 rows.append(run_row(name, task.run, plans[name], m, sc))
+                checks.append(constraint_rows(name, task.run, m))
                 continue
         rows.append(error_row(name, task.run, errors[name]))
     runs = pd.DataFrame(rows)
@@ -150,7 +155,8 @@ def _run_task(task: Task) -> RunResult:
         runs[col] = value
     timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}
                            for k in dict.fromkeys(wanted + ["lower-bound"] * task.bound)])
-    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS), runs, timing)
+    return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS), runs, timing,
+                     _concat(checks, CONSTRAINT_COLUMNS))
 
 
 def _bound_columns(sc: Scenario, real) -> dict:

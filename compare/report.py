@@ -101,7 +101,13 @@ def _runs_text(runs) -> str:
     return ", ".join(map(str, runs))
 
 
-def feasibility_markdown(runs: pd.DataFrame, order: list[str]) -> str:
+def _violated(constraints: pd.DataFrame, method: str, run: int) -> list[str]:
+    g = constraints[(constraints["method"] == method) & (constraints["run"] == run)
+                    & (constraints["violated_slots"] > 0)]
+    return [f"{r.constraint} in {r.violated_slots} slots" for r in g.itertuples()]
+
+
+def feasibility_markdown(runs: pd.DataFrame, constraints: pd.DataFrame, order: list[str]) -> str:
     """Per method: infeasible runs and why, who ran dry when, SOCP fallbacks, unusual solver statuses."""
     lines = ["| method | infeasible runs | violated constraints: runs | first MUAV to run dry | "
              "SOCP failures (safe action) | solver status: runs |", "|---|---|---|---|---|---|"]
@@ -110,13 +116,12 @@ def feasibility_markdown(runs: pd.DataFrame, order: list[str]) -> str:
         if g.empty:
             continue
         bad = g[~g["feasible"].astype(bool)]
-        reasons: dict[str, list[int]] = {}
-        for r in bad.itertuples():
-            for item in str(r.violations).split(";") if isinstance(r.violations, str) and r.violations else []:
-                reasons.setdefault(item.split(":")[0], []).append(r.run)
+        broken = constraints[(constraints["method"] == method) & (constraints["violated_slots"] > 0)
+                             & constraints["run"].isin(bad["run"])]
+        reasons = {c: list(v) for c, v in broken.groupby("constraint", sort=False)["run"]}
         reason = "; ".join(f"{c} ({CONSTRAINT_NAMES.get(c, c)}): {_runs_text(v)}" for c, v in reasons.items())
-        dry = "; ".join(f"run {r.run}: {r.first_depletion}" for r in g.itertuples()
-                        if isinstance(r.first_depletion, str) and r.first_depletion)
+        dry = "; ".join(f"run {r.run}: muav {r.depleted_muav} slot {r.depletion_slot}" for r in g.itertuples()
+                        if not pd.isna(r.depleted_muav))
         socp = int(g["socp_failures"].sum()) if "socp_failures" in g else 0
         statuses: dict[str, list[int]] = {}
         for r in g.itertuples():
@@ -128,10 +133,12 @@ def feasibility_markdown(runs: pd.DataFrame, order: list[str]) -> str:
     return "\n".join(lines)
 
 
-def report_markdown(sc: Scenario, summary: pd.DataFrame, runs: pd.DataFrame, timing: pd.DataFrame,
-                    command: str, wall: float, versions: dict[str, str]) -> str:
+def report_markdown(sc: Scenario, tables: dict[str, pd.DataFrame], command: str, wall: float,
+                    versions: dict[str, str]) -> str:
+    """``report.md`` from a comparison's tables (`compare.api.Comparison.tables`)."""
+    summary, runs, timing = tables["summary"], tables["runs"], tables["timing"]
     flagged = runs[runs["beats_reference"].astype(bool)]
-    no_ref = sorted(set(runs.loc[runs["reference"] == "", "run"]))
+    no_ref = sorted(int(r) for r in set(runs.loc[runs["reference"] == "", "run"]))
     order = list(summary["method"])
     notes = []
     unreachable = rate_unreachable(sc)
@@ -140,11 +147,13 @@ def report_markdown(sc: Scenario, summary: pd.DataFrame, runs: pd.DataFrame, tim
     if len(flagged):
         notes.append("**Reference beaten:** " + ", ".join(
             f"{r.method} on run {r.run} (gap {100 * r.gap:.3g} %, "
-            + ("feasible" if r.feasible else f"infeasible: {r.violations}") + f"; reference {r.reference})"
+            + ("feasible" if r.feasible else "infeasible: " + ", ".join(_violated(tables["constraints"], r.method,
+                                                                                  r.run)))
+            + f"; reference {r.reference})"
             for r in flagged.itertuples())
             + ". The whole-horizon reference is worse than a method on these runs (a local or truncated solve, "
               "or a causal method that beats a nominal plan); the gap is negative and is kept as it is.")
-    unbounded = sorted(set(runs.loc[~np.isfinite(runs["lower_bound"].astype(float)), "run"]))
+    unbounded = sorted(int(r) for r in set(runs.loc[~np.isfinite(runs["lower_bound"].astype(float)), "run"]))
     if unbounded:
         statuses = sorted(set(runs.loc[runs["run"].isin(unbounded), "bound_status"].astype(str)))
         notes.append(f"**No certified lower bound** on runs {unbounded} (status: {'; '.join(statuses)}): their "
@@ -200,7 +209,7 @@ Per run, the bracket of the optimum itself (reference slack = reference / lower 
 A plan is feasible when every residual of C1-C8 is at most 1e-6 (`ocp.evaluate`).  Each infeasible run is
 listed under every constraint it breaks; "run dry" is the first (slot, MUAV) with a negative charge.
 
-{feasibility_markdown(runs, order)}
+{feasibility_markdown(runs, tables["constraints"], order)}
 
 ## Beside the paper (Sec. IV-C)
 
@@ -221,8 +230,9 @@ listed under every constraint it breaks; "run dry" is the first (slot, MUAV) wit
 ## Files
 
 `scenario.toml` (every field, the derived F, Q, J0 in state order [x, y, z, vx, vy, vz], the experiment),
-`trajectories.csv`, `per_slot.csv`, `runs.csv`, `summary.csv`, `timing.csv` (wall times, kept apart so that the
-other CSVs are byte-reproducible).
+`target.csv`, `muavs.csv`, `cuavs.csv`, `per_slot.csv`, `runs.csv`, `constraints.csv`, `summary.csv`, `timing.csv`
+(wall times, kept apart so that the other CSVs are byte-reproducible); `datapackage.json` gives every column's
+type, unit and meaning (SI units; gaps as fractions).
 """
 
 

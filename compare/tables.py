@@ -6,6 +6,8 @@ nothing recomputes physics.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 from scipy import stats
@@ -50,6 +52,25 @@ def trajectory_rows(method: str, run: int, plan: Plan, metrics: Metrics, target:
                                                               key=_kind_order)
 
 
+def split_trajectories(traj: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """The tidy tables of a `trajectory_rows` frame: ``target`` (one path per run: every method sees the
+    same), ``muavs`` and ``cuavs`` (each agent's own columns only)."""
+    target = traj[traj["kind"] == "target"].drop_duplicates(["run", "slot"])[["run", "slot", "x", "y", "z"]]
+    muavs = traj[traj["kind"] == "muav"].rename(columns={"index": "muav"}).drop(columns="kind")
+    cuavs = traj[traj["kind"] == "cuav"].rename(columns={"index": "cuav"}).drop(columns=["kind", "delta", "wpt_from"])
+    return {"target": target.sort_values(["run", "slot"], kind="stable").reset_index(drop=True),
+            "muavs": muavs.reset_index(drop=True), "cuavs": cuavs.reset_index(drop=True)}
+
+
+def join_trajectories(t: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """The inverse of `split_trajectories` (the target's rows repeated for every method)."""
+    methods = t["muavs"][["method", "run"]].drop_duplicates()
+    target = methods.merge(t["target"], on="run").assign(kind="target", index=0)
+    frames = [target, t["muavs"].rename(columns={"muav": "index"}).assign(kind="muav"),
+              t["cuavs"].rename(columns={"cuav": "index"}).assign(kind="cuav")]
+    return pd.concat(frames, ignore_index=True).reindex(columns=TRAJECTORY_COLUMNS)
+
+
 def _kind_order(col: pd.Series) -> pd.Series:
     return col.map({"target": 0, "muav": 1, "cuav": 2}) if col.name == "kind" else col
 
@@ -73,12 +94,11 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     relaxed OCP solution is from a binary one.  For a whole-horizon reference, ``starts`` counts the
     solves of its multi-start (`ocp.reference.solve_references`), ``starts_feasible`` the feasible ones and
     ``start_spread`` = worst / best - 1 of their evaluated mean rho: how far apart the local optima the
-    starts reached are.  ``first_depletion`` names the first (slot, MUAV) whose
+    starts reached are.  ``depleted_muav`` and ``depletion_slot`` name the first (slot, MUAV) whose
     charge is below zero by more than the evaluator's tolerance (C2's residual above `metrics.tol`;
-    pass `sc` for B^max, else any negative charge counts).
+    pass `sc` for B^max, else any negative charge counts); empty if none.  Which constraints are violated,
+    in how many slots and by how much, is `constraint_rows`.
     """
-    table = metrics.constraint_table()
-    violated = table[table["violated_slots"] > 0]
     worst_c, worst_r = metrics.worst_violation()
     floor = -metrics.tol * sc.energy.muav_battery_max if sc is not None else 0.0
     depleted = np.argwhere(metrics.muav_battery < floor)
@@ -92,8 +112,9 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
         "method": method, "run": run, "mean_rho": metrics.mean_rho, "mean_pos_bound": metrics.mean_pos_bound,
         "min_muav_battery": metrics.min_muav_battery, "feasible": bool(metrics.feasible),
         "worst_constraint": worst_c, "worst_residual": worst_r,
-        "violations": ";".join(f"{r.constraint}:{r.violated_slots}" for r in violated.itertuples()),
-        "first_depletion": f"muav {depleted[0][1]} slot {depleted[0][0]}" if len(depleted) else "",
+        "violated_constraints": int((metrics.constraint_table()["violated_slots"] > 0).sum()),
+        "depleted_muav": int(depleted[0][1]) if len(depleted) else None,
+        "depletion_slot": int(depleted[0][0]) if len(depleted) else None,
         "status": status, "iterations": int(plan.info.iterations),
         "max_fractional": frac_max, "fractional_admissions": frac_count,
         "socp_failures": int(sum(s.get("socp_failures", 0) for s in plan.info.slots)),
@@ -102,11 +123,24 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     }
 
 
+CONSTRAINT_COLUMNS = ["method", "run", "constraint", "violated_slots", "worst_residual", "worst_slot"]
+
+
+def constraint_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
+    """One row per constraint C1-C8: slots violating it (residual above the evaluator's tolerance), its worst
+    residual (dimensionless, `ocp.evaluate`) and that residual's slot (empty where it does not apply)."""
+    table = metrics.constraint_table().rename(columns={"worst": "worst_residual"})
+    table["worst_slot"] = pd.array(table["worst_slot"].where(table["worst_slot"] >= 1), dtype="Int64")
+    table.insert(0, "run", run)
+    table.insert(0, "method", method)
+    return table.reindex(columns=CONSTRAINT_COLUMNS)
+
+
 def error_row(method: str, run: int, status: str) -> dict:
     """The row of a (method, run) that raised instead of producing a plan: no scores, not feasible."""
     return {"method": method, "run": run, "mean_rho": np.nan, "mean_pos_bound": np.nan, "min_muav_battery": np.nan,
-            "feasible": False, "worst_constraint": "", "worst_residual": np.nan, "violations": "",
-            "first_depletion": "", "status": status, "iterations": 0, "socp_failures": 0}
+            "feasible": False, "worst_constraint": "", "worst_residual": np.nan, "violated_constraints": 0,
+            "depleted_muav": None, "depletion_slot": None, "status": status, "iterations": 0, "socp_failures": 0}
 
 
 def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
@@ -148,17 +182,36 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+BOOTSTRAP_RESAMPLES = 4999
+BOOTSTRAP_SEED = 20261216        # fixed: the intervals, like every other CSV value, are byte-reproducible
+
+
 def mean_ci(values: pd.Series, level: float = 0.95) -> tuple[float, float, float]:
-    """Mean and the t-based confidence interval (NaN bounds with fewer than two finite values)."""
+    """Mean over runs and its bootstrap confidence interval (BCa; percentile where BCa is undefined).
+
+    The values are per-run quantities, and every method runs on the same realisations, so a per-run
+    comparison (a gap, a ratio to RHAO) is already paired: resampling runs is a paired bootstrap.  The
+    interval lies inside [min, max] of the values, so a positive quantity never gets a negative bound.
+    With 4-10 runs a bootstrap interval is too narrow rather than too wide (docs/outputs.md).  NaN bounds
+    with fewer than two finite values; a point interval when they are all equal.
+    """
     v = values.to_numpy(float)
     v = v[np.isfinite(v)]
     if len(v) == 0:
         return np.nan, np.nan, np.nan
     m = float(v.mean())
-    if len(v) < 2 or np.all(v == v[0]):
-        return m, (m if len(v) >= 2 else np.nan), (m if len(v) >= 2 else np.nan)
-    lo, hi = stats.t.interval(level, len(v) - 1, loc=m, scale=stats.sem(v))
-    return m, float(lo), float(hi)
+    if len(v) < 2:
+        return m, np.nan, np.nan
+    if np.all(v == v[0]):
+        return m, m, m
+    for method in ("BCa", "percentile"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ci = stats.bootstrap((v,), np.mean, confidence_level=level, n_resamples=BOOTSTRAP_RESAMPLES,
+                                 method=method, rng=np.random.default_rng(BOOTSTRAP_SEED)).confidence_interval
+        if np.isfinite(ci.low) and np.isfinite(ci.high):
+            return m, float(min(ci.low, m)), float(max(ci.high, m))
+    return m, np.nan, np.nan
 
 
 SUMMARY_MEANS = ("mean_rho", "mean_pos_bound", "gap", "gap_to_bound", "excess", "excess_to_bound", "pos_gap",

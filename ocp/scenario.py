@@ -410,8 +410,15 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
     return out
 
 
+RECORDS = ("derived", "experiment")        # tables of an output's scenario.toml that are records, not fields
+
+
 def load_scenario(path: str | Path | None = None, **overrides) -> Scenario:
-    """Read a TOML file of overrides (sections as in `SECTIONS`) on top of the defaults."""
+    """Read a TOML file of overrides (sections as in `SECTIONS`) on top of the defaults.
+
+    A comparison's own ``scenario.toml`` is such a file: its ``[derived]`` and ``[experiment]`` tables, which
+    record what the scenario implies and how it was run, are not scenario fields and are skipped.
+    """
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
@@ -433,6 +440,7 @@ def load_scenario(path: str | Path | None = None, **overrides) -> Scenario:
             raise ScenarioError(f"config file '{p}' is not valid TOML: {exc}") from None
         except OSError as exc:
             raise ScenarioError(f"config file '{p}' cannot be read: {exc.strerror or exc}") from None
+    data = {k: v for k, v in data.items() if k not in RECORDS}
     return scenario_from_dict(_merge(data, _undot(overrides)))
 
 

@@ -9,10 +9,12 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
+from compare.schema import FILES as TABLES
+from compare.schema import TABLES as SCHEMA
 
-FILES = ("scenario.toml", "trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "timing.csv", "report.md",
-         "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png")
-CSVS = ("trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv")
+FILES = ("scenario.toml", "datapackage.json", "report.md", "rho.png", "pos_bound.png", "battery.png", "gap.png",
+         "paths.png", *(f"{t}.csv" for t in TABLES))
+CSVS = tuple(f"{t}.csv" for t in TABLES if t != "timing")
 
 
 @pytest.fixture(scope="module")
@@ -25,12 +27,12 @@ def short_run(tmp_path_factory):
 def test_every_file_exists_with_the_stated_columns(short_run):
     for name in FILES:
         assert (short_run / name).stat().st_size > 0, name
-    traj = pd.read_csv(short_run / "trajectories.csv")
-    assert {"method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
-            "battery"} <= set(traj.columns)
-    assert set(traj["kind"]) == {"target", "muav", "cuav"}
-    per_slot = pd.read_csv(short_run / "per_slot.csv")
-    assert {"method", "run", "slot", "rho", "pos_bound", "min_muav_battery"} <= set(per_slot.columns)
+    for table in TABLES:                                  # exactly the schema's columns, in its order
+        assert list(pd.read_csv(short_run / f"{table}.csv").columns) == [f.name for f in SCHEMA[table][1]], table
+    muavs, cuavs = pd.read_csv(short_run / "muavs.csv"), pd.read_csv(short_run / "cuavs.csv")
+    assert sorted(muavs["muav"].unique()) == [0, 1, 2] and sorted(cuavs["cuav"].unique()) == [0, 1]
+    target = pd.read_csv(short_run / "target.csv")
+    assert len(target) == 2 * 9 and not target.duplicated(["run", "slot"]).any()
     runs = pd.read_csv(short_run / "runs.csv")
     assert {"method", "run", "mean_rho", "mean_pos_bound", "min_muav_battery", "gap", "worst_residual",
             "worst_constraint", "status", "iterations"} <= set(runs.columns)
@@ -90,15 +92,15 @@ def test_rho_recomputes_from_trajectories_and_scenario(short_run):
     sc = tomllib.loads((short_run / "scenario.toml").read_text())
     F, Q, J0 = (np.array(sc["derived"][k]) for k in ("F", "Q", "J0"))
     kappa, ptx = sc["radio"]["kappa_s"], sc["radio"]["p_tx"]
-    traj = pd.read_csv(short_run / "trajectories.csv")
+    muavs = pd.read_csv(short_run / "muavs.csv")
+    target = pd.read_csv(short_run / "target.csv").set_index(["run", "slot"])
     per_slot = pd.read_csv(short_run / "per_slot.csv").set_index(["method", "run", "slot"])
-    for (method, run), g in traj.groupby(["method", "run"]):
+    for (method, run), g in muavs.groupby(["method", "run"]):
         J = J0
         for t in range(1, g["slot"].max() + 1):
-            s = g[g["slot"] == t]
-            xi = s[s["kind"] == "target"][["x", "y", "z"]].to_numpy()[0]
+            xi = target.loc[(run, t), ["x", "y", "z"]].to_numpy(float)
             J = np.linalg.inv(F @ np.linalg.inv(J) @ F.T + Q)
-            for _, u in s[s["kind"] == "muav"].iterrows():
+            for _, u in g[g["slot"] == t].iterrows():
                 e = np.array([u.x, u.y, u.z]) - xi
                 h = np.concatenate([e / np.linalg.norm(e), np.zeros(3)])
                 J = J + np.outer(h, h) * np.clip(u.delta, 0, 1) * ptx / (kappa * np.linalg.norm(e) ** 4)

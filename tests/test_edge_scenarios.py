@@ -28,18 +28,16 @@ def test_fleet_edge_cases_run_with_the_reference(toml, n, m, ocp, tmp_path):
     assert set(runs["method"]) == {*BASELINES, *refs}
     assert not runs["status"].str.startswith("error").any()
     assert np.isfinite(runs["mean_rho"]).all()
-    traj = pd.read_csv(out / "trajectories.csv")
-    assert traj[traj["kind"] == "muav"]["index"].nunique() == n
-    assert traj[traj["kind"] == "cuav"]["index"].nunique() == m
+    muavs, cuavs = pd.read_csv(out / "muavs.csv"), pd.read_csv(out / "cuavs.csv")
+    assert muavs["muav"].nunique() == n and cuavs["cuav"].nunique() == m
     if m == 0:
-        assert (traj["wpt_power"].fillna(0) == 0).all()
+        assert cuavs.empty and (muavs["wpt_power"] == 0).all() and muavs["wpt_from"].isna().all()
 
 
 def test_a_target_that_leaves_the_area(tmp_path):
     out, runs, _ = _compare(tmp_path, "area = [400.0, 400.0]\n[target]\ninitial_velocity = [40.0, 30.0, 0.0]\n",
                             "--ocp", "none")
-    traj = pd.read_csv(out / "trajectories.csv")
-    target = traj[(traj["kind"] == "target") & (traj["method"] == "rhao")]
+    target = pd.read_csv(out / "target.csv")
     assert target["x"].iloc[-1] > 400 and target["y"].iloc[-1] > 400        # it left the 400 m x 400 m area
     assert np.isfinite(runs["mean_rho"]).all() and (out / "paths.png").stat().st_size > 0
 
@@ -47,10 +45,11 @@ def test_a_target_that_leaves_the_area(tmp_path):
 def test_batteries_that_run_out_are_reported_with_the_muav_and_slot(tmp_path):
     out, runs, report = _compare(tmp_path, "[energy]\nmuav_battery_init = 800\nb_trig = 500\n", "--ocp", "none")
     rhao = runs.set_index("method").loc["rhao"]
-    assert not rhao["feasible"] and "C2:" in rhao["violations"]
-    assert rhao["first_depletion"] == "muav 0 slot 4"
-    per_muav = pd.read_csv(out / "trajectories.csv").query("method == 'rhao' and kind == 'muav' and slot == 4")
-    assert per_muav.set_index("index").loc[0, "battery"] < 0
+    constraints = pd.read_csv(out / "constraints.csv").query("method == 'rhao'").set_index("constraint")
+    assert not rhao["feasible"] and constraints.loc["C2", "violated_slots"] > 0
+    assert (rhao["depleted_muav"], rhao["depletion_slot"]) == (0, 4)
+    per_muav = pd.read_csv(out / "muavs.csv").query("method == 'rhao' and slot == 4")
+    assert per_muav.set_index("muav").loc[0, "battery"] < 0
     assert "| rhao | 1/1 | C2 (MUAV battery): 0 | run 0: muav 0 slot 4 |" in report
 
 
@@ -59,7 +58,8 @@ def test_an_unreachable_rate_is_infeasible_for_every_method_and_the_comparison_c
     err = capsys.readouterr().err
     assert "warning: radio.rate_min = 1e+09 bit/s exceeds the largest uplink capacity" in err
     assert len(runs) == len(BASELINES) + 3 and not runs["feasible"].any()
-    assert all(v.split(";")[0] == "C1:4" for v in runs["violations"])          # C1 broken in every slot
+    c1 = pd.read_csv(out / "constraints.csv").query("constraint == 'C1'")
+    assert len(c1) == len(runs) and (c1["violated_slots"] == 4).all()          # C1 broken in every slot
     assert (runs["worst_constraint"] == "C1").all()
     assert runs["gap"].isna().all()                                             # no feasible reference
     assert "**Scenario infeasible (C1, uplink rate):**" in report

@@ -11,9 +11,10 @@ import pytest
 
 import compare.experiment as experiment
 from compare.cli import main
+from compare.schema import FILES
 
 ARGS = ["--horizon", "4", "--runs", "3", "--ocp", "fixed", "--quiet"]
-CSVS = ("trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "scenario.toml")
+CSVS = (*(f"{t}.csv" for t in FILES if t != "timing"), "scenario.toml", "datapackage.json")
 
 
 @pytest.fixture(scope="module")

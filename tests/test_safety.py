@@ -19,10 +19,11 @@ import pytest
 import compare.experiment as experiment
 from compare import checkpoint, engine, sweep, tables
 from compare.cli import main
+from compare.schema import FILES
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--horizon", "2", "--runs", "3", "--ocp", "none", "--no-bound", "--methods", "b1-static,b4-random", "--quiet"]
-CSVS = ("trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "scenario.toml")
+CSVS = (*(f"{t}.csv" for t in FILES if t != "timing"), "scenario.toml", "datapackage.json")
 SWEEP = ["sweep", "N=2,3", *TINY]
 SWEEP_CSVS = ("sweep.csv", "sweep_summary.csv", "sweep.toml")
 

@@ -1,0 +1,213 @@
+"""The Python way in: `run_comparison` runs a comparison and returns a `Comparison`.
+
+    >>> from compare import run_comparison
+    >>> c = run_comparison(horizon=10, runs=2, methods="rhao,b1-static", ocp="fixed")
+    >>> c.summary()[["method", "mean_rho", "gap", "gap_to_bound"]]      # a pandas DataFrame
+    >>> fig = c.figures()["gap"]                                         # a matplotlib Figure
+    >>> c.write("results/mine")                                          # the files `compare` writes
+
+The command line (`compare`, `rhao-bench`, ``python -m compare``) is a thin layer over the same objects:
+it adds the checkpoints, ``--resume`` and the progress bar (`compare.cli`).  Every keyword of
+`run_comparison` is a `compare` option with the same name, default and check (`compare.options`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from ocp import Scenario, load_scenario, model
+from ocp.scenario import scenario_to_dict
+from rhao import method_name
+from rhao.mpc import parse_window
+
+from . import engine, experiment, plots, report, schema, tables, tomlio
+from .engine import UsageError, experiment_record, package_versions
+from .experiment import RunResult, Task
+from .options import check, common_parser
+
+OCP_ROWS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
+_NOT_OPTIONS = ("config", "horizon", "runs", "quiet", "yes", "scheduler")   # set otherwise, or CLI-only
+
+
+@dataclass
+class Comparison:
+    """The outcome of a comparison: its scenario, settings and every table, figure and report.
+
+    Build one with `run_comparison` (or `Comparison.from_results`).  The tables are pandas DataFrames with
+    the columns, units and meanings of docs/outputs.md (the same schema writes ``datapackage.json``).
+    """
+    scenario: Scenario
+    settings: dict                     # the options of `run_comparison`, as `compare` records them
+    command: str                       # how to reproduce it from the shell
+    wall_time: float                   # s
+    tables: dict[str, pd.DataFrame] = field(repr=False)
+
+    @classmethod
+    def from_results(cls, sc: Scenario, settings: dict, results: list[RunResult], command: str,
+                     wall_time: float) -> Comparison:
+        order = [method_name(m) for m in settings["methods"]] + list(OCP_ROWS)
+
+        def gather(name: str) -> pd.DataFrame:
+            return tables.sort_runs(pd.concat([getattr(r, name) for r in results], ignore_index=True), order)
+
+        raw = {name: gather(name) for name in ("per_slot", "runs", "constraints", "timing")}
+        raw["runs"] = tables.sort_runs(tables.add_gaps(raw["runs"]), order)
+        order = [m for m in order if m in set(raw["runs"]["method"])]
+        raw["summary"] = tables.summary(raw["runs"], order)
+        raw.update(tables.split_trajectories(gather("trajectories")))
+        return cls(sc, dict(settings), command, wall_time, {n: schema.conform(n, raw[n]) for n in schema.FILES})
+
+    # -- tables ---------------------------------------------------------------------------------------------
+    @property
+    def methods(self) -> list[str]:
+        """The methods in table order: the closed-loop ones as given, then the OCP rows."""
+        return list(self.tables["summary"]["method"])
+
+    def table(self, name: str) -> pd.DataFrame:
+        """A copy of the table written as ``name.csv``: one of `compare.schema.FILES` (columns, units and
+        meanings in docs/outputs.md)."""
+        return self.tables[name].copy()
+
+    def summary(self) -> pd.DataFrame:
+        """One row per method over runs: means with 95 % paired bootstrap intervals (docs/outputs.md)."""
+        return self.table("summary")
+
+    def runs(self) -> pd.DataFrame:
+        """One row per (method, run): scores, gaps, the bracket, feasibility, solver status."""
+        return self.table("runs")
+
+    def per_slot(self) -> pd.DataFrame:
+        """One row per (method, run, slot): rho_t, the position bound, the lowest battery of each tier."""
+        return self.table("per_slot")
+
+    # -- report ---------------------------------------------------------------------------------------------
+    def report(self) -> str:
+        """The Markdown report (``report.md``)."""
+        return report.report_markdown(self.scenario, self.tables, self.command, self.wall_time, package_versions())
+
+    # -- files -----------------------------------------------------------------------------------------------
+    def write(self, folder: str | Path) -> Path:
+        """Write every output file into `folder`, as `compare --out folder` does, and return its path.
+
+        `folder` must be new, empty, or an output folder of rhao-bench (replaced as a whole); anything else
+        raises `UsageError` and nothing is changed.  The files are written aside and moved into place only
+        when complete.
+        """
+        out = Path(folder)
+        engine.check_output_folder(out, "folder")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = engine.new_output_folder(out)
+        try:
+            self.write_files(tmp)
+            engine.replace_folder(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return out.resolve()
+
+    def write_files(self, folder: Path) -> None:
+        """Write the files into an existing folder (the caller owns the folder's safety: `write`, `compare`)."""
+        sc = self.scenario
+        F, Q, J0 = model.dynamics(sc)
+        doc = scenario_to_dict(sc)
+        doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
+        doc["experiment"] = {"seed": self.settings["seed"], "runs": sc.runs, "horizon": sc.horizon,
+                             **experiment_record(argparse.Namespace(**self.settings))}
+        (folder / "scenario.toml").write_text(tomlio.dumps(doc))
+        for name in schema.FILES:
+            engine.write_csv(self.tables[name], folder / f"{name}.csv")
+        (folder / "datapackage.json").write_text(json.dumps(schema.datapackage(), indent=2) + "\n")
+        t = self.tables
+        plots.rho_figure(t["per_slot"], folder / "rho.png", self.methods)
+        plots.pos_bound_figure(t["per_slot"], folder / "pos_bound.png", self.methods)
+        plots.battery_figure(t["per_slot"], folder / "battery.png", self.methods, sc)
+        plots.gap_figure(t["runs"], folder / "gap.png", self.methods)
+        plots.paths_figure(tables.join_trajectories(t), folder / "paths.png", sc, int(t["runs"]["run"].min()),
+                           self.methods)
+        if windows := {m: w for m in self.methods if (w := parse_window(m))}:
+            plots.window_figure(t["runs"], folder / "gap_vs_window.png", windows)
+        (folder / "report.md").write_text(self.report())
+
+
+def settings_of(args) -> dict:
+    """The options a comparison records (`Comparison.settings`) from parsed `compare` arguments."""
+    return {k: getattr(args, k) for k in _options() if k not in _NOT_OPTIONS}
+
+
+def _options() -> dict:
+    """Every common option's destination and default."""
+    return {a.dest: a.default for a in common_parser()._actions if a.dest != "help"}
+
+
+def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int = 1, **options) -> Comparison:
+    """Run a comparison and return it.
+
+    Parameters
+    ----------
+    scenario : Scenario, str, Path or None
+        The scenario, a TOML file of overrides (as ``compare --config``), or None for the defaults.
+    jobs : int
+        Worker processes (results identical to ``jobs=1``).
+    **options
+        Any `compare` option by its Python name, e.g. ``horizon=60, runs=10, seed=0,
+        methods="rhao,rhao-mm,mypkg.mymod:MyPolicy"`` (or a list), ``ocp="both"``, ``bound=True``,
+        ``ocp_starts=4``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``, ``ocp_max_iter=300``.
+
+    Raises
+    ------
+    TypeError
+        An unknown keyword.
+    UsageError
+        A value outside its range (the same one-line message as the command line's).
+    """
+    known = _options()
+    unknown = sorted(set(options) - set(known) | set(options) & {"config", "quiet", "yes", "scheduler"})
+    if unknown:
+        allowed = sorted(set(known) - {"config", "quiet", "yes", "scheduler", "jobs"})
+        raise TypeError(f"run_comparison() got an unexpected keyword '{unknown[0]}'; allowed: {', '.join(allowed)}")
+    args = argparse.Namespace(**(known | options | {"jobs": jobs}))
+    if isinstance(args.methods, list | tuple):
+        args.methods = ",".join(args.methods)
+    if isinstance(scenario, Scenario):
+        base = scenario
+    else:
+        args.config = None if scenario is None else Path(scenario)
+        base = load_scenario(args.config)
+    args.config = None
+    sc = check(args)                             # validates every option; the defaults' scenario is replaced:
+    sc = base.replace(**{k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None})
+    start = time.perf_counter()
+    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit,
+                  args.ocp_max_iter, args.bound, args.ocp_starts) for r in range(sc.runs)]
+    results = experiment.run_tasks(tasks, jobs=args.jobs)
+    settings = settings_of(args)
+    return Comparison.from_results(sc, settings, results, _command(settings, sc), time.perf_counter() - start)
+
+
+def _command(settings: dict, sc: Scenario) -> str:
+    """The `compare` command line with the same settings; a scenario other than the defaults is read back from
+    the output folder's ``scenario.toml`` (`Comparison.write` writes it)."""
+    defaults = _options()
+    parts = [f"--horizon {sc.horizon}", f"--runs {sc.runs}"]
+    if sc != Scenario().replace(horizon=sc.horizon, runs=sc.runs):
+        parts.insert(0, "--config scenario.toml")      # the output folder's own file holds every field
+    for key, value in settings.items():
+        if key == "methods":
+            value = ",".join(value)
+            if value == defaults["methods"]:
+                continue
+        elif value == defaults.get(key):
+            continue
+        flag = "--" + key.replace("_", "-")
+        parts.append((flag if value else f"--no-{flag[2:]}") if isinstance(value, bool) else f"{flag} {value}")
+    return "compare " + " ".join(parts)
+
+
+__all__ = ["Comparison", "UsageError", "run_comparison"]
