@@ -30,12 +30,10 @@ Warm start: the best (by the evaluator on the window, feasible first) of three s
 window's chosen plan shifted by one slot, its last slot repeated (for W = 1: hold the current
 positions with the last split); rhao-mm's step; and RHAO's step (Blocks 1-4 as RHAO), each of the
 two steps followed by hovering with the same split.  At t = 1 there is no shift.  Both steps are
-computed every slot (~2 ms for rhao-mm, ~20 ms for RHAO at N = 3; RHAO's is also the fallback).  Why
-three: the one-slot problem has poor local optima.  From RHAO's step alone mpc-1 lost 0.7 % to
-rhao-mm on run 0 (T = 60); from the better of the shift and RHAO's step it still lost up to 1.8 %
-(run 4): at slot 25 Ipopt moved the three MUAVs from an even spread into a cluster on the BS side of
-the target (rho_t 0.691 on the prediction, where rhao-mm's spread reaches 0.669) and every later
-exact one-slot step stayed in that basin.
+computed every slot (RHAO's is also the fallback).  Three, because the one-slot problem has poor
+local optima: from a single start an exact one-slot step can move the formation into a worse basin
+(e.g. a cluster on the BS side of the target) and every later step stays there; how much each start
+matters: docs/methods.md (mpc-W).
 
 Choice of the applied slot ("kept best of"): among the Ipopt solution (only if Ipopt reports
 success) and the three starts, each scored by `ocp.evaluate` on the window
