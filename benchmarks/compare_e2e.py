@@ -19,9 +19,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from compare.schema import FILES
+
 from .common import show, write
 
-OUTPUTS = ("runs.csv", "summary.csv", "per_slot.csv", "trajectories.csv")
+OUTPUTS = tuple(f"{t}.csv" for t in FILES if t != "timing")
 
 
 def _compare(args: list[str], out: Path) -> tuple[float, float]:
