@@ -5,7 +5,8 @@ While a command writes into ``OUT``, the sibling ``OUT.partial/`` holds
 * ``checkpoint.json``: the store's format, the command (``compare`` or ``sweep``), the name of the task
   file and its sha256;
 * the task file (``task.toml`` for `compare`, ``task.json`` for a sweep): the resolved scenario and
-  settings, the command line and the git commit, so ``--resume`` can continue with the same settings;
+  settings, the command line, the git commit and the code version (`compare.engine.code_version`), so
+  ``--resume`` can continue with the same settings and the same code;
 * ``lock``: the PID of the process writing the folder, ``fcntl``-locked while it runs
   (`compare.engine.FolderLock`);
 * ``runs/<key>/``: one folder per finished task: a CSV per table of its result (floats written with
@@ -42,7 +43,7 @@ from .engine import FolderLock, UsageError, write_csv
 from .experiment import RunResult, Task
 
 SUFFIX = ".partial"
-FORMAT = 3
+FORMAT = 4
 MANIFEST = "checkpoint.json"
 SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
             "ocp_starts")
@@ -268,12 +269,13 @@ class Stored:
     settings: dict          # the keys of SETTINGS
     command: str
     git_commit: str
+    code_version: str       # `compare.engine.code_version` of the code that wrote it
 
 
-def task_toml(sc: Scenario, settings: dict, command: str, git_commit: str) -> bytes:
+def task_toml(sc: Scenario, settings: dict, command: str, git_commit: str, code_version: str) -> bytes:
     """`compare`'s task file: the resolved scenario and a [compare] table of the settings."""
     doc = scenario_to_dict(sc)
-    doc["compare"] = {"command": command, "git_commit": git_commit,
+    doc["compare"] = {"command": command, "git_commit": git_commit, "code_version": code_version,
                       **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
     return tomlio.dumps(doc).encode()
 
@@ -285,7 +287,7 @@ def read_task_toml(store: Store) -> Stored:
         doc = tomllib.loads(store.task().decode())
         meta = doc.pop("compare")
         settings = {k: tuple(meta[k]) if isinstance(meta[k], list) else meta[k] for k in SETTINGS}
-        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"])
+        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"], meta["code_version"])
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError) as exc:
         raise ScenarioError(f"{path} cannot be read ({type(exc).__name__}: {exc}); the partial folder is "
                             "damaged: delete it and start afresh") from None

@@ -26,7 +26,7 @@ from rhao.mpc import parse_window
 from . import checkpoint, engine, experiment, plots, report, runner, sweep, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions, write_csv
 from .experiment import RunResult, Task, ocp_modes
-from .options import HelpFormatter, check, common_parser, first_difference, parse_methods
+from .options import HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
 
@@ -54,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-RESUMABLE = ("jobs", "scheduler", "quiet", "resume", "yes")  # options that may differ between a run and its resumption
+# options that may differ between a run and its resumption
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes")
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
@@ -80,8 +81,10 @@ def _check_out(args) -> None:
                          "move the config or choose another --out")
 
 
-def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float):
-    """Write every file of the output folder; returns the summary table."""
+def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float,
+                  executor: dict | None = None):
+    """Write every file of the output folder (`executor`: what ran the runs, `engine.Backend.record`);
+    returns the summary table."""
     order = list(args.methods) + [f"ocp-{m}" for m in ("relaxed", "fixed", "rounded")]
     traj = tables.sort_runs(pd.concat([r.trajectories for r in results], ignore_index=True), order)
     per_slot = tables.sort_runs(pd.concat([r.per_slot for r in results], ignore_index=True), order)
@@ -94,7 +97,7 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     versions = package_versions()
     doc = scenario_to_dict(sc)
     doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
-    doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, **experiment_record(args)}
+    doc["experiment"] = {"seed": args.seed, "runs": sc.runs, "horizon": sc.horizon, **experiment_record(args, executor)}
     (folder / "scenario.toml").write_text(tomlio.dumps(doc))
     write_csv(traj, folder / "trajectories.csv")
     write_csv(per_slot, folder / "per_slot.csv")
@@ -119,9 +122,7 @@ def _settings(args) -> dict:
 def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store]:
     """The scenario, command and opened (locked) store of the interrupted run named by ``--resume``;
     conflicting options, an edited task file or a folder in use exit 2."""
-    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
-    if args.scheduler is not None:
-        validate.scheduler_address(args.scheduler)
+    check_executor(args)
     out = validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
     partial = checkpoint.partial_folder(out)
     if not partial.is_dir():
@@ -149,12 +150,7 @@ def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store
             if diff:
                 raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "
                                  "or start afresh")
-        commit = git_commit()
-        if commit != stored.git_commit:
-            raise UsageError(f"--resume {args.resume}: the code changed since the interrupted run (commit "
-                             f"{stored.git_commit}, now {commit}); its finished runs would mix two versions: "
-                             f"delete {partial} and start afresh")
-        engine.check_scheduler(args.scheduler, args.jobs)
+        engine.check_code_version(stored.code_version, f"--resume {args.resume}", partial)
     except BaseException:
         store.close()
         raise
@@ -217,7 +213,8 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     def create() -> checkpoint.Store:
         try:
             return checkpoint.Store.create(partial, "compare", "task.toml",
-                                           checkpoint.task_toml(sc, _settings(args), command, git_commit()))
+                                           checkpoint.task_toml(sc, _settings(args), command, git_commit(),
+                                                                 engine.code_version()))
         except FileExistsError:                    # another compare started in between
             _refuse_partial(partial, args.out)
             raise
@@ -225,9 +222,9 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     job = runner.Job(
         prog="compare", unit="run", out=out, tasks=tasks, key=lambda t: t.run,
         function=lambda: experiment.run_task, create=create, save=checkpoint.save_run, load=checkpoint.load_runs,
-        write=lambda folder, results, wall: write_outputs(folder, sc, args, results, command, wall),
+        write=lambda folder, results, wall, executor: write_outputs(folder, sc, args, results, command, wall, executor),
         describe=lambda res: f"run {res.run}: {', '.join(res.runs['method'])}", name=lambda r: f"run {r}",
-        jobs=args.jobs, scheduler=args.scheduler, quiet=args.quiet)
+        jobs=args.jobs, scheduler=args.scheduler, worker_timeout=args.worker_timeout, quiet=args.quiet)
     code, written = runner.run_job(job, store, signals)
     if code == 0 and not args.quiet:
         summary, timing = written

@@ -8,8 +8,11 @@ options both commands share are `compare.options`.  What is guaranteed is in doc
   files of an output written before markers existed).  Anything else is refused with `UsageError`:
   we never delete what we did not write.
 * **Executors.** Tasks run in this process (``jobs = 1``), in a local process pool (``jobs > 1``) or on a
-  Dask distributed cluster (``scheduler``), all through `concurrent.futures.Executor` (`open_executor`,
-  `execute`).
+  Dask distributed cluster (``scheduler``, `compare.cluster`), all through one interface, `Backend`
+  (`open_executor`, `execute`), which also feeds the progress line (`Progress`: submitted, running,
+  done, ETA) and the executor's record in the outputs.
+* **Code version.** `code_version` (the package version and a content hash of the source) is stored with
+  every checkpoint; ``--resume`` refuses one written by other code (`check_code_version`).
 * **Workers** ignore Ctrl-C (the parent terminates them), die quietly on SIGTERM, and end when their
   parent dies, even by SIGKILL (a watchdog on the parent's pidfd, and ``PR_SET_PDEATHSIG`` on Linux).
 * **Signals.** `Signals` turns SIGINT, SIGTERM and SIGHUP into `KeyboardInterrupt` once, and re-raises
@@ -26,6 +29,9 @@ import ctypes
 import difflib
 import fcntl
 import fnmatch
+import functools
+import hashlib
+import importlib.util
 import json
 import os
 import select
@@ -37,7 +43,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -118,29 +124,52 @@ def git_commit() -> str:
         return "unknown"
 
 
-def experiment_record(args) -> dict:
-    """The settings, git commit and package versions written beside every comparison's or sweep's outputs."""
+CODE_PACKAGES = ("ocp", "rhao", "compare")
+
+
+@functools.cache
+def code_hash() -> str:
+    """sha256 of the Python source of the imported packages `CODE_PACKAGES` (relative paths and bytes).
+
+    Computed once per process, so it names the code this process imported; the same on every machine
+    that has the same files installed, with or without git."""
+    digest = hashlib.sha256()
+    for name in CODE_PACKAGES:
+        spec = importlib.util.find_spec(name)
+        roots = list(spec.submodule_search_locations or []) if spec is not None else []
+        for root in map(Path, roots):
+            for path in sorted(root.rglob("*.py")):
+                rel = path.relative_to(root)
+                if any(part.startswith(".") or part == "__pycache__" for part in rel.parts):
+                    continue
+                digest.update(f"{name}/{rel.as_posix()}\0".encode())
+                digest.update(path.read_bytes())
+                digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def code_version() -> str:
+    """The code a run's results depend on: the rhao-bench version and the content hash of its source,
+    e.g. ``0.1.0 sha256:3f5a...`` (16 hex digits).  ``--resume`` refuses a checkpoint of another."""
+    return f"{package_versions(('rhao-bench',))['rhao-bench']} sha256:{code_hash()[:16]}"
+
+
+def check_code_version(stored: str | None, resume: str, partial: Path) -> None:
+    """`UsageError` unless the code that wrote the checkpoint in `partial` is the code running now."""
+    now = code_version()
+    if stored != now:
+        raise UsageError(f"{resume}: the code changed since the interrupted run (code {stored or 'unknown'}, now "
+                         f"{now}); its finished runs would mix two versions: delete {partial} and start afresh")
+
+
+def experiment_record(args, executor: dict | None = None) -> dict:
+    """The settings, code version, git commit and package versions written beside every comparison's or
+    sweep's outputs, and the executor that ran them (`Backend.record`), if given."""
     return {"methods": list(args.methods), "ocp": args.ocp, "information": args.information,
             "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
-            "ocp_starts": args.ocp_starts, "git_commit": git_commit(),
-            **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}}
-
-
-def progress(total: int, done: int, quiet: bool, unit: str, describe: Callable[[Any], str]) -> Callable[[Any], None]:
-    """A one-line progress bar on stderr, advanced by calling it with each finished task's result."""
-    start = time.perf_counter()
-    count = [done]
-
-    def on_done(res) -> None:
-        count[0] += 1
-        if quiet:
-            return
-        fill = int(30 * count[0] / total)
-        print(f"\r[{'#' * fill}{'.' * (30 - fill)}] {unit} {count[0]}/{total} ({time.perf_counter() - start:.0f} s)"
-              f"  {describe(res)}", end="", file=sys.stderr, flush=True)
-        if count[0] == total:
-            print(file=sys.stderr)
-    return on_done
+            "ocp_starts": args.ocp_starts, "code_version": code_version(), "git_commit": git_commit(),
+            **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()},
+            **(executor or {})}
 
 
 def write_csv(df: pd.DataFrame, path: Path) -> None:
@@ -299,6 +328,82 @@ def terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+class Backend:
+    """Where a command's tasks run: the one executor interface of `compare` and `compare sweep`.
+
+    `InProcess` (``--jobs 1``), `LocalPool` (``--jobs J``) and `compare.cluster.DaskBackend`
+    (``--scheduler ADDRESS``) implement it; `compare.runner` uses only what is defined here.  Results come
+    back from `results` as each task finishes; the backend drops its reference to a task's future (and
+    Dask releases the result on the cluster) when the consumer asks for the next one, i.e. once the
+    previous result has been checkpointed.
+    """
+
+    workers = 1                                    # tasks that can run at once
+
+    def __init__(self):
+        self.submitted = 0
+        self.done = 0
+
+    def results(self, fn: Callable, tasks: list) -> Iterator:
+        """``fn(task)`` for every task, yielded as each finishes."""
+        raise NotImplementedError
+
+    def running(self) -> int:
+        """How many submitted tasks are running now (at most `workers`)."""
+        return 0
+
+    def record(self) -> dict:
+        """The executor as written to scenario.toml / sweep.toml (``executor``, ``executor_workers``, ...)."""
+        return {"executor": "local", "executor_workers": self.workers}
+
+
+class InProcess(Backend):
+    """The tasks run one after the other in this process, in order."""
+
+    def __init__(self):
+        super().__init__()
+        self._busy = False
+
+    def results(self, fn, tasks):
+        for task in tasks:
+            self.submitted += 1
+            self._busy = True
+            res = fn(task)
+            self._busy = False
+            self.done += 1
+            yield res
+
+    def running(self) -> int:
+        return int(self._busy)
+
+
+class LocalPool(Backend):
+    """A local process pool of `workers` processes (`worker_init`), all tasks submitted at once."""
+
+    def __init__(self, workers: int):
+        super().__init__()
+        self.workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(),))
+        self._pending: set = set()
+
+    def results(self, fn, tasks):
+        self._pending = {self.pool.submit(fn, t) for t in tasks}
+        self.submitted += len(self._pending)
+        try:
+            for f in as_completed(set(self._pending)):
+                self._pending.discard(f)
+                res = f.result()
+                self.done += 1
+                del f
+                yield res
+        finally:
+            for f in self._pending:
+                f.cancel()
+
+    def running(self) -> int:
+        return min(self.workers, sum(1 for f in list(self._pending) if f.running()))
+
+
 def check_scheduler(scheduler: str | None, jobs: int) -> None:
     """`UsageError` unless ``--scheduler`` can be used (Dask distributed installed, no ``--jobs``)."""
     if scheduler is None:
@@ -312,48 +417,107 @@ def check_scheduler(scheduler: str | None, jobs: int) -> None:
 
 
 @contextlib.contextmanager
-def open_executor(jobs: int, scheduler: str | None = None, tasks: int | None = None) -> Iterator[Executor | None]:
-    """The executor of a command: a Dask cluster's, a local process pool, or None (this process).
+def open_executor(jobs: int, tasks: int | None = None) -> Iterator[Backend]:
+    """The local backend of a command: a process pool for ``jobs > 1`` (and more than one task), else this
+    process.  The cluster's is `compare.cluster.open_cluster`.
 
     On any exception (Ctrl-C included) the local workers are terminated at once, so none keeps computing.
     """
-    if scheduler:
-        from distributed import Client  # checked importable in `check_scheduler`
+    if jobs > 1 and (tasks is None or tasks > 1):
+        backend = LocalPool(min(jobs, tasks or jobs))
         try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            yield client.get_executor(pure=False)
-        finally:
-            client.close()
-    elif jobs > 1 and (tasks is None or tasks > 1):
-        pool = ProcessPoolExecutor(max_workers=min(jobs, tasks or jobs), initializer=worker_init,
-                                   initargs=(os.getpid(),))
-        try:
-            yield pool
+            yield backend
         except BaseException:
-            terminate(pool)
+            terminate(backend.pool)
             raise
         else:
-            pool.shutdown(wait=True)
+            backend.pool.shutdown(wait=True)
     else:
-        yield None
+        yield InProcess()
 
 
-def execute(fn: Callable, tasks: Iterable, executor: Executor | None) -> Iterator:
-    """``fn(task)`` for every task, yielded as each finishes (in this process, in order, when `executor` is None)."""
-    if executor is None:
-        for task in tasks:
-            yield fn(task)
-        return
-    futures = [executor.submit(fn, t) for t in tasks]
-    try:
-        for f in as_completed(futures):
-            yield f.result()
-    finally:
-        for f in futures:
-            f.cancel()
+def execute(fn: Callable, tasks: Iterable, backend: Backend) -> Iterator:
+    """``fn(task)`` for every task on `backend`, yielded as each finishes (`Signals` re-raises a swallowed
+    signal while this generator runs)."""
+    yield from backend.results(fn, list(tasks))
+
+
+class Progress:
+    """A one-line progress display on stderr: tasks submitted, running and done, the elapsed time and an ETA.
+
+    `finished` redraws it as each task ends; on a terminal a thread also redraws it every `interval`
+    seconds, so the line moves before the first task ends.  The ETA is the remaining tasks times the
+    mean wall time per task finished in this invocation (after the first one)."""
+
+    def __init__(self, total: int, before: int, unit: str, describe: Callable[[Any], str], quiet: bool = False,
+                 stream=None, interval: float = 1.0):
+        self.total, self.before, self.unit, self.describe = total, before, unit, describe
+        self.quiet = quiet
+        self.stream = sys.stderr if stream is None else stream
+        self.interval = interval
+        self.backend: Backend | None = None
+        self.last = ""
+        self.start = time.perf_counter()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def begin(self, backend: Backend) -> None:
+        """Start showing the progress of the tasks on `backend`."""
+        self.backend = backend
+        self.start = time.perf_counter()
+        if self.quiet:
+            return
+        self._draw()
+        isatty = getattr(self.stream, "isatty", None)
+        if isatty is not None and isatty():
+            self._thread = threading.Thread(target=self._tick, daemon=True, name="progress")
+            self._thread.start()
+
+    def line(self) -> str:
+        """The progress line (without the carriage return)."""
+        b = self.backend
+        done = self.before + (b.done if b else 0)
+        fill = int(30 * done / self.total) if self.total else 30
+        elapsed = time.perf_counter() - self.start
+        parts = [f"[{'#' * fill}{'.' * (30 - fill)}] {self.unit}s {done}/{self.total}"]
+        if b is not None:
+            try:
+                running = b.running()
+            except Exception:  # noqa: BLE001 - a display: a cluster that does not answer shows '?'
+                running = "?"
+            parts.append(f"submitted {b.submitted}, running {running}")
+            eta = "?" if not b.done else f"{elapsed / b.done * (self.total - done):.0f} s"
+            parts.append(f"{elapsed:.0f} s, ETA {eta}")
+        if self.last:
+            parts.append(self.last)
+        return " | ".join(parts)
+
+    def finished(self, res) -> None:
+        """A task finished (its result `res` was checkpointed)."""
+        self.last = self.describe(res)
+        if not self.quiet:
+            self._draw()
+
+    def stop(self) -> None:
+        """End the display (the line is closed with a newline)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if not self.quiet and self.backend is not None:
+            with self._lock:
+                print(file=self.stream, flush=True)
+            self.backend = None
+
+    def _draw(self) -> None:
+        with self._lock:
+            print(f"\r{self.line()}\033[K" if self._thread else f"\r{self.line()}", end="", file=self.stream,
+                  flush=True)
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.interval):
+            self._draw()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ from .engine import CLUSTER_HINT, UsageError, check_scheduler
 from .experiment import BASELINES, OCP_CHOICES
 
 INFORMATION = ("clairvoyant", "nominal")
+MAX_WORKER_TIMEOUT = 7 * 86400.0                 # s: a batch queue may take days; beyond, a typo
 MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
 
 
@@ -63,6 +64,8 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
                         f"instead of local processes; needs {CLUSTER_HINT}")
+    p.add_argument("--worker-timeout", type=float, default=120.0, metavar="S",
+                   help="with --scheduler: how long to wait for the first worker to connect, s")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
     p.add_argument("--yes", action="store_true",
                    help=f"run even above {validate.WORK_CONFIRM:,} agent-slots, sum of (N + M) T over the runs "
@@ -86,7 +89,7 @@ def check(args) -> Scenario:
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
     validate.integer_option("--ocp-max-iter", args.ocp_max_iter, 1, validate.INT_MAX, "Ipopt's int")
-    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
+    check_executor(args)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
     methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
@@ -95,12 +98,21 @@ def check(args) -> Scenario:
         raise UsageError(f"--methods: unknown method '{unknown[0] if unknown else ''}'; allowed a comma list of "
                          f"{METHOD_NAMES}")
     args.methods = methods
-    if args.scheduler is not None:
-        validate.scheduler_address(args.scheduler)
-    check_scheduler(args.scheduler, args.jobs)
     sc = load_scenario(args.config)
     overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
     return sc.replace(**overrides) if overrides else sc
+
+
+def check_executor(args) -> None:
+    """Validate the options that choose the executor (``--jobs``, ``--scheduler``, ``--worker-timeout``),
+    which a resumed command may change."""
+    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
+    if not 0 < args.worker_timeout <= MAX_WORKER_TIMEOUT:
+        raise UsageError(f"--worker-timeout = {args.worker_timeout}: allowed a number of seconds > 0 and "
+                         f"<= {MAX_WORKER_TIMEOUT:g}")
+    if args.scheduler is not None:
+        validate.scheduler_address(args.scheduler)
+    check_scheduler(args.scheduler, args.jobs)
 
 
 def first_difference(mine: dict, stored: dict, prefix: str = "") -> str:

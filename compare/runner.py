@@ -2,8 +2,10 @@
 
 A command describes itself as a `Job` (its tasks, how a task is checkpointed and reused, how the
 outputs are written); `run_job` does the rest the same way for both: reuse the finished tasks of a
-resumed store, run the others on the executor (`compare.engine.open_executor`), checkpoint each as it
-finishes, write the outputs into a fresh marked folder, move it into place, remove the partial folder.
+resumed store, run the others on the executor (`compare.engine.open_executor`, or
+`compare.cluster.open_cluster` with a scheduler), checkpoint each as it finishes (showing
+`compare.engine.Progress`), write the outputs into a fresh marked folder with the executor's record,
+move it into place, remove the partial folder.
 Every fault ends in one message and one exit status (0 done, 1 failed, 2 refused, 130 stopped by a
 signal), with the finished tasks kept for ``--resume`` whenever there are any.
 """
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import checkpoint, engine
+from . import checkpoint, cluster, engine
 
 
 @dataclass
@@ -34,11 +36,12 @@ class Job:
     create: Callable[[], checkpoint.Store]           # the store of a fresh run
     save: Callable[[checkpoint.Store, Any, Any, float], None]          # (store, task, result, elapsed)
     load: Callable[[checkpoint.Store, list], tuple[dict, float, dict]]  # -> done, elapsed, {key: why}
-    write: Callable[[Path, list, float], Any]        # (folder, results in task order, wall s) -> summary
+    write: Callable[[Path, list, float, dict], Any]  # (folder, results in task order, wall s, executor) -> summary
     describe: Callable[[Any], str]                   # a finished result, for the progress bar
     name: Callable[[Hashable], str]                  # a key in a warning, e.g. "run 3"
     jobs: int = 1
     scheduler: str | None = None
+    worker_timeout: float = 120.0                    # s a cluster may take to offer its first worker
     quiet: bool = False
 
 
@@ -64,21 +67,28 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
                 print(f"{prog}: resuming {out}: {len(done)} of {total} {unit}s already finished", file=sys.stderr)
         todo = [t for t in job.tasks if job.key(t) not in done]
         by_key = {job.key(t): t for t in todo}
-        progress = engine.progress(total, len(done), job.quiet, unit, job.describe)
+        progress = engine.Progress(total, len(done), unit, job.describe, quiet=job.quiet)
         clock = time.perf_counter()
-        with engine.open_executor(job.jobs, job.scheduler, len(todo)) as executor:
-            signals.in_process = executor is None
+        opened = (cluster.open_cluster(job.scheduler, job.worker_timeout, prog) if job.scheduler else
+                  engine.open_executor(job.jobs, len(todo)))
+        with opened as backend:
+            signals.in_process = isinstance(backend, engine.InProcess)
             if store is None:
                 store = job.create()
-            for res in engine.execute(job.function(), todo, executor):
-                signals.raise_if_signalled()       # a task interrupted inside Ipopt is not finished
-                key = job.key(res)
-                job.save(store, by_key[key], res, before + time.perf_counter() - clock)
-                done[key] = res
-                progress(res)
+            progress.begin(backend)
+            try:
+                for res in engine.execute(job.function(), todo, backend):
+                    signals.raise_if_signalled()   # a task interrupted inside Ipopt is not finished
+                    key = job.key(res)
+                    job.save(store, by_key[key], res, before + time.perf_counter() - clock)
+                    done[key] = res
+                    progress.finished(res)
+            finally:
+                progress.stop()
+            executor = backend.record()
         results = [done[job.key(t)] for t in job.tasks]
         tmp = engine.new_output_folder(out)
-        written = job.write(tmp, results, before + time.perf_counter() - clock)
+        written = job.write(tmp, results, before + time.perf_counter() - clock, executor)
         engine.replace_folder(tmp, out)
         tmp = None
         store.remove()
@@ -97,6 +107,12 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
     except engine.UsageError as exc:               # a refused folder or an unreachable scheduler
         print(f"{prog}: error: {exc}{_kept(partial, done, unit, resume)}", file=sys.stderr)
         return 2, None
+    except cluster.SchedulerLost as exc:
+        kept = _kept(partial, done, unit, resume)
+        again = f" once the scheduler and its workers run again ({cluster.GUIDE})" if kept else ""
+        print(f"\n{prog}: error: {exc} after {len(done)} of {total} {unit}s; {out} was left as it was{kept}{again}",
+              file=sys.stderr)
+        return 1, None
     except BrokenProcessPool:
         print(f"\n{prog}: error: a worker process died (killed, or out of memory) after {len(done)} of {total} "
               f"{unit}s; {out} was left as it was{_kept(partial, done, unit, resume)}", file=sys.stderr)

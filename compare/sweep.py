@@ -234,10 +234,7 @@ def open_checkpoint(partial: Path, settings: dict, resume: bool) -> checkpoint.S
         if doc["settings"] != settings:
             raise UsageError(f"--resume: {partial} is another sweep ({first_difference(settings, doc['settings'])}"
                              "); use the same arguments, or delete it to start over")
-        commit = git_commit()
-        if doc.get("git_commit") != commit:        # as compare --resume: never mix two versions of the code
-            raise UsageError(f"--resume: the code changed since the interrupted sweep (commit "
-                             f"{doc.get('git_commit')}, now {commit}); delete {partial} and start afresh")
+        engine.check_code_version(doc.get("code_version"), "--resume", partial)   # never mix two versions
     except BaseException:
         store.close()
         raise
@@ -246,7 +243,8 @@ def open_checkpoint(partial: Path, settings: dict, resume: bool) -> checkpoint.S
 
 def task_json(settings: dict, argv: list[str]) -> bytes:
     """A sweep's task file: the settings a resume must match and the arguments to reuse."""
-    return json.dumps({"settings": settings, "argv": argv, "git_commit": git_commit()}, indent=1).encode()
+    return json.dumps({"settings": settings, "argv": argv, "git_commit": git_commit(),
+                       "code_version": engine.code_version()}, indent=1).encode()
 
 
 def save_result(store: checkpoint.Store, st: SweepTask, res: SweepResult, elapsed: float) -> None:
@@ -318,13 +316,13 @@ def _figure_name(field: str) -> str:
 
 
 def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], points: list[tuple], args,
-                        results: list[SweepResult]) -> pd.DataFrame:
+                        results: list[SweepResult], executor: dict | None = None) -> pd.DataFrame:
     rows, summary, timing = sweep_tables(results, grid, points, args.methods)
     order = [m for m in method_order(args.methods) if m in set(rows["method"])]
     doc = scenario_to_dict(base)
     doc["grid"] = dict(grid)                         # dotted keys: reads back as [grid] tables of the scenario
     doc["experiment"] = {"swept_fields": list(grid), "points": len(points), "seed": args.seed, "runs": base.runs,
-                         **experiment_record(args)}
+                         **experiment_record(args, executor)}
     (folder / "sweep.toml").write_text(tomlio.dumps(doc))
     write_csv(rows, folder / "sweep.csv")
     write_csv(summary, folder / "sweep_summary.csv")
@@ -402,6 +400,7 @@ def prepare(argv: list[str]) -> Prepared:
         new = args
         args = parser.parse_args(stored)
         args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
+        args.worker_timeout = new.worker_timeout
         args.yes = new.yes                        # as --jobs: may differ from the interrupted sweep's
         argv = stored
     if args.resume is not None:
@@ -464,10 +463,10 @@ def _run(prep: Prepared, store: checkpoint.Store | None, start: float, signals: 
     job = runner.Job(
         prog="compare sweep", unit="task", out=out, tasks=prep.tasks, key=lambda x: x.key,
         function=lambda: run_sweep_task, create=create, save=save_result, load=load_results,
-        write=lambda folder, results, wall: write_sweep_outputs(folder, prep.base, prep.grid, prep.points, args,
-                                                                results),
+        write=lambda folder, results, wall, executor: write_sweep_outputs(folder, prep.base, prep.grid, prep.points,
+                                                                          args, results, executor),
         describe=lambda res: f"point {res.point}, run {res.run}", name=lambda k: f"point {k[0]}, run {k[1]}",
-        jobs=args.jobs, scheduler=args.scheduler, quiet=args.quiet)
+        jobs=args.jobs, scheduler=args.scheduler, worker_timeout=args.worker_timeout, quiet=args.quiet)
     code, summary = runner.run_job(job, store, signals)
     if code == 0 and not args.quiet:
         print(summary_text(summary, prep.grid))

@@ -61,8 +61,13 @@ def _interrupt_after_one_run(tmp_path, monkeypatch, capsys, extra=()):
 
 
 def _same_bytes(a, b):
+    """The same bytes, except the [experiment] keys naming the executor of the invocation that finished."""
     for name in CSVS:
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+        mine, theirs = ((f / name).read_bytes() for f in (a, b))
+        if name.endswith(".toml"):
+            mine, theirs = (b"".join(line for line in x.splitlines(keepends=True) if not line.startswith(b"executor"))
+                            for x in (mine, theirs))
+        assert mine == theirs, name
 
 
 def test_ctrl_c_then_resume_gives_the_same_bytes_without_recomputing(uninterrupted, tmp_path, monkeypatch, capsys):

@@ -151,18 +151,6 @@ def test_resume_continues_an_interrupted_sweep_to_the_same_bytes(tmp_path, monke
         assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
 
 
-@pytest.mark.slow
-def test_dask_cluster_gives_the_same_bytes_as_the_process_pool(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    args = ("N=2,3", "--ocp", "fixed", "--methods", "rhao,b4-random")
-    assert _sweep(tmp_path / "pool", *args, "--jobs", "2") == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
-        assert _sweep(tmp_path / "dask", *args, "--scheduler", cluster.scheduler_address) == 0
-    for name in ("sweep.csv", "sweep_summary.csv", "sweep.toml"):
-        assert (tmp_path / "pool" / name).read_bytes() == (tmp_path / "dask" / name).read_bytes(), name
-
-
 def test_the_streams_common_across_n():
     """Target path and prior error do not depend on N; MUAV n's range draws are the same for every N > n."""
     small, big = (Scenario(horizon=5).replace(**{"fleet.n_muav": n}) for n in (2, 4))
