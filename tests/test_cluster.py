@@ -421,9 +421,11 @@ def test_real_scheduler_and_workers_same_bytes_lost_scheduler_and_resume(tmp_pat
         if code == 0:                                      # all four finished before the kill landed
             pytest.fail("the sweep finished before the scheduler was killed; make the tasks longer")
         assert code == 1 and len(err) == 1 and f"lost connection to the scheduler at {address}" in err[0], err
+        for worker in procs[1:]:                           # the workers exit with their scheduler (docs/cluster.md)
+            assert worker.wait(timeout=60) is not None
     finally:
         _stop(procs, log)
-    # workers exit with their scheduler; a new cluster completes the sweep
+    # a new scheduler and new workers complete the sweep
     procs, address, log = _start_cluster(tmp_path, "b")
     try:
         assert main(["sweep", "--resume", str(cut), "--scheduler", address, "--quiet"]) == 0
