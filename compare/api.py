@@ -33,7 +33,8 @@ from .experiment import RunResult, Task
 from .options import check, common_parser
 
 OCP_ROWS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
-_NOT_OPTIONS = ("config", "horizon", "runs", "quiet", "yes", "scheduler")   # set otherwise, or CLI-only
+_CLI_ONLY = ("config", "quiet", "yes", "scheduler", "worker_timeout")   # the API takes a scenario and runs locally
+_NOT_OPTIONS = (*_CLI_ONLY, "horizon", "runs")                           # recorded in the scenario instead
 
 
 @dataclass
@@ -48,10 +49,11 @@ class Comparison:
     command: str                       # how to reproduce it from the shell
     wall_time: float                   # s
     tables: dict[str, pd.DataFrame] = field(repr=False)
+    executor: dict | None = None       # what ran the runs (`compare.engine.Backend.record`), for scenario.toml
 
     @classmethod
     def from_results(cls, sc: Scenario, settings: dict, results: list[RunResult], command: str,
-                     wall_time: float) -> Comparison:
+                     wall_time: float, executor: dict | None = None) -> Comparison:
         order = [method_name(m) for m in settings["methods"]] + list(OCP_ROWS)
 
         def gather(name: str) -> pd.DataFrame:
@@ -62,7 +64,8 @@ class Comparison:
         order = [m for m in order if m in set(raw["runs"]["method"])]
         raw["summary"] = tables.summary(raw["runs"], order)
         raw.update(tables.split_trajectories(gather("trajectories")))
-        return cls(sc, dict(settings), command, wall_time, {n: schema.conform(n, raw[n]) for n in schema.FILES})
+        return cls(sc, dict(settings), command, wall_time, {n: schema.conform(n, raw[n]) for n in schema.FILES},
+                   executor)
 
     # -- tables ---------------------------------------------------------------------------------------------
     @property
@@ -119,7 +122,7 @@ class Comparison:
         doc = scenario_to_dict(sc)
         doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
         doc["experiment"] = {"seed": self.settings["seed"], "runs": sc.runs, "horizon": sc.horizon,
-                             **experiment_record(argparse.Namespace(**self.settings))}
+                             **experiment_record(argparse.Namespace(**self.settings), self.executor)}
         (folder / "scenario.toml").write_text(tomlio.dumps(doc))
         for name in schema.FILES:
             engine.write_csv(self.tables[name], folder / f"{name}.csv")
@@ -168,9 +171,9 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
         A value outside its range (the same one-line message as the command line's).
     """
     known = _options()
-    unknown = sorted(set(options) - set(known) | set(options) & {"config", "quiet", "yes", "scheduler"})
+    unknown = sorted(set(options) - set(known) | set(options) & set(_CLI_ONLY))
     if unknown:
-        allowed = sorted(set(known) - {"config", "quiet", "yes", "scheduler", "jobs"})
+        allowed = sorted(set(known) - {*_CLI_ONLY, "jobs"})
         raise TypeError(f"run_comparison() got an unexpected keyword '{unknown[0]}'; allowed: {', '.join(allowed)}")
     args = argparse.Namespace(**(known | options | {"jobs": jobs}))
     if isinstance(args.methods, list | tuple):

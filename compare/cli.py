@@ -24,7 +24,7 @@ from . import checkpoint, engine, experiment, report, runner, sweep, validate
 from .api import Comparison, settings_of
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions
 from .experiment import RunResult, Task, ocp_modes
-from .options import HelpFormatter, check, common_parser, first_difference, parse_methods
+from .options import HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
 
@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-RESUMABLE = ("jobs", "scheduler", "quiet", "resume", "yes")  # options that may differ between a run and its resumption
+# options that may differ between a run and its resumption
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes")
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:
@@ -78,9 +79,11 @@ def _check_out(args) -> None:
                          "move the config or choose another --out")
 
 
-def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float):
-    """Write every file of the output folder (`compare.api.Comparison.write_files`); the summary and timing."""
-    c = Comparison.from_results(sc, settings_of(args), results, command, wall)
+def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float,
+                  executor: dict | None = None):
+    """Write every file of the output folder (`compare.api.Comparison.write_files`; `executor`: what ran the
+    runs, `engine.Backend.record`); returns the summary and timing tables."""
+    c = Comparison.from_results(sc, settings_of(args), results, command, wall, executor)
     c.write_files(folder)
     return c.tables["summary"], c.tables["timing"]
 
@@ -92,9 +95,7 @@ def _settings(args) -> dict:
 def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store]:
     """The scenario, command and opened (locked) store of the interrupted run named by ``--resume``;
     conflicting options, an edited task file or a folder in use exit 2."""
-    validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
-    if args.scheduler is not None:
-        validate.scheduler_address(args.scheduler)
+    check_executor(args)
     out = validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
     partial = checkpoint.partial_folder(out)
     if not partial.is_dir():
@@ -122,12 +123,7 @@ def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store
             if diff:
                 raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "
                                  "or start afresh")
-        commit = git_commit()
-        if commit != stored.git_commit:
-            raise UsageError(f"--resume {args.resume}: the code changed since the interrupted run (commit "
-                             f"{stored.git_commit}, now {commit}); its finished runs would mix two versions: "
-                             f"delete {partial} and start afresh")
-        engine.check_scheduler(args.scheduler, args.jobs)
+        engine.check_code_version(stored.code_version, f"--resume {args.resume}", partial)
     except BaseException:
         store.close()
         raise
@@ -190,7 +186,8 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     def create() -> checkpoint.Store:
         try:
             return checkpoint.Store.create(partial, "compare", "task.toml",
-                                           checkpoint.task_toml(sc, _settings(args), command, git_commit()))
+                                           checkpoint.task_toml(sc, _settings(args), command, git_commit(),
+                                                                 engine.code_version()))
         except FileExistsError:                    # another compare started in between
             _refuse_partial(partial, args.out)
             raise
@@ -198,9 +195,9 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     job = runner.Job(
         prog="compare", unit="run", out=out, tasks=tasks, key=lambda t: t.run,
         function=lambda: experiment.run_task, create=create, save=checkpoint.save_run, load=checkpoint.load_runs,
-        write=lambda folder, results, wall: write_outputs(folder, sc, args, results, command, wall),
+        write=lambda folder, results, wall, executor: write_outputs(folder, sc, args, results, command, wall, executor),
         describe=lambda res: f"run {res.run}: {', '.join(res.runs['method'])}", name=lambda r: f"run {r}",
-        jobs=args.jobs, scheduler=args.scheduler, quiet=args.quiet)
+        jobs=args.jobs, scheduler=args.scheduler, worker_timeout=args.worker_timeout, quiet=args.quiet)
     code, written = runner.run_job(job, store, signals)
     if code == 0 and not args.quiet:
         summary, timing = written
