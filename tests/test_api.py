@@ -14,6 +14,7 @@ import pytest
 from compare import Comparison, UsageError, run_comparison
 from compare.cli import main
 from compare.schema import FILES, TABLES
+from compare.schema import markdown as schema_markdown
 from compare.tables import mean_ci
 from ocp import Scenario, load_scenario
 
@@ -144,3 +145,9 @@ def test_intervals_of_positive_quantities_stay_positive_and_cover():
     assert mean_ci(pd.Series([4.0]))[1:] == (pytest.approx(np.nan, nan_ok=True),) * 2
     assert mean_ci(pd.Series([2.0, 2.0, 2.0])) == (2.0, 2.0, 2.0)
     assert mean_ci(skewed) == (m, lo, hi)                               # seeded: byte-reproducible CSVs
+
+
+def test_docs_outputs_quotes_the_schema():
+    text = (DOCS / "outputs.md").read_text()
+    for name in FILES:
+        assert schema_markdown(name) in text, f"docs/outputs.md: the {name}.csv table is not the schema's"

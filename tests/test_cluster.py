@@ -19,12 +19,13 @@ import pytest
 import compare.experiment as experiment
 from compare import checkpoint, cluster, engine, sweep
 from compare.cli import main
+from compare.schema import FILES
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--horizon", "2", "--ocp", "none", "--no-bound", "--methods", "b1-static,b4-random", "--quiet"]
 SWEEP = ["sweep", "N=2,3", "--runs", "2", *TINY]
 COMPARE = ["--runs", "3", *TINY]
-CSVS = ("trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv")
+CSVS = tuple(f"{t}.csv" for t in FILES if t != "timing")
 
 
 def _loopback(workers=1, threads=1):
