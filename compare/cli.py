@@ -101,13 +101,8 @@ def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], co
     write_csv(runs, folder / "runs.csv")
     write_csv(summary, folder / "summary.csv")
     write_csv(timing, folder / "timing.csv")
-    plots.rho_figure(per_slot, folder / "rho.png", order)
-    plots.pos_bound_figure(per_slot, folder / "pos_bound.png", order)
-    plots.battery_figure(per_slot, folder / "battery.png", order, sc)
-    plots.gap_figure(runs, folder / "gap.png", order)
-    plots.paths_figure(traj, folder / "paths.png", sc, int(runs["run"].min()), order)
-    if windows := {m: w for m in args.methods if (w := parse_window(m))}:
-        plots.window_figure(runs, folder / "gap_vs_window.png", windows)
+    plots.write_figures(folder, per_slot, runs, traj, sc, order,
+                        windows={m: w for m in args.methods if (w := parse_window(m))})
     (folder / "report.md").write_text(report.report_markdown(sc, summary, runs, timing, command, wall, versions))
     return summary, timing
 

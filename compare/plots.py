@@ -1,112 +1,380 @@
-"""Figures of a comparison, drawn from the CSV tables only (never from solver internals)."""
+"""Figures of a comparison, drawn from the CSV tables only (never from solver internals).
+
+Every ``*_figure`` function takes the tables (``per_slot``, ``runs``, ``trajectories`` as in the output
+folder's CSVs, read by column name) and returns a `matplotlib.figure.Figure`; none writes a file, and none
+touches pyplot's global state or the backend.  `figures` builds the comparison's set and `write_figures`
+saves it.  The figures are described in docs/outputs.md, section "Figures".
+
+The per-slot figures and the gap figure group the methods into panels by their mean gap to the run's
+reference (`tiers`), so that methods a thousand times apart never share a linear axis: near-optimal
+(gap at most `NEAR_GAP`), intermediate, and far (gap above `FAR_GAP`, drawn on a log axis).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+from ocp import Scenario
 
-from ocp import Scenario  # noqa: E402
-
-from .tables import mean_ci  # noqa: E402
+from .tables import mean_ci
 
 STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
          "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"),
          "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-.")}
 
+NEAR_GAP = 0.02     # mean gap to the reference at most 2 %: the near-optimal panel
+FAR_GAP = 1.0       # mean gap above 100 % (more than twice the reference): the far panel, log axis
 
-def _style(method: str):
-    return STYLE.get(method, (None, "-"))
+B_TRIG_GID = "b_trig"        # gids of the reference lines of battery.png (read back by the tests)
+ZERO_GID = "c2_zero"
 
 
-def _per_slot_band(per_slot: pd.DataFrame, column: str, path: Path, ylabel: str, title: str, log: bool,
-                   order: list[str], hline: tuple[float, str] | None = None) -> None:
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for method in order:
-        g = per_slot[(per_slot["method"] == method) & (per_slot["slot"] >= 1)]
-        if g.empty:
-            continue
-        stats = g.groupby("slot")[column].apply(lambda s: pd.Series(mean_ci(s), index=["m", "lo", "hi"])).unstack()
-        colour, ls = _style(method)
-        ax.plot(stats.index, stats["m"], color=colour, ls=ls, label=method)
-        ax.fill_between(stats.index, stats["lo"], stats["hi"], color=colour, alpha=0.15, lw=0)
-    if hline:
-        ax.axhline(hline[0], color="r", ls="--", lw=1, label=hline[1])
-    if log:
-        ax.set_yscale("log")
-    ax.set_xlabel("slot t")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
+def _style(method: str, i: int = 0):
+    colour, ls = STYLE.get(method, (None, "-"))
+    return colour or f"C{(i + 6) % 10}", ls
+
+
+def _num(x: float) -> str:
+    """Three significant digits, without an exponent from 1e-3 up."""
+    if not np.isfinite(x):
+        return "n/a"
+    return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.3g}" if abs(x) >= 1e-3 or x == 0 else f"{x:.2g}"
+
+
+def _pct(x: float) -> str:
+    return f"{_num(100 * x)} %" if np.isfinite(x) else "n/a"
+
+
+def _methods(df: pd.DataFrame, order: list[str] | None) -> list[str]:
+    present = list(dict.fromkeys(df["method"]))
+    return present if order is None else [m for m in order if m in set(present)]
+
+
+# ---------------------------------------------------------------------------------------------
+# The reference of each run and the panels
+# ---------------------------------------------------------------------------------------------
+
+def references(runs: pd.DataFrame) -> tuple[pd.Series, bool]:
+    """The method each run is measured against: ``runs["reference"]`` (the best feasible OCP plan) where
+    there is one; otherwise, when no run has a reference (``--ocp none``), the run's best method by mean rho.
+    Returns (run -> method, True if these are OCP references).  Runs with neither are left out."""
+    if "reference" in runs:
+        ref = runs.groupby("run")["reference"].first().fillna("").astype(str)
+        ref = ref[ref != ""]
+        if len(ref):
+            return ref, True
+    finite = runs[np.isfinite(runs["mean_rho"].to_numpy(float))]
+    if finite.empty:
+        return pd.Series(dtype=str), False
+    return finite.loc[finite.groupby("run")["mean_rho"].idxmin()].set_index("run")["method"], False
+
+
+def _gaps(runs: pd.DataFrame) -> pd.Series:
+    """Per row of runs: mean_rho over its run's reference (or best method) - 1."""
+    ref, is_ocp = references(runs)
+    if is_ocp and "gap" in runs:
+        return runs["gap"].astype(float)
+    best = runs[["run", "method", "mean_rho"]].merge(ref.rename("ref").reset_index(), on="run")
+    best = best[best["method"] == best["ref"]].set_index("run")["mean_rho"]
+    return runs["mean_rho"] / runs["run"].map(best) - 1
+
+
+def tiers(runs: pd.DataFrame, order: list[str] | None = None) -> list[tuple[str, list[str]]]:
+    """The panels of the per-slot and gap figures: (name, methods) for the near-optimal (mean gap <=
+    `NEAR_GAP`), intermediate and far (> `FAR_GAP`) methods, empty panels dropped.  A method without a
+    finite gap on any run is left out."""
+    gap = _gaps(runs).groupby(runs["method"]).mean()
+    groups = {"near": [], "mid": [], "far": []}
+    for m in _methods(runs, order):
+        g = gap.get(m, np.nan)
+        if np.isfinite(g):
+            groups["near" if g <= NEAR_GAP else "far" if g > FAR_GAP else "mid"].append(m)
+    return [(k, v) for k, v in groups.items() if v]
+
+
+_TIER_TITLE = {"near": f"near-optimal: mean gap in rho <= {100 * NEAR_GAP:g} %",
+               "mid": f"mean gap in rho {100 * NEAR_GAP:g}-{100 * FAR_GAP:g} %",
+               "far": f"far: mean gap in rho > {100 * FAR_GAP:g} % (log axis)"}
+
+
+def slot_excess(per_slot: pd.DataFrame, runs: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Per (method, run, slot >= 1): ``excess`` = the method's `column` minus the same run's reference
+    method's at that slot (slot 0, the prior, is the same for every method)."""
+    ref, _ = references(runs)
+    ps = per_slot.loc[per_slot["slot"] >= 1, ["method", "run", "slot", column]]
+    base = ps[ps["method"] == ps["run"].map(ref)][["run", "slot", column]].rename(columns={column: "_ref"})
+    out = ps.merge(base, on=["run", "slot"], how="inner")
+    out["excess"] = out[column] - out["_ref"]
+    return out.drop(columns="_ref")
+
+
+# ---------------------------------------------------------------------------------------------
+# rho.png, pos_bound.png
+# ---------------------------------------------------------------------------------------------
+
+def _excess_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None, column: str,
+                   unit: str, what: str, gap_column: str) -> Figure:
+    ref, is_ocp = references(runs)
+    ex = slot_excess(per_slot, runs, column)
+    panels = tiers(runs, order)
+    fig = Figure(figsize=(8.0, 2.9 * max(1, len(panels)) + 0.6))
+    if not panels or ex.empty:
+        ax = fig.add_subplot()
+        ax.text(0.5, 0.5, "no run has a reference to measure against", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    gap = runs[gap_column] if gap_column in runs and is_ocp else pd.Series(np.nan, index=runs.index)
+    n_runs = ex["run"].nunique()
+    for ax, (tier, methods) in zip(axes, panels, strict=True):
+        log = tier == "far"
+        for i, m in enumerate(methods):
+            g = ex[ex["method"] == m]
+            if g.empty:
+                continue
+            by = g.groupby("slot")["excess"]
+            mean, lo, hi = by.mean(), by.min(), by.max()
+            colour, ls = _style(m, i)
+            mean_gap = float(gap[runs["method"] == m].mean())           # NaN without a reference
+            label = f"{m}: mean excess {_num(g['excess'].mean())} {unit}"
+            if np.isfinite(mean_gap):
+                label += f", gap {_pct(mean_gap)}"
+            if n_ref := int((ref == m).sum()):
+                label += f" (the reference on {n_ref}/{len(ref)} runs)"
+            y, lo_, hi_ = mean.to_numpy(float), lo.to_numpy(float), hi.to_numpy(float)
+            if log:
+                y, lo_ = np.where(y > 0, y, np.nan), np.where(lo_ > 0, lo_, np.nan)
+            ax.plot(mean.index.to_numpy(), y, color=colour, ls=ls, lw=1.6, label=label, gid=m)
+            ax.fill_between(mean.index.to_numpy(), lo_, hi_, color=colour, alpha=0.15, lw=0)
+        if log:
+            ax.set_yscale("log")
+        else:
+            ax.axhline(0.0, color="k", lw=0.8, zorder=1)
+        ax.set_title(_TIER_TITLE[tier], fontsize=9, loc="left")
+        ax.set_ylabel(f"excess [{unit}]")
+        ax.grid(True, which="major" if not log else "both", alpha=0.3)
+        ax.legend(fontsize=7.5, loc="upper left" if log else "best")
+    axes[-1].set_xlabel("slot t")
+    against = ("the run's reference (its best feasible whole-horizon plan)" if is_ocp
+               else "the run's best method (no OCP reference)")
+    fig.suptitle(f"{what} per slot minus that of {against}\n"
+                 f"line: mean over {n_runs} runs, band: range over the runs; 0: as good as the reference",
+                 fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
-def rho_figure(per_slot, path, order):
-    _per_slot_band(per_slot, "rho", path, r"$\rho_t = \mathrm{tr}(J[t]^{-1})$  [m$^2$ + (m/s)$^2$]",
-                   "Sensing quality per slot (mean over runs, 95 % CI band)", True, order)
+def rho_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
+    """``rho.png``: per slot, rho_t of each method minus rho_t of the same run's reference plan, m^2 (plus
+    (m/s)^2): its mean over slots is the method's ``excess`` in runs.csv.  One panel per `tiers` group."""
+    return _excess_figure(per_slot, runs, order, "rho", r"m$^2$", r"Sensing quality $\rho_t$", "gap")
 
 
-def pos_bound_figure(per_slot, path, order):
-    _per_slot_band(per_slot, "pos_bound", path, "PCRB position bound [m]",
-                   "Tracking accuracy per slot (mean over runs, 95 % CI band)", True, order)
+def pos_bound_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
+    """``pos_bound.png``: per slot, the PCRB position bound minus the reference plan's, m; the panels are
+    those of `rho_figure` (grouped by the gap in rho, the objective), the labels give ``pos_gap``."""
+    return _excess_figure(per_slot, runs, order, "pos_bound", "m", "PCRB position bound", "pos_gap")
 
 
-def battery_figure(per_slot, path, order, sc: Scenario):
-    df = per_slot.assign(min_muav_battery_kj=per_slot["min_muav_battery"] / 1e3)
-    _per_slot_band(df, "min_muav_battery_kj", path, "lowest MUAV battery [kJ]",
-                   "Energy sustainability (mean over runs, 95 % CI band)", False, order,
-                   hline=(sc.energy.b_trig / 1e3, r"$B^{trig}$"))
+# ---------------------------------------------------------------------------------------------
+# gap.png
+# ---------------------------------------------------------------------------------------------
 
-
-def gap_figure(runs: pd.DataFrame, path: Path, order: list[str]) -> None:
-    """``gap.png``: per method and run, the bracket of the true gap to the optimum of (P): from the gap to the
-    reference (dot; the optimum is at most the reference) up to the gap to the certified lower bound
-    (triangle; the optimum is at least the bound).  Without a bound only the dots are drawn."""
-    has = lambda m, c: c in runs and np.isfinite(runs.loc[runs["method"] == m, c]).any()  # noqa: E731
-    methods = [m for m in order if m in set(runs["method"]) and (has(m, "gap") or has(m, "gap_to_bound"))]
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
+    """``gap.png``: per method and run, the bracket of the true gap to the optimum of (P): from the gap to
+    the reference (dot; the optimum is at most the reference) up to the gap to the certified lower bound
+    (triangle; the optimum is at least the bound), in %.  One panel per `tiers` group, each with its own
+    axis; the tick labels give the mean bracket.  Without a bound only the dots are drawn."""
+    ref, is_ocp = references(runs)
+    panels = tiers(runs, order) if is_ocp else []
+    fig = Figure(figsize=(max(6.0, 1.25 * sum(len(m) for _, m in panels) + 2.5), 4.8))
+    if not panels:
+        ax = fig.add_subplot()
+        ax.text(0.5, 0.5, "no OCP reference (--ocp none): no gaps to draw", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    has_bound = "gap_to_bound" in runs and np.isfinite(runs["gap_to_bound"].to_numpy(float)).any()
+    axes = fig.subplots(1, len(panels), squeeze=False, width_ratios=[len(m) + 0.6 for _, m in panels])[0]
     rng = np.random.default_rng(0)
-    for i, m in enumerate(methods, start=1):
-        g = runs[runs["method"] == m]
-        x = i + rng.uniform(-0.15, 0.15, len(g))
-        lo = 100 * g["gap"].to_numpy(float)
-        hi = 100 * g["gap_to_bound"].to_numpy(float) if "gap_to_bound" in g else np.full(len(g), np.nan)
-        colour = _style(m)[0] or f"C{i % 10}"
-        ax.vlines(x, lo, hi, color=colour, lw=1.2, alpha=0.7)
-        ax.scatter(x, lo, s=14, color=colour, zorder=3, label="gap to the reference" if i == 1 else None)
-        ax.scatter(x, hi, s=22, marker="v", facecolors="none", edgecolors=colour, zorder=3,
-                   label="gap to the certified bound" if i == 1 else None)
-    if methods:
-        ax.set_xticks(range(1, len(methods) + 1), methods)
-        ax.set_yscale("symlog", linthresh=1.0)
-        ax.legend(loc="upper left", fontsize=8)
-        lowest = np.nanmin(100 * runs.loc[runs["method"].isin(methods), "gap"].to_numpy(float), initial=0.0)
-        ax.set_ylim(bottom=min(-0.5, 2 * lowest))               # symlog's own limit reaches far below 0
-    ax.axhline(0, color="0.5", lw=1)
-    ax.set_ylabel("gap to the optimum of (P) [%]")
-    ax.set_title("True gap per run lies on the bar: [gap to reference, gap to lower bound]")
-    ax.tick_params(axis="x", labelrotation=20)
-    ax.grid(True, axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    for ax, (tier, methods) in zip(axes, panels, strict=True):
+        ticks = []
+        for i, m in enumerate(methods):
+            g = runs[runs["method"] == m]
+            lo = 100 * g["gap"].to_numpy(float)
+            hi = 100 * g["gap_to_bound"].to_numpy(float) if has_bound else np.full(len(g), np.nan)
+            x = i + rng.uniform(-0.18, 0.18, len(g))
+            colour = _style(m, i)[0]
+            ax.vlines(x, lo, hi, color=colour, lw=1.3, alpha=0.75, gid=f"{m}:bracket")
+            ax.plot(x, lo, "o", ms=4, color=colour, ls="none", gid=f"{m}:gap", zorder=3)
+            if has_bound:
+                ax.plot(x, hi, "v", ms=5, mfc="none", mec=colour, ls="none", gid=f"{m}:gap_to_bound", zorder=3)
+            bracket = _pct(np.nanmean(g["gap"]))
+            if has_bound:
+                bracket = f"[{_num(100 * np.nanmean(g['gap']))}, {_pct(np.nanmean(g['gap_to_bound']))}]"
+            ticks.append(f"{m}\n{bracket}")
+        ax.set_xticks(range(len(methods)), ticks, fontsize=8)
+        ax.set_xlim(-0.6, len(methods) - 0.4)
+        if tier == "far":
+            ax.set_yscale("log")
+        else:
+            ax.axhline(0.0, color="0.4", lw=0.8)
+        ax.set_title(_TIER_TITLE[tier], fontsize=9)
+        ax.grid(True, axis="y", which="both" if tier == "far" else "major", alpha=0.3)
+    axes[0].set_ylabel("gap to the optimum of (P) [%]")
+    handles = [Line2D([], [], marker="o", color="0.3", ls="none",
+                      label="gap to the reference (the true gap is at least this)")]
+    if has_bound:
+        handles.append(Line2D([], [], marker="v", mfc="none", mec="0.3", ls="none",
+                              label="gap to the certified lower bound (the true gap is at most this)"))
+    fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.suptitle("Each run's true gap lies on its bar: [gap to reference, gap to bound]; "
+                 "tick labels: mean over runs", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
 
 
-def window_figure(runs: pd.DataFrame, path: Path, windows: dict[str, int]) -> None:
+# ---------------------------------------------------------------------------------------------
+# battery.png
+# ---------------------------------------------------------------------------------------------
+
+def battery_figure(per_slot: pd.DataFrame, sc: Scenario, order: list[str] | None = None) -> Figure:
+    """``battery.png``: the lowest MUAV battery per slot, one panel per method (shared axes), one line per
+    run; B_trig (dashed) and 0 (C2: no battery below empty; the region below is shaded) are drawn in
+    every panel.  The panel titles count the runs that go below 0."""
+    methods = _methods(per_slot, order)
+    cols = min(3, max(1, len(methods)))
+    rows = max(1, int(np.ceil(len(methods) / cols)))
+    fig = Figure(figsize=(3.6 * cols + 0.4, 2.5 * rows + 1.0), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
+    b_trig = sc.energy.b_trig / 1e3
+    for k, (ax, m) in enumerate(zip(axes.flat, methods, strict=False)):
+        g = per_slot[per_slot["method"] == m]
+        colour, _ = _style(m, k)
+        below = 0
+        for run, r in g.groupby("run"):
+            kj = r["min_muav_battery"].to_numpy(float) / 1e3
+            below += bool((kj < 0).any())
+            ax.plot(r["slot"].to_numpy(), kj, color=colour, lw=0.9, alpha=0.75, gid=f"{m}:run{run}")
+        ax.axhspan(-1e9, 0.0, color="r", alpha=0.07, lw=0)
+        ax.axhline(0.0, color="r", lw=1.0, gid=ZERO_GID, label="0: C2 (battery never below empty)")
+        ax.axhline(b_trig, color="0.25", ls="--", lw=1.0, gid=B_TRIG_GID,
+                   label=f"$B^{{trig}}$ = {b_trig:g} kJ (charging trigger)")
+        ax.set_title(f"{m}: {below}/{g['run'].nunique()} runs below 0", fontsize=9,
+                     color="r" if below else "k")
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(methods):]:
+        ax.set_axis_off()
+    lows = per_slot["min_muav_battery"].to_numpy(float) / 1e3
+    lows = lows[np.isfinite(lows)]
+    if len(lows):
+        span = max(float(lows.max()), b_trig) - min(float(lows.min()), 0.0)
+        axes[0, 0].set_ylim(min(float(lows.min()), 0.0) - 0.05 * span, max(float(lows.max()), b_trig) + 0.05 * span)
+    fig.supylabel("lowest battery over the MUAVs [kJ]", fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("slot t")
+    handles = [Line2D([], [], color="0.25", ls="--", label=f"$B^{{trig}}$ = {b_trig:g} kJ (charging trigger)"),
+               Line2D([], [], color="r", label="0 kJ: C2 bound (shaded: violated)"),
+               Line2D([], [], color="0.5", lw=0.9, label="one line per run")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle("Energy: the lowest MUAV battery per slot", fontsize=10)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# paths.png
+# ---------------------------------------------------------------------------------------------
+
+MUAV_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
+                "tab:cyan")
+CUAV_COLOURS = ("0.35", "0.6", "0.15", "0.75")
+
+
+def paths_figure(trajectories: pd.DataFrame, sc: Scenario, run: int | None = None,
+                 order: list[str] | None = None) -> Figure:
+    """``paths.png``: horizontal paths in one run (default: the lowest run number), one panel per method on
+    shared axes, one legend: the target (red), each MUAV in its own colour, the CUAVs dashed grey, a start
+    dot per UAV, the slots a MUAV receives WPT as a wide yellow band under its path, the base station."""
+    traj = trajectories
+    run = int(traj["run"].min()) if run is None else run
+    methods = _methods(traj, order)
+    cols = min(3, max(1, len(methods)))
+    rows = max(1, int(np.ceil(len(methods) / cols)))
+    shown = traj[(traj["run"] == run) & traj["method"].isin(methods)]
+    xs = np.append(shown["x"].to_numpy(float), sc.radio.bs_position[0])
+    ys = np.append(shown["y"].to_numpy(float), sc.radio.bs_position[1])
+    pad = 0.04 * max(np.nanmax(xs) - np.nanmin(xs), np.nanmax(ys) - np.nanmin(ys), 1.0)
+    xlim, ylim = (np.nanmin(xs) - pad, np.nanmax(xs) + pad), (np.nanmin(ys) - pad, np.nanmax(ys) + pad)
+    width = 3.9                                              # inches per panel; the height keeps 1 m = 1 m
+    height = width * min(max((ylim[1] - ylim[0]) / (xlim[1] - xlim[0]), 0.3), 3.0)
+    fig = Figure(figsize=(width * cols + 0.6, (height + 0.45) * rows + 1.1), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
+    n_muav = n_cuav = 0
+    for ax, m in zip(axes.flat, methods, strict=False):
+        g = traj[(traj["method"] == m) & (traj["run"] == run)]
+        tgt = g[g["kind"] == "target"].sort_values("slot")
+        ax.plot(tgt["x"], tgt["y"], color="r", lw=2.2, alpha=0.8, zorder=2, gid="target")
+        ax.plot(tgt["x"].iloc[:1], tgt["y"].iloc[:1], "o", color="r", ms=4, zorder=2)
+        for i, a in g[g["kind"] == "cuav"].groupby("index"):
+            a = a.sort_values("slot")
+            c = CUAV_COLOURS[int(i) % len(CUAV_COLOURS)]
+            ax.plot(a["x"], a["y"], color=c, ls="--", lw=1.0, zorder=3, gid=f"cuav{int(i)}")
+            ax.plot(a["x"].iloc[0], a["y"].iloc[0], "s", color=c, ms=3.5, zorder=4)
+            n_cuav = max(n_cuav, int(i) + 1)
+        for i, a in g[g["kind"] == "muav"].groupby("index"):
+            a = a.sort_values("slot")
+            c = MUAV_COLOURS[int(i) % len(MUAV_COLOURS)]
+            charging = a["wpt_power"].fillna(0).to_numpy(float) > 0
+            if charging.any():
+                ax.plot(np.where(charging, a["x"], np.nan), np.where(charging, a["y"], np.nan), color="gold",
+                        lw=6, alpha=0.7, solid_capstyle="round", zorder=1, gid=f"muav{int(i)}:charging")
+                # an isolated charging slot has no segment to draw: a dot of the same band
+                ax.plot(a["x"][charging], a["y"][charging], "o", color="gold", ms=5, alpha=0.7, zorder=1)
+            ax.plot(a["x"], a["y"], color=c, lw=1.1, zorder=3, gid=f"muav{int(i)}")
+            ax.plot(a["x"].iloc[0], a["y"].iloc[0], "o", color=c, ms=4, zorder=4)
+            n_muav = max(n_muav, int(i) + 1)
+        bs = sc.radio.bs_position
+        ax.plot(bs[0], bs[1], "ks", ms=6, zorder=4)
+        ax.set_title(m, fontsize=9)
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(methods):]:
+        ax.set_axis_off()
+    axes[0, 0].set_xlim(*xlim)                              # shared: one window for every panel
+    axes[0, 0].set_ylim(*ylim)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y [m]")
+    for ax in axes[-1]:
+        ax.set_xlabel("x [m]")
+    handles = [Line2D([], [], color="r", lw=2.2, label="target")]
+    handles += [Line2D([], [], color=MUAV_COLOURS[i % len(MUAV_COLOURS)], lw=1.1, label=f"MUAV {i}")
+                for i in range(n_muav)]
+    handles += [Line2D([], [], color=CUAV_COLOURS[i % len(CUAV_COLOURS)], ls="--", lw=1.0, label=f"CUAV {i}")
+                for i in range(n_cuav)]
+    handles += [Line2D([], [], color="gold", lw=6, alpha=0.7, label="MUAV receiving WPT"),
+                Line2D([], [], marker="o", color="0.3", ls="none", ms=4, label="start"),
+                Line2D([], [], marker="s", color="k", ls="none", ms=6, label="base station")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
+    fig.suptitle(f"Horizontal paths in run {run}", fontsize=10)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# gap_vs_window.png, gap_vs_<field>.png
+# ---------------------------------------------------------------------------------------------
+
+def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
     """``gap_vs_window.png``: each mpc-W's gap (mean, 95 % CI) against W, with RHAO, rhao-mm and the
     reference (gap 0) as horizontal lines.  Without a reference (``--ocp none``) the mean rho is drawn
     instead, and there is no reference line."""
     gaps = np.isfinite(runs["gap"]).any() if "gap" in runs else False
     column, unit = ("gap", 100.0) if gaps else ("mean_rho", 1.0)
-    fig, ax = plt.subplots(figsize=(7.0, 4.5))
+    fig = Figure(figsize=(7.0, 4.5))
+    ax = fig.add_subplot()
     pts = sorted((w, mean_ci(runs.loc[runs["method"] == m, column].dropna() * unit)) for m, w in windows.items())
     if pts:
         w = np.array([p[0] for p in pts], dtype=float)
@@ -130,42 +398,10 @@ def window_figure(runs: pd.DataFrame, path: Path, windows: dict[str, int]) -> No
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
-def paths_figure(traj: pd.DataFrame, path: Path, sc: Scenario, run: int, methods: list[str]) -> None:
-    """Horizontal paths in one run: target, MUAVs and CUAVs, charging events, the base station."""
-    methods = [m for m in methods if m in set(traj["method"])]
-    cols = min(3, max(1, len(methods)))
-    rows = int(np.ceil(len(methods) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.6 * rows), squeeze=False)
-    for ax, method in zip(axes.flat, methods, strict=False):
-        g = traj[(traj["method"] == method) & (traj["run"] == run)]
-        tgt = g[g["kind"] == "target"]
-        ax.plot(tgt["x"], tgt["y"], "r-", lw=2, label="target")
-        for kind, colour in (("muav", "C0"), ("cuav", "C2")):
-            for i, a in g[g["kind"] == kind].groupby("index"):
-                ax.plot(a["x"], a["y"], color=colour, lw=1, label=kind.upper() if i == 0 else None)
-                ax.plot(a["x"].iloc[0], a["y"].iloc[0], "o", color=colour, ms=4)
-        charging = g[(g["kind"] == "muav") & (g["wpt_power"] > 0)]
-        ax.plot(charging["x"], charging["y"], "y*", ms=9, mec="k", mew=0.5, label="charging", ls="none")
-        bs = sc.radio.bs_position
-        ax.plot(bs[0], bs[1], "ks", ms=8, label="BS")
-        ax.set_title(f"{method}, run {run}")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    for ax in list(axes.flat)[len(methods):]:
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path: Path, order: list[str]) -> None:
+def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order: list[str]) -> Figure:
     """The gap (mean, 95 % CI band) against one swept field's value, one line per method of `order`.
 
     Drawn from `sweep_summary.csv`.  With other fields swept too, one panel per combination of their
@@ -180,7 +416,8 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path:
     panels = list(summary.groupby(others, sort=False)) if others else [((), summary)]
     cols = min(3, len(panels))
     rows = int(np.ceil(len(panels) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 4.5 * rows), squeeze=False)
+    fig = Figure(figsize=(6.5 * cols, 4.5 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, (key, g) in zip(axes.flat, panels, strict=False):
         values = list(dict.fromkeys(g[field]))
         numeric = all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
@@ -217,5 +454,40 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], path:
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# The set of a comparison, and saving
+# ---------------------------------------------------------------------------------------------
+
+DPI = {"paths.png": 110}
+
+
+def figures(per_slot: pd.DataFrame, runs: pd.DataFrame, trajectories: pd.DataFrame, sc: Scenario,
+            order: list[str] | None = None, windows: dict[str, int] | None = None) -> dict[str, Figure]:
+    """The figures of one comparison by file name: rho.png, pos_bound.png, battery.png, gap.png, paths.png
+    (run: the lowest run number) and, with `windows` (mpc-W method -> W), gap_vs_window.png."""
+    out = {"rho.png": rho_figure(per_slot, runs, order),
+           "pos_bound.png": pos_bound_figure(per_slot, runs, order),
+           "battery.png": battery_figure(per_slot, sc, order),
+           "gap.png": gap_figure(runs, order),
+           "paths.png": paths_figure(trajectories, sc, int(runs["run"].min()), order)}
+    if windows:
+        out["gap_vs_window.png"] = window_figure(runs, windows)
+    return out
+
+
+def save(fig: Figure, path: Path, dpi: int = 120) -> Path:
+    """Write `fig` to `path` (format from the suffix) and return the path."""
+    fig.savefig(path, dpi=dpi)
+    return Path(path)
+
+
+def write_figures(folder: Path, per_slot: pd.DataFrame, runs: pd.DataFrame, trajectories: pd.DataFrame,
+                  sc: Scenario, order: list[str] | None = None,
+                  windows: dict[str, int] | None = None) -> list[Path]:
+    """Save `figures` into `folder`; returns the paths written."""
+    return [save(fig, Path(folder) / name, DPI.get(name, 120))
+            for name, fig in figures(per_slot, runs, trajectories, sc, order, windows).items()]
+

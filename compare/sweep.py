@@ -330,8 +330,8 @@ def write_sweep_outputs(folder: Path, base: Scenario, grid: dict[str, list], poi
     write_csv(summary, folder / "sweep_summary.csv")
     write_csv(timing, folder / "sweep_timing.csv")
     for field in grid:
-        plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], folder / _figure_name(field),
-                               figure_methods(order))
+        plots.save(plots.sweep_gap_figure(summary, field, [f for f in grid if f != field], figure_methods(order)),
+                   folder / _figure_name(field))
     return summary
 
 

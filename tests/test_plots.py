@@ -1,0 +1,253 @@
+"""The figures draw the right numbers: every check reads the plotted data back from the figure's artists and
+compares it with values computed here, independently, from the tables (loops over runs and slots, not the
+module's pandas code)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+
+from compare import plots, tables
+from ocp import Scenario
+
+T = 6
+RUNS = 3
+# per method: a multiplier of the common per-slot rho (> 1: worse); the OCP candidates are near 1
+SCALE = {"rhao": 1.15, "rhao-mm": 1.004, "b1-static": 30.0, "b3-greedy": 1.6,
+         "ocp-relaxed": 1.0, "ocp-fixed": 1.0003, "ocp-rounded": 1.0}
+ORDER = list(SCALE)
+
+
+@pytest.fixture(scope="module")
+def tabs():
+    """Tables in the layout of the output CSVs (with an extra column the figures must ignore).  Run 0's
+    reference is ocp-relaxed, run 1's ocp-rounded; on run 2 ocp-relaxed is best but infeasible, so the
+    reference is ocp-rounded."""
+    rng = np.random.default_rng(7)
+    rows, per_slot = [], []
+    for run in range(RUNS):
+        base = 1.0 + rng.uniform(0, 0.5, T + 1)
+        base[0] = 50.0                                         # slot 0: the prior, common to every method
+        for m, k in SCALE.items():
+            noise = 1 + rng.uniform(0, 0.02, T + 1) * (k > 1.01)
+            tweak = {(0, "ocp-rounded"): 1.001, (1, "ocp-relaxed"): 1.001, (2, "ocp-relaxed"): 0.999,
+                     (2, "ocp-rounded"): 1.0001}.get((run, m), 1.0)
+            rho = base * k * noise * tweak
+            rho[0] = base[0]
+            pos = np.sqrt(rho) * 0.7
+            batt = 12000 - np.arange(T + 1) * (1500 if m == "rhao" and run != 1 else 900) * (1 + 0.1 * run)
+            for t in range(T + 1):
+                per_slot.append({"method": m, "run": run, "slot": t, "rho": rho[t], "pos_bound": pos[t],
+                                 "min_muav_battery": batt[t], "min_cuav_battery": 6e4, "extra": "x"})
+            rows.append({"method": m, "run": run, "mean_rho": rho[1:].mean(), "mean_pos_bound": pos[1:].mean(),
+                         "min_muav_battery": batt.min(), "iterations": 1, "extra": "x",
+                         "feasible": not (run == 2 and m == "ocp-relaxed"), "lower_bound": 0.99 * base[1:].mean()})
+    runs = tables.add_gaps(pd.DataFrame(rows))
+    traj = []
+    for m in ORDER:
+        for t in range(T + 1):
+            traj.append({"method": m, "run": 0, "slot": t, "kind": "target", "index": 0, "x": 10.0 * t, "y": 5.0 * t})
+            for i in range(3):
+                charging = m == "rhao" and i == 1 and t in (2, 3, 5)
+                traj.append({"method": m, "run": 0, "slot": t, "kind": "muav", "index": i, "x": 10.0 * t + i,
+                             "y": 50.0 * i - t, "wpt_power": 500.0 if charging else 0.0,
+                             "wpt_from": 0.0 if charging else np.nan})
+            for j in range(2):
+                traj.append({"method": m, "run": 0, "slot": t, "kind": "cuav", "index": j, "x": -20.0 * j,
+                             "y": 3.0 * t, "wpt_power": 0.0})
+    return pd.DataFrame(per_slot), runs, pd.DataFrame(traj).assign(extra="x")
+
+
+def _reference(per_slot: pd.DataFrame, runs: pd.DataFrame, run: int) -> str:
+    """The best feasible OCP candidate of the run, found by a plain loop."""
+    best, name = np.inf, None
+    for m in ORDER:
+        if not m.startswith("ocp-"):
+            continue
+        r = runs[(runs["method"] == m) & (runs["run"] == run)].iloc[0]
+        if r["feasible"] and r["mean_rho"] < best:
+            best, name = r["mean_rho"], m
+    return name
+
+
+def _value(per_slot, m, run, t, column):
+    g = per_slot[(per_slot["method"] == m) & (per_slot["run"] == run) & (per_slot["slot"] == t)]
+    assert len(g) == 1
+    return float(g[column].iloc[0])
+
+
+def _lines(fig: Figure, gid: str):
+    return [(ax, ln) for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == gid]
+
+
+def test_the_references_are_the_best_feasible_ocp_plan_of_each_run(tabs):
+    per_slot, runs, _ = tabs
+    assert [_reference(per_slot, runs, r) for r in range(RUNS)] == ["ocp-relaxed", "ocp-rounded", "ocp-rounded"]
+    ref, is_ocp = plots.references(runs)
+    assert is_ocp and list(ref) == ["ocp-relaxed", "ocp-rounded", "ocp-rounded"]
+
+
+@pytest.mark.parametrize("column, draw", [("rho", plots.rho_figure), ("pos_bound", plots.pos_bound_figure)])
+def test_per_slot_lines_are_the_mean_excess_over_each_runs_reference(tabs, column, draw):
+    per_slot, runs, _ = tabs
+    fig = draw(per_slot, runs, ORDER)
+    refs = [_reference(per_slot, runs, r) for r in range(RUNS)]
+    for m in ORDER:
+        (ax, line), = _lines(fig, m)
+        x, y = line.get_xdata(), line.get_ydata()
+        assert list(x) == list(range(1, T + 1))                      # slot 0 (the prior) is not drawn
+        expected = [np.mean([_value(per_slot, m, r, t, column) - _value(per_slot, refs[r], r, t, column)
+                             for r in range(RUNS)]) for t in range(1, T + 1)]
+        np.testing.assert_allclose(y, expected, rtol=1e-12, atol=1e-15)
+        # the label's mean excess is runs.csv's excess (mean rho is the mean over slots 1..T)
+        if column == "rho":
+            label = line.get_label()
+            assert f"mean excess {plots._num(runs.loc[runs['method'] == m, 'excess'].mean())} " in label
+            assert f"gap {plots._pct(runs.loc[runs['method'] == m, 'gap'].mean())}" in label
+
+
+def test_panels_keep_far_methods_off_the_near_optimal_linear_axis(tabs):
+    per_slot, runs, _ = tabs
+    assert plots.tiers(runs, ORDER) == [("near", ["rhao-mm", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]),
+                                        ("mid", ["rhao", "b3-greedy"]), ("far", ["b1-static"])]
+    fig = plots.rho_figure(per_slot, runs, ORDER)
+    axis = {m: _lines(fig, m)[0][0] for m in ORDER}
+    assert axis["rhao-mm"] is axis["ocp-fixed"] and axis["rhao-mm"].get_yscale() == "linear"
+    assert axis["rhao"] is axis["b3-greedy"] is not axis["rhao-mm"] and axis["rhao"].get_yscale() == "linear"
+    assert axis["b1-static"].get_yscale() == "log" and axis["b1-static"] not in (axis["rhao"], axis["rhao-mm"])
+    # the near-optimal axis is scaled to its own methods: rhao-mm's excess fills a visible part of it
+    lo, hi = axis["rhao-mm"].get_ylim()
+    assert max(_lines(fig, "rhao-mm")[0][1].get_ydata()) > 0.3 * (hi - lo)
+
+
+def test_gap_brackets_run_from_the_gap_to_reference_to_the_gap_to_bound(tabs):
+    per_slot, runs, _ = tabs
+    fig = plots.gap_figure(runs, ORDER)
+    refs = [_reference(per_slot, runs, r) for r in range(RUNS)]
+    for m in ORDER:
+        g = runs[runs["method"] == m].sort_values("run")
+        rho = [float(g.loc[g["run"] == r, "mean_rho"].iloc[0]) for r in range(RUNS)]
+        ref = [float(runs.loc[(runs["method"] == refs[r]) & (runs["run"] == r), "mean_rho"].iloc[0])
+               for r in range(RUNS)]
+        gap = 100 * (np.array(rho) / ref - 1)
+        to_bound = 100 * (np.array(rho) / g["lower_bound"].to_numpy(float) - 1)
+        np.testing.assert_allclose(gap, 100 * g["gap"].to_numpy(float), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(to_bound, 100 * g["gap_to_bound"].to_numpy(float), rtol=1e-12)
+        (_, dots), = _lines(fig, f"{m}:gap")
+        (_, tris), = _lines(fig, f"{m}:gap_to_bound")
+        np.testing.assert_allclose(dots.get_ydata(), gap, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(tris.get_ydata(), to_bound, rtol=1e-12)
+        bars = [c for ax in fig.axes for c in ax.collections
+                if isinstance(c, LineCollection) and c.get_gid() == f"{m}:bracket"]
+        assert len(bars) == 1
+        segments = bars[0].get_segments()
+        np.testing.assert_allclose([s[0, 1] for s in segments], gap, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose([s[1, 1] for s in segments], to_bound, rtol=1e-12)
+        np.testing.assert_allclose([s[0, 0] for s in segments], dots.get_xdata())   # one bar per dot
+    tick_text = [t.get_text() for ax in fig.axes for t in ax.get_xticklabels()]
+    mm = runs[runs["method"] == "rhao-mm"]
+    assert (f"rhao-mm\n[{plots._num(100 * mm['gap'].mean())}, {plots._pct(mm['gap_to_bound'].mean())}]"
+            in tick_text)
+
+
+def test_battery_panels_draw_every_run_and_the_b_trig_and_zero_lines():
+    sc = Scenario()
+    drain = {("a", 1): 2500.0}                                     # J per slot; one run of "a" runs dry
+    rows = [{"method": m, "run": r, "slot": t, "min_muav_battery": 12000.0 - t * drain.get((m, r), 900.0),
+             "rho": 1.0, "extra": 0} for m in ("a", "b") for r in range(2) for t in range(7)]
+    per_slot = pd.DataFrame(rows)
+    fig = plots.battery_figure(per_slot, sc, ["a", "b"])
+    panels = [ax for ax in fig.axes if ax.get_lines()]
+    assert len(panels) == 2
+    for ax, m in zip(panels, ("a", "b"), strict=True):
+        gids = {ln.get_gid(): ln for ln in ax.get_lines()}
+        assert np.allclose(gids[plots.B_TRIG_GID].get_ydata(), sc.energy.b_trig / 1e3)
+        assert np.allclose(gids[plots.ZERO_GID].get_ydata(), 0.0)
+        assert gids[plots.B_TRIG_GID].get_linestyle() != gids["a:run0" if m == "a" else "b:run0"].get_linestyle()
+        for r in range(2):
+            want = [12.0 - t * (2.5 if (m, r) == ("a", 1) else 0.9) for t in range(7)]
+            np.testing.assert_allclose(gids[f"{m}:run{r}"].get_ydata(), want)
+    assert panels[0].get_title().startswith("a: 1/2 runs below 0")
+    assert panels[1].get_title().startswith("b: 0/2 runs below 0")
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert any("B^{trig}" in t and "6 kJ" in t for t in legend) and any("C2" in t for t in legend)
+    lo, hi = panels[0].get_ylim()
+    assert lo < -3.0 and hi >= 12.0                                # the lowest run and the start are in view
+
+
+def test_paths_share_axes_one_legend_distinct_muavs_and_charging_under_the_path(tabs):
+    _, _, traj = tabs
+    fig = plots.paths_figure(traj, Scenario(), 0, ORDER)
+    panels = [ax for ax in fig.axes if ax.get_lines()]
+    assert len(panels) == len(ORDER)
+    assert all(ax.get_shared_x_axes().joined(panels[0], ax) and ax.get_shared_y_axes().joined(panels[0], ax)
+               for ax in panels)
+    assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert {"MUAV 0", "MUAV 1", "MUAV 2", "CUAV 0", "CUAV 1", "target"} <= set(legend)
+    rhao = panels[ORDER.index("rhao")]
+    lines = {ln.get_gid(): ln for ln in rhao.get_lines() if ln.get_gid()}
+    assert len({lines[f"muav{i}"].get_color() for i in range(3)}) == 3
+    for i in range(3):
+        want = traj[(traj["method"] == "rhao") & (traj["kind"] == "muav") & (traj["index"] == i)]
+        np.testing.assert_allclose(lines[f"muav{i}"].get_xdata(), want["x"])
+        np.testing.assert_allclose(lines[f"muav{i}"].get_ydata(), want["y"])
+    band = lines["muav1:charging"]
+    assert band.get_zorder() < lines["muav1"].get_zorder()          # the band never covers a path
+    slots = np.flatnonzero(np.isfinite(np.asarray(band.get_xdata(), float)))
+    assert list(slots) == [2, 3, 5]
+    assert "muav0:charging" not in lines
+    # every method's paths lie inside the one shared window, and so does the base station
+    x0, x1 = panels[0].get_xlim()
+    y0, y1 = panels[0].get_ylim()
+    assert x0 <= traj["x"].min() and x1 >= traj["x"].max() and y0 <= min(traj["y"].min(), 0) and y1 >= traj["y"].max()
+
+
+def test_without_an_ocp_reference_the_excess_is_over_each_runs_best_method(tabs):
+    per_slot, runs, _ = tabs
+    methods = [m for m in ORDER if not m.startswith("ocp-")]
+    ps = per_slot[per_slot["method"].isin(methods)]
+    rn = tables.add_gaps(runs[runs["method"].isin(methods)].drop(columns=["reference", "gap"]))
+    assert (rn["reference"] == "").all()
+    ref, is_ocp = plots.references(rn)
+    assert not is_ocp
+    fig = plots.rho_figure(ps, rn, methods)
+    for m in methods:
+        best = [min(methods, key=lambda k: float(rn.loc[(rn["method"] == k) & (rn["run"] == r), "mean_rho"].iloc[0]))
+                for r in range(RUNS)]
+        assert best == [ref[r] for r in range(RUNS)]
+        expected = [np.mean([_value(ps, m, r, t, "rho") - _value(ps, best[r], r, t, "rho") for r in range(RUNS)])
+                    for t in range(1, T + 1)]
+        np.testing.assert_allclose(_lines(fig, m)[0][1].get_ydata(), expected, rtol=1e-12, atol=1e-15)
+    assert "best method" in fig.get_suptitle()
+    gap = plots.gap_figure(rn, methods)                             # no reference: no bars, a plain statement
+    assert not [c for ax in gap.axes for c in ax.collections] and "no OCP reference" in gap.axes[0].texts[0].get_text()
+
+
+def test_figures_are_returned_unwritten_and_write_figures_saves_them(tabs, tmp_path):
+    per_slot, runs, traj = tabs
+    figs = plots.figures(per_slot, runs, traj, Scenario(), ORDER)
+    assert set(figs) == {"rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png"}
+    assert all(isinstance(f, Figure) for f in figs.values()) and not list(tmp_path.iterdir())
+    written = plots.write_figures(tmp_path, per_slot, runs, traj, Scenario(), ORDER, windows={})
+    assert sorted(p.name for p in written) == sorted(figs)
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in written)
+
+
+def test_importing_and_drawing_touch_neither_pyplot_nor_the_backend():
+    code = ("import sys, matplotlib; before = matplotlib.rcParams._get_backend_or_none()\n"
+            "import compare.plots, compare.cli, compare.sweep\n"
+            "from ocp import Scenario; import pandas as pd\n"
+            "compare.plots.battery_figure(pd.DataFrame({'method': ['a'], 'run': [0], 'slot': [0],"
+            " 'min_muav_battery': [1.0]}), Scenario())\n"
+            "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
+            "assert matplotlib.rcParams._get_backend_or_none() == before, 'backend set'\n")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "MPLBACKEND"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
