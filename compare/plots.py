@@ -379,7 +379,8 @@ def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
     if pts:
         w = np.array([p[0] for p in pts], dtype=float)
         m, lo, hi = (np.array([p[1][k] for p in pts]) for k in range(3))
-        ax.errorbar(w, m, yerr=[m - lo, hi - m], fmt="o-", color="C6", capsize=3, label="mpc-W")
+        bars = ax.errorbar(w, m, yerr=[m - lo, hi - m], fmt="o-", color="C6", capsize=3, label="mpc-W")
+        bars.lines[0].set_gid("mpc-W")
         ax.set_xscale("log")
         ax.minorticks_off()
         ax.set_xticks(w, [str(int(x)) for x in w])
@@ -388,10 +389,10 @@ def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
         if len(g):
             colour, _ = _style(method)
             mean, lo, hi = mean_ci(g)
-            ax.axhline(mean, color=colour, ls="--", label=method)
+            ax.axhline(mean, color=colour, ls="--", label=method, gid=method)
             ax.axhspan(lo, hi, color=colour, alpha=0.1, lw=0)
     if gaps:
-        ax.axhline(0.0, color="k", lw=1, label="reference (whole-horizon OCP)")
+        ax.axhline(0.0, color="k", lw=1, label="reference (whole-horizon OCP)", gid="reference")
     ax.set_xlabel("window W [slots]")
     ax.set_ylabel("gap to the whole-horizon reference [%]" if gaps else r"mean $\rho$ [m$^2$]")
     ax.set_title("mpc-W: gap against the window W (mean over runs, 95 % CI)")
@@ -402,58 +403,77 @@ def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
 
 
 def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order: list[str]) -> Figure:
-    """The gap (mean, 95 % CI band) against one swept field's value, one line per method of `order`.
+    """The gap (mean over runs, 95 % CI band) against one swept field's value, one line per method of
+    `order`, on a log axis; with a certified bound, the mean gap to the bound as a thin dashed line of the
+    same colour (the true gap lies between the two).
 
-    Drawn from `sweep_summary.csv`.  With other fields swept too, one panel per combination of their
-    values.  Without any OCP reference (``--ocp none``) there is no gap: the excess over the best method
-    of each run, mean_rho / min_method mean_rho - 1, is drawn instead and the axis says so.
+    Drawn from `sweep_summary.csv`.  The far methods (median gap over the points above `FAR_GAP`) get their
+    own row of panels; with other fields swept too, one column per combination of their values.  A band is
+    drawn where the interval's lower end is positive.  Without any OCP reference (``--ocp none``) there is
+    no gap: the excess over the best method of each run, mean_rho / min_method mean_rho - 1, is drawn
+    instead and the axis says so; a panel holding a zero (a method best on every run) is linear.
     """
     use_gap = np.isfinite(summary["gap"].to_numpy(float)).any()
     col, shift = ("gap", 0.0) if use_gap else ("ratio_to_best", 1.0)
-    floor = -100.0 if use_gap else 0.0            # mean_rho > 0; no method beats the best of its run
-    ylabel = ("gap to the whole-horizon reference [%]" if use_gap
+    bound = use_gap and "gap_to_bound" in summary and np.isfinite(summary["gap_to_bound"].to_numpy(float)).any()
+    ylabel = ("gap to the optimum of (P) [%]" if use_gap
               else "excess over the run's best method [%]\n(no OCP reference: mean_rho / best - 1)")
+    median = {m: float(np.nanmedian(summary.loc[summary["method"] == m, col].to_numpy(float) - shift))
+              if np.isfinite(summary.loc[summary["method"] == m, col].to_numpy(float)).any() else np.nan
+              for m in order}
+    rows_of = [r for r in ([m for m in order if median[m] <= FAR_GAP], [m for m in order if median[m] > FAR_GAP])
+               if r]
     panels = list(summary.groupby(others, sort=False)) if others else [((), summary)]
-    cols = min(3, len(panels))
-    rows = int(np.ceil(len(panels) / cols))
-    fig = Figure(figsize=(6.5 * cols, 4.5 * rows))
-    axes = fig.subplots(rows, cols, squeeze=False)
-    for ax, (key, g) in zip(axes.flat, panels, strict=False):
+    fig = Figure(figsize=(max(7.5, 6.0 * len(panels) + 0.5), 3.8 * len(rows_of) + 0.6), layout="constrained")
+    axes = fig.subplots(len(rows_of), len(panels), squeeze=False, sharex="col")
+    for c, (key, g) in enumerate(panels):
         values = list(dict.fromkeys(g[field]))
         numeric = all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
                       for v in values)
         pos = {v: (float(v) if numeric else i) for i, v in enumerate(values)}
-        for method in order:
-            s = g[(g["method"] == method) & np.isfinite(g[col].to_numpy(float))]
-            if s.empty:
-                continue
-            x = s[field].map(pos).to_numpy(float)
-            colour, ls = _style(method)
-            ax.plot(x, 100 * (s[col] - shift), color=colour, ls=ls, marker="o", ms=4, label=method)
-            ax.fill_between(x, np.maximum(100 * (s[f"{col}_ci_low"] - shift), floor),
-                            100 * (s[f"{col}_ci_high"] - shift),
-                            color=colour, alpha=0.15, lw=0)
-        if not numeric:
-            ax.set_xticks(list(pos.values()), [str(v) for v in values])
-        elif all(float(v).is_integer() for v in values):
-            ax.set_xticks([float(v) for v in values])
-        ax.set_yscale("symlog", linthresh=1.0)
-        ax.set_ylim(bottom=max(ax.get_ylim()[0], floor - 0.5 if floor == 0 else 1.2 * floor))
-        ax.axhline(0, color="0.5", lw=1)
-        ax.set_xlabel(field)
-        ax.set_ylabel(ylabel)
         key = key if isinstance(key, tuple) else (key,)
         where = ", ".join(f"{o} = {v}" for o, v in zip(others, key, strict=True))
         missing = [v for v in values if not np.isfinite(g.loc[g[field] == v, col].to_numpy(float)).any()]
         if use_gap and missing:
             where += ("; " if where else "") + f"no feasible reference at {field} = {', '.join(map(str, missing))}"
-        ax.set_title(f"{'Gap' if use_gap else 'Excess'} vs {field} (mean, 95 % CI)" + (f"\n{where}" if where else ""),
-                     fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, ncol=2)
-    for ax in list(axes.flat)[len(panels):]:
-        ax.axis("off")
-    fig.tight_layout()
+        for r, methods in enumerate(rows_of):
+            ax = axes[r, c]
+            drawn = []
+            for i, method in enumerate(methods):
+                s_ = g[(g["method"] == method) & np.isfinite(g[col].to_numpy(float))]
+                if s_.empty:
+                    continue
+                x = s_[field].map(pos).to_numpy(float)
+                y = 100 * (s_[col].to_numpy(float) - shift)
+                colour, ls = _style(method, i)
+                ax.plot(x, y, color=colour, ls=ls, marker="o", ms=4, label=method, gid=method)
+                lo = 100 * (s_[f"{col}_ci_low"].to_numpy(float) - shift)
+                ax.fill_between(x, np.where(lo > 0, lo, np.nan), 100 * (s_[f"{col}_ci_high"].to_numpy(float) - shift),
+                                color=colour, alpha=0.12, lw=0)
+                drawn.append(y)
+                if bound:
+                    ax.plot(x, 100 * s_["gap_to_bound"].to_numpy(float), color=colour, ls="-", lw=0.8, alpha=0.6,
+                            marker="v", ms=4, mfc="none", gid=f"{method}:gap_to_bound")
+            if drawn and np.nanmin(np.concatenate(drawn)) > 0:
+                ax.set_yscale("log")
+            else:
+                ax.axhline(0, color="0.5", lw=1)
+            if not numeric:
+                ax.set_xticks(list(pos.values()), [str(v) for v in values])
+            elif all(float(v).is_integer() for v in values):
+                ax.set_xticks([float(v) for v in values])
+            ax.set_ylabel(ylabel, fontsize=9)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8, ncol=2)
+            title = ("far: median gap > 100 %" if methods is rows_of[-1] and len(rows_of) > 1 and
+                     median[methods[0]] > FAR_GAP else "")
+            ax.set_title("; ".join(t for t in (where, title) if t), fontsize=9)
+        axes[-1, c].set_xlabel(field)
+    head = f"{'Gap' if use_gap else 'Excess'} vs {field}: mean over runs (dots), 95 % CI (band)"
+    if use_gap:
+        head += "\ndots: gap to the reference" + ("; triangles: gap to the certified bound (the true gap lies "
+                                                  "between)" if bound else "")
+    fig.suptitle(head, fontsize=10)
     return fig
 
 

@@ -251,3 +251,41 @@ def test_importing_and_drawing_touch_neither_pyplot_nor_the_backend():
     env = {k: v for k, v in __import__("os").environ.items() if k != "MPLBACKEND"}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
+
+
+def test_window_figure_draws_each_windows_mean_gap_and_the_closed_loop_lines(tabs):
+    _, runs, _ = tabs
+    rows = [{"method": f"mpc-{w}", "run": r, "gap": 0.01 * w + 0.001 * r, "mean_rho": 1.0}
+            for w in (1, 5, 2) for r in range(RUNS)]
+    rn = pd.concat([runs, pd.DataFrame(rows)], ignore_index=True)
+    fig = plots.window_figure(rn, {"mpc-1": 1, "mpc-5": 5, "mpc-2": 2})
+    (_, line), = _lines(fig, "mpc-W")
+    assert list(line.get_xdata()) == [1, 2, 5]
+    np.testing.assert_allclose(line.get_ydata(), [100 * (0.01 * w + 0.001) for w in (1, 2, 5)], rtol=1e-12)
+    for m in ("rhao", "rhao-mm"):
+        (_, ln), = _lines(fig, m)
+        np.testing.assert_allclose(ln.get_ydata(), 100 * runs.loc[runs["method"] == m, "gap"].mean(), rtol=1e-12)
+    (_, ref), = _lines(fig, "reference")
+    assert np.allclose(ref.get_ydata(), 0.0)
+
+
+def test_sweep_figure_draws_the_mean_gap_and_gap_to_bound_per_point_far_methods_apart():
+    points = (2, 3, 4)
+    gap = {"rhao": (7.0, 0.13, 0.10), "rhao-mm": (5.0, 0.0015, 0.0008), "b1-static": (500.0, 40.0, 25.0)}
+    rows = []
+    for p, n in enumerate(points):
+        for m, g in gap.items():
+            rows.append({"point": p, "fleet.n_muav": n, "method": m, "gap": g[p], "gap_ci_low": 0.5 * g[p],
+                         "gap_ci_high": 1.5 * g[p], "gap_to_bound": 1.1 * g[p] + 0.01, "extra": 1})
+    summary = pd.DataFrame(rows)
+    fig = plots.sweep_gap_figure(summary, "fleet.n_muav", [], list(gap))
+    axis = {}
+    for m, g in gap.items():
+        (ax, line), = _lines(fig, m)
+        axis[m] = ax
+        assert list(line.get_xdata()) == list(points)
+        np.testing.assert_allclose(line.get_ydata(), [100 * v for v in g], rtol=1e-12)
+        (_, tri), = _lines(fig, f"{m}:gap_to_bound")
+        np.testing.assert_allclose(tri.get_ydata(), [100 * (1.1 * v + 0.01) for v in g], rtol=1e-12)
+    assert axis["rhao"] is axis["rhao-mm"] is not axis["b1-static"]
+    assert axis["rhao-mm"].get_yscale() == "log" and axis["b1-static"].get_yscale() == "log"
