@@ -90,7 +90,16 @@ class Comparison:
         """One row per (method, run, slot): rho_t, the position bound, the lowest battery of each tier."""
         return self.table("per_slot")
 
-    # -- report ---------------------------------------------------------------------------------------------
+    # -- figures and report ----------------------------------------------------------------------------------
+    def figures(self) -> dict:
+        """The figures by name (``"rho"``, ``"gap"``, ``"battery"``, ``"paths"``, ...) as matplotlib Figures;
+        nothing is written and no backend is chosen (docs/outputs.md, "Figures")."""
+        t = self.tables
+        windows = {m: w for m in self.methods if (w := parse_window(m))}
+        drawn = plots.figures(t["per_slot"], t["runs"], tables.join_trajectories(t), self.scenario, self.methods,
+                              windows)
+        return {name.removesuffix(".png"): fig for name, fig in drawn.items()}
+
     def report(self) -> str:
         """The Markdown report (``report.md``)."""
         return report.report_markdown(self.scenario, self.tables, self.command, self.wall_time, package_versions())
@@ -127,15 +136,8 @@ class Comparison:
         for name in schema.FILES:
             engine.write_csv(self.tables[name], folder / f"{name}.csv")
         (folder / "datapackage.json").write_text(json.dumps(schema.datapackage(), indent=2) + "\n")
-        t = self.tables
-        plots.rho_figure(t["per_slot"], folder / "rho.png", self.methods)
-        plots.pos_bound_figure(t["per_slot"], folder / "pos_bound.png", self.methods)
-        plots.battery_figure(t["per_slot"], folder / "battery.png", self.methods, sc)
-        plots.gap_figure(t["runs"], folder / "gap.png", self.methods)
-        plots.paths_figure(tables.join_trajectories(t), folder / "paths.png", sc, int(t["runs"]["run"].min()),
-                           self.methods)
-        if windows := {m: w for m in self.methods if (w := parse_window(m))}:
-            plots.window_figure(t["runs"], folder / "gap_vs_window.png", windows)
+        for name, fig in self.figures().items():
+            plots.save(fig, folder / f"{name}.png", plots.DPI.get(f"{name}.png", 120))
         (folder / "report.md").write_text(self.report())
 
 
