@@ -9,7 +9,9 @@ Conventions (also in docs/model.md):
 
 * State ordering: zeta = [xi; xi_dot] (positions first), so F = [[I, tau I], [0, I]].  The paper's
   F = I_3 (x) [[1, tau], [0, 1]] is the same model in interleaved order.
-* Vectors are 1-D numpy arrays of length 3, or CasADi 3x1 columns.
+* Vectors are 1-D numpy arrays of length 3, or CasADi 3x1 columns.  On numpy the per-vector formulas
+  also take stacks: an (N, 3) array is N vectors (one per row), and scalars that go with them are (N,)
+  arrays, so the closed loop evaluates a whole swarm in one call of the same formula.
 * Speeds enter as *squared* speed v2 = ||q[t] - q[t-1]||^2 / tau^2, which keeps every formula smooth
   in the positions.
 """
@@ -30,51 +32,70 @@ _SYM = (ca.SX, ca.MX, ca.DM)
 
 def is_symbolic(*xs) -> bool:
     """True when any argument is a CasADi matrix (then results are CasADi expressions)."""
-    return any(isinstance(x, _SYM) for x in xs)
+    for x in xs:
+        if isinstance(x, _SYM):
+            return True
+    return False
 
 
 def sqrt(x):
-    return ca.sqrt(x) if is_symbolic(x) else np.sqrt(x)
+    return ca.sqrt(x) if isinstance(x, _SYM) else np.sqrt(x)
 
 
 def log2(x):
-    return ca.log(x) / np.log(2.0) if is_symbolic(x) else np.log2(x)
+    return ca.log(x) / np.log(2.0) if isinstance(x, _SYM) else np.log2(x)
 
 
 def clip(x, lo, hi):
-    return ca.fmin(ca.fmax(x, lo), hi) if is_symbolic(x) else np.clip(x, lo, hi)
+    return ca.fmin(ca.fmax(x, lo), hi) if isinstance(x, _SYM) else np.clip(x, lo, hi)
 
 
 def dot(a, b):
-    """Inner product of two 3-vectors."""
-    return ca.dot(a, b) if is_symbolic(a, b) else np.dot(a, b)
+    """Inner product of two 3-vectors; on numpy, of each row pair of (..., 3) stacks (shape (...))."""
+    if is_symbolic(a, b):
+        return ca.dot(a, b)
+    # one BLAS dot product per row (for a single vector the same number as np.dot)
+    return (np.asarray(a)[..., None, :] @ np.asarray(b)[..., :, None])[..., 0, 0][()]
 
 
 def sumsq(a):
-    """Squared Euclidean norm of a vector."""
+    """Squared Euclidean norm of a vector (on numpy: of each row of a (..., 3) stack)."""
     return dot(a, a)
 
 
 def outer(a):
-    """a a^T for a 3-vector."""
-    return a @ a.T if is_symbolic(a) else np.outer(a, a)
+    """a a^T for a 3-vector (on numpy: one 3x3 per row of a (..., 3) stack)."""
+    return a @ a.T if isinstance(a, _SYM) else a[..., :, None] * a[..., None, :]
+
+
+def scale(c, m):
+    """c m for a scalar c and a matrix m; on numpy also a stack: c (...,) times m (..., r, k)."""
+    return c * m if is_symbolic(c, m) else np.asarray(c)[..., None, None] * m
+
+
+def power(x, k):
+    """x ** k.  On numpy through C pow() for scalars and arrays alike: numpy squares an array by x * x but a
+    scalar by pow(), which differ in the last bit now and then, and a stack of MUAVs must give the same
+    numbers as one MUAV at a time."""
+    return x ** k if isinstance(x, _SYM) else np.float_power(x, k)
 
 
 def inv(a):
-    return ca.inv(a) if is_symbolic(a) else np.linalg.inv(a)
+    return ca.inv(a) if isinstance(a, _SYM) else np.linalg.inv(a)
 
 
 def trace(a):
-    return ca.trace(a) if is_symbolic(a) else np.trace(a)
+    return ca.trace(a) if isinstance(a, _SYM) else np.trace(a)
 
 
 def _embed_position_block(block):
-    """6x6 matrix with `block` (3x3) in the position-position corner and zeros elsewhere."""
-    if is_symbolic(block):
+    """6x6 matrix with `block` (3x3) in the position-position corner and zeros elsewhere (numpy: per
+    leading index of a (..., 3, 3) stack)."""
+    if isinstance(block, _SYM):
         z = type(block).zeros(3, 3)
         return ca.blockcat([[block, z], [z, z]])
-    out = np.zeros((6, 6))
-    out[:3, :3] = block
+    out = np.zeros(block.shape[:-2] + (6, 6))
+    out[..., :3, :3] = block
     return out
 
 
@@ -115,7 +136,7 @@ def dynamics(sc: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def range_information(d2, delta, radio: Radio):
     """1 / sigma_n^2 = delta P_tx / (kappa_s d^4), with d2 = d^2; zero when delta = 0 (no sensing)."""
-    return delta * radio.p_tx / (radio.kappa_s * d2 ** 2)
+    return delta * radio.p_tx / (radio.kappa_s * power(d2, 2))
 
 
 def range_variance(d2, delta, radio: Radio):
@@ -129,19 +150,38 @@ def range_jacobian(q, xi):
     return e / sqrt(sumsq(e))
 
 
-def fim_single(q, xi, delta, radio: Radio):
-    """J_{M,n} = h^T h / sigma^2 (eq. fim_single) = delta P/(kappa d^6) blockdiag(e e^T, 0), e = q - xi."""
+def _fim_position_block(q, xi, delta, radio: Radio):
+    """The position block of J_{M,n}: delta P/(kappa d^6) e e^T, e = q - xi (on numpy: per row of a stack
+    `q` (N, 3) with `delta` (N,), shape (N, 3, 3))."""
     e = q - xi
     d2 = sumsq(e)
-    return _embed_position_block(range_information(d2, delta, radio) / d2 * outer(e))
+    return scale(range_information(d2, delta, radio) / d2, outer(e))
+
+
+def fim_single(q, xi, delta, radio: Radio):
+    """J_{M,n} = h^T h / sigma^2 (eq. fim_single) = delta P/(kappa d^6) blockdiag(e e^T, 0), e = q - xi."""
+    return _embed_position_block(_fim_position_block(q, xi, delta, radio))
 
 
 def measurement_fim(qs, xi, deltas, radio: Radio):
-    """Sum of J_{M,n} over the MUAVs; `qs` and `deltas` are sequences (one entry per MUAV)."""
-    total = fim_single(qs[0], xi, deltas[0], radio)
-    for q, d in zip(qs[1:], deltas[1:], strict=True):
-        total = total + fim_single(q, xi, d, radio)
-    return total
+    """Sum of J_{M,n} over the MUAVs; `qs` and `deltas` are sequences (one entry per MUAV), on numpy
+    also an (N, 3) and an (N,) array.
+
+    On numpy the N blocks are formed in one call of the same formula as `fim_single` and summed in MUAV order
+    (the same additions, in the same order, as the symbolic sum below).
+    """
+    numeric = isinstance(qs, np.ndarray) and isinstance(deltas, np.ndarray) and not isinstance(xi, _SYM)
+    if not numeric and is_symbolic(xi, *qs, *deltas):
+        total = fim_single(qs[0], xi, deltas[0], radio)
+        for q, d in zip(qs[1:], deltas[1:], strict=True):
+            total = total + fim_single(q, xi, d, radio)
+        return total
+    qs, deltas = np.asarray(qs, dtype=float), np.asarray(deltas, dtype=float)
+    if qs.ndim != 2 or qs.shape != deltas.shape + (3,) or len(qs) == 0:
+        raise ValueError(f"measurement_fim: positions of shape {qs.shape} with splits of shape {deltas.shape}: "
+                         "allowed (N, 3) and (N,), N >= 1")
+    blocks = _fim_position_block(qs, np.asarray(xi, dtype=float), deltas, radio)
+    return _embed_position_block(np.add.reduce(blocks, axis=0))
 
 
 def predict_fim(j_prev, f, q):

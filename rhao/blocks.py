@@ -58,12 +58,13 @@ def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_t
 
 def delta_star(positions: np.ndarray, sc: Scenario) -> np.ndarray:
     """delta* (eq. delta_opt) for every MUAV at `positions` (N, 3)."""
-    return np.array([model.delta_opt(q, sc.radio) for q in positions])
+    return np.asarray(model.delta_opt(np.asarray(positions, dtype=float), sc.radio), dtype=float).reshape(-1)
 
 
 def slot_rho(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario) -> float:
     """rho_t = tr((J_p + sum_n J_Mn)^{-1}) for MUAVs at `positions` sensing a target at `xi`."""
-    return float(model.rho(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio)))
+    return float(model.rho(j_pred + model.measurement_fim(np.asarray(positions, dtype=float), xi,
+                                                           np.asarray(deltas, dtype=float), sc.radio)))
 
 
 def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario,
@@ -74,7 +75,8 @@ def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, 
     e_n = q_n - xi, A = [Psi^2]_{1:3,1:3}, Psi = J^{-1} (pass `psi` if it is at hand).
     """
     if psi is None:
-        psi = np.linalg.inv(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio))
+        psi = np.linalg.inv(j_pred + model.measurement_fim(np.asarray(positions, dtype=float), xi,
+                                                           np.asarray(deltas, dtype=float), sc.radio))
     A = (psi @ psi)[:3, :3]
     e = positions - xi
     d2 = np.sum(e * e, axis=1)
@@ -304,7 +306,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     def at(q):
         """delta*, Psi = J^{-1} and rho_t at an iterate (J built once, shared by rho and the gradient)."""
         delta = delta_star(q, sc)
-        psi = np.linalg.inv(j_pred + model.measurement_fim(list(q), xi_hat, list(delta), sc.radio))
+        psi = np.linalg.inv(j_pred + model.measurement_fim(q, xi_hat, delta, sc.radio))
         return delta, psi, float(np.trace(psi))
 
     q = start.copy()
