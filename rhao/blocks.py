@@ -143,7 +143,10 @@ class ClarabelTrajectorySOCP:
     s_k = d_k^T (x_i - x_j) / ||d_k|| - rhs_k / (2 r ||d_k||), with the start positions folded into
     rhs_k; then one 3-D second-order cone per MUAV, s = (1, x_n).  The sparsity pattern
     is fixed at construction, so each solve only updates the values of q, A and b
-    (`DefaultSolver.update`, which needs presolve off).
+    (`DefaultSolver.update`, which needs presolve off).  Clarabel's equilibration is off: it is computed
+    once, from the data given at construction, and kept for every later update, so with it the answer
+    would depend on placeholder values; the data are scaled by hand instead (unit rows, x in units of r,
+    the gradient divided by its largest entry), which also halves the interior-point iterations.
     """
 
     def __init__(self, sc: Scenario, shortcut: bool = True):
@@ -151,6 +154,7 @@ class ClarabelTrajectorySOCP:
         self.n = N
         self.shortcut = shortcut
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
+        self._i, self._j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
         K = len(self.pairs)
@@ -165,14 +169,16 @@ class ClarabelTrajectorySOCP:
         coo = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(K + 3 * N, 2 * N))
         A = coo.tocsc()
         self.perm = A.data.astype(int) - 1                     # CSC slot -> position in our value list
-        self.values = np.empty(len(rows))
+        self.values = np.zeros(len(rows))
         self.values[self.n_pair_nz:] = -1.0
+        self._pair_values = self.values[: self.n_pair_nz].reshape(K, 4)   # a view: per pair (-u_k, u_k)
         A.data = self.values[self.perm]
         self.b = np.zeros(K + 3 * N)
         self.b[K::3] = 1.0
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False
+        settings.equilibrate_enable = False
         settings.input_sparse_dropzeros = False
         cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * N
         self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
@@ -186,16 +192,20 @@ class ClarabelTrajectorySOCP:
         optimum of the whole SOCP, and the interior-point solve is skipped (``shortcut=False`` always
         solves, for benchmarks and tests).
         """
-        norm = np.linalg.norm(w, axis=1, keepdims=True)
+        add = np.add.reduce
+        norm = np.sqrt(add(w * w, axis=1, keepdims=True))
         x = np.divide(self.radius * w, norm, out=np.zeros_like(w, dtype=float), where=norm > 0)
-        i, j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
+        i, j = self._i, self._j
         d = iterate[i] - iterate[j]
-        rhs = self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1)
-        if self.shortcut and np.all(2 * np.sum(d * (x[i] - x[j]), axis=1) >= rhs):
+        dd = add(d * d, axis=1)
+        rhs = self.d_safe ** 2 + dd - 2 * add(d * (start[i] - start[j]), axis=1)
+        if self.shortcut and (2 * add(d * (x[i] - x[j]), axis=1) >= rhs).all():
             return start + x, "optimal"
-        unit = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self.values[: self.n_pair_nz] = np.column_stack([-unit, unit]).ravel()
-        self.b[: len(rhs)] = -rhs / (2 * self.radius * np.linalg.norm(d, axis=1))
+        nd = np.sqrt(dd)
+        unit = d / nd[:, None]
+        self._pair_values[:, :2] = -unit
+        self._pair_values[:, 2:] = unit
+        self.b[: len(rhs)] = -rhs / (2 * self.radius * nd)
         scale = float(np.abs(w).max())                 # the argmin does not depend on the gradient's scale
         self.solver.update(q=-np.ravel(w) / scale, A=self.values[self.perm], b=self.b)
         sol = self.solver.solve()
