@@ -47,7 +47,7 @@ def log2(x):
 
 
 def clip(x, lo, hi):
-    return ca.fmin(ca.fmax(x, lo), hi) if isinstance(x, _SYM) else np.clip(x, lo, hi)
+    return ca.fmin(ca.fmax(x, lo), hi) if isinstance(x, _SYM) else np.minimum(np.maximum(x, lo), hi)
 
 
 def dot(a, b):

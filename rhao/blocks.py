@@ -79,11 +79,11 @@ def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, 
                                                            np.asarray(deltas, dtype=float), sc.radio))
     A = (psi @ psi)[:3, :3]
     e = positions - xi
-    d2 = np.sum(e * e, axis=1)
+    d2 = np.add.reduce(e * e, axis=1)
     c = np.asarray(deltas) * sc.radio.p_tx / sc.radio.kappa_s
     Ae = e @ A                                           # A symmetric
-    quad = np.sum(e * Ae, axis=1)
-    return (2 * c / d2 ** 3)[:, None] * (Ae - (3 * quad / d2)[:, None] * e)
+    quad = np.add.reduce(e * Ae, axis=1)
+    return (2 * c / model.power(d2, 3))[:, None] * (Ae - (3 * quad / d2)[:, None] * e)
 
 
 class TrajectorySOCP:
@@ -194,7 +194,9 @@ class ClarabelTrajectorySOCP:
         """
         add = np.add.reduce
         norm = np.sqrt(add(w * w, axis=1, keepdims=True))
-        x = np.divide(self.radius * w, norm, out=np.zeros_like(w, dtype=float), where=norm > 0)
+        positive = norm > 0
+        x = (self.radius * w) / norm if positive.all() else np.divide(self.radius * w, norm, out=np.zeros(w.shape),
+                                                                      where=positive)
         i, j = self._i, self._j
         d = iterate[i] - iterate[j]
         dd = add(d * d, axis=1)
@@ -317,7 +319,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         """delta*, Psi = J^{-1} and rho_t at an iterate (J built once, shared by rho and the gradient)."""
         delta = delta_star(q, sc)
         psi = np.linalg.inv(j_pred + model.measurement_fim(q, xi_hat, delta, sc.radio))
-        return delta, psi, float(np.trace(psi))
+        return delta, psi, float(psi.trace())
 
     q = start.copy()
     delta, psi, rho = at(q)
@@ -325,21 +327,24 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
     steps: list[float] = []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
+    start_xy = start[:, :2]
     while it < max_iter:
         w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
         try:
-            new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+            new_xy, st = socp.solve(w[:, :2], start_xy, q[:, :2])
         except Exception as exc:                  # a solver fault: fall back to the safe action
             new_xy, st = None, type(exc).__name__
         solve_time += time.perf_counter() - t0
         it += 1
-        if new_xy is None or not np.all(np.isfinite(new_xy)):
+        if new_xy is None or not np.isfinite(new_xy).all():
             status, stop, failures = f"socp_failed: {st if new_xy is None else 'non-finite solution'}", "socp_failed", 1
             break
-        new = np.column_stack([new_xy, np.full(len(q), H)])
+        new = np.empty_like(q)
+        new[:, :2] = new_xy
+        new[:, 2] = H
         if line_search is None:
-            surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
+            surrogate.append(rho_path[-1] - float((w * (new - q)).sum()))     # rho~^(l) at the SOCP solution
             q = new
             delta, psi, rho = at(q)
             rho_path.append(rho)

@@ -136,3 +136,39 @@ def test_propulsion_gradient_is_finite_at_hover():
     v2 = ca.SX.sym("v2")
     g = ca.Function("g", [v2], [ca.gradient(model.propulsion_power(v2, SC.propulsion), v2)])
     assert np.isfinite(float(g(0.0)))
+
+
+@pytest.mark.parametrize("n", [1, 3, 50])
+def test_a_stack_of_muavs_gives_the_numbers_of_one_muav_at_a_time(n):
+    """The closed loop evaluates a swarm as an (N, 3) stack; it must reproduce the per-vector formula bit for bit
+    (RHAO's plans are chaotic in the last bit, tests/test_rhao_reference.py)."""
+    rng = np.random.default_rng(n)
+    for _ in range(200):
+        qs = np.column_stack([rng.uniform(-2000, 2000, (n, 2)), np.full(n, 100.0)]) * rng.uniform(0.01, 2)
+        xi = np.append(rng.uniform(-500, 500, 2), rng.uniform(0, 80))
+        deltas = rng.uniform(0, 1, n)
+        assert np.array_equal(model.delta_opt(qs, R), [model.delta_opt(q, R) for q in qs])
+        assert np.array_equal(model.sumsq(qs - xi), [model.sumsq(q - xi) for q in qs])
+        one_by_one = np.zeros((6, 6))
+        for q, d in zip(qs, deltas, strict=True):
+            one_by_one = one_by_one + model.fim_single(q, xi, d, R)
+        assert np.array_equal(model.measurement_fim(qs, xi, deltas, R), one_by_one)
+        assert np.array_equal(model.measurement_fim(list(qs), xi, list(deltas), R), one_by_one)
+        d2 = model.sumsq(qs - xi)
+        assert np.array_equal(model.power(d2, 3), [model.power(x, 3) for x in d2])
+    assert isinstance(model.sumsq(qs[0]), float) and isinstance(model.delta_opt(qs[0], R), float)
+
+
+def test_measurement_fim_closed_form_and_shape_errors():
+    """sum_n delta_n P/(kappa d_n^6) e_n e_n^T in the position block, written out by hand."""
+    qs = np.array([[0.0, 0.0, 100.0], [300.0, -40.0, 100.0]])
+    xi, deltas = np.array([100.0, 50.0, 40.0]), np.array([0.3, 0.9])
+    want = np.zeros((6, 6))
+    for q, d in zip(qs, deltas, strict=True):
+        e = q - xi
+        want[:3, :3] += d * R.p_tx / (R.kappa_s * np.sum(e * e) ** 3) * np.outer(e, e)
+    np.testing.assert_allclose(model.measurement_fim(qs, xi, deltas, R), want, rtol=1e-13, atol=0)
+    with pytest.raises(ValueError, match="allowed"):
+        model.measurement_fim(qs, xi, deltas[:1], R)
+    with pytest.raises(ValueError, match="allowed"):
+        model.measurement_fim(np.zeros((0, 3)), xi, np.zeros(0), R)
