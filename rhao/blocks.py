@@ -155,6 +155,13 @@ class ClarabelTrajectorySOCP:
         self.shortcut = shortcut
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
         self._i, self._j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
+        # pair differences a_i - a_j as one product with the +-1 incidence matrix (exact: one rounding per
+        # entry, as the subtraction), much cheaper than two gathers; gathers for very large swarms
+        self._incidence = None
+        if len(self.pairs) * N <= 500_000:
+            self._incidence = np.zeros((len(self.pairs), N))
+            self._incidence[np.arange(len(self.pairs)), self._i] = 1.0
+            self._incidence[np.arange(len(self.pairs)), self._j] = -1.0
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
         K = len(self.pairs)
@@ -184,6 +191,12 @@ class ClarabelTrajectorySOCP:
         self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
                                              settings)
 
+    def _pair_difference(self, a: np.ndarray) -> np.ndarray:
+        """a_i - a_j for every pair (i, j), shape (K, 2)."""
+        if self._incidence is not None:
+            return self._incidence @ a
+        return np.take(a, self._i, axis=0) - np.take(a, self._j, axis=0)
+
     def solve(self, w: np.ndarray, start: np.ndarray, iterate: np.ndarray) -> tuple[np.ndarray | None, str]:
         """As `TrajectorySOCP.solve`.
 
@@ -197,11 +210,10 @@ class ClarabelTrajectorySOCP:
         positive = norm > 0
         x = (self.radius * w) / norm if positive.all() else np.divide(self.radius * w, norm, out=np.zeros(w.shape),
                                                                       where=positive)
-        i, j = self._i, self._j
-        d = iterate[i] - iterate[j]
+        d = self._pair_difference(iterate)
         dd = add(d * d, axis=1)
-        rhs = self.d_safe ** 2 + dd - 2 * add(d * (start[i] - start[j]), axis=1)
-        if self.shortcut and (2 * add(d * (x[i] - x[j]), axis=1) >= rhs).all():
+        rhs = self.d_safe ** 2 + dd - 2 * add(d * self._pair_difference(start), axis=1)
+        if self.shortcut and (2 * add(d * self._pair_difference(x), axis=1) >= rhs).all():
             return start + x, "optimal"
         nd = np.sqrt(dd)
         unit = d / nd[:, None]
