@@ -1,4 +1,4 @@
-"""Study 1: RHAO time per slot, Blocks 1-4 separately, and SCA iterations, for growing swarms."""
+"""Study 1: RHAO time per slot, Blocks 1-4 separately, Block 2's SOCP calls, and SCA iterations, for growing swarms."""
 
 from __future__ import annotations
 
@@ -28,9 +28,11 @@ def study(sizes=(3, 5, 10, 20, 50), horizon: int = 30, runs: int = 2) -> pd.Data
         step = np.array([s["step_time"] for s in logs])
         blocks = np.array([s["block_time"] for s in logs])
         its = np.array([s["sca_iterations"] for s in logs])
+        socp = np.array([s["solve_time"] for s in logs])           # inside socp.solve: assembly + Clarabel
         rows.append({"N": n, "M": math.ceil(n / 2), "slots": len(logs), "slot_ms_median": 1e3 * np.median(step),
                      "slot_ms_p10": 1e3 * np.percentile(step, 10), "slot_ms_p90": 1e3 * np.percentile(step, 90),
                      **{f"block{k + 1}_ms": 1e3 * np.median(blocks[:, k]) for k in range(4)},
+                     "socp_ms_median": 1e3 * np.median(socp), "rest_of_block2_ms": 1e3 * np.median(blocks[:, 1] - socp),
                      "sca_iter_median": float(np.median(its)), "sca_iter_mean": float(its.mean()),
                      "ms_per_sca_iter": 1e3 * np.median(blocks[:, 1] / its),
                      "real_time_factor": sc.tau / np.median(step)})
