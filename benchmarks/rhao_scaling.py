@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import matplotlib
 
@@ -17,19 +18,43 @@ from rhao import make_policy, run  # noqa: E402
 from .common import RESULTS, show, swarm, write  # noqa: E402
 
 
+class _TimedSolver:
+    """Clarabel's `DefaultSolver` with the CPU time of its `update` and `solve` calls added up."""
+
+    def __init__(self, solver):
+        self.solver, self.cpu = solver, 0.0
+
+    def update(self, **data):
+        c0 = time.process_time()
+        self.solver.update(**data)
+        self.cpu += time.process_time() - c0
+
+    def solve(self):
+        c0 = time.process_time()
+        out = self.solver.solve()
+        self.cpu += time.process_time() - c0
+        return out
+
+
 def study(sizes=(3, 5, 10, 20, 50), horizon: int = 30, runs: int = 2) -> pd.DataFrame:
     rows = []
     for n in sizes:
         sc = swarm(n, horizon)
         policy = make_policy("rhao", sc)
-        logs = []
+        policy.socp.solver = clarabel = _TimedSolver(policy.socp.solver)
+        logs, cpu = [], 0.0
         for r in range(runs):
-            logs += run(sc, draw_realisation(sc, 0, r), policy).info.slots
+            real = draw_realisation(sc, 0, r)
+            c0 = time.process_time()                 # CPU time: less sensitive to other jobs than wall time
+            logs += run(sc, real, policy).info.slots
+            cpu += time.process_time() - c0
         step = np.array([s["step_time"] for s in logs])
         blocks = np.array([s["block_time"] for s in logs])
         its = np.array([s["sca_iterations"] for s in logs])
         socp = np.array([s["solve_time"] for s in logs])           # inside socp.solve: assembly + Clarabel
-        rows.append({"N": n, "M": math.ceil(n / 2), "slots": len(logs), "slot_ms_median": 1e3 * np.median(step),
+        rows.append({"N": n, "M": math.ceil(n / 2), "slots": len(logs), "cpu_ms_per_slot": 1e3 * cpu / len(logs),
+                     "clarabel_cpu_ms_per_slot": 1e3 * clarabel.cpu / len(logs),
+                     "slot_ms_median": 1e3 * np.median(step),
                      "slot_ms_p10": 1e3 * np.percentile(step, 10), "slot_ms_p90": 1e3 * np.percentile(step, 90),
                      **{f"block{k + 1}_ms": 1e3 * np.median(blocks[:, k]) for k in range(4)},
                      "socp_ms_median": 1e3 * np.median(socp), "rest_of_block2_ms": 1e3 * np.median(blocks[:, 1] - socp),
