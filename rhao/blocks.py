@@ -58,12 +58,13 @@ def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_t
 
 def delta_star(positions: np.ndarray, sc: Scenario) -> np.ndarray:
     """delta* (eq. delta_opt) for every MUAV at `positions` (N, 3)."""
-    return np.array([model.delta_opt(q, sc.radio) for q in positions])
+    return np.asarray(model.delta_opt(np.asarray(positions, dtype=float), sc.radio), dtype=float).reshape(-1)
 
 
 def slot_rho(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario) -> float:
     """rho_t = tr((J_p + sum_n J_Mn)^{-1}) for MUAVs at `positions` sensing a target at `xi`."""
-    return float(model.rho(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio)))
+    return float(model.rho(j_pred + model.measurement_fim(np.asarray(positions, dtype=float), xi,
+                                                           np.asarray(deltas, dtype=float), sc.radio)))
 
 
 def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, deltas, sc: Scenario,
@@ -74,14 +75,15 @@ def sensing_gradient(j_pred: np.ndarray, positions: np.ndarray, xi: np.ndarray, 
     e_n = q_n - xi, A = [Psi^2]_{1:3,1:3}, Psi = J^{-1} (pass `psi` if it is at hand).
     """
     if psi is None:
-        psi = np.linalg.inv(j_pred + model.measurement_fim(list(positions), xi, list(deltas), sc.radio))
+        psi = np.linalg.inv(j_pred + model.measurement_fim(np.asarray(positions, dtype=float), xi,
+                                                           np.asarray(deltas, dtype=float), sc.radio))
     A = (psi @ psi)[:3, :3]
     e = positions - xi
-    d2 = np.sum(e * e, axis=1)
+    d2 = np.add.reduce(e * e, axis=1)
     c = np.asarray(deltas) * sc.radio.p_tx / sc.radio.kappa_s
     Ae = e @ A                                           # A symmetric
-    quad = np.sum(e * Ae, axis=1)
-    return (2 * c / d2 ** 3)[:, None] * (Ae - (3 * quad / d2)[:, None] * e)
+    quad = np.add.reduce(e * Ae, axis=1)
+    return (2 * c / model.power(d2, 3))[:, None] * (Ae - (3 * quad / d2)[:, None] * e)
 
 
 class TrajectorySOCP:
@@ -141,7 +143,10 @@ class ClarabelTrajectorySOCP:
     s_k = d_k^T (x_i - x_j) / ||d_k|| - rhs_k / (2 r ||d_k||), with the start positions folded into
     rhs_k; then one 3-D second-order cone per MUAV, s = (1, x_n).  The sparsity pattern
     is fixed at construction, so each solve only updates the values of q, A and b
-    (`DefaultSolver.update`, which needs presolve off).
+    (`DefaultSolver.update`, which needs presolve off).  Clarabel's equilibration is off: it is computed
+    once, from the data given at construction, and kept for every later update, so with it the answer
+    would depend on placeholder values; the data are scaled by hand instead (unit rows, x in units of r,
+    the gradient divided by its largest entry), which also halves the interior-point iterations.
     """
 
     def __init__(self, sc: Scenario, shortcut: bool = True):
@@ -149,6 +154,14 @@ class ClarabelTrajectorySOCP:
         self.n = N
         self.shortcut = shortcut
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
+        self._i, self._j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
+        # pair differences a_i - a_j as one product with the +-1 incidence matrix (exact: one rounding per
+        # entry, as the subtraction), much cheaper than two gathers; gathers for very large swarms
+        self._incidence = None
+        if len(self.pairs) * N <= 500_000:
+            self._incidence = np.zeros((len(self.pairs), N))
+            self._incidence[np.arange(len(self.pairs)), self._i] = 1.0
+            self._incidence[np.arange(len(self.pairs)), self._j] = -1.0
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
         K = len(self.pairs)
@@ -163,18 +176,26 @@ class ClarabelTrajectorySOCP:
         coo = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(K + 3 * N, 2 * N))
         A = coo.tocsc()
         self.perm = A.data.astype(int) - 1                     # CSC slot -> position in our value list
-        self.values = np.empty(len(rows))
+        self.values = np.zeros(len(rows))
         self.values[self.n_pair_nz:] = -1.0
+        self._pair_values = self.values[: self.n_pair_nz].reshape(K, 4)   # a view: per pair (-u_k, u_k)
         A.data = self.values[self.perm]
         self.b = np.zeros(K + 3 * N)
         self.b[K::3] = 1.0
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False
+        settings.equilibrate_enable = False
         settings.input_sparse_dropzeros = False
         cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * N
         self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
                                              settings)
+
+    def _pair_difference(self, a: np.ndarray) -> np.ndarray:
+        """a_i - a_j for every pair (i, j), shape (K, 2)."""
+        if self._incidence is not None:
+            return self._incidence @ a
+        return np.take(a, self._i, axis=0) - np.take(a, self._j, axis=0)
 
     def solve(self, w: np.ndarray, start: np.ndarray, iterate: np.ndarray) -> tuple[np.ndarray | None, str]:
         """As `TrajectorySOCP.solve`.
@@ -184,16 +205,21 @@ class ClarabelTrajectorySOCP:
         optimum of the whole SOCP, and the interior-point solve is skipped (``shortcut=False`` always
         solves, for benchmarks and tests).
         """
-        norm = np.linalg.norm(w, axis=1, keepdims=True)
-        x = np.divide(self.radius * w, norm, out=np.zeros_like(w, dtype=float), where=norm > 0)
-        i, j = np.array(self.pairs, dtype=int).reshape(-1, 2).T
-        d = iterate[i] - iterate[j]
-        rhs = self.d_safe ** 2 + np.sum(d * d, axis=1) - 2 * np.sum(d * (start[i] - start[j]), axis=1)
-        if self.shortcut and np.all(2 * np.sum(d * (x[i] - x[j]), axis=1) >= rhs):
+        add = np.add.reduce
+        norm = np.sqrt(add(w * w, axis=1, keepdims=True))
+        positive = norm > 0
+        x = (self.radius * w) / norm if positive.all() else np.divide(self.radius * w, norm, out=np.zeros(w.shape),
+                                                                      where=positive)
+        d = self._pair_difference(iterate)
+        dd = add(d * d, axis=1)
+        rhs = self.d_safe ** 2 + dd - 2 * add(d * self._pair_difference(start), axis=1)
+        if self.shortcut and (2 * add(d * self._pair_difference(x), axis=1) >= rhs).all():
             return start + x, "optimal"
-        unit = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self.values[: self.n_pair_nz] = np.column_stack([-unit, unit]).ravel()
-        self.b[: len(rhs)] = -rhs / (2 * self.radius * np.linalg.norm(d, axis=1))
+        nd = np.sqrt(dd)
+        unit = d / nd[:, None]
+        self._pair_values[:, :2] = -unit
+        self._pair_values[:, 2:] = unit
+        self.b[: len(rhs)] = -rhs / (2 * self.radius * nd)
         scale = float(np.abs(w).max())                 # the argmin does not depend on the gradient's scale
         self.solver.update(q=-np.ravel(w) / scale, A=self.values[self.perm], b=self.b)
         sol = self.solver.solve()
@@ -304,8 +330,8 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     def at(q):
         """delta*, Psi = J^{-1} and rho_t at an iterate (J built once, shared by rho and the gradient)."""
         delta = delta_star(q, sc)
-        psi = np.linalg.inv(j_pred + model.measurement_fim(list(q), xi_hat, list(delta), sc.radio))
-        return delta, psi, float(np.trace(psi))
+        psi = np.linalg.inv(j_pred + model.measurement_fim(q, xi_hat, delta, sc.radio))
+        return delta, psi, float(psi.trace())
 
     q = start.copy()
     delta, psi, rho = at(q)
@@ -313,21 +339,24 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
     steps: list[float] = []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
+    start_xy = start[:, :2]
     while it < max_iter:
         w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
         t0 = time.perf_counter()
         try:
-            new_xy, st = socp.solve(w[:, :2], start[:, :2], q[:, :2])
+            new_xy, st = socp.solve(w[:, :2], start_xy, q[:, :2])
         except Exception as exc:                  # a solver fault: fall back to the safe action
             new_xy, st = None, type(exc).__name__
         solve_time += time.perf_counter() - t0
         it += 1
-        if new_xy is None or not np.all(np.isfinite(new_xy)):
+        if new_xy is None or not np.isfinite(new_xy).all():
             status, stop, failures = f"socp_failed: {st if new_xy is None else 'non-finite solution'}", "socp_failed", 1
             break
-        new = np.column_stack([new_xy, np.full(len(q), H)])
+        new = np.empty_like(q)
+        new[:, :2] = new_xy
+        new[:, 2] = H
         if line_search is None:
-            surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))     # rho~^(l) at the SOCP solution
+            surrogate.append(rho_path[-1] - float((w * (new - q)).sum()))     # rho~^(l) at the SOCP solution
             q = new
             delta, psi, rho = at(q)
             rho_path.append(rho)
