@@ -19,7 +19,7 @@ import numpy as np
 from ocp import Plan, Realisation, Scenario, model
 from ocp.evaluate import slot_batteries
 
-from .baselines import B1Static, B2FixedDelta, B3Greedy, B4Random
+from .baselines import B1Static, B2Deflect, B2FixedDelta, B3Greedy, B4Random
 from .ekf import RangeEKF
 from .mpc import MPC, parse_window
 from .policy import RHAO, Observation, Policy, RHAOMonotone
@@ -40,7 +40,7 @@ class _Registry(dict):
 
 
 POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta,
-                                                                           B3Greedy, B4Random)})
+                                                                           B2Deflect, B3Greedy, B4Random)})
 METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>"
 
 
