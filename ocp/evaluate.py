@@ -205,6 +205,20 @@ def battery_trajectories(sc: Scenario, plan: Plan, initial: InitialState | None 
     return bm, bc
 
 
+def sensing(sc: Scenario, muav_battery: np.ndarray) -> np.ndarray:
+    """Which MUAV senses in which slot, (T + 1, N) booleans, from the charges after each slot (row 0: slot 0).
+
+    With ``energy.depleted = "sense"`` every MUAV does.  With ``"stop"`` MUAV n senses in slot t only if its
+    charge has not ended below zero in any slot up to t (row 0 included): the slot it could not pay for
+    carries no measurement, nor does any later one, even if WPT brings the charge back.  A plan that keeps
+    C2 is scored the same either way, so the whole-horizon OCP (which imposes C2) needs no such rule.
+    """
+    bm = np.asarray(muav_battery, dtype=float)
+    if sc.energy.depleted == "sense":
+        return np.ones(bm.shape, dtype=bool)
+    return np.minimum.accumulate(bm, axis=0) >= 0
+
+
 def numerical_fault(plan: Plan, metrics: Metrics) -> str:
     """What of a scored plan is not a finite float64, from which slot; "" when all is sound.
 
@@ -274,11 +288,11 @@ def _evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float, init
     delta = np.clip(plan.delta, 0.0, 1.0)
     delta[0] = np.nan
 
-    J = pcrb_trajectory(sc, plan.muav, delta, target_pos,
+    bm, bc = battery_trajectories(sc, plan, initial)
+    J = pcrb_trajectory(sc, plan.muav, np.where(sensing(sc, bm), delta, 0.0), target_pos,
                         None if initial is None else np.linalg.inv(initial.covariance))
     rho = np.array([model.rho(j) for j in J])
     pos = np.array([model.position_bound(j) for j in J])
-    bm, bc = battery_trajectories(sc, plan, initial)
     rate = np.array([[model.uplink_rate(plan.muav[t, n], delta[t, n], sc.radio) for n in range(sc.n)]
                      for t in range(T + 1)])
 

@@ -213,6 +213,11 @@ class Energy(_Section):
     wpt_efficiency: float = param(0.8, "-", "end-to-end WPT efficiency zeta", lo=0.0, hi=1.0, lo_open=True)
     b_trig: float = param(6e3, "J", "energy-critical trigger B_n^trig (Block 1 candidate set)",
                           lo=0.0, lo_open=True)
+    depleted: str = param(
+        "sense", "-", "what a MUAV does from the first slot its charge ends below zero: 'sense' (it keeps "
+        "sensing; running dry shows only as a C2 violation) or 'stop' (it contributes no measurement and no "
+        "FIM from that slot on).  Plans that keep C2 score the same either way", source="our default",
+        lo=("sense", "stop"))
 
 
 @dataclass(frozen=True)

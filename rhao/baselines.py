@@ -82,12 +82,13 @@ def deflect(start: np.ndarray, goal: np.ndarray, placed: list[np.ndarray], step:
         point of the speed disk keeps d_safe from all of them (the disks cover it), the candidate with
         the largest smallest distance is returned and gap < d_safe says by how much C7a is broken.
     """
-    pts = np.array([p[:2] for p in placed]).reshape(-1, 2)
-    c0, g = np.asarray(start[:2], float), np.asarray(goal[:2], float)
+    origin = np.asarray(start[:2], float)                 # work relative to the start: well conditioned
+    pts = np.array([p[:2] for p in placed]).reshape(-1, 2) - origin
+    c0, g = np.zeros(2), np.asarray(goal[:2], float) - origin
     ring = d_safe * (1 + 1e-9)                           # a hair outside, so that round-off keeps C7a
     ball = step * (1 - 1e-12)
     circles = [(c0, ball)] + [(p, ring) for p in pts]
-    cand = [g]
+    cand = [g, c0]                                       # the greedy step, and hovering
     for c, r in circles:
         v = g - c
         n = float(np.linalg.norm(v))
@@ -107,7 +108,7 @@ def deflect(start: np.ndarray, goal: np.ndarray, placed: list[np.ndarray], step:
     else:
         k = np.flatnonzero(inside)[np.argmax(gaps[inside])]
     out = np.asarray(start, float).copy()
-    out[:2] = cand[k]
+    out[:2] = origin + cand[k]
     return out, float(gaps[k])
 
 

@@ -89,6 +89,7 @@ def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horiz
     est[0], cov[0] = ekf.mean, ekf.cov
     bm = np.full(sc.n, sc.energy.muav_battery_init)
     bc = np.full(sc.m, sc.energy.cuav_battery_init)
+    stop, dry = sc.energy.depleted == "stop", np.zeros(sc.n, dtype=bool)
     wall = 0.0
     for t in range(1, T + 1):
         ekf.predict(F, Q)
@@ -103,12 +104,13 @@ def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horiz
         plan.info.slots.append({"slot": t, "step_time": dt, **dec.log})
         bm, bc = slot_batteries(sc, plan.muav[t - 1], plan.muav[t], plan.cuav[t - 1], plan.cuav[t],
                                 dec.admission, dec.wpt_power, bm, bc)
-        # radar ranging at the true target position
-        sensed = dec.delta > 0
+        # radar ranging at the true target position (energy.depleted = "stop": not by a MUAV that ran dry)
+        dry |= (bm < 0) & stop
+        sensed = (dec.delta > 0) & ~dry
         d = np.linalg.norm(dec.muav - realisation.target[t, :3], axis=1)
         sigma = np.sqrt(model.range_variance(d[sensed] ** 2, np.minimum(dec.delta[sensed], 1.0), sc.radio))
         ranges[t, sensed] = d[sensed] + sigma * realisation.range_noise[t, sensed]
-        ekf.update(ranges[t], dec.muav, dec.delta, sc.radio)
+        ekf.update(ranges[t], dec.muav, np.where(dry, 0.0, dec.delta), sc.radio)
         est[t], cov[t] = ekf.mean, ekf.cov
     statuses = {s.get("status", "ok") for s in plan.info.slots}
     plan.info.status = "ok" if statuses <= {"ok", "optimal"} else ",".join(sorted(statuses - {"ok", "optimal"}))
