@@ -13,6 +13,7 @@ from ocp.scenario import Scenario
 from .blocks import (
     ClarabelTrajectorySOCP,
     LineSearch,
+    SCAResult,
     TrajectorySOCP,
     assign_chargers,
     rendezvous,
@@ -135,14 +136,13 @@ class RHAO(Policy):
         self.socp = {"clarabel": ClarabelTrajectorySOCP, "cvxpy": TrajectorySOCP}[self.settings.socp](sc)
 
     def step(self, obs: Observation) -> Decision:
-        sc, s = self.sc, self.settings
+        sc = self.sc
         t0 = time.perf_counter()
-        pairs = assign_chargers(obs.muav, obs.cuav, obs.muav_battery, sc.energy.b_trig)          # Block 1
+        pairs = self.admission(obs)                                                                # Block 1
         t1 = time.perf_counter()
-        sca = sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, sc, s.eps, s.max_iter,   # Block 2
-                             s.armijo if s.line_search else None)
+        sca, extra = self.trajectory(obs)                                                          # Block 2
         t2 = time.perf_counter()
-        cuav_now = rendezvous(obs.cuav, sca.positions, pairs, obs.muav_battery, sc)                 # Block 3
+        cuav_now = self.cuav_flight(obs, sca.positions, pairs)                                     # Block 3
         t3 = time.perf_counter()
         a, p = wpt_power(obs.muav, sca.positions, obs.cuav, cuav_now, pairs, obs.muav_battery,     # Block 4
                          obs.cuav_battery, sc)
@@ -151,8 +151,23 @@ class RHAO(Policy):
                    socp_failures=sca.socp_failures,
                    solve_time=sca.solve_time, rho_path=sca.rho_path, steps=sca.steps, stop=sca.stop,
                    outer_iterations=1, pairs=pairs,
-                   block_time=(t1 - t0, t2 - t1, t3 - t2, t4 - t3))
+                   block_time=(t1 - t0, t2 - t1, t3 - t2, t4 - t3), **extra)
         return Decision(sca.positions, sca.delta, cuav_now, a, p, log)
+
+    # -- the blocks a variant may replace (rhao-prox: Block 2; the energy-aware variants: Blocks 1, 3) --
+    def admission(self, obs: Observation) -> list[tuple[int, int]]:
+        """Block 1: the rendezvous pairs of the slot."""
+        return assign_chargers(obs.muav, obs.cuav, obs.muav_battery, self.sc.energy.b_trig)
+
+    def trajectory(self, obs: Observation) -> tuple[SCAResult, dict]:
+        """Block 2: the SCA result and any extra entries for the slot's log."""
+        s = self.settings
+        return sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps, s.max_iter,
+                              s.armijo if s.line_search else None), {}
+
+    def cuav_flight(self, obs: Observation, muav_now: np.ndarray, pairs) -> np.ndarray:
+        """Block 3: the CUAV positions u_m[t]."""
+        return rendezvous(obs.cuav, muav_now, pairs, obs.muav_battery, self.sc)
 
 
 

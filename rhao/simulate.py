@@ -23,6 +23,7 @@ from .baselines import B1Static, B2Deflect, B2FixedDelta, B3Greedy, B4Random
 from .ekf import RangeEKF
 from .mpc import MPC, parse_window
 from .policy import RHAO, Observation, Policy, RHAOMonotone
+from .prox import RHAOProximal, RHAOProximalBound
 
 
 class _Registry(dict):
@@ -39,8 +40,8 @@ class _Registry(dict):
         return functools.partial(MPC, window=window)
 
 
-POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (RHAO, RHAOMonotone, B1Static, B2FixedDelta,
-                                                                           B2Deflect, B3Greedy, B4Random)})
+POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (
+    RHAO, RHAOMonotone, RHAOProximal, RHAOProximalBound, B1Static, B2FixedDelta, B2Deflect, B3Greedy, B4Random)})
 METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>"
 
 
