@@ -34,7 +34,7 @@ from .tables import (
     trajectory_rows,
 )
 
-BASELINES = ("rhao", "rhao-mm", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")
+BASELINES = ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
 
 

@@ -21,6 +21,7 @@ from ocp.evaluate import slot_batteries
 
 from .baselines import B1Static, B2Deflect, B2FixedDelta, B3Greedy, B4Random
 from .ekf import RangeEKF
+from .energy import RHAOCritical, RHAOEarly, RHAOEnergy, RHAOFollow
 from .mpc import MPC, parse_window
 from .policy import RHAO, Observation, Policy, RHAOMonotone
 from .prox import RHAOProximal, RHAOProximalBound
@@ -41,7 +42,8 @@ class _Registry(dict):
 
 
 POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (
-    RHAO, RHAOMonotone, RHAOProximal, RHAOProximalBound, B1Static, B2FixedDelta, B2Deflect, B3Greedy, B4Random)})
+    RHAO, RHAOMonotone, RHAOProximal, RHAOProximalBound, RHAOEarly, RHAOCritical, RHAOFollow, RHAOEnergy,
+    B1Static, B2FixedDelta, B2Deflect, B3Greedy, B4Random)})
 METHOD_NAMES = ", ".join(POLICIES) + ", mpc-<W>"
 
 
