@@ -10,6 +10,7 @@ from . import (
     mpc_window,
     ocp_scaling,
     ocp_trust_region,
+    paper_checks,
     rhao_mm,
     rhao_scaling,
     socp_backends,
@@ -17,7 +18,7 @@ from . import (
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "bracket": certified_gap.main,
-           "compare": compare_e2e.main}
+           "compare": compare_e2e.main, "paper": paper_checks.main}
 
 
 def main(argv=None) -> int:

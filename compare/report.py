@@ -17,9 +17,10 @@ CONSTRAINT_NAMES = {"C1": "uplink rate", "C2": "MUAV battery", "C3": "CUAV batte
 # Statuses that are not worth a line in the report: a clean solve, and RHAO's SCA stopping at its iteration cap
 ROUTINE_STATUSES = {"ok", "optimal", "Solve_Succeeded", "Solved_To_Acceptable_Level", "max_iter"}
 
-# Paper, Sec. IV-C: mean rho (m^2) and mean position bound (m) over 10 runs
+# Paper, Sec. IV-C: mean rho (m^2) and mean position bound (m) over 10 runs.  The paper's B2 appears twice:
+# beside the literal B2 (b2-fixed-delta) and beside B3's geometry with delta = 0.5 (b2-deflect, docs/paper.md)
 PAPER = {"rhao": (74.5, 4.5), "b1-static": (400.6, 15.4), "b2-fixed-delta": (1246.8, 22.3),
-         "b3-greedy": (644.8, np.nan), "b4-random": (1204.6, np.nan)}
+         "b2-deflect": (1246.8, 22.3), "b3-greedy": (644.8, np.nan), "b4-random": (1204.6, np.nan)}
 
 
 def format_number(x, spec=".3g"):

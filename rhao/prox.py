@@ -139,15 +139,17 @@ class ProximalSOCP:
 
 
 def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, start: np.ndarray, sc: Scenario,
-                 eps: float, max_iter: int, initial_l: float | None = None) -> tuple[SCAResult, float, float]:
+                 eps: float, max_iter: int, backtrack: bool = True) -> tuple[SCAResult, float, float]:
     """Block 2 of ``rhao-prox``: the proximal SCA with delta = delta*(q[t-1]) held fixed (module docstring).
 
-    With `initial_l` None the proximal weight is the bound L of `lipschitz_bound` throughout: the
-    majorisation holds by the theorem.  With a number, the weight starts there (capped at L) and is
-    backtracked: after each SOCP the majorisation rho_t(q^+) <= surrogate(q^+) is checked, and if it fails
-    the weight doubles and the SOCP is solved again; it cannot fail once the weight reaches L, so the loop
-    ends, and every accepted step keeps rho_t(q^(l+1)) <= surrogate(q^(l+1)) <= rho_t(q^(l)).  After an
-    accepted step the next one starts from half the weight.  Every SOCP solved counts, rejected ones too.
+    Without `backtrack` the proximal weight is the bound L of `lipschitz_bound` throughout: the
+    majorisation holds by the theorem.  With it, the weight is backtracked below L: after each SOCP the
+    majorisation rho_t(q^+) <= surrogate(q^+) is checked, and if it fails the weight doubles and the SOCP is
+    solved again; it cannot fail once the weight reaches L, so the loop ends, and every accepted step keeps
+    rho_t(q^(l+1)) <= surrogate(q^(l+1)) <= rho_t(q^(l)).  The slot's first SOCP uses the weight
+    max_n ||w_n|| / r (r the speed-ball radius): below it the proximal step of the fastest MUAV would leave its
+    ball anyway, so the first trial is close to RHAO's own step.  After an accepted step the next one starts
+    from half the weight, never below that floor.  Every SOCP solved counts, rejected ones too.
 
     Stops when |rho~^(l) - rho~^(l-1)| <= eps (Algorithm 1's rule, rho~^(l) the majoriser's value at its
     minimiser, rho~^(0) = rho_t(q^(0))) or after `max_iter` SOCPs.  A failed SOCP ends the slot with the
@@ -164,7 +166,10 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     H = sc.fleet.altitude
     fixed = delta_star(start, sc)
     bound = lipschitz_bound(j_pred, xi_hat, start, fixed, sc)
-    weight = bound if initial_l is None else min(initial_l, bound)
+    radius = sc.fleet.v_max_muav * sc.tau
+
+    def floor(w):
+        return float(np.max(np.linalg.norm(w[:, :2], axis=1))) / radius
 
     def at(q):
         psi = np.linalg.inv(j_pred + model.measurement_fim(list(q), xi_hat, list(fixed), sc.radio))
@@ -175,6 +180,7 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     rho_path, surrogate, steps = [rho], [rho], []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
     w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
+    weight = min(floor(w), bound) if backtrack else bound
     while it < max_iter:
         if not (np.isfinite(bound) and bound > 0):
             status = stop = "no_bound"              # a MUAV's speed ball reaches the target: no finite L
@@ -204,8 +210,8 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
         if abs(surrogate[-1] - surrogate[-2]) <= eps:
             break
         w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
-        if initial_l is not None:
-            weight = weight / 2
+        if backtrack:
+            weight = min(max(weight / 2, floor(w)), bound)
     else:
         status = stop = "max_iter"
     delta = delta_star(q, sc)
@@ -216,9 +222,8 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
 
 class RHAOProximal(RHAO):
     """``rhao-prox``: RHAO with Block 2 replaced by `sca_proximal` with the backtracked weight (same eps and
-    SOCP cap, `RHAOSettings`); Blocks 1, 3 and 4 are RHAO's.  The weight carries over from slot to slot
-    (it starts each slot at the previous slot's last weight; the first slot of a run at 1e-6 of the bound).
-    The slot's log gains ``lipschitz`` (the bound L), ``weight`` (the last weight) and ``rho_returned``."""
+    SOCP cap, `RHAOSettings`); Blocks 1, 3 and 4 are RHAO's.  The slot's log gains ``lipschitz`` (the bound L),
+    ``weight`` (the last weight) and ``rho_returned``."""
 
     name = "rhao-prox"
     backtrack = True
@@ -226,20 +231,12 @@ class RHAOProximal(RHAO):
     def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
         super().__init__(sc, settings)
         self.prox = ProximalSOCP(sc)
-        self.weight: float | None = None
-
-    def reset(self, rng: np.random.Generator) -> None:
-        super().reset(rng)
-        self.weight = None
 
     def trajectory(self, obs: Observation) -> tuple[SCAResult, dict]:
         s = self.settings
-        bound = lipschitz_bound(obs.j_pred, obs.xi_pred, obs.muav, delta_star(obs.muav, self.sc), self.sc)
-        start = None if not self.backtrack else (1e-6 * bound if self.weight is None else self.weight)
         sca, weight, returned = sca_proximal(self.prox, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps,
-                                             s.max_iter, start)
-        if self.backtrack:
-            self.weight = weight
+                                             s.max_iter, self.backtrack)
+        bound = lipschitz_bound(obs.j_pred, obs.xi_pred, obs.muav, delta_star(obs.muav, self.sc), self.sc)
         return sca, {"lipschitz": bound, "weight": weight, "rho_returned": returned}
 
 
