@@ -179,6 +179,9 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     psi, rho = at(q)
     rho_path, surrogate, steps = [rho], [rho], []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
+    if radius <= 0:                                 # v_max = 0: hovering is the only feasible point
+        return SCAResult(q, delta_star(q, sc), 0, rho_path, surrogate, status, 0.0, steps, "stationary"), bound, \
+            float(model.rho(j_pred + model.measurement_fim(list(q), xi_hat, list(delta_star(q, sc)), sc.radio)))
     w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
     weight = min(floor(w), bound) if backtrack else bound
     while it < max_iter:

@@ -7,6 +7,7 @@ import pytest
 
 from compare import validate
 from compare.cli import main
+from compare.experiment import BASELINES
 
 SMALL = ["--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static", "--quiet"]
 
@@ -97,7 +98,7 @@ def test_huge_work_needs_yes(tmp_path, capsys):
     out = tmp_path / "results"
     assert main(["--config", str(cfg), "--out", str(out), "--quiet"]) == 2
     err = _one_line_error(capsys)
-    assert "work: 10 tasks x 6 methods, 1,000,000 slots, 1,002,000,000 agent-slots" in err
+    assert f"work: 10 tasks x {len(BASELINES)} methods, 1,000,000 slots, 1,002,000,000 agent-slots" in err
     assert "variables per OCP solve" in err and "add --yes to run it" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
 
@@ -138,8 +139,8 @@ def test_the_work_line_is_printed_before_a_large_run_starts(tmp_path, capsys, mo
     monkeypatch.setattr(cli, "_run", lambda args, sc, *rest: started.append(sc.horizon) or 0)
     assert main(["--horizon", "3000", "--runs", "10", "--out", str(tmp_path / "r"), "--quiet"]) == 0
     assert started == [3000]                                          # 150,000 agent-slots: no --yes needed
-    assert capsys.readouterr().err == ("compare: work: 10 tasks x 6 methods, 30,000 slots, 150,000 agent-slots "
-                                       "(N + M) T; about 153,000 variables per OCP solve\n")
+    assert capsys.readouterr().err == (f"compare: work: 10 tasks x {len(BASELINES)} methods, 30,000 slots, "
+                                       "150,000 agent-slots (N + M) T; about 153,000 variables per OCP solve\n")
     assert main(["--horizon", "60", "--runs", "10", "--out", str(tmp_path / "r"), "--quiet"]) == 0
     assert capsys.readouterr().err == ""                              # the default size: as today
 
