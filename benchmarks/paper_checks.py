@@ -129,6 +129,47 @@ def sensing_off(sc: Scenario, res: list, first: int) -> float:
     return float(np.mean(out))
 
 
+def bound_slack(sc: Scenario, plan, real, slots, samples: int = 300) -> list[tuple[int, float]]:
+    """At the given slots of a closed-loop plan: L (`rhao.prox.lipschitz_bound`) over the largest second
+    derivative of rho_t (delta fixed) along random horizontal directions at random points of the speed balls
+    (central differences, h = 0.05 m).  The EKF is re-run to recover each slot's prediction."""
+    from rhao.blocks import delta_star
+    from rhao.ekf import RangeEKF
+    from rhao.prox import lipschitz_bound
+
+    F, Q, J0 = model.dynamics(sc)
+    ekf = RangeEKF(real.target[0] + real.prior_error, np.linalg.inv(J0))
+    rng = np.random.default_rng(0)
+    reach = sc.fleet.v_max_muav * sc.tau
+    out = []
+    for t in range(1, max(slots) + 1):
+        ekf.predict(F, Q)
+        if t in slots:
+            jp, xi, start = ekf.information, ekf.mean[:3], plan.muav[t - 1]
+            d = delta_star(start, sc)
+
+            def rho(q, jp=jp, xi=xi, d=d):
+                return np.trace(np.linalg.inv(jp + model.measurement_fim(list(q), xi, list(d), sc.radio)))
+            worst = 0.0
+            for _ in range(samples):
+                q = start.copy()
+                ang, rad = rng.uniform(0, 2 * np.pi, sc.n), reach * np.sqrt(rng.uniform(0, 0.99, sc.n))
+                q[:, 0] += rad * np.cos(ang)
+                q[:, 1] += rad * np.sin(ang)
+                u = np.zeros_like(q)
+                u[:, :2] = rng.standard_normal((sc.n, 2))
+                u /= np.linalg.norm(u)
+                worst = max(worst, (rho(q + 0.05 * u) - 2 * rho(q) + rho(q - 0.05 * u)) / 0.05 ** 2)
+            out.append((t, lipschitz_bound(jp, xi, start, d, sc) / worst))
+        ranges = np.full(sc.n, np.nan)                      # replay the plan's measurements (as rhao.simulate)
+        dist = np.linalg.norm(plan.muav[t] - real.target[t, :3], axis=1)
+        sensed = plan.delta[t] > 0
+        ranges[sensed] = dist[sensed] + np.sqrt(model.range_variance(
+            dist[sensed] ** 2, np.minimum(plan.delta[t, sensed], 1.0), sc.radio)) * real.range_noise[t, sensed]
+        ekf.update(ranges, plan.muav[t], plan.delta[t], sc.radio)
+    return out
+
+
 def checks(loops: dict[str, dict], scenarios: dict[str, Scenario], energy: dict[str, list]) -> pd.DataFrame:
     rows = []
 
@@ -182,6 +223,10 @@ def checks(loops: dict[str, dict], scenarios: dict[str, Scenario], energy: dict[
             PAPER["b2-fixed-delta"][0] / PAPER["b3-greedy"][0])
         for n in ("b2-fixed-delta", "b2-deflect", "b3-greedy"):
             add("b2 vs b3", f"{cfg}: {n} runs breaking C7a", sum(_c7a(m) for _, m, _ in loops[cfg][n]))
+    # 4b. the slack of rhao-prox's Lipschitz bound: L against the largest sampled curvature in the speed balls
+    plan, _, real = loops["default"]["rhao-prox"][0]
+    for t, slack in bound_slack(sc, plan, real, (1, 5, 20, 40, 59)):
+        add("convergence", f"run 0, slot {t}: Lipschitz bound / largest sampled curvature", slack)
     # 5. why RHAO runs dry, and what the energy-aware variants change
     res = loops["default"]["rhao"]
     speeds = np.concatenate([np.linalg.norm(np.diff(p.muav, axis=0), axis=-1).ravel() / sc.tau for p, _, _ in res])
