@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ocp import Scenario, load_scenario, model
@@ -94,7 +95,7 @@ class Comparison:
     def figures(self) -> dict:
         """The figures by name (``"rho"``, ``"gap"``, ``"battery"``, ``"paths"``, ...) as matplotlib Figures;
         nothing is written and no backend is chosen (docs/outputs.md, "Figures")."""
-        t = self.tables
+        t = {name: _as_read(df) for name, df in self.tables.items()}
         windows = {m: w for m in self.methods if (w := parse_window(m))}
         drawn = plots.figures(t["per_slot"], t["runs"], tables.join_trajectories(t), self.scenario, self.methods,
                               windows)
@@ -139,6 +140,20 @@ class Comparison:
         for name, fig in self.figures().items():
             plots.save(fig, folder / f"{name}.png", plots.DPI.get(f"{name}.png", 120))
         (folder / "report.md").write_text(self.report())
+
+
+def _as_read(df: pd.DataFrame) -> pd.DataFrame:
+    """`df` with the numpy dtypes `pandas.read_csv` gives its CSV (the figures are drawn from the files' tables:
+    NaN, not NA, for an empty cell)."""
+    out = df.copy()
+    for col in out.columns:
+        kind = out[col].dtype
+        if isinstance(kind, pd.StringDtype):
+            out[col] = out[col].astype(object).where(out[col].notna(), np.nan)
+        elif isinstance(kind, pd.BooleanDtype | pd.Int64Dtype):
+            out[col] = out[col].to_numpy(float if out[col].isna().any() else
+                                         (bool if isinstance(kind, pd.BooleanDtype) else "int64"), na_value=np.nan)
+    return out
 
 
 def settings_of(args) -> dict:
