@@ -210,7 +210,7 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
     tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter,
-                  args.bound, args.ocp_starts) for r in range(sc.runs)]
+                  args.bound, args.ocp_starts, cache=args.cache) for r in range(sc.runs)]
     out = args.out.resolve()
     partial = checkpoint.partial_folder(out)
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ocp import Scenario, draw_realisation, evaluate, lower_bound
+from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
 from ocp.plan import Plan
 from ocp.reference import DEFAULT_STARTS, solve_references
 from ocp.transcription import OCPOptions
@@ -51,6 +51,7 @@ class Task:
     ocp_max_iter: int = 300
     bound: bool = True
     ocp_starts: int = DEFAULT_STARTS
+    cache: bool = True                            # disk cache of built NLPs (`ocp.solver_cache`); no effect on results
 
 
 @dataclass
@@ -87,9 +88,10 @@ def run_task(task: Task) -> RunResult:
     With ``task.bound`` the run's certified lower bound (`ocp.lower_bound`) is computed too, also with
     ``--ocp none``: every row of the run carries it (`_bound_columns`).  A plan whose score is not finite has
     status ``error: numerical: ...`` (`tables.run_row`); numpy's floating-point warnings, which would say the
-    same once per operation on stderr, are silenced.
+    same once per operation on stderr, are silenced.  With ``task.cache`` off, no NLP built for the task
+    is read from or written to the disk cache (`ocp.solver_cache.enabled`).
     """
-    with np.errstate(all="ignore"), warnings.catch_warnings():
+    with np.errstate(all="ignore"), warnings.catch_warnings(), solver_cache.enabled(task.cache):
         warnings.simplefilter("ignore", RuntimeWarning)
         return _run_task(task)
 

@@ -57,6 +57,9 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
                    help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
                         "bracket (default: on)")
+    p.add_argument("--cache", action=argparse.BooleanOptionalAction, default=True,
+                   help="reuse built OCP solvers from the disk cache and store new ones there "
+                        "(ocp.solver_cache; $XDG_CACHE_HOME/rhao-bench; results are identical either way; default: on)")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--jobs", type=int, default=1,
                    help="parallel worker processes (results identical to --jobs 1)")

@@ -421,7 +421,8 @@ def prepare(argv: list[str]) -> Prepared:
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
     tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
-                                      args.ocp_time_limit, args.ocp_max_iter, args.bound, args.ocp_starts))
+                                      args.ocp_time_limit, args.ocp_max_iter, args.bound, args.ocp_starts,
+                                      cache=args.cache))
              for p, (combo, sc) in enumerate(pts) for r in range(base.runs)]
     settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
                 "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,

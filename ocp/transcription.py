@@ -1,7 +1,7 @@
 """Whole-horizon transcription of problem (P): one sparse NLP, solved by Ipopt with MUMPS.
 
-`WholeHorizonOCP` builds the NLP once per (scenario, horizon, admission mode) and re-solves it
-with new parameter values (the target path the FIM is evaluated on, a fixed admission schedule)
+`WholeHorizonOCP` builds the NLP once per (scenario, horizon, admission mode) and machine (the
+built functions are kept in a disk cache, `ocp.solver_cache`) and re-solves it with new parameter values (the target path the FIM is evaluated on, a fixed admission schedule)
 and new warm starts.  Every solution leaves as a `Plan` scored by `ocp.evaluate`.
 
 Decision variables per slot t = 1..T, each scaled to be of order one:
@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import model
+from . import model, solver_cache
 from .evaluate import CONSTRAINTS, InitialState, Metrics, battery_trajectories, evaluate, pcrb_trajectory
 from .plan import Plan, SolveInfo
 from .realisation import Realisation
@@ -74,6 +74,8 @@ INFORMATION = ("clairvoyant", "nominal")
 LENGTH = 100.0     # m, position unit of the NLP
 ENERGY = 1e3       # J, battery unit of the NLP (kJ)
 _TRIL = np.tril_indices(6)
+# nlpsol option -> the name of the function it replaces (what a cache entry stores besides the NLP)
+_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
 
 
 @dataclass(frozen=True)
@@ -156,7 +158,12 @@ class OCPOptions:
         state), for solves that start later in the mission, where P is orders of magnitude smaller
         than the nominal scale (`rhao.mpc`).
     jit : bool
-        Compile the NLP's functions to C with gcc before the first solve.
+        Compile the NLP's functions to C with gcc before the first solve (never cached on disk).
+    cache : bool
+        Take the built NLP from the disk cache of `ocp.solver_cache` where it holds this one, and store
+        it there after building it (`WholeHorizonOCP.cache_hit` says which); False (or building inside
+        ``ocp.solver_cache.enabled(False)``) builds it afresh and writes nothing.  Either way the solves
+        are bit for bit the same.
     print_level : int
         Ipopt's print level (0 = silent).
     ipopt : tuple of (str, value)
@@ -182,6 +189,7 @@ class OCPOptions:
     parametric_initial: bool = False
     cov_scale: str = "nominal"
     jit: bool = False
+    cache: bool = True
     print_level: int = 0
     ipopt: tuple = ()
 
@@ -408,6 +416,11 @@ class WholeHorizonOCP:
         ``"relaxed"``: admission a in [0, 1] is a decision variable, with C4b, C4c, C5a, C5b.
         ``"fixed"``: admission is a parameter of each solve and is kept exactly.
     options : OCPOptions, optional
+
+    Attributes
+    ----------
+    cache_hit : bool
+        The NLP came from the disk cache (`ocp.solver_cache`) instead of being built here.
     """
 
     def __init__(self, sc: Scenario, horizon: int | None = None, mode: str = "relaxed",
@@ -431,13 +444,45 @@ class WholeHorizonOCP:
     # -----------------------------------------------------------------------------------------
     # NLP construction
     # -----------------------------------------------------------------------------------------
+    def _sizes(self) -> dict[str, int]:
+        """Decision variables per slot, by block (the order of `_Layout`)."""
+        N, M = self.sc.n, self.sc.m
+        return {"q": 2 * N, "u": 2 * M, "delta": N, "p": N * M} | ({"a": N * M} if self.mode == "relaxed" else {}) \
+            | {"bm": N, "bc": M, "cov": 21}
+
     def _build(self) -> None:
+        """The NLP and its Ipopt solver: from the disk cache (`ocp.solver_cache`) where it holds this NLP,
+        else formulated here (and stored there, unless ``OCPOptions.cache`` is off)."""
+        o = self.options
+        self.layout = _Layout(self.horizon, self._sizes())
+        material = solver_cache.key_material(self.sc, self.horizon, self.mode, o) \
+            if o.cache and not o.jit and solver_cache.is_enabled() else None
+        entry = None if material is None else solver_cache.load(material)
+        self.cache_hit = entry is not None
+        if entry is not None:
+            functions, arrays = entry
+            self._lbg, self._ubg, self.kinds = arrays["lbg"], arrays["ubg"], arrays["kinds"]
+        else:
+            functions = self._formulate()
+        self._c5b_rows = np.flatnonzero(self.kinds == "C5b")
+        self._lbx, self._ubx = self._bounds()
+        self._objective = functions["objective"]
+        self._merit = functions["nlp"]                  # (x, p) -> (objective + tie-breaks, g)
+        self.solver = self._create_solver(functions)
+        if material is not None and entry is None:
+            derivatives = {name: self.solver.get_function(name) for name in _DERIVATIVES.values()
+                           if self.solver.has_function(name)}
+            solver_cache.store(material, functions | derivatives,
+                               {"lbg": self._lbg, "ubg": self._ubg, "kinds": self.kinds})
+
+    def _formulate(self) -> dict[str, ca.Function]:
+        """Formulate the NLP symbolically: sets the constraint bounds and kinds; returns the functions
+        ``nlp`` (x, p) -> (f, g), f with the tie-breaks, and ``objective`` (x, p) -> (1/T) sum_t tr(P_t)."""
         sc, T, N, M, o = self.sc, self.horizon, self.sc.n, self.sc.m, self.options
         relaxed = self.mode == "relaxed"
         e, fl, r = sc.energy, sc.fleet, sc.radio
-        sizes = {"q": 2 * N, "u": 2 * M, "delta": N, "p": N * M} | ({"a": N * M} if relaxed else {}) \
-            | {"bm": N, "bc": M, "cov": 21}
-        self.layout = lay = _Layout(T, sizes)
+        sizes = self._sizes()
+        lay = self.layout
         x = ca.SX.sym("x", lay.size)
         xi = ca.SX.sym("xi", 3, T)                                          # FIM target path, m
         a_fixed = ca.SX.sym("a", N * M, T)                                  # fixed-mode admission
@@ -555,10 +600,14 @@ class WholeHorizonOCP:
         params = ca.vertcat(*params)
         self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
         self.kinds = np.array(kinds)                                        # constraint name per row of g
-        self._c5b_rows = np.flatnonzero(self.kinds == "C5b")
-        self._lbx, self._ubx = self._bounds()
-        self._objective = ca.Function("objective", [x, params], [objective])
-        self._merit = ca.Function("merit", [x, params], [objective + tie_break, ca.vertcat(*g)])
+        return {"nlp": ca.Function("nlp", [x, params], [objective + tie_break, ca.vertcat(*g)], ["x", "p"], ["f", "g"]),
+                "objective": ca.Function("objective", [x, params], [objective])}
+
+    def _create_solver(self, functions: dict[str, ca.Function]) -> ca.Function:
+        """Ipopt on ``functions["nlp"]``, with the derivative functions among `functions` (a cache entry)
+        instead of generating them."""
+        o, relaxed = self.options, self.mode == "relaxed"
+        nlp = functions["nlp"]
         ipopt = {"linear_solver": "mumps", "tol": o.tol, "constr_viol_tol": o.constr_viol_tol,
                  "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
                  "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
@@ -566,11 +615,12 @@ class WholeHorizonOCP:
                  "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
                  "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
                  "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
-        self._best = _BestIterate(lay.size, len(lbg), int(params.numel()), o.acceptable_constr_viol_tol)
+        self._best = _BestIterate(nlp.nnz_in(0), nlp.nnz_out(1), nlp.nnz_in(1), o.acceptable_constr_viol_tol)
         # NaN/inf evaluations end the solve with Ipopt's status (e.g. Invalid_Number_Detected, in the run's
         # status column) instead of printing a CasADi warning per evaluation to stderr
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "iteration_callback": self._best,
                 "show_eval_warnings": False}
+        opts |= {option: functions[name] for option, name in _DERIVATIVES.items() if name in functions}
         # MUMPS factorises through casadi's bundled OpenBLAS, which reads its thread count when Ipopt's
         # plugin first loads (at the first nlpsol of the process).  On 2 cores, with one comparison
         # process per core, its default threads cost 2-3x wall time (T = 60: 4.4 s -> 1.3 s, sys time
@@ -583,10 +633,10 @@ class WholeHorizonOCP:
             # CasADi writes the generated C next to the current directory: build in a temporary folder instead
             folder = tempfile.mkdtemp(prefix="rhao-bench-jit-")
         with contextlib.chdir(folder):
-            self.solver = ca.nlpsol("whole_horizon", "ipopt",
-                                    {"x": x, "p": params, "f": objective + tie_break, "g": ca.vertcat(*g)}, opts)
+            solver = ca.nlpsol("whole_horizon", "ipopt", nlp, opts)
         if o.jit:
             shutil.rmtree(folder, ignore_errors=True)            # the compiled code is loaded by now
+        return solver
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: C2, C3, C8, the admission box, 0 <= p <= 1 (units of P^max), and a
