@@ -9,6 +9,7 @@ from . import (
     compare_e2e,
     mpc_window,
     ocp_scaling,
+    ocp_speed,
     ocp_trust_region,
     rhao_mm,
     rhao_scaling,
@@ -16,8 +17,8 @@ from . import (
 )
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
-           "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "bracket": certified_gap.main,
-           "compare": compare_e2e.main}
+           "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
+           "bracket": certified_gap.main, "compare": compare_e2e.main}
 
 
 def main(argv=None) -> int:

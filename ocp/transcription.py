@@ -1,7 +1,8 @@
 """Whole-horizon transcription of problem (P): one sparse NLP, solved by Ipopt with MUMPS.
 
 `WholeHorizonOCP` builds the NLP once per (scenario, horizon, admission mode) and machine (the
-built functions are kept in a disk cache, `ocp.solver_cache`) and re-solves it with new parameter values (the target path the FIM is evaluated on, a fixed admission schedule)
+built functions are kept in a disk cache, `ocp.solver_cache`) and re-solves it with new parameter
+values (the target path the FIM is evaluated on, a fixed admission schedule)
 and new warm starts.  Every solution leaves as a `Plan` scored by `ocp.evaluate`.
 
 Decision variables per slot t = 1..T, each scaled to be of order one:
@@ -133,6 +134,15 @@ class OCPOptions:
         product a gap and the bound a >= 0 are both active at every unused pair, a degenerate corner
         that costs hundreds of iterations.  The evaluator's C5b residual a (d - d_wpt) / d_wpt is at
         most half of it, so 1e-6 stays within the evaluator's tolerance.
+    relaxed_flow : str
+        Relaxed mode: how the WPT flow enters the batteries.  ``"product"`` (default): the flow is
+        a p P^max with 0 <= p <= a (C5a), as in (P).  ``"linear"``: the power variable holds the flow
+        fraction w = a p itself, with 0 <= w <= a; the returned plan has p = w / a.  At a binary admission
+        the two admit exactly the same plans (a = 0: w = 0; a = 1: w = p in [0, 1]; tested); at a
+        fractional a the linear form also admits a^2 < w <= a, whose plan has p > a and so breaks C5a
+        where C4a is broken too.  It removes the bilinear a p from the battery equations, whose
+        curvature (eigenvalues +-lambda per pair) is what makes Ipopt regularise the Hessian at almost
+        every relaxed iteration at T = 120 (docs/benchmarks.md, study 3b).
     cuav_motion_weight : float
         The NLP also minimises cuav_motion_weight (1/T) sum ||u[t] - u[t-1]||^2 / LENGTH^2, m^2.  CUAV
         positions enter rho only through C5b, so a CUAV that charges nobody spans flat directions
@@ -183,6 +193,7 @@ class OCPOptions:
     hover_eps: float = 1e-8
     admission_weight: float = 1e-3
     c5b_relaxation: float = 1e-6
+    relaxed_flow: str = "product"
     cuav_motion_weight: float = 1e-3
     admission_snap: float = 1e-4
     cholesky: bool = True
@@ -431,6 +442,9 @@ class WholeHorizonOCP:
         self.horizon = sc.horizon if horizon is None else int(horizon)
         self.mode = mode
         self.options = OCPOptions() if options is None else options
+        if self.options.relaxed_flow not in ("product", "linear"):
+            raise ValueError(f"relaxed_flow = {self.options.relaxed_flow!r}: allowed 'product' or 'linear'")
+        self._linear_flow = mode == "relaxed" and self.options.relaxed_flow == "linear"
         F, Q, J0 = model.dynamics(sc)
         self._F, self._Q, self._P0 = F, Q, np.linalg.inv(J0)
         # covariance scale D_t: the formation translating with the noise-free target path
@@ -530,7 +544,10 @@ class WholeHorizonOCP:
             us = [point(block["u"][t], m) for m in range(M)]
             delta = block["delta"][t]
             a = block["a"][t] if relaxed else a_fixed[:, t]
-            flow = ca.reshape(a * block["p"][t] * e.p_wpt_max, M, N).T        # (N, M): a_nm p_nm, W
+            if relaxed and o.relaxed_flow == "linear":                    # block p holds the flow w = a p
+                flow = ca.reshape(block["p"][t] * e.p_wpt_max, M, N).T
+            else:
+                flow = ca.reshape(a * block["p"][t] * e.p_wpt_max, M, N).T    # (N, M): a_nm p_nm, W
 
             # -- PCRB, lifted (eq. pcrb_update) ---------------------------------------------------
             if per_solve_scale:
@@ -632,6 +649,7 @@ class WholeHorizonOCP:
                      "jit_options": {"flags": ["-O1"], "verbose": False}}
             # CasADi writes the generated C next to the current directory: build in a temporary folder instead
             folder = tempfile.mkdtemp(prefix="rhao-bench-jit-")
+        self.solver_options = opts                      # what `solver` was created with (benchmarks reuse it)
         with contextlib.chdir(folder):
             solver = ca.nlpsol("whole_horizon", "ipopt", nlp, opts)
         if o.jit:
@@ -678,7 +696,8 @@ class WholeHorizonOCP:
         lay.put(x, "q", plan.muav[1:, :, :2] / LENGTH)
         lay.put(x, "u", plan.cuav[1:, :, :2] / LENGTH)
         lay.put(x, "delta", delta[1:])
-        lay.put(x, "p", plan.wpt_power[1:] / _positive(sc.energy.p_wpt_max, 1.0))
+        power = plan.wpt_power[1:] / _positive(sc.energy.p_wpt_max, 1.0)
+        lay.put(x, "p", power * plan.admission[1:] if self._linear_flow else power)
         if "a" in lay.index:
             lay.put(x, "a", plan.admission[1:])
         plan = plan if initial is None else self._started(plan, initial)
@@ -734,7 +753,10 @@ class WholeHorizonOCP:
         else:
             a = admission[1:]
         plan.admission[1:] = a
-        plan.wpt_power[1:] = np.clip(lay.get(x, "p").reshape(T, sc.n, sc.m), 0.0, a) * sc.energy.p_wpt_max
+        p = lay.get(x, "p").reshape(T, sc.n, sc.m)
+        if self._linear_flow:                              # p = w / a, so that the plan's flow a p is the NLP's w
+            p = np.divide(np.clip(p, 0.0, a), a, out=np.zeros_like(a), where=a > 0)
+        plan.wpt_power[1:] = np.clip(p, 0.0, 1.0 if self._linear_flow else a) * sc.energy.p_wpt_max
         return plan
 
     # -----------------------------------------------------------------------------------------

@@ -1,0 +1,204 @@
+"""Study 3c, what the OCP costs end to end: the solver cache, the iteration callback, large swarms.
+
+`python -m benchmarks --only ocp-speed [--quick]` prints four tables (CSV under benchmarks/results/):
+
+* ``ocp_speed_compare``: `python -m compare --horizon 60 --jobs 2` (quick: --horizon 10 --runs 2) run twice
+  in a row against an empty, private cache folder (XDG_CACHE_HOME in a temporary folder): the first run
+  builds every NLP and stores it, the second finds them.  Wall time of each and their ratio.
+* ``ocp_speed_build``: building one NLP (N = 3, both modes) afresh (``OCPOptions(cache=False)``) and from the
+  cache, each in a fresh process, for T in `HORIZONS`.
+* ``ocp_speed_callback``: the same capped Ipopt solve (fixed mode from the static plan, `CALLBACK_ITER`
+  iterations, one unboxed solve, `WholeHorizonOCP.solve`) with the NLP's own solver, whose iteration callback
+  tracks the best feasible iterate, and with the same solver created without the callback, twice each,
+  alternating: ms per iteration.
+* ``ocp_speed_relaxed``: relaxed mode at T = 120 (quick: 20) on runs 0-3, from the fixed-mode solution with
+  rhao-mm's schedule (the reference's base when WPT is needed), with the WPT flow as a p (default) and as
+  its own variable w (``OCPOptions(relaxed_flow="linear")``), capped at `RELAXED_TIME_LIMIT` s: status,
+  iterations, trust-region solves, mean rho (evaluated), the largest residual but C4a and C5a.
+* ``ocp_speed_large``: the fixed-mode reference at large sizes (N = 10, T = 240 and N = 20, T = 60; quick:
+  N = 5, T = 20): the NLP built afresh, then solved in its trust region from rhao-mm's plan with rhao-mm's
+  schedule (what `ocp.reference.solve_references` solves first when WPT is needed), capped at
+  `LARGE_TIME_LIMIT` s and `LARGE_MAX_ITER` iterations.  Build and solve seconds, iterations, status, start
+  and solution mean rho (evaluated), peak RSS of the process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .common import show, swarm, write
+
+HORIZONS = (60, 120, 240)
+CALLBACK_ITER = 150
+LARGE_TIME_LIMIT = 600.0
+LARGE_MAX_ITER = 3000
+
+
+def _spawn(fn, *args):
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(fn, args)
+
+
+def compare_twice(horizon: int, runs: int | None) -> pd.DataFrame:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        env = os.environ | {"XDG_CACHE_HOME": str(Path(tmp) / "xdg")}
+        extra = [] if runs is None else ["--runs", str(runs)]
+        for attempt in ("first (cold cache)", "second (warm cache)"):
+            out = Path(tmp) / f"out-{len(rows)}"
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "compare", "--horizon", str(horizon), *extra, "--jobs", "2",
+                            "--out", str(out), "--quiet"], check=True, env=env)
+            rows.append({"command": f"compare --horizon {horizon}{' --runs ' + str(runs) if runs else ''} --jobs 2",
+                         "attempt": attempt, "wall_s": time.perf_counter() - t0})
+        same = all((Path(tmp) / "out-0" / f).read_bytes() == (Path(tmp) / "out-1" / f).read_bytes()
+                   for f in ("runs.csv", "summary.csv", "per_slot.csv", "trajectories.csv"))
+    df = pd.DataFrame(rows)
+    df["speed_up"] = df["wall_s"].iloc[0] / df["wall_s"]
+    df["identical_outputs"] = same
+    return df
+
+
+def _build_once(n: int, T: int, mode: str, cache_home: str, cache: bool) -> tuple[float, bool]:
+    os.environ["XDG_CACHE_HOME"] = cache_home
+    from ocp.transcription import OCPOptions, WholeHorizonOCP
+
+    t0 = time.perf_counter()
+    ocp = WholeHorizonOCP(swarm(n, T), T, mode, OCPOptions(cache=cache))
+    return time.perf_counter() - t0, ocp.cache_hit
+
+
+def build_times(horizons) -> pd.DataFrame:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for T in horizons:
+            for mode in ("fixed", "relaxed"):
+                fresh, _ = _spawn(_build_once, 3, T, mode, tmp, False)
+                store, _ = _spawn(_build_once, 3, T, mode, tmp, True)       # builds and stores
+                hit_s, hit = _spawn(_build_once, 3, T, mode, tmp, True)
+                size = sum(p.stat().st_size for p in (Path(tmp) / "rhao-bench" / "nlp").glob("nlp-*.npz"))
+                rows.append({"N": 3, "T": T, "mode": mode, "fresh_s": fresh, "build_and_store_s": store,
+                             "from_cache_s": hit_s, "hit": hit, "speed_up": fresh / hit_s,
+                             "cache_folder_mb": size / 2 ** 20})
+    return pd.DataFrame(rows)
+
+
+def _callback_rows(T: int) -> list[dict]:
+    import casadi as ca
+
+    from ocp import draw_realisation, static_plan
+    from ocp.transcription import OCPOptions, WholeHorizonOCP
+
+    sc = swarm(3, T)
+    truth = draw_realisation(sc, 0, 0).target_positions[: T + 1]
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(cache=False, trust_radius=None, max_iter=CALLBACK_ITER))
+    tracked = ocp.solver
+    plain_options = {k: v for k, v in ocp.solver_options.items() if k != "iteration_callback"}
+    plain_options |= {option: tracked.get_function(name) for option, name in
+                      (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))}
+    plain = ca.nlpsol("plain", "ipopt", tracked.oracle(), plain_options)
+    solvers = {"with callback": tracked, "without callback": plain}
+    zero = np.zeros((T + 1, sc.n, sc.m))
+    rows = []
+    for rep in range(2):
+        for name, solver in solvers.items():
+            ocp.solver = solver
+            info = ocp.solve(static_plan(sc, T), truth, admission=zero).plan.info
+            rows.append({"N": 3, "T": T, "repeat": rep, "case": name, "iterations": info.iterations,
+                         "solve_s": info.wall_time, "ms_per_iter": 1e3 * info.wall_time / max(info.iterations, 1)})
+    return rows
+
+
+def callback_cost(horizons) -> pd.DataFrame:
+    return pd.DataFrame([row for T in horizons for row in _spawn(_callback_rows, T)])
+
+
+def _large_row(n: int, T: int) -> dict:
+    from ocp import draw_realisation, evaluate
+    from ocp.transcription import OCPOptions, WholeHorizonOCP
+    from rhao import run
+
+    sc = swarm(n, T)
+    real = draw_realisation(sc, 0, 0)
+    truth = real.target_positions[: T + 1]
+    t0 = time.perf_counter()
+    mm = run(sc, real, "rhao-mm")
+    heuristic = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(cache=False, max_wall_time=LARGE_TIME_LIMIT,
+                                                     max_iter=LARGE_MAX_ITER))
+    build = time.perf_counter() - t0
+    sol = ocp.solve(mm, truth)
+    info = sol.plan.info
+    return {"N": n, "M": sc.m, "T": T, "rhao_mm_s": heuristic, "build_s": build, "solve_s": info.wall_time,
+            "build_plus_solve_s": build + info.wall_time, "iterations": info.iterations,
+            "ms_per_iter": 1e3 * info.wall_time / max(info.iterations, 1), "status": info.status,
+            "start_rho": evaluate(mm, truth, sc).mean_rho, "mean_rho": sol.metrics.mean_rho, "feasible": sol.feasible(),
+            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def large(cases) -> pd.DataFrame:
+    return pd.DataFrame([_spawn(_large_row, n, T) for n, T in cases])
+
+
+def main(quick: bool) -> pd.DataFrame:
+    tables = {
+        "ocp_speed_compare": (compare_twice(10, 2) if quick else compare_twice(60, None),
+                              "Study 3c, compare twice against one cache folder (cold, then warm)"),
+        "ocp_speed_build": (build_times((20,) if quick else HORIZONS),
+                            "Study 3c, building one NLP afresh and from the cache (fresh process each)"),
+        "ocp_speed_callback": (callback_cost((20,) if quick else (60, 120)),
+                               f"Study 3c, Ipopt ms / iteration with and without the iteration callback "
+                               f"({CALLBACK_ITER} iterations)"),
+        "ocp_speed_relaxed": (relaxed_forms([0], 20) if quick else relaxed_forms([0, 1, 2, 3], 120),
+                              f"Study 3c, relaxed mode from the fixed-mode base, flow as a p or as w "
+                              f"(capped at {RELAXED_TIME_LIMIT:.0f} s)"),
+        "ocp_speed_large": (large([(5, 20)] if quick else [(10, 240), (20, 60)]),
+                            "Study 3c, fixed-mode reference at large sizes (build afresh + trust-region solve)"),
+    }
+    for name, (df, title) in tables.items():
+        write(name, df)
+        show(title, df)
+    return tables["ocp_speed_large"][0]
+
+
+def _relaxed_rows(run_id: int, T: int) -> list[dict]:
+    from ocp import Scenario, draw_realisation
+    from ocp.transcription import OCPOptions, WholeHorizonOCP
+    from rhao import run
+
+    sc = Scenario().replace(horizon=T)
+    real = draw_realisation(sc, 0, run_id)
+    truth = real.target_positions[: T + 1]
+    base = WholeHorizonOCP(sc, T, "fixed", OCPOptions(max_wall_time=RELAXED_TIME_LIMIT)).solve(run(sc, real, "rhao-mm"),
+                                                                                              truth)
+    rows = []
+    for flow in ("product", "linear"):
+        ocp = WholeHorizonOCP(sc, T, "relaxed", OCPOptions(max_wall_time=RELAXED_TIME_LIMIT, relaxed_flow=flow))
+        sol = ocp.solve(base.plan, truth)
+        info = sol.plan.info
+        rows.append({"T": T, "run": run_id, "relaxed_flow": flow, "status": info.status, "iterations": info.iterations,
+                     "solve_s": info.wall_time, "box_solves": len(ocp.trace),
+                     "first_box_iterations": ocp.trace[0]["iterations"] if ocp.trace else np.nan,
+                     "base_rho": base.metrics.mean_rho, "mean_rho": sol.metrics.mean_rho,
+                     "max_fractional": sol.max_fractional,
+                     "worst_but_C4a_C5a": sol.worst_violation(("C4a", "C5a"))[1]})
+    return rows
+
+
+RELAXED_TIME_LIMIT = 60.0
+
+
+def relaxed_forms(runs, T: int) -> pd.DataFrame:
+    """Relaxed mode from the fixed-mode base (rhao-mm's schedule), both `OCPOptions.relaxed_flow` forms."""
+    return pd.DataFrame([row for r in runs for row in _spawn(_relaxed_rows, r, T)])
