@@ -10,7 +10,8 @@
 * ``ocp_speed_callback``: the same capped Ipopt solve (fixed mode from the static plan, `CALLBACK_ITER`
   iterations, one unboxed solve, `WholeHorizonOCP.solve`) with the NLP's own solver, whose iteration callback
   tracks the best feasible iterate, and with the same solver created without the callback, twice each,
-  alternating: ms per iteration.
+  alternating: wall and CPU ms per iteration (CPU time of this process, which is what to compare when other
+  work shares the cores).
 * ``ocp_speed_relaxed``: relaxed mode at T = 120 (quick: 20) on runs 0-3, from the fixed-mode solution with
   rhao-mm's schedule (the reference's base when WPT is needed), with the WPT flow as a p (default) and as
   its own variable w (``OCPOptions(relaxed_flow="linear")``), capped at `RELAXED_TIME_LIMIT` s: status,
@@ -113,9 +114,13 @@ def _callback_rows(T: int) -> list[dict]:
     for rep in range(2):
         for name, solver in solvers.items():
             ocp.solver = solver
+            cpu = time.process_time()
             info = ocp.solve(static_plan(sc, T), truth, admission=zero).plan.info
+            cpu = time.process_time() - cpu
+            its = max(info.iterations, 1)
             rows.append({"N": 3, "T": T, "repeat": rep, "case": name, "iterations": info.iterations,
-                         "solve_s": info.wall_time, "ms_per_iter": 1e3 * info.wall_time / max(info.iterations, 1)})
+                         "solve_s": info.wall_time, "ms_per_iter": 1e3 * info.wall_time / its,
+                         "cpu_ms_per_iter": 1e3 * cpu / its})
     return rows
 
 

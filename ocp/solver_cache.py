@@ -127,7 +127,8 @@ def load(material: str) -> tuple[dict[str, ca.Function], dict[str, np.ndarray]] 
 
 
 def store(material: str, functions: dict[str, ca.Function], arrays: dict[str, np.ndarray]) -> Path | None:
-    """Write an entry (temporary file + atomic rename); its path, or None where the folder is not writable."""
+    """Write an entry (temporary file + atomic rename); its path, or None where it could not be written
+    (never raises: the cache is an optimisation)."""
     folder = cache_dir()
     tmp = None
     try:
@@ -142,7 +143,7 @@ def store(material: str, functions: dict[str, ca.Function], arrays: dict[str, np
         path = entry_path(material)
         os.replace(tmp, path)
         tmp = None
-    except OSError:
+    except Exception:                     # a full disk, a read-only folder, a function CasADi cannot serialise
         return None
     finally:
         if tmp is not None:
