@@ -9,6 +9,7 @@ from . import (
     compare_e2e,
     mpc_window,
     ocp_scaling,
+    ocp_speed,
     ocp_trust_region,
     paper_checks,
     rhao_mm,
@@ -17,8 +18,8 @@ from . import (
 )
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
-           "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "bracket": certified_gap.main,
-           "compare": compare_e2e.main, "paper": paper_checks.main}
+           "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
+           "bracket": certified_gap.main, "compare": compare_e2e.main, "paper": paper_checks.main}
 
 
 def main(argv=None) -> int:
