@@ -104,19 +104,16 @@ class OCPOptions:
         Wall-time limit of one `WholeHorizonOCP.solve`, s; hitting it returns ``Maximum_WallTime_Exceeded``.
     trust_radius : float or None
         Initial radius of the trust region on the MUAV and CUAV positions, m (`WholeHorizonOCP.solve`);
-        None solves the NLP once, unboxed.  Measured on run 0 of seed 0 at T = 120, fixed mode with
-        rhao-mm's schedule from its plan (mean rho 1.3720): unboxed, Ipopt's default path ended at mean
-        rho 5.07 after 1064 iterations (90 s); with a 5 m box it converged in 17 iterations (1.1 s) to
-        1.36965 with the box inactive, i.e. at a local solution of the unboxed NLP.
+        None solves the NLP once, unboxed.  Why a box: from a near-optimal start the unboxed Ipopt path
+        wanders off with Hessian regularisation, the boxed one converges to a local solution of the
+        unboxed NLP with the box inactive (docs/benchmarks.md, study 3b).
     mu_init : float, optional
         Initial barrier parameter; below tol / 10 it is also the final one.  Default: 1e-4 in fixed
         mode; 1e-10 in relaxed mode, which is meant to start at a fixed-mode solution: the barrier
         holds every unneeded admission at about 3 mu T / admission_weight, so a larger mu leaves
-        a ~ 1e-3 and lets CUAVs drift into WPT range.  Measured at T = 60 with RHAO's admission kept
-        (run 0 of seed 0): from RHAO's plan 1e-8 stops at the 1000-iteration cap (mean rho 2.53), 1e-4
-        converges in 201 iterations (2.077) and 1e-1 in 282 (2.075); from the pursuit plan without
-        WPT 1e-8 and 1e-4 take 38 and 42 iterations.  A smaller value keeps an exact solution where it
-        is (re-solving there takes 2 iterations at 1e-8) but stalls from every poorer start.
+        a ~ 1e-3 and lets CUAVs drift into WPT range.  In fixed mode a small value keeps an exact
+        solution where it is but stalls from every poorer start; 1e-4 converges from RHAO's plan and from
+        the pursuit plan alike (docs/reference.md).
     bound_push : float
         Ipopt's bound_push and bound_frac and their slack counterparts: how far the start is moved off
         its bounds.  Ipopt's default (1e-2) would move delta* ~ 0.99 and break a warm start.
@@ -157,9 +154,8 @@ class OCPOptions:
         Make the initial state (slot-0 positions, charges and P[0]) parameters of each solve
         (`WholeHorizonOCP.solve`'s ``initial=``) instead of the scenario's constants.  Off by default:
         the constants are folded into the NLP at build time, and the same expressions with symbolic
-        values round differently in the last bits (measured: a relaxed T = 8 solve then takes 95
-        iterations instead of 77 and ends 8e-4 m away), so the default keeps every existing solve bit
-        for bit.  `rhao.mpc` builds its windows with it on.
+        values round differently in the last bits, which changes Ipopt's iterates, so the default keeps
+        every other solve bit for bit.  `rhao.mpc` builds its windows with it on.
     cov_scale : str
         The covariance scale D_t of the lifting (module docstring).  ``"nominal"`` (default): fixed
         at build time from the formation translating with the noise-free target path from P[0] =
