@@ -135,6 +135,34 @@ class TrajectorySOCP:
         return (start + np.array(self.x.value) if ok else None), str(self.problem.status)
 
 
+def move_constraints(n: int, pairs: list[tuple[int, int]]):
+    """The constraint rows of Block 2's SOCPs in Clarabel's form s = b - A x, x = [x_0; ...; x_{n-1}] the
+    horizontal displacements in units of the speed-ball radius: one nonnegative row per collision pair (its four
+    values filled in per solve), then one 3-D second-order cone per MUAV, s = (1, x_n).
+
+    Returns (A, perm, values, b, cones): A in CSC with the fixed pattern, ``perm`` mapping CSC slots to
+    positions in ``values`` (pair rows first, 4 per pair, zero until a solve writes them; then the cones' -1),
+    so that ``values[perm]`` is A's data after an update.
+    """
+    K = len(pairs)
+    rows, cols = [], []
+    for k, (i, j) in enumerate(pairs):
+        rows += [k] * 4
+        cols += [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
+    for m in range(n):
+        rows += [K + 3 * m + 1, K + 3 * m + 2]             # s = b - A x = (r, x_n): A = -I, b = 0
+        cols += [2 * m, 2 * m + 1]
+    A = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(K + 3 * n, 2 * n)).tocsc()
+    perm = A.data.astype(int) - 1                          # CSC slot -> position in the value list
+    values = np.zeros(len(rows))
+    values[4 * K:] = -1.0
+    A.data = values[perm]
+    b = np.zeros(K + 3 * n)
+    b[K::3] = 1.0
+    cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * n
+    return A, perm, values, b, cones
+
+
 class ClarabelTrajectorySOCP:
     """The same SOCP as `TrajectorySOCP`, assembled by us and re-solved through Clarabel's own API.
 
@@ -165,29 +193,14 @@ class ClarabelTrajectorySOCP:
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
         K = len(self.pairs)
-        rows, cols = [], []
-        for k, (i, j) in enumerate(self.pairs):
-            rows += [k] * 4
-            cols += [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
-        for n in range(N):
-            rows += [K + 3 * n + 1, K + 3 * n + 2]         # s = b - A x = (r, x_n): A = -I, b = 0
-            cols += [2 * n, 2 * n + 1]
+        A, self.perm, self.values, self.b, cones = move_constraints(N, self.pairs)
         self.n_pair_nz = 4 * K
-        coo = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=(K + 3 * N, 2 * N))
-        A = coo.tocsc()
-        self.perm = A.data.astype(int) - 1                     # CSC slot -> position in our value list
-        self.values = np.zeros(len(rows))
-        self.values[self.n_pair_nz:] = -1.0
         self._pair_values = self.values[: self.n_pair_nz].reshape(K, 4)   # a view: per pair (-u_k, u_k)
-        A.data = self.values[self.perm]
-        self.b = np.zeros(K + 3 * N)
-        self.b[K::3] = 1.0
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False
         settings.equilibrate_enable = False
         settings.input_sparse_dropzeros = False
-        cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * N
         self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
                                              settings)
 

@@ -48,7 +48,7 @@ from scipy import sparse
 from ocp import model
 from ocp.scenario import Scenario
 
-from .blocks import SCAResult, delta_star, sensing_gradient
+from .blocks import SCAResult, delta_star, move_constraints, sensing_gradient
 from .policy import RHAO, Observation, RHAOSettings
 
 K1 = 4.0        # max over directions of ||D G[v]||_F r^5
@@ -85,28 +85,12 @@ class ProximalSOCP:
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
         self.radius = sc.fleet.v_max_muav * sc.tau
         self.d_safe = sc.fleet.d_safe
-        K = len(self.pairs)
-        rows, cols = [], []
-        for k, (i, j) in enumerate(self.pairs):
-            rows += [k] * 4
-            cols += [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
-        for n in range(N):
-            rows += [K + 3 * n + 1, K + 3 * n + 2]
-            cols += [2 * n, 2 * n + 1]
-        self.n_pair_nz = 4 * K
-        A = sparse.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)),
-                              shape=(K + 3 * N, 2 * N)).tocsc()
-        self.perm = A.data.astype(int) - 1
-        self.values = np.empty(len(rows))
-        self.values[self.n_pair_nz:] = -1.0
-        A.data = self.values[self.perm]
-        self.b = np.zeros(K + 3 * N)
-        self.b[K::3] = 1.0
+        A, self.perm, self.values, self.b, cones = move_constraints(N, self.pairs)
+        self.n_pair_nz = 4 * len(self.pairs)
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.presolve_enable = False
         settings.input_sparse_dropzeros = False
-        cones = ([clarabel.NonnegativeConeT(K)] if K else []) + [clarabel.SecondOrderConeT(3)] * N
         self.solver = clarabel.DefaultSolver(sparse.identity(2 * N, format="csc"), np.zeros(2 * N), A, self.b,
                                              cones, settings)
 
