@@ -97,8 +97,72 @@ def test_bad_config_exits_2_in_one_line_and_writes_nothing(text, field, allowed,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]      # no results, no temporary folder
 
 
-def test_there_are_at_least_thirty_bad_inputs():
-    assert len(BAD_CONFIGS) >= 30
+def _fields():
+    """Every scalar numeric field of the scenario with its declared bounds (`ocp.scenario` metadata)."""
+    from dataclasses import fields
+
+    from ocp import Scenario
+    from ocp.scenario import SECTIONS
+    out = [(f.name, f) for f in fields(Scenario) if f.name not in SECTIONS]
+    out += [(f"{name}.{g.name}", g) for name, cls in SECTIONS.items() for g in fields(cls)]
+    return [(path, f) for path, f in out if (f.type if isinstance(f.type, str) else f.type.__name__) in ("int", "float")
+            and (f.metadata["lo"] is not None or f.metadata["hi"] is not None)]
+
+
+def _outside(f):
+    """(value just outside each declared bound, the bound's text) for a field."""
+    m, integer = f.metadata, (f.type if isinstance(f.type, str) else f.type.__name__) == "int"
+    cases = []
+    for end, side, is_open in (("lo", -1, m["lo_open"]), ("hi", 1, m["hi_open"])):
+        bound = m[end]
+        if bound is None:
+            continue
+        value = bound if is_open else bound + side * (1 if integer else max(1.0, abs(bound)) * 1e-3)
+        cases.append(int(value) if integer else float(value))
+    return cases
+
+
+def _toml(path, value):
+    section, _, key = path.rpartition(".")
+    line = f"{key} = {value!r}\n"
+    return f"[{section}]\n{line}" if section else line
+
+
+@pytest.mark.parametrize("path, f", _fields(), ids=[p for p, _ in _fields()])
+def test_every_bounded_field_just_outside_its_range_is_refused_by_name(path, f, tmp_path, capsys):
+    """Each declared bound of each scalar field, crossed by the smallest step, through the real CLI: one line
+    naming the field, the value and the allowed range (open bounds crossed by landing on them)."""
+    m = f.metadata
+    left = "" if m["lo"] is None else f"{m['lo']:g} {'<' if m['lo_open'] else '<='} "
+    right = "" if m["hi"] is None else f" {'<' if m['hi_open'] else '<='} {m['hi']:g}"
+    cases = _outside(f)
+    assert cases
+    for value in cases:
+        cfg = tmp_path / "bad.toml"
+        cfg.write_text(_toml(path, value))
+        assert main(["--config", str(cfg), "--out", str(tmp_path / "results"), "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == f"compare: error: {path} = {value!r}: out of range, allowed {left}value{right}", err
+        assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("path, f", _fields(), ids=[p for p, _ in _fields()])
+def test_a_closed_bound_itself_is_not_out_of_range(path, f):
+    """The value at a closed bound passes the field's own check (a cross-field check may still refuse it, by
+    another message)."""
+    from ocp import Scenario, ScenarioError
+    m = f.metadata
+    integer = (f.type if isinstance(f.type, str) else f.type.__name__) == "int"
+    for end, is_open in (("lo", m["lo_open"]), ("hi", m["hi_open"])):
+        if m[end] is None or is_open:
+            continue
+        value = int(m[end]) if integer else float(m[end])
+        if path in ("horizon", "runs") and end == "hi":
+            continue                                # a valid but enormous experiment: fine to build, slow to draw
+        try:
+            Scenario().replace(**{path: value})
+        except ScenarioError as exc:
+            assert f"{path} = {value!r}: out of range" not in str(exc), exc
 
 
 def test_config_that_cannot_be_read(tmp_path, capsys):

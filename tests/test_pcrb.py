@@ -80,7 +80,7 @@ def test_stone_soup_pcrb_metric_agrees():
     Stone Soup has no range-only model, so its elevation-bearing-range model is used with angle
     variances so large that they carry no information.  We pick delta_n[t] so that our radar
     equation gives the same constant range variance."""
-    pytest.importorskip("stonesoup")
+    # stonesoup is in the test extra: missing, this fails (an ImportError), it does not skip
     from stonesoup.metricgenerator.pcrbmetric import PCRBMetric
     from stonesoup.models.measurement.nonlinear import CartesianToElevationBearingRange
     from stonesoup.models.transition.linear import CombinedLinearGaussianTransitionModel, ConstantVelocity

@@ -103,9 +103,8 @@ def test_never_worse_than_its_warm_start(ocps, start_of, seed):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_never_worse_than_rhao(ocps, seed):
-    simulate = pytest.importorskip("rhao.simulate")
     real = draw_realisation(SC, seed, 3)
-    start = simulate.run(SC, real, "rhao", horizon=T)
+    start = run_policy(SC, real, "rhao", horizon=T)
     before = evaluate(start, real.target_positions, SC)
     sol = ocps["fixed"].solve(start, real.target_positions)
     assert sol.success, sol.plan.info.status
@@ -194,7 +193,11 @@ def test_relaxed_never_worse_than_fixed_from_the_same_start(ocps, seed):
     relaxed = ocps["relaxed"].solve(start, truth)
     assert fixed.success and relaxed.success
     assert relaxed.metrics.mean_rho <= fixed.metrics.mean_rho * (1 + 1e-9)
-    assert relaxed.max_fractional <= 0.5 and relaxed.n_fractional >= 0
+    # the fractionality it reports is the admission's own: max min(a, 1 - a) and the count above tol
+    frac = np.minimum(relaxed.plan.admission[1:], 1 - relaxed.plan.admission[1:])
+    assert relaxed.max_fractional == pytest.approx(frac.max(), abs=1e-15)
+    assert relaxed.n_fractional == int(np.sum(frac > TOL))
+    assert np.all((relaxed.plan.admission >= -TOL) & (relaxed.plan.admission <= 1 + TOL))
 
 
 def test_failed_solve_is_reported_and_its_iterate_scored():
