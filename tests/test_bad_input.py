@@ -13,11 +13,12 @@ BAD_CONFIGS = [
     ("[energy]\nb_trigg = 5000\n", "energy.b_trigg", "did you mean 'b_trig'"),
     ("[fleat]\nn_muav = 3\n", "fleat", "did you mean 'fleet'"),
     ("[fleet]\nnmuav = 3\n", "fleet.nmuav", "did you mean 'n_muav'"),
-    ("[energy.extra]\nx = 1\n", "energy.extra", "allowed in [energy]"),
+    ("[energy.extra]\nx = 1\n", "energy.extra", "allowed in [energy]: b_trig, cuav_battery_init, cuav_battery_max, "
+     "d_wpt, harvest_power, muav_battery_init, muav_battery_max, p_wpt_max, wpt_efficiency"),
     # wrong types
     ('horizon = "10"\n', "horizon", "1 <= value"),
     ("horizon = 2.5\n", "horizon", "expected an integer"),
-    ("tau = true\n", "tau", "0.001 <= value <= 3600"),
+    ("tau = true\n", "tau", "tau = True: expected a number, allowed 0.001 <= value <= 3600"),
     ("tau = 1979-05-27\n", "tau", "0.001 <= value <= 3600"),
     ("tau = [1.0]\n", "tau", "0.001 <= value <= 3600"),
     ("[tau]\nx = 1\n", "tau", "0.001 <= value <= 3600"),
@@ -25,10 +26,12 @@ BAD_CONFIGS = [
     ('[target]\nvertical_noise = "no"\n', "target.vertical_noise", "true or false"),
     ('[target]\ninitial_position = "here"\n', "target.initial_position", "list of 3 numbers"),
     ("[target]\ninitial_velocity = [7, 4]\n", "target.initial_velocity", "list of 3 numbers"),
-    ("[fleet]\nmuav_initial_xy = [[0, 1, 2]]\n", "fleet.muav_initial_xy", "[x, y] pairs"),
+    ("[fleet]\nmuav_initial_xy = [[0, 1, 2]]\n", "fleet.muav_initial_xy",
+     "expected a list of [x, y] pairs (m), or [] for the default layout"),
     ('[radio]\nbs_position = [0, "a", 0]\n', "radio.bs_position[1]", "-1e+06 <= value <= 1e+06"),
     # NaN and infinities
     ("tau = nan\n", "tau", "0.001 <= value <= 3600"),
+    ("[fleet]\nformation_phase_deg = nan\n", "fleet.formation_phase_deg", "must be finite, allowed any finite value"),
     ("tau = inf\n", "tau", "0.001 <= value <= 3600"),
     ("[radio]\np_tx = -inf\n", "radio.p_tx", "1e-09 <= value <= 10000"),
     ("[radio]\nrate_min = nan\n", "radio.rate_min", "0 <= value"),
@@ -71,13 +74,18 @@ BAD_CONFIGS = [
     ("[fleet]\nn_muav = 1e3\n", "fleet.n_muav", "expected an integer"),
     ("runs = 1e0\n", "runs", "expected an integer"),
     # inconsistent geometry
-    ("[fleet]\nformation_radius = 5\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
+    ("[fleet]\nformation_radius = 5\n", "fleet.d_safe", ">= fleet.d_safe (20 m) and > 0; widen "
+     "fleet.formation_radius or set fleet.muav_initial_xy"),
     ("[fleet]\nmuav_initial_xy = [[0, 0], [10, 0], [300, 0]]\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
     ("[fleet]\nd_safe = 0\nmuav_initial_xy = [[0, 0], [0, 0], [300, 0]]\n", "fleet.d_safe", "and > 0"),
-    ("[fleet]\ncuav_ring_radius = 1\n", "fleet.d_safe", ">= fleet.d_safe (20 m)"),
+    ("[fleet]\ncuav_ring_radius = 1\n", "fleet.d_safe", ">= fleet.d_safe (20 m) and > 0; widen "
+     "fleet.cuav_ring_radius or set fleet.cuav_initial_xy"),
     ("[fleet]\ncuav_initial_xy = [[0, 0]]\n", "fleet.cuav_initial_xy", "exactly fleet.n_cuav (2) or none"),
+    ("[fleet]\nmuav_initial_xy = [[0, 0]]\n", "fleet.muav_initial_xy",
+     "has 1 points: allowed exactly fleet.n_muav (3) or none"),
     ("[fleet]\naltitude = 0\n", "fleet.altitude", "> radio.bs_position[2] (0 m)"),
-    ("[fleet]\naltitude = 50\n", "fleet.altitude", "any value but target.initial_position[2] (50 m)"),
+    ("[fleet]\naltitude = 50\n", "fleet.altitude", "any value but target.initial_position[2] (50 m): a MUAV above the "
+     "target would be at zero range"),
     # not a TOML file at all
     ("horizon = = 3\n", "bad.toml", "not valid TOML"),
 ]

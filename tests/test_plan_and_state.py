@@ -103,3 +103,9 @@ def test_prior_error_has_the_priors_covariance():
     e = np.array([draw_realisation(sc, 0, run, horizon=1).prior_error for run in range(2000)])
     np.testing.assert_allclose(e.std(axis=0), [10.0] * 3 + [5.25] * 3, rtol=0.06)
     assert np.abs(np.corrcoef(e.T) - np.eye(6)).max() < 0.08
+
+
+def test_layouts_of_one_and_of_none():
+    one = Scenario().replace(**{"fleet.n_muav": 1})
+    np.testing.assert_allclose(one.muav_initial, [[300.0, 450.0, 100.0]], atol=1e-12)   # bearing 90 deg, 150 m
+    assert Scenario().replace(**{"fleet.n_cuav": 0}).cuav_initial.shape == (0, 3)

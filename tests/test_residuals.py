@@ -186,3 +186,51 @@ def test_summary_properties_of_the_metrics():
     assert m.mean_rho == pytest.approx(np.mean(m.rho[1:]), rel=1e-15) and m.mean_rho < m.rho[0]
     assert m.mean_pos_bound == pytest.approx(np.mean(m.pos_bound[1:]), rel=1e-15)
     assert m.min_muav_battery == pytest.approx(12_000.0 - T * (HOVER + 1.0), rel=1e-14)
+
+
+def test_the_start_must_match_to_a_nanometre():
+    cases = (("muav", 5e-10, True), ("muav", 5e-9, False), ("cuav", 5e-10, True), ("cuav", 1e-6, False))
+    for tier, offset, ok in cases:
+        plan = static_plan(SC)
+        getattr(plan, tier)[0, 0, 0] += offset
+        if ok:
+            evaluate(plan, TRUTH, SC)
+        else:
+            with pytest.raises(ValueError, match="slot 0 positions differ from the scenario's initial layout"):
+                evaluate(plan, TRUTH, SC)
+
+
+def test_a_window_is_scored_from_its_own_prior():
+    from ocp.evaluate import InitialState
+    start = InitialState(SC.muav_initial, SC.cuav_initial, np.full(3, 5000.0), np.full(2, 9000.0),
+                         np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]))
+    m = evaluate(static_plan(SC), TRUTH, SC, initial=start)
+    assert m.rho[0] == pytest.approx(21.0, rel=1e-14) and m.pos_bound[0] == pytest.approx(math.sqrt(6.0), rel=1e-14)
+    np.testing.assert_allclose(m.fim[0], np.diag(1 / np.arange(1.0, 7.0)), rtol=1e-14)
+    moved = static_plan(SC)
+    moved.muav[0, 0, 0] += 1.0
+    with pytest.raises(ValueError, match="differ from the given's initial layout"):
+        evaluate(moved, TRUTH, SC, initial=start)
+
+
+def test_numerical_fault_names_what_and_from_which_slot():
+    from ocp.evaluate import numerical_fault
+    plan = static_plan(SC)
+    good = evaluate(plan, TRUTH, SC)
+    assert numerical_fault(plan, good) == ""
+    cases = [("cuav_battery", (2, 0), np.nan, "CUAV battery not finite from slot 2"),
+             ("muav_battery", (3, 1), np.inf, "MUAV battery not finite from slot 3"),
+             ("rate", (2, 1), np.inf, "uplink rate not finite from slot 2"),
+             ("pos_bound", (4,), np.nan, "position bound not finite from slot 4"),
+             ("rho", (3,), -1.0, "rho <= 0 from slot 3 (J[t] cannot be inverted in float64)")]
+    for name, index, value, message in cases:
+        m = evaluate(plan, TRUTH, SC)
+        getattr(m, name)[index] = value
+        assert numerical_fault(plan, m) == message, name
+    m = evaluate(plan, TRUTH, SC)
+    m.residuals["C5b"][2] = np.inf
+    assert numerical_fault(plan, m) == "C5b residual infinite from slot 2"
+    bad = static_plan(SC)
+    bad.wpt_power[2, 0, 0] = np.nan
+    assert evaluate(bad, TRUTH, SC).fault == "WPT powers not finite from slot 2"
+    assert not evaluate(bad, TRUTH, SC).feasible
