@@ -155,6 +155,7 @@ def written(tmp_path_factory):
     return c.write(tmp_path_factory.mktemp("report") / "out")
 
 
+@pytest.mark.comparison
 def test_summary_intervals_recompute_from_runs_csv(written):
     runs = pd.read_csv(written / "runs.csv")
     summary = pd.read_csv(written / "summary.csv").set_index("method")
@@ -206,6 +207,7 @@ def _ci_cell(cell: str) -> tuple[float, float, float]:
     return tuple(float(x) for x in m.groups())
 
 
+@pytest.mark.comparison
 def test_the_reports_summary_table_is_summary_csv_in_display_units(written):
     summary = pd.read_csv(written / "summary.csv").set_index("method")
     timing = pd.read_csv(written / "timing.csv")
@@ -224,6 +226,7 @@ def test_the_reports_summary_table_is_summary_csv_in_display_units(written):
         assert float(r[10]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
 
 
+@pytest.mark.comparison
 def test_the_bracket_table_is_runs_csv(written):
     runs = pd.read_csv(written / "runs.csv", keep_default_na=False, na_values={"lower_bound": [""]})
     rows = _cells((written / "report.md").read_text(), "run | lower bound")
@@ -237,6 +240,7 @@ def test_the_bracket_table_is_runs_csv(written):
         assert float(r[5]) == _fmt(100 * (ref / lb - 1))
 
 
+@pytest.mark.comparison
 def test_the_terminal_summary_is_summary_csv_in_display_units(written):
     summary = pd.read_csv(written / "summary.csv")
     timing = pd.read_csv(written / "timing.csv")
@@ -313,6 +317,33 @@ def test_the_paper_table_and_the_notes():
     text = report.report_markdown(Scenario().replace(horizon=3), tabs | {"runs": runs}, "c", 1.0, {})
     assert "**No certified lower bound** on runs [1] (status: infeasible)" in text
     assert "**No feasible reference** on runs [2]" in text
+
+
+def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
+    """`summary_markdown` on the hand-built runs: each cell is the summary's value in its display unit."""
+    summary = tables.summary(_full_runs(), ORDER)
+    timing = pd.DataFrame({"method": ["rhao", "rhao", "b1-static"], "run": [0, 1, 0], "wall_time": [1.0, 2.0, 4.0]})
+    rows = {r[0]: r for r in _cells(report.summary_markdown(summary, timing), "method | mean rho")}
+    assert list(rows) == ORDER
+    for method, s in summary.set_index("method").iterrows():
+        r = rows[method]
+        for cell, col, scale in ((r[1], "mean_rho", 1), (r[2], "gap", 100), (r[3], "gap_to_bound", 100),
+                                 (r[4], "excess", 1), (r[5], "excess_to_bound", 1), (r[6], "mean_pos_bound", 1)):
+            lo, hi = s[f"{col}_ci_low"], s[f"{col}_ci_high"]
+            if np.isfinite(lo):
+                assert _ci_cell(cell) == tuple(_fmt(scale * v) for v in (s[col], lo, hi)), (method, col, cell)
+            else:
+                assert float(cell) == _fmt(scale * s[col]), (method, col, cell)
+        assert float(r[7]) == _fmt(s["ratio_to_rhao"])
+        assert float(r[8]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")
+        assert r[9] == f"{int(s['feasible_runs'])}/{int(s['runs'])}"
+    assert float(rows["rhao"][10]) == 1.5 and float(rows["b1-static"][10]) == 4.0 and rows["ocp-fixed"][10] == ""
+    lines = report.terminal_summary(summary, timing).splitlines()
+    assert set(lines[1]) == {"-"} and len(lines[1]) == len(lines[0]) and len(lines) == 2 + len(ORDER)
+    cells = dict((line.split()[0], line.split()) for line in lines[2:])
+    assert float(cells["rhao"][2]) == _fmt(100 * summary.set_index("method").loc["rhao", "gap"])
+    assert float(cells["rhao"][5]) == _fmt(summary.set_index("method").loc["rhao", "min_muav_battery"] / 1e3, ".2f")
+    assert cells["b1-static"][6] == "3/4" and float(cells["b1-static"][7]) == 4.0
 
 
 def test_best_uplink_capacity_and_the_unreachable_rate():

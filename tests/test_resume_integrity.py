@@ -58,6 +58,7 @@ def _snapshot(folder):
             and p.name != "lock"}
 
 
+@pytest.mark.comparison
 def test_a_checkpoint_of_another_run_is_recomputed_not_reused(uninterrupted, tmp_path, monkeypatch, capsys):
     mine = _interrupted(tmp_path / "a", monkeypatch, capsys)
     other = _interrupted(tmp_path / "b", monkeypatch, capsys, extra=["--seed", "7"])   # another realisation
@@ -73,6 +74,7 @@ def test_a_checkpoint_of_another_run_is_recomputed_not_reused(uninterrupted, tmp
         assert (mine / name).read_bytes() == (uninterrupted / name).read_bytes(), name
 
 
+@pytest.mark.comparison
 def test_a_damaged_checkpoint_is_recomputed(uninterrupted, tmp_path, monkeypatch, capsys):
     out = _interrupted(tmp_path, monkeypatch, capsys)
     runs_csv = tmp_path / "results.partial" / "runs" / "run-00000" / "runs.csv"
@@ -84,6 +86,7 @@ def test_a_damaged_checkpoint_is_recomputed(uninterrupted, tmp_path, monkeypatch
     assert (out / "runs.csv").read_bytes() == (uninterrupted / "runs.csv").read_bytes()
 
 
+@pytest.mark.comparison
 def test_a_checkpoint_of_another_code_version_is_refused(tmp_path, monkeypatch, capsys):
     out = _interrupted(tmp_path, monkeypatch, capsys)
     partial = tmp_path / "results.partial"
@@ -101,6 +104,7 @@ def test_a_checkpoint_of_another_code_version_is_refused(tmp_path, monkeypatch, 
     assert main(["--resume", str(out), "--quiet"]) == 0 and calls == [1]
 
 
+@pytest.mark.comparison
 def test_an_edited_task_file_is_refused(tmp_path, monkeypatch, capsys):
     out = _interrupted(tmp_path, monkeypatch, capsys)
     task = tmp_path / "results.partial" / "task.toml"
