@@ -43,7 +43,7 @@ def _runs() -> pd.DataFrame:
     df = pd.DataFrame(ROWS, columns=["method", "run", "mean_rho", "feasible"])
     df["mean_pos_bound"] = np.sqrt(df["mean_rho"])
     df["lower_bound"] = df["run"].map(BOUND)
-    df["min_muav_battery"] = 1000.0 * (df["run"] + 1) + df["mean_rho"]
+    df["min_muav_battery"] = 10_000.0 * (df["run"] + 1) + 100 * df["mean_rho"]     # rhao: 11.10 kJ
     df["iterations"] = df["run"] * 2
     return df
 
@@ -89,7 +89,7 @@ def test_summary_means_counts_and_intervals():
     assert rhao["gap"] == pytest.approx((0.1 + 0.1 + 0.1 - 0.05) / 4, rel=1e-12)
     assert rhao["mean_rho"] == pytest.approx((11.0 + 12.65 + 12.1 + 12.35) / 4, rel=1e-14)
     assert rhao["runs_beating_reference"] == 1
-    assert rhao["min_muav_battery"] == pytest.approx(1011.0)
+    assert rhao["min_muav_battery"] == pytest.approx(11_100.0)
     assert rhao["iterations"] == pytest.approx(3.0)
     assert s.loc["b1-static", "feasible_runs"] == 3
     assert s.loc["ocp-relaxed", "feasible_runs"] == 3
