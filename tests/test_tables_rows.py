@@ -3,7 +3,6 @@ the report's remaining tables on hand-built runs; no comparison is run."""
 
 import numpy as np
 import pandas as pd
-import pytest
 
 from compare import report, tables
 from ocp import Scenario, draw_realisation, evaluate, static_plan
