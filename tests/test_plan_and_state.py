@@ -109,3 +109,20 @@ def test_layouts_of_one_and_of_none():
     one = Scenario().replace(**{"fleet.n_muav": 1})
     np.testing.assert_allclose(one.muav_initial, [[300.0, 450.0, 100.0]], atol=1e-12)   # bearing 90 deg, 150 m
     assert Scenario().replace(**{"fleet.n_cuav": 0}).cuav_initial.shape == (0, 3)
+
+
+def test_each_slot_has_its_own_range_draw_and_a_one_slot_plan_is_scored():
+    r = draw_realisation(SC, seed=1, run=0, horizon=6)
+    assert all(len(np.unique(r.range_noise[1:, n])) == 6 for n in range(3))
+    from ocp import evaluate
+    one = SC.replace(horizon=1)
+    m = evaluate(static_plan(one), draw_realisation(one, 0, 0).target_positions, one)
+    assert m.worst_violation()[0] != "" and m.feasible
+
+
+def test_replace_refuses_a_table_for_a_value_and_a_value_for_a_table():
+    from ocp import ScenarioError
+    with pytest.raises(ScenarioError, match="tau"):
+        Scenario().replace(**{"tau.x": 1.0})
+    with pytest.raises(ScenarioError, match=r"\[fleet\] table"):
+        Scenario().replace(fleet=3)
