@@ -344,6 +344,11 @@ def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
     assert float(cells["rhao"][2]) == _fmt(100 * summary.set_index("method").loc["rhao", "gap"])
     assert float(cells["rhao"][5]) == _fmt(summary.set_index("method").loc["rhao", "min_muav_battery"] / 1e3, ".2f")
     assert cells["b1-static"][6] == "3/4" and float(cells["b1-static"][7]) == 4.0
+    assert lines[0] == (f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'to bound %':>10s} {'pos [m]':>8s} "
+                        f"{'min B [kJ]':>10s} {'feasible':>8s} {'s/run':>7s}")
+    rhao = summary.set_index("method").loc["rhao"]
+    assert cells["rhao"][3] == format(100 * rhao["gap_to_bound"], ".3g")
+    assert cells["rhao"][5] == format(rhao["min_muav_battery"] / 1e3, ".2f") and cells["rhao"][7] == "1.5"
 
 
 def test_best_uplink_capacity_and_the_unreachable_rate():

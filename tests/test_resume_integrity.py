@@ -2,6 +2,7 @@
 command or format, an edited task file, and the finished runs of another code version (`compare.checkpoint`,
 `compare.cli._resume_args`).  Closed-loop only and two slots, so each comparison takes a second or two."""
 
+import dataclasses
 import json
 import shutil
 
@@ -178,3 +179,45 @@ def test_the_fingerprint_covers_every_input_of_a_task():
         prints.add(task_fingerprint(Task(**fields)))
     assert len(prints) == len(changes) + 1
     assert task_fingerprint(base, point=1) != task_fingerprint(base)
+
+
+def test_frames_round_trip_exactly_with_text_that_looks_missing(tmp_path):
+    frame = pd.DataFrame({"s": pd.array(["NA", "", None, "nan"], dtype="string"),
+                          "o": pd.Series([True, float("nan"), False, None], dtype=object),
+                          "f": [0.1 + 0.2, float("nan"), -0.0, 1e-300], "i": pd.array([1, None, 3, 4], dtype="Int64")})
+    spec = checkpoint.write_frame(frame, tmp_path / "t.csv")
+    assert spec["columns"] == ["s", "o", "f", "i"] and spec["json"] == ["o"] and spec["missing"] == {"s": [2]}
+    back = checkpoint.read_frame(tmp_path / "t.csv", spec)
+    assert back["s"].tolist()[:2] == ["NA", ""] and pd.isna(back["s"][2]) and back["s"][3] == "nan"
+    assert back["o"].tolist()[0] is True and back["o"].tolist()[2] is False and pd.isna(back["o"][1])
+    assert list(back["o"].index) == [0, 1, 2, 3]
+    pd.testing.assert_frame_equal(back.drop(columns="o"), frame.drop(columns="o"))
+    assert [str(t) for t in back.dtypes] == ["string", "object", "float64", "Int64"]
+
+
+def test_task_toml_and_the_runs_of_a_store(tmp_path):
+    sc = Scenario().replace(horizon=2)
+    settings = {"seed": 3, "methods": ("rhao", "b1-static"), "ocp": "none", "information": "clairvoyant",
+                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2}
+    store = Store.create(tmp_path / "p.partial", "compare", "task.toml",
+                         checkpoint.task_toml(sc, settings, "compare --x", "abc123"))
+    meta = json.loads((tmp_path / "p.partial" / checkpoint.MANIFEST).read_text())
+    assert meta["tool"] == "rhao-bench" and meta["format"] == checkpoint.FORMAT and meta["task_file"] == "task.toml"
+    store.close()
+    with Store.open(tmp_path / "p.partial", "compare") as store:
+        assert store.task_name == "task.toml"
+        stored = checkpoint.read_task_toml(store)
+        assert stored.settings == settings and stored.command == "compare --x" and stored.git_commit == "abc123"
+        assert stored.scenario == sc
+        tasks = [Task(sc, 3, r, settings["methods"], "none", "clairvoyant", 5.0, 7, False, 2) for r in range(3)]
+        frames = {n: pd.DataFrame({"run": [r]}) for n in checkpoint.RUN_FRAMES for r in [0]}
+        for run, elapsed in ((0, 4.0), (2, 9.0)):
+            result = experiment.RunResult(run, *({k: v.assign(run=run) for k, v in frames.items()}[n]
+                                                 for n in checkpoint.RUN_FRAMES))
+            checkpoint.save_run(store, tasks[run], result, elapsed)
+        done, elapsed, rejected = checkpoint.load_runs(store, tasks)
+        assert sorted(done) == [0, 2] and elapsed == 9.0 and rejected == {}
+        assert done[2].runs["run"].tolist() == [2]
+        other = [dataclasses.replace(t, seed=4) for t in tasks]
+        done, elapsed, rejected = checkpoint.load_runs(store, other)
+        assert done == {} and elapsed == 0.0 and set(rejected) == {0, 2}

@@ -36,6 +36,7 @@ def test_trajectory_rows_of_a_hand_built_plan():
     assert row.loc[(1, "cuav", 1), "wpt_power"] == 100.0 and row.loc[(2, "cuav", 0), "wpt_power"] == 20.0
     assert row.loc[(2, "muav", 0), "battery"] == m.muav_battery[2, 0]
     assert row.loc[(2, "cuav", 1), "battery"] == m.cuav_battery[2, 1]
+    assert row.loc[(1, "cuav", 0), "z"] == SC.fleet.altitude and row.loc[(1, "muav", 0), "z"] == SC.fleet.altitude
     assert row.loc[(1, "muav", 0), "delta"] == plan.delta[1, 0] and pd.isna(row.loc[(1, "cuav", 0), "delta"])
 
 
@@ -129,7 +130,9 @@ def test_bracket_feasibility_and_notes_on_hand_built_runs():
     assert "C1 (uplink rate): 1; C7a (MUAV separation): 1" in feas and "odd: 1; strange: 1" in feas
     tabs = {"summary": tables.summary(runs, ["rhao", "ocp-fixed"]), "runs": runs, "constraints": _constraints(),
             "timing": pd.DataFrame({"method": ["rhao"], "run": [0], "wall_time": [1.0]})}
+    runs.loc[3, "status"] = "error: ValueError: boom"
     text = report.report_markdown(SC, tabs, "compare", 2.0, {})
+    assert "**Methods that raised** (no plan, no scores): ocp-fixed run 0: error: ValueError: boom" in text
     assert ("rhao on run 1 (gap -10 %, infeasible: C1 in 2 slots, C7a in 1 slots; reference ocp-fixed). The "
             "whole-horizon reference is worse than a method on these runs") in text
 
