@@ -75,6 +75,8 @@ def test_work_size_counts():
     g = validate.grid_work(sc, {"fleet.n_muav": [2, 4], "energy.b_trig": [1.0, 2.0, 3.0], "horizon": [5, "x"]},
                            1, False)
     assert g.tasks == 2 * 3 * 3 and g.slots == 5 * 2 * 9 and g.agent_slots == (2 + 4 + 2 * 2) * 5 * 9
+    c = validate.grid_work(sc, {"fleet.n_cuav": [0, 1, 3]}, 1, False)
+    assert c.tasks == 3 * 3 and c.agent_slots == (3 * 3 + (0 + 1 + 3)) * 7 * 3
 
 
 def test_confirm_work_thresholds():
@@ -97,7 +99,8 @@ def test_scheduler_addresses_accepted(address):
 
 REFUSED = [("", "empty"), ("a b", "white space"), ("ftp://h:1", "unknown protocol 'ftp'"),
            ("inproc://", "no address after inproc://"), ("tcp://h:99999", "not an address"),
-           ("tcp://h:1/path", "expected HOST[:PORT]"), ("tcp://u@h:1", "HOST[:PORT]"), ("tcp://:1", "HOST[:PORT]")]
+           ("tcp://h:1/path", "expected HOST[:PORT]"), ("tcp://u@h:1", "HOST[:PORT]"), ("tcp://:1", "HOST[:PORT]"),
+           ("tcp://h:1?x=1", "HOST[:PORT]"), ("tcp://h:1#f", "HOST[:PORT]"), ("tls://h://x", "not an address")]
 
 
 @pytest.mark.parametrize("address, why", REFUSED)
