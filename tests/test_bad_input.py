@@ -14,7 +14,7 @@ BAD_CONFIGS = [
     ("[fleat]\nn_muav = 3\n", "fleat", "did you mean 'fleet'"),
     ("[fleet]\nnmuav = 3\n", "fleet.nmuav", "did you mean 'n_muav'"),
     ("[energy.extra]\nx = 1\n", "energy.extra", "allowed in [energy]: b_trig, cuav_battery_init, cuav_battery_max, "
-     "d_wpt, harvest_power, muav_battery_init, muav_battery_max, p_wpt_max, wpt_efficiency"),
+     "d_wpt, depleted, harvest_power, muav_battery_init, muav_battery_max, p_wpt_max, wpt_efficiency"),
     # wrong types
     ('horizon = "10"\n', "horizon", "1 <= value"),
     ("horizon = 2.5\n", "horizon", "expected an integer"),

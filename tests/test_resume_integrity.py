@@ -9,9 +9,8 @@ import shutil
 import pandas as pd
 import pytest
 
-import compare.cli as cli
 import compare.experiment as experiment
-from compare import checkpoint
+from compare import checkpoint, engine
 from compare.checkpoint import CheckpointError, Store, task_fingerprint
 from compare.cli import main
 from compare.experiment import Task
@@ -94,14 +93,14 @@ def test_a_checkpoint_of_another_code_version_is_refused(tmp_path, monkeypatch, 
     before = _snapshot(partial)
     with Store.open(partial, "compare") as store:
         stored = checkpoint.read_task_toml(store)
-    monkeypatch.setattr(cli, "git_commit", lambda: stored.git_commit + "0")
+    monkeypatch.setattr(engine, "code_version", lambda: stored.code_version + "0")
     calls = _counting(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "the code changed since the interrupted run" in err and str(partial) in err
     assert calls == [] and not out.exists() and _snapshot(partial) == before
-    # the same commit resumes
-    monkeypatch.setattr(cli, "git_commit", lambda: stored.git_commit)
+    # the same code resumes
+    monkeypatch.setattr(engine, "code_version", lambda: stored.code_version)
     assert main(["--resume", str(out), "--quiet"]) == 0 and calls == [1]
 
 
@@ -200,7 +199,7 @@ def test_task_toml_and_the_runs_of_a_store(tmp_path):
     settings = {"seed": 3, "methods": ("rhao", "b1-static"), "ocp": "none", "information": "clairvoyant",
                 "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2}
     store = Store.create(tmp_path / "p.partial", "compare", "task.toml",
-                         checkpoint.task_toml(sc, settings, "compare --x", "abc123"))
+                         checkpoint.task_toml(sc, settings, "compare --x", "abc123", "0.1.0 sha256:0123"))
     meta = json.loads((tmp_path / "p.partial" / checkpoint.MANIFEST).read_text())
     assert meta["tool"] == "rhao-bench" and meta["format"] == checkpoint.FORMAT and meta["task_file"] == "task.toml"
     store.close()
@@ -208,6 +207,7 @@ def test_task_toml_and_the_runs_of_a_store(tmp_path):
         assert store.task_name == "task.toml"
         stored = checkpoint.read_task_toml(store)
         assert stored.settings == settings and stored.command == "compare --x" and stored.git_commit == "abc123"
+        assert stored.code_version == "0.1.0 sha256:0123"
         assert stored.scenario == sc
         tasks = [Task(sc, 3, r, settings["methods"], "none", "clairvoyant", 5.0, 7, False, 2) for r in range(3)]
         frames = {n: pd.DataFrame({"run": [r]}) for n in checkpoint.RUN_FRAMES for r in [0]}
