@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+from interrupts import counting_runs
 
 import compare.experiment as experiment
 from compare.cli import main
@@ -32,24 +33,9 @@ def uninterrupted_closed_loop(tmp_path_factory):
     return out
 
 
-def _counting(monkeypatch, interrupt_at=None):
-    """Record the runs `run_task` computes; raise KeyboardInterrupt when asked for call number `interrupt_at`."""
-    calls = []
-    real = experiment.run_task
-
-    def run_task(task):
-        calls.append(task.run)
-        if len(calls) == interrupt_at:
-            raise KeyboardInterrupt
-        return real(task)
-
-    monkeypatch.setattr(experiment, "run_task", run_task)
-    return calls
-
-
 def _interrupt_after_one_run(tmp_path, monkeypatch, capsys, extra=()):
     out = tmp_path / "results"
-    calls = _counting(monkeypatch, interrupt_at=2)
+    calls = counting_runs(monkeypatch, interrupt_at=2)
     assert main([*ARGS, *extra, "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert "interrupted after 1 of 3 runs" in err and f"compare --resume {out}" in err and "Traceback" not in err
@@ -73,7 +59,7 @@ def _same_bytes(a, b):
 
 def test_ctrl_c_then_resume_gives_the_same_bytes_without_recomputing(uninterrupted, tmp_path, monkeypatch, capsys):
     out = _interrupt_after_one_run(tmp_path, monkeypatch, capsys)
-    calls = _counting(monkeypatch)
+    calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 0
     assert calls == [1, 2]                                    # run 0 (all its methods and the OCP) was not redone
     _same_bytes(out, uninterrupted)
@@ -138,7 +124,7 @@ def test_resume_errors(tmp_path, capsys):
 
 
 def test_ctrl_c_before_any_run_keeps_nothing(tmp_path, monkeypatch, capsys):
-    _counting(monkeypatch, interrupt_at=1)
+    counting_runs(monkeypatch, interrupt_at=1)
     assert main([*ARGS, "--ocp", "none", "--out", str(tmp_path / "results")]) == 130
     assert "before any run finished" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

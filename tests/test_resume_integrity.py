@@ -8,6 +8,7 @@ import shutil
 
 import pandas as pd
 import pytest
+from interrupts import counting_runs
 
 import compare.experiment as experiment
 from compare import checkpoint, engine
@@ -21,24 +22,10 @@ ARGS = ["--horizon", "2", "--runs", "2", "--ocp", "none", "--no-bound", "--metho
 CSVS = ("runs.csv", "per_slot.csv", "muavs.csv", "cuavs.csv", "constraints.csv", "summary.csv")
 
 
-def _counting(monkeypatch, interrupt_at=None):
-    calls = []
-    real = experiment.run_task
-
-    def run_task(task):
-        calls.append(task.run)
-        if len(calls) == interrupt_at:
-            raise KeyboardInterrupt
-        return real(task)
-
-    monkeypatch.setattr(experiment, "run_task", run_task)
-    return calls
-
-
 def _interrupted(folder, monkeypatch, capsys, extra=()):
     """An interrupted comparison in `folder`/results: run 0 finished and checkpointed, run 1 not."""
     out = folder / "results"
-    _counting(monkeypatch, interrupt_at=2)
+    counting_runs(monkeypatch, interrupt_at=2)
     assert main([*ARGS, *extra, "--out", str(out)]) == 130
     capsys.readouterr()
     monkeypatch.undo()
@@ -65,7 +52,7 @@ def test_a_checkpoint_of_another_run_is_recomputed_not_reused(uninterrupted, tmp
     target = mine.parent / "results.partial" / "runs" / "run-00000"
     shutil.rmtree(target)
     shutil.copytree(other.parent / "results.partial" / "runs" / "run-00000", target)
-    calls = _counting(monkeypatch)
+    calls = counting_runs(monkeypatch)
     assert main(["--resume", str(mine)]) == 0
     err = capsys.readouterr().err
     assert "the checkpoint of run 0" in err and "of another task" in err and "recomputing it" in err
@@ -79,7 +66,7 @@ def test_a_damaged_checkpoint_is_recomputed(uninterrupted, tmp_path, monkeypatch
     out = _interrupted(tmp_path, monkeypatch, capsys)
     runs_csv = tmp_path / "results.partial" / "runs" / "run-00000" / "runs.csv"
     runs_csv.write_bytes(runs_csv.read_bytes().replace(b"b1-static", b"b1-statiC"))
-    calls = _counting(monkeypatch)
+    calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out)]) == 0
     assert "is damaged; recomputing it" in capsys.readouterr().err
     assert calls == [0, 1]
@@ -94,7 +81,7 @@ def test_a_checkpoint_of_another_code_version_is_refused(tmp_path, monkeypatch, 
     with Store.open(partial, "compare") as store:
         stored = checkpoint.read_task_toml(store)
     monkeypatch.setattr(engine, "code_version", lambda: stored.code_version + "0")
-    calls = _counting(monkeypatch)
+    calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "the code changed since the interrupted run" in err and str(partial) in err
