@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = {"ocp", "rhao", "compare", "tests"}
+OURS = {"ocp", "rhao", "compare", "tests"} | {p.stem for p in (ROOT / "tests").glob("*.py")}   # and test helpers
 # import name -> distribution name, where they differ
 DISTRIBUTION = {"distributed": "dask"}
 
