@@ -62,6 +62,16 @@ def test_block1_matches_brute_force(seed):
     assert sum(np.linalg.norm(q[n] - u[m]) for n, m in pairs) == pytest.approx(best, rel=1e-12, abs=1e-12)
 
 
+def test_block1_minimises_total_distance_not_squared_distance():
+    """eq. assignment sums distances: here that pairs MUAV 0 with CUAV 0 and MUAV 1 with CUAV 1 (34.4 + 109.3 =
+    143.7 m against 89.4 + 64.0 = 153.5 m), where a squared-distance cost (13137 against 12097 m^2) would cross
+    the pairs."""
+    q = np.array([[87.0, 47.0, 100.0], [91.0, 77.0, 100.0]])
+    u = np.array([[92.0, 13.0, 100.0], [7.0, 7.0, 100.0]])
+    assert sorted(assign_chargers(q, u, np.array([1e3, 2e3]), 6e3)) == [(0, 0), (1, 1)]
+    assert assign_chargers(q, u, np.array([1e3, 7e3]), 6e3) == [(0, 0)]        # MUAV 1 is above B_trig
+
+
 @pytest.mark.parametrize("seed", range(10))
 def test_socp_solution_satisfies_speed_balls_and_linearised_collisions(seed):
     rng = np.random.default_rng(seed)
