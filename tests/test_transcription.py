@@ -66,7 +66,8 @@ def test_objective_agrees_with_the_evaluator_and_constraints_hold(ocps, mode, se
     assert sol.worst_violation()[1] <= TOL, sol.worst_violation()
     assert [s["slot"] for s in sol.plan.info.slots] == list(range(1, T + 1))
     assert max(s["worst_residual"] for s in sol.plan.info.slots) <= TOL
-    assert sol.plan.info.iterations > 0 and sol.plan.info.wall_time > 0
+    assert sol.plan.info.iterations == sum(t["iterations"] for t in ocps[mode].trace) > 0   # every solve counted
+    assert 0 < sol.plan.info.wall_time < 60
     assert np.all(np.isnan(sol.plan.delta[0])) and np.allclose(sol.plan.muav[0], SC.muav_initial)
 
 
