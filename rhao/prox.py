@@ -48,7 +48,7 @@ from scipy import sparse
 from ocp import model
 from ocp.scenario import Scenario
 
-from .blocks import SCAResult, delta_star, move_constraints, sensing_gradient
+from .blocks import SCAResult, delta_star, move_constraints, sensing_gradient, slot_rho
 from .policy import RHAO, Observation, RHAOSettings
 
 K1 = 4.0        # max over directions of ||D G[v]||_F r^5
@@ -141,11 +141,12 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
 
     Returns
     -------
-    (SCAResult, weight, rho_returned)
+    (SCAResult, weight, bound, rho_returned)
         ``rho_path`` is the fixed-delta rho_t at q^(0) and each accepted iterate (non-increasing),
         ``surrogate_path`` the majoriser's values; ``steps`` is 1 for an accepted SOCP, 0 for a rejected
-        one.  `weight` is the last proximal weight used (the bound L without backtracking) and
-        `rho_returned` the rho_t with the returned delta, delta* at the returned positions.
+        one.  `weight` is the last proximal weight used (the bound L without backtracking), `bound` the
+        slot's L (`lipschitz_bound`) and `rho_returned` the rho_t with the returned delta, delta* at the
+        returned positions.
     """
     H = sc.fleet.altitude
     fixed = delta_star(start, sc)
@@ -164,8 +165,9 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     rho_path, surrogate, steps = [rho], [rho], []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
     if radius <= 0:                                 # v_max = 0: hovering is the only feasible point
-        return SCAResult(q, delta_star(q, sc), 0, rho_path, surrogate, status, 0.0, steps, "stationary"), bound, \
-            float(model.rho(j_pred + model.measurement_fim(list(q), xi_hat, list(delta_star(q, sc)), sc.radio)))
+        delta = delta_star(q, sc)
+        return (SCAResult(q, delta, 0, rho_path, surrogate, status, 0.0, steps, "stationary"), bound, bound,
+                slot_rho(j_pred, q, xi_hat, delta, sc))
     w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
     weight = min(floor(w), bound) if backtrack else bound
     while it < max_iter:
@@ -202,9 +204,8 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     else:
         status = stop = "max_iter"
     delta = delta_star(q, sc)
-    returned = float(model.rho(j_pred + model.measurement_fim(list(q), xi_hat, list(delta), sc.radio)))
     return (SCAResult(q, delta, it, rho_path, surrogate, status, solve_time, steps, stop, socp_failures=failures),
-            weight, returned)
+            weight, bound, slot_rho(j_pred, q, xi_hat, delta, sc))
 
 
 class RHAOProximal(RHAO):
@@ -221,9 +222,8 @@ class RHAOProximal(RHAO):
 
     def trajectory(self, obs: Observation) -> tuple[SCAResult, dict]:
         s = self.settings
-        sca, weight, returned = sca_proximal(self.prox, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps,
-                                             s.max_iter, self.backtrack)
-        bound = lipschitz_bound(obs.j_pred, obs.xi_pred, obs.muav, delta_star(obs.muav, self.sc), self.sc)
+        sca, weight, bound, returned = sca_proximal(self.prox, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps,
+                                                    s.max_iter, self.backtrack)
         return sca, {"lipschitz": bound, "weight": weight, "rho_returned": returned}
 
 

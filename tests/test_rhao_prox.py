@@ -103,7 +103,7 @@ def test_the_surrogate_values_bracket_rho():
         jp = np.linalg.inv(F @ tr.covariances[t - 1] @ F.T + Q)
         xi = (F @ tr.estimates[t - 1])[:3]
         for backtrack in (False, True):
-            res, _, _ = sca_proximal(socp, jp, xi, tr.plan.muav[t - 1], SHORT, 1e-4, 30, backtrack)
+            res, *_ = sca_proximal(socp, jp, xi, tr.plan.muav[t - 1], SHORT, 1e-4, 30, backtrack)
             rho, sur = np.asarray(res.rho_path), np.asarray(res.surrogate_path)
             assert np.all(rho[1:] <= sur[1:] + 1e-12) and np.all(sur[1:] <= rho[:-1] + 1e-12)
             assert res.status in ("optimal", "max_iter")
