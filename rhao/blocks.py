@@ -27,7 +27,8 @@ from ocp.scenario import Scenario
 # Block 1 -- charging admission
 # ---------------------------------------------------------------------------------------------
 
-def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_trig: float) -> list[tuple[int, int]]:
+def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_trig: float,
+                    weigh=None) -> list[tuple[int, int]]:
     """Minimum-total-distance one-to-one matching of energy-critical MUAVs to CUAVs (eq. assignment).
 
     Parameters
@@ -38,6 +39,9 @@ def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_t
         MUAV charge B_n[t-1], J; the candidates are {n : B_n < b_trig}.
     b_trig : float
         Trigger threshold, J.
+    weigh : callable, optional
+        ``weigh(distance, candidates) -> cost``: another cost from the (candidates x M) distance matrix, m,
+        and the candidates' indices (the energy-aware variants, `rhao.energy`); default the distance.
 
     Returns
     -------
@@ -48,6 +52,8 @@ def assign_chargers(muav: np.ndarray, cuav: np.ndarray, battery: np.ndarray, b_t
     if len(cand) == 0 or len(cuav) == 0:
         return []
     cost = np.linalg.norm(muav[cand, None, :] - cuav[None, :, :], axis=-1)
+    if weigh is not None:
+        cost = weigh(cost, cand)
     rows, cols = linear_sum_assignment(cost)
     return [(int(cand[r]), int(c)) for r, c in zip(rows, cols, strict=True)]
 

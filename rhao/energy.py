@@ -20,10 +20,10 @@ and 3 react late.  Each variant changes Block 1 or Block 3 only; Blocks 2 and 4 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ocp import model
 
+from .blocks import assign_chargers
 from .policy import RHAO, Observation
 
 
@@ -37,15 +37,13 @@ class RHAOEnergy(RHAO):
 
     def admission(self, obs: Observation) -> list[tuple[int, int]]:
         sc = self.sc
-        cand = np.flatnonzero(obs.muav_battery < self.trigger_factor * sc.energy.b_trig)
-        if len(cand) == 0 or len(obs.cuav) == 0:
-            return []
-        cost = np.linalg.norm(obs.muav[cand, None, :] - obs.cuav[None, :, :], axis=-1)
-        if self.critical:
+
+        def critical(distance, cand):              # slots for the CUAV to get there + slots of hovering left
             hover = (float(model.propulsion_power(0.0, sc.propulsion)) + sc.radio.p_tx) * sc.tau
-            cost = cost / max(sc.fleet.v_max_cuav * sc.tau, 1e-300) + (obs.muav_battery[cand] / hover)[:, None]
-        rows, cols = linear_sum_assignment(cost)
-        return [(int(cand[r]), int(c)) for r, c in zip(rows, cols, strict=True)]
+            return distance / max(sc.fleet.v_max_cuav * sc.tau, 1e-300) + (obs.muav_battery[cand] / hover)[:, None]
+
+        return assign_chargers(obs.muav, obs.cuav, obs.muav_battery, self.trigger_factor * sc.energy.b_trig,
+                               critical if self.critical else None)
 
     def cuav_flight(self, obs: Observation, muav_now: np.ndarray, pairs) -> np.ndarray:
         new = super().cuav_flight(obs, muav_now, pairs)            # RHAO's Block 3: conflict-free
