@@ -30,7 +30,7 @@ from rhao.mpc import parse_window
 
 from . import engine, experiment, plots, report, schema, tables, tomlio
 from .engine import UsageError, experiment_record, package_versions
-from .experiment import RunResult, Task
+from .experiment import RunResult
 from .options import check, common_parser
 
 OCP_ROWS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
@@ -178,7 +178,8 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
     **options
         Any `compare` option by its Python name, e.g. ``horizon=60, runs=10, seed=0,
         methods="rhao,rhao-mm,mypkg.mymod:MyPolicy"`` (or a list), ``ocp="both"``, ``bound=True``,
-        ``ocp_starts=4``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``, ``ocp_max_iter=300``.
+        ``ocp_starts=4``, ``ocp_gap_tol=0.02``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``,
+        ``ocp_max_iter=300``.
 
     Raises
     ------
@@ -204,8 +205,7 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
     sc = check(args)                             # validates every option; the defaults' scenario is replaced:
     sc = base.replace(**{k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None})
     start = time.perf_counter()
-    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit,
-                  args.ocp_max_iter, args.bound, args.ocp_starts) for r in range(sc.runs)]
+    tasks = [experiment.task_of(args, sc, r) for r in range(sc.runs)]
     results = experiment.run_tasks(tasks, jobs=args.jobs)
     settings = settings_of(args)
     return Comparison.from_results(sc, settings, results, _command(settings, sc), time.perf_counter() - start)

@@ -23,7 +23,7 @@ from ocp.scenario import scenario_to_dict
 from . import checkpoint, engine, experiment, report, runner, sweep, validate
 from .api import Comparison, settings_of
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions
-from .experiment import RunResult, Task, ocp_modes
+from .experiment import RunResult, ocp_modes, task_of
 from .options import HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
@@ -178,8 +178,7 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
     unreachable = report.rate_unreachable(sc)
     if unreachable:
         print(f"compare: warning: {unreachable}; running anyway", file=sys.stderr)
-    tasks = [Task(sc, args.seed, r, args.methods, args.ocp, args.information, args.ocp_time_limit, args.ocp_max_iter,
-                  args.bound, args.ocp_starts, cache=args.cache) for r in range(sc.runs)]
+    tasks = [task_of(args, sc, r) for r in range(sc.runs)]
     out = args.out.resolve()
     partial = checkpoint.partial_folder(out)
 

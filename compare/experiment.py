@@ -38,6 +38,9 @@ from .tables import (
 
 BASELINES = ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
+# --ocp-gap-tol: a multi-start stops once a feasible plan is within this fraction above the run's certified
+# lower bound (`ocp.reference.solve_references`); then any start left could lower it by at most that fraction
+DEFAULT_GAP_TOL = 0.02
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,14 @@ class Task:
     ocp_max_iter: int = 300
     bound: bool = True
     ocp_starts: int = DEFAULT_STARTS
+    ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound
     cache: bool = True                            # disk cache of built NLPs (`ocp.solver_cache`); no effect on results
+
+
+def task_of(args, sc: Scenario, run: int) -> Task:
+    """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
+    return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
+                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, cache=getattr(args, "cache", True))
 
 
 @dataclass
@@ -105,6 +115,12 @@ def _run_task(task: Task) -> RunResult:
     plans, times, errors = {}, {}, {}
     needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
     modes = ocp_modes(task.ocp)
+    # the bound first: it tells the reference's multi-starts when a plan is good enough to stop
+    bound = _bound_columns(sc, real) if task.bound else \
+        {"lower_bound": np.nan, "bound_status": "not computed (--no-bound)", "bound_gap": np.nan}
+    if task.bound:
+        times["lower-bound"] = bound.pop("bound_time")
+    good_enough = bound["lower_bound"] * (1 + task.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
     if modes and "rhao" not in needed:
         needed["rhao"] = "rhao"                   # the OCP's warm start and fixed admission come from RHAO
     for name, method in needed.items():
@@ -124,7 +140,7 @@ def _run_task(task: Task) -> RunResult:
                 refs = solve_references(sc, real, plans["rhao"], modes, task.information,
                                         schedule_starts=_best_feasible(plans, real, sc), starts=task.ocp_starts,
                                         options=OCPOptions(max_wall_time=task.ocp_time_limit,
-                                                           max_iter=task.ocp_max_iter))
+                                                           max_iter=task.ocp_max_iter), good_enough=good_enough)
             except Exception as exc:
                 errors.update({n: _fault(exc) for n in names})
                 times.update({n: time.perf_counter() - t0 for n in names})
@@ -132,10 +148,6 @@ def _run_task(task: Task) -> RunResult:
                 for name, plan in refs.items():
                     plans[name] = plan
                     times[name] = plan.info.wall_time
-    bound = _bound_columns(sc, real) if task.bound else \
-        {"lower_bound": np.nan, "bound_status": "not computed (--no-bound)", "bound_gap": np.nan}
-    if task.bound:
-        times["lower-bound"] = bound.pop("bound_time")
     traj, slots, rows, checks = [], [], [], []
     shown = {method_name(m) for m in task.methods}
     wanted = [n for n in [*plans, *errors] if n in shown or n.startswith("ocp-")]

@@ -7,6 +7,7 @@ Each command adds its own options (``--out``, ``--resume``, the sweep's grid) to
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ from rhao.simulate import METHOD_NAMES
 
 from . import validate
 from .engine import CLUSTER_HINT, UsageError, check_scheduler
-from .experiment import BASELINES, OCP_CHOICES
+from .experiment import BASELINES, DEFAULT_GAP_TOL, OCP_CHOICES
 
 INFORMATION = ("clairvoyant", "nominal")
 MAX_WORKER_TIMEOUT = 7 * 86400.0                 # s: a batch queue may take days; beyond, a typo
@@ -58,6 +59,9 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
                    help="diverse formations in the reference's multi-start of fixed-mode solves, besides the pursuit "
                         "plan and the best heuristic's schedule (ocp.reference.diverse_starts)")
+    p.add_argument("--ocp-gap-tol", type=float, default=DEFAULT_GAP_TOL, metavar="TOL",
+                   help="stop the reference's multi-starts once a feasible plan is within this fraction above the "
+                        "run's certified lower bound (0: solve every start; without --bound every start is solved)")
     p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
                    help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
                         "bracket (default: on)")
@@ -98,6 +102,8 @@ def check(args) -> Scenario:
     check_executor(args)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
+    if not 0 <= args.ocp_gap_tol < math.inf:
+        raise UsageError(f"--ocp-gap-tol = {args.ocp_gap_tol}: allowed a finite number >= 0 (a fraction of the bound)")
     methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
     if not methods:
         raise UsageError(f"--methods: empty; allowed a comma list of {METHOD_NAMES}")

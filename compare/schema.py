@@ -70,7 +70,8 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("max_fractional", "number", FRACTION, "max min(a, 1 - a) over the admission: 0 for a binary schedule"),
         _f("fractional_admissions", "integer", "", "admission entries strictly between 0 and 1 (above tolerance)"),
         _f("socp_failures", "integer", "", "slots where RHAO's SOCP failed and the safe action was taken"),
-        _f("starts", "integer", "", "OCP rows: solves of the reference's multi-start"),
+        _f("starts", "integer", "", "OCP rows: solves of the reference's multi-start (it stops within --ocp-gap-tol "
+                                    "of the bound)"),
         _f("starts_feasible", "integer", "", "OCP rows: the feasible ones"),
         _f("start_spread", "number", FRACTION, "OCP rows: worst / best - 1 of the feasible starts' mean rho"),
         _f("lower_bound", "number", RHO_UNIT, "the run's certified lower bound on (P) (ocp.lower_bound); empty "

@@ -35,7 +35,7 @@ from rhao import method_name
 
 from . import checkpoint, engine, plots, runner, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
-from .experiment import Task, ocp_modes, run_task
+from .experiment import Task, ocp_modes, run_task, task_of
 from .options import HelpFormatter, check, common_parser, first_difference
 from .report import format_number
 
@@ -420,14 +420,12 @@ def prepare(argv: list[str]) -> Prepared:
     work = validate.confirm_work(size, args.yes, "compare sweep")
     pts = grid_points(base, grid)
     points = [combo for combo, _ in pts]
-    tasks = [SweepTask(p, combo, Task(sc, args.seed, r, args.methods, args.ocp, args.information,
-                                      args.ocp_time_limit, args.ocp_max_iter, args.bound, args.ocp_starts,
-                                      cache=args.cache))
+    tasks = [SweepTask(p, combo, task_of(args, sc, r))
              for p, (combo, sc) in enumerate(pts) for r in range(base.runs)]
     settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
                 "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
                 "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
-                "ocp_starts": args.ocp_starts}
+                "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol}
     resume_argv = [a for a in argv if a != "--quiet"]
     return Prepared(args, base, grid, points, tasks, settings, resume_argv, work)
 

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Sequence
+import itertools
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment, minimize_scalar
@@ -111,19 +112,22 @@ def diverse_starts(sc: Scenario, path: np.ndarray, horizon: int, count: int) -> 
     count : int
         Number of starts (0 gives none).
     """
+    return list(itertools.islice(_diverse(sc, path, horizon), count))
+
+
+def _diverse(sc: Scenario, path: np.ndarray, horizon: int) -> Iterator[Plan]:
+    """The plans of `diverse_starts`, one at a time and without end."""
     rel = sc.muav_initial[:, :2] - path[0, :2]
     own = np.arctan2(rel[:, 1], rel[:, 0])                                  # initial bearings, rad
     patterns = [(spread, rot) for rot in (0.0, 0.5, 0.25, 0.75) for spread in (2 * np.pi, np.pi, 2 * np.pi / 3)]
-    plans = []
-    for k in range(count):
+    for k in itertools.count():
         spread, rot = patterns[k % len(patterns)]
         step = spread / sc.n
         angles = own[0] + (rot + k // len(patterns) / (2 * len(patterns))) * step + step * np.arange(sc.n)
         cost = np.abs(np.angle(np.exp(1j * (own[:, None] - angles[None, :]))))
         rows, cols = linear_sum_assignment(cost)
         bearing = np.column_stack([np.cos(angles[cols]), np.sin(angles[cols])])[np.argsort(rows)]
-        plans.append(_pursuit_with_bearings(sc, path, horizon, bearing, f"start-{k}"))
-    return plans
+        yield _pursuit_with_bearings(sc, path, horizon, bearing, f"start-{k}")
 
 
 def rendezvous_plan(plan: Plan, admission: np.ndarray, wpt_power: np.ndarray, sc: Scenario,
@@ -181,9 +185,9 @@ def round_admission(plan: Plan, sc: Scenario, min_power_fraction: float = 0.01) 
 
 
 def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim_path: np.ndarray | None = None,
-            admission: np.ndarray | None = None, ignore: tuple[str, ...] = (), method: str | None = None
-            ) -> OCPSolution:
-    """Solve from every start and return the best solution, or a start that beats them all.
+            admission: np.ndarray | None = None, ignore: tuple[str, ...] = (), method: str | None = None,
+            good_enough: float = -np.inf) -> OCPSolution:
+    """Solve from the starts in turn and return the best solution, or a start that beats them all.
 
     Candidates are ranked by mean rho on the NLP's own path `fim_path` (what the solver optimises, so
     a nominal-information reference never peeks at the truth) among those feasible in every
@@ -196,14 +200,23 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
     ----------
     ocp : WholeHorizonOCP
     starts : sequence of Plan
+        Solved in this order.
     truth, fim_path, admission, method
         As in `WholeHorizonOCP.solve`.
     ignore : tuple of str
         Constraints left out of the feasibility test (``("C4a",)`` for relaxed solutions).
+    good_enough : float
+        Stop after the first solve that is feasible (but for `ignore`) with an evaluated mean rho on
+        `truth` of at most this; the later starts are not solved (`solve_references`).
     """
     sc, T = ocp.sc, ocp.horizon
     path = np.asarray(truth if fim_path is None else fim_path)[: T + 1]
-    solutions = [ocp.solve(s, truth, fim_path, admission, method) for s in starts]
+    solutions, solved = [], []
+    for s in starts:
+        solutions.append(ocp.solve(s, truth, fim_path, admission, method))
+        solved.append(s)
+        if solutions[-1].feasible(ignore) and solutions[-1].metrics.mean_rho <= good_enough:
+            break
     wall, iters = sum(s.plan.info.wall_time for s in solutions), sum(s.plan.info.iterations for s in solutions)
 
     def rank(sol: OCPSolution) -> tuple[int, float]:
@@ -213,7 +226,7 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
 
     best = min(solutions, key=rank)
     schedule = starts[0].admission if admission is None else admission
-    for start in starts:
+    for start in solved:
         if ocp.mode == "fixed" and not np.array_equal(start.admission[1:], schedule[1:]):
             continue
         kept = _kept_start(start, truth, path, sc, method or f"ocp-{ocp.mode}", best.plan.info)
@@ -240,18 +253,19 @@ def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, 
 def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
                      modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
                      schedule_starts: Sequence[Plan] = (), starts: int = DEFAULT_STARTS, horizon: int | None = None,
-                     options: OCPOptions | None = None) -> dict[str, Plan]:
+                     options: OCPOptions | None = None, good_enough: float = -np.inf) -> dict[str, Plan]:
     """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
 
-    First the *base*: the best feasible of a multi-start of fixed-mode solves.  Its starts are the
-    pursuit plan on the FIM path and `starts` diverse formations (`diverse_starts`), all without WPT
-    (zero admission), and the plans of `schedule_starts` with their own schedules.  Where `needs_wpt`
-    proves that no plan without WPT exists (T = 120 by default), the pursuit and diverse starts take the
-    schedule of the first of `schedule_starts` instead (``compare`` passes the run's best feasible
-    heuristic plan), with CUAVs re-routed to it (`rendezvous_plan`), or are skipped without one.  Without
-    a feasible solve the base is the pursuit plan itself.  Every plan returned carries, in
-    ``info.local_optima``, the evaluated mean rho of each multi-start solve (NaN where infeasible): their
-    spread shows how much the reference depends on its starts.
+    First the *base*: the best feasible of a multi-start of fixed-mode solves.  Its starts, in this
+    order, are the pursuit plan on the FIM path, the plans of `schedule_starts` with their own schedules,
+    and `starts` diverse formations (`diverse_starts`); the pursuit and diverse starts are without WPT
+    (zero admission).  Where `needs_wpt` proves that no plan without WPT exists (T = 120 by default),
+    the pursuit and diverse starts take the schedule of the first of `schedule_starts` instead
+    (``compare`` passes the run's best feasible heuristic plan), with CUAVs re-routed to it
+    (`rendezvous_plan`), or are skipped without one.  Without a feasible solve the base is the pursuit
+    plan itself.  Every plan returned carries, in ``info.local_optima``, the evaluated mean rho of each
+    solve of the base's multi-start (NaN where infeasible): their spread shows how much the reference
+    depends on its starts.
 
     * ``ocp-fixed`` (mode ``"fixed"``): admission fixed to RHAO's schedule; best (`best_of`) of the
       starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`) and RHAO's plan.
@@ -259,6 +273,11 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
       kept fixed, started from the relaxed solution; or the base solve where that is feasible and
       better (its status then says so).  Binary-feasible whenever either is feasible.
+
+    Both multi-starts (the base's and ocp-fixed's) stop at the first feasible solve whose evaluated mean
+    rho on the true path is at most `good_enough`.  ``compare`` passes the run's certified lower bound
+    times 1 + ``--ocp-gap-tol``: a start left unsolved could then lower that multi-start's best by at most
+    that fraction of the bound, since no plan scores below the bound.
 
     Each plan's ``info.wall_time`` and ``info.iterations`` cover every solve that produced it.
 
@@ -280,23 +299,19 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     horizon : int, optional
         Number of slots T (default sc.horizon).
     options : OCPOptions, optional
+    good_enough : float
+        The mean rho, m^2, at which a multi-start stops (default: never).
     """
     T = sc.horizon if horizon is None else horizon
     truth = realisation.target_positions[: T + 1]
     path = target_path(sc, realisation, information, T)
     fixed_ocp = build_ocp(sc, T, "fixed", options)
     pursuit = pursuit_plan(sc, path, T)
-    formations = [pursuit, *diverse_starts(sc, path, T, starts)]
-    if not needs_wpt(sc, T):
-        zero = np.zeros_like(rhao_plan.admission)
-        bases = [fixed_ocp.solve(p, truth, path, zero, method="ocp-rounded") for p in formations]
-    elif schedule_starts:
-        lead = schedule_starts[0]
-        bases = [fixed_ocp.solve(rendezvous_plan(p, lead.admission, lead.wpt_power, sc), truth, path,
-                                 method="ocp-rounded") for p in formations]
-    else:
-        bases = []
-    bases += [fixed_ocp.solve(plan, truth, path, method="ocp-rounded") for plan in schedule_starts]
+    bases = []
+    for start, admission in _base_starts(sc, path, T, pursuit, rhao_plan, schedule_starts, starts):
+        bases.append(fixed_ocp.solve(start, truth, path, admission, method="ocp-rounded"))
+        if bases[-1].feasible() and bases[-1].metrics.mean_rho <= good_enough:
+            break
     optima = tuple(b.metrics.mean_rho if b.feasible() else np.nan for b in bases)
     spent = [b.plan.info for b in bases]                           # solves every reference builds on
     feasible_bases = [b for b in bases if b.feasible()]
@@ -305,7 +320,8 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     out = {}
     if "fixed" in modes:
         fixed_starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan]
-        fixed = best_of(fixed_ocp, fixed_starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed")
+        fixed = best_of(fixed_ocp, fixed_starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed",
+                        good_enough=good_enough)
         out["ocp-fixed"] = _charged(fixed.plan, spent)
     if "relaxed" in modes:
         relaxed = best_of(build_ocp(sc, T, "relaxed", options), [base], truth, path,
@@ -327,6 +343,32 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     for plan in out.values():
         plan.info.local_optima = optima
     return out
+
+
+def _base_starts(sc: Scenario, path: np.ndarray, T: int, pursuit: Plan, rhao_plan: Plan,
+                 schedule_starts: Sequence[Plan], count: int) -> Iterator[tuple[Plan, np.ndarray | None]]:
+    """The (start, fixed admission) pairs of the base's multi-start (`solve_references`), in order; the
+    diverse formations are built only if the multi-start gets that far."""
+    wpt = needs_wpt(sc, T)
+    if wpt and not schedule_starts:
+        formations: Iterator[Plan] = iter(())
+    else:
+        formations = itertools.chain([pursuit], itertools.islice(_diverse(sc, path, T), count))
+    first = next(formations, None)
+    zero = np.zeros_like(rhao_plan.admission)
+
+    def formation(plan: Plan) -> tuple[Plan, np.ndarray | None]:
+        if not wpt:
+            return plan, zero
+        lead = schedule_starts[0]
+        return rendezvous_plan(plan, lead.admission, lead.wpt_power, sc), None
+
+    if first is not None:
+        yield formation(first)
+    for plan in schedule_starts:
+        yield plan, None
+    for plan in formations:
+        yield formation(plan)
 
 
 def _charged(plan: Plan, before: Sequence[SolveInfo]) -> Plan:

@@ -31,6 +31,9 @@ def _snapshot(*folders):
     (["--ocp-max-iter", str(2 ** 32 + 1)], "allowed an integer from 1 to 2147483647 (Ipopt's int)"),
     (["--seed", str(2 ** 64)], "--seed = 18446744073709551616: allowed an integer from 0 to 9223372036854775807"),
     (["--jobs", str(10 ** 9)], "--jobs = 1000000000: allowed an integer from 1 to 1024"),
+    (["--ocp-gap-tol", "-0.01"], "--ocp-gap-tol = -0.01: allowed a finite number >= 0 (a fraction of the bound)"),
+    (["--ocp-gap-tol", "inf"], "--ocp-gap-tol = inf: allowed a finite number >= 0"),
+    (["--ocp-gap-tol", "nan"], "--ocp-gap-tol = nan: allowed a finite number >= 0"),
     (["--config", "/dev/zero"], "config file '/dev/zero' cannot be read: not a regular file"),
 ])
 def test_bad_option_exits_2_in_one_line(args, says, tmp_path, capsys):

@@ -157,11 +157,13 @@ def test_the_fingerprint_covers_every_input_of_a_task():
                                                            True, 4))
     changes = [dict(scenario=sc.replace(**{"energy.b_trig": 5000.0})), dict(seed=1), dict(run=2),
                dict(methods=("rhao", "b1-static")), dict(ocp="relaxed"), dict(information="nominal"),
-               dict(ocp_time_limit=5.0), dict(ocp_max_iter=7), dict(bound=False), dict(ocp_starts=2)]
+               dict(ocp_time_limit=5.0), dict(ocp_max_iter=7), dict(bound=False), dict(ocp_starts=2),
+               dict(ocp_gap_tol=0.5)]
+    # every field but the cache switch, which does not change results (tests/test_solver_cache.py)
+    assert {f.name for f in dataclasses.fields(Task)} - {"cache"} == {k for c in changes for k in c}
     prints = {task_fingerprint(base)}
     for change in changes:
-        fields = {k: getattr(base, k) for k in ("scenario", "seed", "run", "methods", "ocp", "information",
-                                                "ocp_time_limit", "ocp_max_iter", "bound", "ocp_starts")} | change
+        fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Task)} | change
         prints.add(task_fingerprint(Task(**fields)))
     assert len(prints) == len(changes) + 1
     assert task_fingerprint(base, point=1) != task_fingerprint(base)
@@ -184,7 +186,7 @@ def test_frames_round_trip_exactly_with_text_that_looks_missing(tmp_path):
 def test_task_toml_and_the_runs_of_a_store(tmp_path):
     sc = Scenario().replace(horizon=2)
     settings = {"seed": 3, "methods": ("rhao", "b1-static"), "ocp": "none", "information": "clairvoyant",
-                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2}
+                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5}
     store = Store.create(tmp_path / "p.partial", "compare", "task.toml",
                          checkpoint.task_toml(sc, settings, "compare --x", "abc123", "0.1.0 sha256:0123"))
     meta = json.loads((tmp_path / "p.partial" / checkpoint.MANIFEST).read_text())

@@ -312,6 +312,29 @@ def test_diverse_starts_lay_out_distinct_feasible_formations(n_muav):
         assert {180, 90, 60} <= {min(abs(a - b), 360 - abs(a - b)) for a, b in layouts}
 
 
+def test_a_multi_start_stops_at_the_first_solve_that_is_good_enough():
+    """`good_enough` is a mean rho on the truth: above every plan, the base's multi-start and ocp-fixed's stop
+    after their first feasible solve; below every plan (the default), every start is solved, in the documented
+    order (the pursuit plan, the schedule starts, the diverse formations)."""
+    sc = SC.replace(**{"fleet.n_muav": 2})
+    real = draw_realisation(sc, 0, 0)
+    rhao = run_policy(sc, real, "rhao")
+    mm = run_policy(sc, real, "rhao-mm")
+    every = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3)
+    first = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=np.inf)
+    optima = every["ocp-rounded"].info.local_optima
+    assert len(optima) == 1 + 1 + 3 and np.isfinite(optima[0])
+    assert first["ocp-rounded"].info.local_optima == optima[:1]                  # the pursuit plan's solve only
+    assert first["ocp-fixed"].info.iterations < every["ocp-fixed"].info.iterations
+    # a threshold between the values: the solves are the prefix up to the first feasible one at or below it
+    finite = sorted(v for v in optima if np.isfinite(v))
+    threshold = (finite[0] + finite[1]) / 2
+    stop = next(i for i, v in enumerate(optima) if v <= threshold)
+    some = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=threshold)
+    assert some["ocp-rounded"].info.local_optima == optima[: stop + 1]
+    assert evaluate(some["ocp-rounded"], real.target_positions, sc).mean_rho <= threshold
+
+
 def test_reference_is_at_least_as_good_as_every_start_of_its_multi_start():
     sc = SC.replace(**{"fleet.n_muav": 2})
     real = draw_realisation(sc, 0, 0)
