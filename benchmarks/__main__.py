@@ -5,6 +5,7 @@ import sys
 import time
 
 from . import (
+    bound_speed,
     certified_gap,
     compare_e2e,
     mpc_window,
@@ -19,7 +20,8 @@ from . import (
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
-           "bracket": certified_gap.main, "compare": compare_e2e.main, "paper": paper_checks.main}
+           "bracket": certified_gap.main, "bound-speed": bound_speed.main, "compare": compare_e2e.main,
+           "paper": paper_checks.main}
 
 
 def main(argv=None) -> int:

@@ -18,8 +18,8 @@ and drops C2-C5 and C7 (batteries, admission, WPT, collisions).  Its optimum is 
 evaluated mean rho of every plan, causal or clairvoyant, that meets C1, C6a and C8 on that realisation,
 within the evaluator's tolerance (`DEFAULT_TOL`: the cuts widen the reachable disk and the C1 cap by it).
 
-Certification.  The value reported is Clarabel's *dual* objective of the conic problem cvxpy builds,
-taken only when Clarabel's status is ``Solved``: by weak duality it is below the relaxation's optimum,
+Certification.  The value reported is Clarabel's *dual* objective of the conic problem `_relaxation`
+assembles, taken only when Clarabel's status is ``Solved``: by weak duality it is below the relaxation's optimum,
 hence below every feasible plan, provided the dual iterate is feasible.  Clarabel stops when the primal
 and dual residuals are below ``tol_feas`` and the duality gap below ``tol_gap_abs`` / ``tol_gap_rel``
 (`SOLVER_OPTIONS`: 1e-7, relative), so the certificate holds to that relative accuracy, far below the
@@ -27,19 +27,20 @@ per-cent brackets it is used for; `Bound` records the status, both objectives, t
 Any other status gives ``certified = False`` and a NaN value.
 
 The problem is solved in congruence-scaled coordinates (`_relaxation`): unscaled, the FIM spans seven
-decades, Clarabel stalls, and its relative residuals certify little.  It is rebuilt per realisation rather
-than kept as a cvxpy DPP problem with Parameters, whose compilation of the ~7 N T cut coefficients costs far
-more than compiling the problem with constants.  Measurements behind both choices: docs/reference.md.
+decades, Clarabel stalls, and its relative residuals certify little.  It is assembled per realisation directly
+in Clarabel's standard form (min q'x s.t. A x + s = b, s in K) with numpy and scipy.sparse, every block for all
+slots and MUAVs at once; the assembly costs a few hundredths of a second at T = 60, the solve the rest.
+Measurements: docs/reference.md and docs/benchmarks.md.
 """
 
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 
-import cvxpy as cp
+import clarabel
 import numpy as np
+from scipy import sparse
 
 from . import model
 from .evaluate import DEFAULT_TOL
@@ -72,7 +73,7 @@ class Bound:
         Clarabel's relative residuals at the returned iterate.
     iterations : int
     wall_time : float
-        Seconds for the build (cuts, cvxpy's compilation) and the Clarabel solve.
+        Seconds for the build (cuts, the assembly) and the Clarabel solve.
     slot_rho : ndarray (T + 1,)
         tr(J[t]^-1) of the relaxation's J[t] (slot 0: the prior's); not a bound slot by slot, only their
         mean is (a plan may trade one slot against another).
@@ -89,15 +90,20 @@ class Bound:
     slot_rho: np.ndarray
 
 
-def phi_lmi(x, y, f: np.ndarray, ell: np.ndarray):
+def phi_lmi(x: np.ndarray, y: np.ndarray, f: np.ndarray, ell: np.ndarray) -> np.ndarray:
     """The matrix [[X - F^T Y F, X L], [L^T X, I + L^T X L]], PSD exactly when Y <= Phi(X) (module docstring).
 
-    Works on numpy arrays and cvxpy expressions alike; L is `noise_factor(F, Q)` (or its scaled form).
+    L is `noise_factor(F, Q)` (or its scaled form).  Every argument may carry leading batch axes
+    (x, y, f: (..., 6, 6); ell: (..., 6, r)), broadcast against each other; so does the result.
     """
-    r = ell.shape[1]
-    if isinstance(x, np.ndarray) and isinstance(y, np.ndarray):
-        return np.block([[x - f.T @ y @ f, x @ ell], [ell.T @ x, np.eye(r) + ell.T @ x @ ell]])
-    return cp.bmat([[x - f.T @ y @ f, x @ ell], [ell.T @ x, np.eye(r) + ell.T @ x @ ell]])
+    x, y, f, ell = (np.asarray(a, dtype=float) for a in (x, y, f, ell))
+    r = ell.shape[-1]
+    batch = np.broadcast_shapes(x.shape[:-2], y.shape[:-2], f.shape[:-2], ell.shape[:-2])
+    x, y, f, ell = (np.broadcast_to(a, batch + a.shape[-2:]) for a in (x, y, f, ell))
+    ft, lt = np.swapaxes(f, -1, -2), np.swapaxes(ell, -1, -2)
+    top = np.concatenate([x - ft @ y @ f, x @ ell], axis=-1)
+    bottom = np.concatenate([lt @ x, np.eye(r) + lt @ x @ ell], axis=-1)
+    return np.concatenate([top, bottom], axis=-2)
 
 
 def noise_factor(f: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -214,7 +220,7 @@ def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, samples
 
 
 # ---------------------------------------------------------------------------------------------
-# The relaxation of one realisation
+# The relaxation of one realisation, in Clarabel's standard form
 # ---------------------------------------------------------------------------------------------
 
 def _information_cap(sc: Scenario, cuts: Cuts, horizon: int) -> np.ndarray:
@@ -231,8 +237,78 @@ def _information_cap(sc: Scenario, cuts: Cuts, horizon: int) -> np.ndarray:
     return np.array(J)
 
 
-def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> tuple[cp.Problem, list]:
-    """The conic problem and its per-slot FIM expressions J[t], t = 1..T.
+def _triangle(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of the upper triangle of an m x m matrix, column by column: Clarabel's
+    `PSDTriangleConeT` order ((0,0), (0,1), (1,1), (0,2), ...)."""
+    lo_i, lo_j = np.tril_indices(m)
+    return lo_j, lo_i
+
+
+def _svec(a: np.ndarray) -> np.ndarray:
+    """The PSDTriangleConeT vector of symmetric a (..., m, m): the upper triangle column by column, the
+    off-diagonal entries times sqrt(2) (so that <svec A, svec B> = tr(A B))."""
+    i, j = _triangle(a.shape[-1])
+    return a[..., i, j] * np.where(i == j, 1.0, np.sqrt(2.0))
+
+
+def _basis(m: int) -> np.ndarray:
+    """(m (m + 1) / 2, m, m): the symmetric matrices E_ij + E_ji (E_ii on the diagonal) in triangle order;
+    a symmetric matrix variable is the vector of its upper-triangle entries in that order."""
+    i, j = _triangle(m)
+    b = np.zeros((i.size, m, m))
+    p = np.arange(i.size)
+    b[p, i, j] = 1.0
+    b[p, j, i] = 1.0
+    return b
+
+
+def _unpack(v: np.ndarray, m: int) -> np.ndarray:
+    """The symmetric matrices (..., m, m) whose upper-triangle entries (triangle order) are v (..., m (m+1) / 2)."""
+    i, j = _triangle(m)
+    out = np.zeros(v.shape[:-1] + (m, m))
+    out[..., i, j] = v
+    out[..., j, i] = v
+    return out
+
+
+@dataclass(frozen=True)
+class _Conic:
+    """The relaxation as min q'x s.t. A x + s = b, s in cones (Clarabel's standard form, P = 0).
+
+    Variables, slot k = 0..T-1 (slot t = k + 1) at columns k * width + ...: Y~_t's upper triangle (21),
+    S_t's (21), M~_{t,n}'s (6 each) and root_{t,n} (one each).
+    """
+    q: np.ndarray
+    A: sparse.csc_matrix
+    b: np.ndarray
+    cones: list
+    width: int
+    n_muav: int
+    scale: np.ndarray            # (T, 6): diag(D_t), t = 1..T
+
+
+class _Rows:
+    """Accumulates constraint rows s = b - A x, block by block, as COO triplets."""
+
+    def __init__(self):
+        self.rows, self.cols, self.vals, self.b, self.count = [], [], [], [], 0
+
+    def add(self, coef: np.ndarray, cols: np.ndarray, const: np.ndarray) -> None:
+        """Blocks of rows s = const + coef x[cols]: coef (B, R, P), cols (B, P) global columns, const (B, R);
+        the B blocks are stacked in order, R rows each."""
+        nb, nr, _ = coef.shape
+        rows = self.count + np.arange(nb * nr).reshape(nb, nr, 1)
+        rows, cols = np.broadcast_arrays(rows, cols[:, None, :])
+        keep = coef != 0
+        self.rows.append(rows[keep])
+        self.cols.append(cols[keep])
+        self.vals.append(-coef[keep])
+        self.b.append(np.broadcast_to(const, (nb, nr)).ravel())
+        self.count += nb * nr
+
+
+def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
+    """The conic problem, assembled directly in Clarabel's standard form.
 
     Scaling: Clarabel's stopping test is in the problem's own coordinates, where J[t] spans ~1e-2 (prior
     position information) to ~1e5 (vertical velocity, which no process noise blurs by default); solved as
@@ -240,42 +316,111 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> tuple[cp.Problem, lis
     with D_t = diag(J_cap[t])^(-1/2) (`_information_cap`), an automorphism of the PSD cone: the same
     problem, with every matrix of order one.  In these coordinates Y <= Phi(X) reads as `phi_lmi` with
     F~ = D_t^-1 F D_{t-1} and L~ = D_{t-1}^-1 L, and tr(J^-1) = tr(D_t J~^-1 D_t) = min tr(S) subject to
-    [[S, D_t], [D_t, J~]] >= 0.
+    [[S, D_t], [D_t, J~]] >= 0.  J~[t] = Y~[t] + E sum_n M~_n[t] E^T with M~ = D M D on the position block,
+    so every cut on M reads on M~ through M = diag(1 / D_pos) M~ diag(1 / D_pos).
+
+    Rows, in order: the linear cuts (one nonnegative cone), the two second-order cones of the vertical floor
+    per (slot, MUAV), then the PSD cones M~_{t,n} >= 0, the Phi LMIs and the objective's LMIs.  Every block is
+    an affine map of the variables given by the images of the basis matrices (`_basis`), computed for all
+    slots at once; rows that are 0 >= 0 (a cone cut with W = 0) are left out.
     """
     T, N = horizon, sc.n
     F, Q, J0 = model.dynamics(sc)
     ell = noise_factor(F, Q)
-    D = [np.diag(np.diag(j) ** -0.5) for j in _information_cap(sc, cuts, T)]
-    zeros = np.zeros((3, 3))
-    cons, fims, objective = [], [], 0
-    prev = D[0] @ J0 @ D[0]
-    for k in range(T):
-        d_prev, d_now = D[k], D[k + 1]
-        f_s = np.linalg.inv(d_now) @ F @ d_prev
-        ell_s = np.linalg.inv(d_prev) @ ell
-        y = cp.Variable((6, 6), symmetric=True)
-        m_s = [cp.Variable((3, 3), PSD=True) for _ in range(N)]
-        j = y + cp.bmat([[sum(m_s), zeros], [zeros, zeros]])
-        s = cp.Variable((6, 6), symmetric=True)
-        cons += [phi_lmi(prev, y, f_s, ell_s) >> 0, cp.bmat([[s, d_now], [d_now, j]]) >> 0]
-        objective = objective + cp.trace(s)
-        scale = 1 / np.diag(d_now)[:3]                                   # M = diag(scale) M~ diag(scale)
-        for n, ms in enumerate(m_s):
-            mxx, myy, mzz = ms[0, 0] * scale[0] ** 2, ms[1, 1] * scale[1] ** 2, ms[2, 2] * scale[2] ** 2
-            mxy = ms[0, 1] * scale[0] * scale[1]
-            c, hh = mxx + myy + mzz, mxx + myy
-            root = cp.Variable(nonneg=True)                                # sqrt(g c), see Cuts.floor
-            w = cuts.cone[k, n]
-            cons += [cuts.trace_scale[k, n] * c <= cuts.delta_cap[k, n],
-                     cuts.h_lo2[k, n] * mzz <= cuts.dz2[k, n] * hh,
-                     cuts.dz2[k, n] * hh <= cuts.h_hi2[k, n] * mzz,
-                     cp.square(root) <= cuts.floor[k, n] * c,
-                     cp.quad_over_lin(cuts.floor[k, n] * c, root) <= mzz,
-                     w[0] * mxx + 2 * w[1] * mxy + w[2] * myy >= 0,
-                     _inner(cuts.cone3[k, n], ms, scale) >= 0]
-        fims.append((j, d_now))
-        prev = j
-    return cp.Problem(cp.Minimize(objective / T), cons), fims
+    r = ell.shape[1]
+    dg = np.diagonal(_information_cap(sc, cuts, T), axis1=1, axis2=2) ** -0.5   # (T + 1, 6): diag(D_t)
+    width = 42 + 7 * N
+    base = width * np.arange(T)[:, None]                                      # (T, 1)
+    col_y, col_s = base + np.arange(21), base + 21 + np.arange(21)           # (T, 21)
+    col_m = base[:, :, None] + 42 + 6 * np.arange(N)[:, None] + np.arange(6)  # (T, N, 6)
+    col_root = base + 42 + 6 * N + np.arange(N)                               # (T, N)
+    b3, b6 = _basis(3), _basis(6)
+    i3, j3 = _triangle(3)
+    scale = 1 / dg[1:, :3]                                                    # (T, 3): M = diag(s) M~ diag(s)
+    # <W, M> as a linear form on M~'s triangle: sum_p m_p W_ij s_i s_j (twice off the diagonal)
+    mult = np.where(i3 == j3, 1.0, 2.0)
+
+    def form(w: np.ndarray) -> np.ndarray:                                    # w (T, N, K, 3, 3) -> (T, N, K, 6)
+        return w[..., i3, j3] * (scale[:, i3] * scale[:, j3] * mult)[:, None, None, :]
+
+    # --- linear cuts (Cuts): s = const + coef . (M~, root) >= 0 ---------------------------------
+    eye3 = np.broadcast_to(np.eye(3), (T, N, 3, 3))
+    diag = np.zeros((T, N, 2, 3, 3))
+    diag[:, :, 0] = np.eye(3) * np.stack([cuts.dz2, cuts.dz2, -cuts.h_lo2], axis=-1)[..., None, :]
+    diag[:, :, 1] = np.eye(3) * np.stack([-cuts.dz2, -cuts.dz2, cuts.h_hi2], axis=-1)[..., None, :]
+    cone = np.zeros((T, N, 3, 3))
+    cone[..., 0, 0], cone[..., 1, 1] = cuts.cone[..., 0], cuts.cone[..., 2]
+    cone[..., 0, 1] = cone[..., 1, 0] = cuts.cone[..., 1]
+    cone3 = np.zeros((T, N, 3, 3))
+    iu = np.triu_indices(3)                                                   # Cuts.cone3's order: xx, xy, xz, yy, ...
+    cone3[..., iu[0], iu[1]] = cone3[..., iu[1], iu[0]] = cuts.cone3
+    w = np.concatenate([-cuts.trace_scale[..., None, None, None] * eye3[:, :, None], diag,
+                        cone[:, :, None], cone3[:, :, None]], axis=2)         # (T, N, 5, 3, 3)
+    coef = np.zeros((T, N, 6, 7))
+    coef[:, :, :5, :6] = form(w)
+    coef[:, :, 5, 6] = 1.0                                                    # root >= 0
+    const = np.zeros((T, N, 6))
+    const[..., 0] = cuts.delta_cap                                            # delta_cap - trace_scale c >= 0
+    coef, const = coef.reshape(T * N * 6, 1, 7), const.reshape(T * N * 6, 1)
+    cols = np.concatenate([col_m, col_root[..., None]], axis=-1)             # (T, N, 7)
+    cols = np.repeat(cols.reshape(T * N, 1, 7), 6, axis=1).reshape(T * N * 6, 7)
+    live = np.any(coef[:, 0] != 0, axis=1) | (const[:, 0] != 0)
+    rows = _Rows()
+    rows.add(coef[live], cols[live], const[live])
+    cones = [clarabel.NonnegativeConeT(rows.count)]
+    # --- vertical floor: root^2 <= g c as (1 + g c, 1 - g c, 2 root) in SOC, (g c)^2 <= M_zz root as
+    # (M_zz + root, M_zz - root, 2 g c) in SOC ----------------------------------------------------
+    gc = cuts.floor[..., None] * form(eye3[:, :, None])[:, :, 0]             # (T, N, 6): g c
+    mzz = np.zeros((T, N, 6))
+    mzz[..., 5] = scale[:, None, 2] ** 2
+    soc = np.zeros((T, N, 2, 3, 7))
+    soc[:, :, 0, 0, :6], soc[:, :, 0, 1, :6], soc[:, :, 0, 2, 6] = gc, -gc, 2.0
+    soc[:, :, 1, 0, :6], soc[:, :, 1, 0, 6] = mzz, 1.0
+    soc[:, :, 1, 1, :6], soc[:, :, 1, 1, 6] = mzz, -1.0
+    soc[:, :, 1, 2, :6] = 2 * gc
+    soc_const = np.zeros((T, N, 2, 3))
+    soc_const[:, :, 0, :2] = 1.0
+    rows.add(soc.reshape(T * N * 2, 3, 7), np.repeat(cols.reshape(T * N, 6, 7)[:, 0], 2, axis=0),
+             soc_const.reshape(T * N * 2, 3))
+    cones += [clarabel.SecondOrderConeT(3)] * (T * N * 2)
+    # --- M~_{t,n} >= 0 -----------------------------------------------------------------------------
+    rows.add(np.broadcast_to(_svec(b3).T, (T * N, 6, 6)), col_m.reshape(T * N, 6), np.zeros((T * N, 6)))
+    cones += [clarabel.PSDTriangleConeT(3)] * (T * N)
+    # --- Y~_t <= Phi~(J~_{t-1}): phi_lmi(X, Y, F~, L~) >= 0 -------------------------------------------
+    f_s = dg[1:, :, None] ** -1 * F * dg[:-1, None, :]                        # D_t^-1 F D_{t-1}, (T, 6, 6)
+    ell_s = ell / dg[:-1, :, None]                                            # D_{t-1}^-1 L, (T, 6, r)
+    z6 = np.zeros((6, 6))
+    zero = phi_lmi(z6, z6, f_s, ell_s)                                        # (T, 6 + r, 6 + r)
+    x_basis = np.concatenate([b6, np.zeros((N * 6, 6, 6))])                  # X's images: Y~_{t-1}, M~_{t-1,n}
+    x_basis[21:, :3, :3] = np.tile(b3, (N, 1, 1))
+    img_x = _svec(phi_lmi(x_basis[None], z6, f_s[:, None], ell_s[:, None]) - zero[:, None])
+    img_y = _svec(phi_lmi(z6, b6[None], f_s[:, None], ell_s[:, None]) - zero[:, None])
+    prev = np.zeros((T, 6, 6))
+    prev[0] = dg[0][:, None] * J0 * dg[0][None, :]                            # J~_0 = D_0 J_0 D_0, a constant
+    const = _svec(phi_lmi(prev, z6, f_s, ell_s))                              # (T, R)
+    coef = np.concatenate([img_y, img_x], axis=1).transpose(0, 2, 1)         # (T, R, 21 + 21 + 6 N)
+    cols_prev = np.concatenate([col_y, col_m.reshape(T, 6 * N)], axis=1)     # the variables of J~_t
+    cols = np.concatenate([col_y, np.roll(cols_prev, 1, axis=0)], axis=1)
+    coef[0, :, 21:] = 0.0                                                     # slot 1's X is the constant J~_0
+    cols[0, 21:] = cols[0, :1]
+    rows.add(coef, cols, const)
+    cones += [clarabel.PSDTriangleConeT(6 + r)] * T
+    # --- objective: [[S_t, D_t], [D_t, J~_t]] >= 0 ---------------------------------------------------
+    big = np.zeros((21 + 21 + 6 * N, 12, 12))
+    big[:21, :6, :6] = b6                                                     # S_t
+    big[21:42, 6:, 6:] = b6                                                   # Y~_t
+    big[42:, 6:9, 6:9] = np.tile(b3, (N, 1, 1))                               # M~_{t,n}
+    off = np.zeros((T, 12, 12))
+    idx = np.arange(6)
+    off[:, idx, 6 + idx] = off[:, 6 + idx, idx] = dg[1:]                      # D_t
+    rows.add(np.broadcast_to(_svec(big).T, (T, 78, big.shape[0])),
+             np.concatenate([col_s, col_y, col_m.reshape(T, 6 * N)], axis=1), _svec(off))
+    cones += [clarabel.PSDTriangleConeT(12)] * T
+    q = np.zeros(width * T)
+    q[col_s[:, np.flatnonzero(_triangle(6)[0] == _triangle(6)[1])]] = 1.0 / T
+    A = sparse.csc_matrix((np.concatenate(rows.vals), (np.concatenate(rows.rows), np.concatenate(rows.cols))),
+                          shape=(rows.count, width * T))
+    return _Conic(q=q, A=A, b=np.concatenate(rows.b), cones=cones, width=width, n_muav=N, scale=dg[1:])
 
 
 def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | None = None) -> Bound:
@@ -299,35 +444,38 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     path = target.target_positions if isinstance(target, Realisation) else np.asarray(target, dtype=float)
     if path.ndim != 2 or path.shape[0] < T + 1 or path.shape[1] != 3:
         raise ValueError(f"target path has shape {path.shape}, expected ({T + 1}, 3) or longer")
-    problem, fims = _relaxation(sc, path_cuts(sc, path, T), T)
-    data, chain, inverse = problem.get_problem_data(cp.CLARABEL, solver_opts=SOLVER_OPTIONS)
-    raw = chain.solve_via_data(problem, data, warm_start=False, verbose=False, solver_opts=SOLVER_OPTIONS)
+    conic = _relaxation(sc, path_cuts(sc, path, T), T)
+    raw = _solve(conic)
     status = str(raw.status)
     certified = status == "Solved"
     primal = dual = np.nan
     slot_rho = np.full(T + 1, np.nan)
     slot_rho[0] = float(np.trace(np.linalg.inv(model.prior_fim(sc.target))))
     if status in ("Solved", "AlmostSolved"):
-        with warnings.catch_warnings():                  # cvxpy warns on inaccurate statuses; ours is recorded
-            warnings.simplefilter("ignore")
-            problem.unpack_results(raw, chain, inverse)
-        offset = float(problem.value) - float(raw.obj_val)             # cvxpy's constant term (zero here)
-        primal, dual = float(raw.obj_val) + offset, float(raw.obj_val_dual) + offset
+        primal, dual = float(raw.obj_val), float(raw.obj_val_dual)
         if certified:
-            slot_rho[1:] = [float(np.trace(d @ np.linalg.inv(_sym(j.value)) @ d)) for j, d in fims]
+            slot_rho[1:] = _slot_rho(conic, np.asarray(raw.x))
     return Bound(value=min(primal, dual) if certified else np.nan, primal=primal, status=status, certified=certified,
                  duality_gap=primal - dual, primal_residual=float(raw.r_prim), dual_residual=float(raw.r_dual),
                  iterations=int(raw.iterations), wall_time=time.perf_counter() - t0, slot_rho=slot_rho)
 
 
-def _inner(w3: np.ndarray, ms, scale: np.ndarray):
-    """<W3, M> for W3 given by its entries (xx, xy, xz, yy, yz, zz) and M = diag(scale) M~ diag(scale)."""
-    terms = 0
-    for (i, j), wij in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), w3, strict=True):
-        if wij != 0:
-            terms = terms + (1 if i == j else 2) * wij * scale[i] * scale[j] * ms[i, j]
-    return terms
+def _solve(conic: _Conic):
+    """Clarabel on `conic` with `SOLVER_OPTIONS` (the rest at Clarabel's defaults): its solution object."""
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    for name, value in SOLVER_OPTIONS.items():
+        setattr(settings, name, value)
+    n = conic.q.size
+    return clarabel.DefaultSolver(sparse.csc_matrix((n, n)), conic.q, conic.A, conic.b, conic.cones,
+                                  settings).solve()
 
 
-def _sym(a: np.ndarray) -> np.ndarray:
-    return (a + a.T) / 2
+def _slot_rho(conic: _Conic, x: np.ndarray) -> np.ndarray:
+    """tr(J[t]^-1) = tr(D_t J~[t]^-1 D_t), t = 1..T, at the solution x."""
+    T, N = conic.scale.shape[0], conic.n_muav
+    v = x.reshape(T, conic.width)
+    j = _unpack(v[:, :21], 6)
+    j[:, :3, :3] += _unpack(v[:, 42: 42 + 6 * N].reshape(T, N, 6), 3).sum(axis=1)
+    inv = np.linalg.inv(j)
+    return np.einsum("ti,tii->t", conic.scale ** 2, inv)
