@@ -62,8 +62,10 @@ def compare_twice(horizon: int, runs: int | None) -> pd.DataFrame:
                             "--out", str(out), "--quiet"], check=True, env=env)
             rows.append({"command": f"compare --horizon {horizon}{' --runs ' + str(runs) if runs else ''} --jobs 2",
                          "attempt": attempt, "wall_s": time.perf_counter() - t0})
-        same = all((Path(tmp) / "out-0" / f).read_bytes() == (Path(tmp) / "out-1" / f).read_bytes()
-                   for f in ("runs.csv", "summary.csv", "per_slot.csv", "trajectories.csv"))
+        # every table but timing.csv (wall times) is a result; they must match byte for byte
+        tables = sorted(p.name for p in (Path(tmp) / "out-0").glob("*.csv") if p.name != "timing.csv")
+        same = bool(tables) and all((Path(tmp) / "out-0" / f).read_bytes() == (Path(tmp) / "out-1" / f).read_bytes()
+                                    for f in tables)
     df = pd.DataFrame(rows)
     df["speed_up"] = df["wall_s"].iloc[0] / df["wall_s"]
     df["identical_outputs"] = same
