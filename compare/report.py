@@ -189,7 +189,7 @@ of (P) on each run:
 - the **reference**: the lowest evaluated mean rho among the run's feasible whole-horizon (OCP) plans, the
   best plan found by local solves (not proven optimal), so the optimum is at most the reference;
 - the **lower bound**: the optimum of a convex relaxation of (P) (`ocp.lower_bound`), certified by Clarabel's
-  dual objective (status `Solved`, tolerance 1e-7), so the optimum is at least the bound.
+  dual objective (status `Solved`, residuals 1e-6, gap 1e-7), so the optimum is at least the bound.
 
 A method's true gap to the optimum therefore lies in the bracket [gap to reference, gap to bound], with
 gap = mean_rho / reference - 1 and gap to bound = mean_rho / lower_bound - 1.  The excesses are the same

@@ -22,8 +22,8 @@ Certification.  The value reported is Clarabel's *dual* objective of the conic p
 assembles, taken only when Clarabel's status is ``Solved``: by weak duality it is below the relaxation's optimum,
 hence below every feasible plan, provided the dual iterate is feasible.  Clarabel stops when the primal
 and dual residuals are below ``tol_feas`` and the duality gap below ``tol_gap_abs`` / ``tol_gap_rel``
-(`SOLVER_OPTIONS`: 1e-7, relative), so the certificate holds to that relative accuracy, far below the
-per-cent brackets it is used for; `Bound` records the status, both objectives, the gap and the residuals.
+(`SOLVER_OPTIONS`: residuals 1e-6, gap 1e-7, relative), so the certificate holds to that relative accuracy,
+far below the per-cent brackets it is used for; `Bound` records the status, both objectives, the gap and the residuals.
 Any other status gives ``certified = False`` and a NaN value.
 
 The problem is solved in congruence-scaled coordinates (`_relaxation`): unscaled, the FIM spans seven
@@ -47,9 +47,10 @@ from .evaluate import DEFAULT_TOL
 from .realisation import Realisation
 from .scenario import Scenario
 
-# Clarabel's stopping tolerances (relative residuals and gap).  Its default, 1e-8, is at the edge of what
-# double precision reaches here: some instances then end AlmostSolved (docs/reference.md).
-SOLVER_OPTIONS = {"tol_feas": 1e-7, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "max_iter": 500}
+# Clarabel's stopping tolerances (relative residuals and gap).  Its default, 1e-8, is beyond what double
+# precision reaches here, and a residual tolerance of 1e-7 too: 2 of the 14 default runs at T = 60 and 120 then
+# end AlmostSolved with a dual residual of 1.01-1.02e-7 (docs/reference.md).
+SOLVER_OPTIONS = {"tol_feas": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "max_iter": 500}
 
 
 @dataclass(frozen=True)

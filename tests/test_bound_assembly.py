@@ -237,3 +237,12 @@ def test_phi_lmi_batches_over_leading_axes():
             xs, ys, fs = x[i, j], y[j], f[i, 0]
             np.testing.assert_allclose(out[i, j], np.block([[xs - fs.T @ ys @ fs, xs @ ell],
                                                             [ell.T @ xs, np.eye(ell.shape[1]) + ell.T @ xs @ ell]]))
+
+
+def test_the_default_run_that_stalled_at_a_residual_tolerance_of_1e_7_certifies():
+    """T = 60, run 8 of seed 0: with tol_feas = 1e-7 Clarabel ends AlmostSolved at a dual residual of 1.02e-7
+    (`SOLVER_OPTIONS`); at 1e-6 it certifies."""
+    sc = Scenario()
+    b = lower_bound(sc, draw_realisation(sc, 0, 8))
+    assert b.status == "Solved" and b.certified
+    assert b.dual_residual <= bound_module.SOLVER_OPTIONS["tol_feas"] and b.duality_gap <= 1e-7 * b.value
