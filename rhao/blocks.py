@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field
 
 import clarabel
-import cvxpy as cp
 import numpy as np
 from scipy import sparse
 from scipy.optimize import linear_sum_assignment
@@ -105,6 +104,9 @@ class TrajectorySOCP:
     """
 
     def __init__(self, sc: Scenario):
+        import cvxpy as cp  # only this backend needs it; importing cvxpy costs ~1 s per process
+
+        self._cp = cp
         N = sc.n
         self.pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
         self.x = cp.Variable((N, 2))                       # displacement q_n - q_n[t-1], m (well scaled)
@@ -133,6 +135,7 @@ class TrajectorySOCP:
         else:
             self.d.value = np.zeros((1, 2))
             self.rhs.value = np.zeros(1)
+        cp = self._cp
         try:
             self.problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError as exc:
