@@ -200,6 +200,7 @@ def test_mpc_names_are_registered():
         make_policy("mpc-0", SC)
 
 
+@pytest.mark.comparison
 def test_compare_runs_mpc_methods_and_draws_the_window_figure(tmp_path):
     import pandas as pd
 
