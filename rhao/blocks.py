@@ -425,7 +425,9 @@ def rendezvous(cuav_prev: np.ndarray, muav_now: np.ndarray, pairs: list[tuple[in
     than d_safe, the one serving the more energy-critical MUAV (lower B_n) proceeds and the other
     holds its position for the slot.  Our completion of the rule: a hovering (unassigned) CUAV has
     the lowest priority, and if the lower-priority CUAV already holds, the other one holds too;
-    this repeats until no conflict is left (positions at t-1 are conflict-free, so it terminates).
+    this repeats until no conflict is left (positions at t-1 are conflict-free in the closed loop, so it
+    terminates there).  A conflict between two CUAVs that both hold was already there at t-1 (a custom
+    policy's positions, a direct call): holding cannot resolve it, so it is left as it was.
     """
     new = cuav_prev.copy()
     priority = np.full(len(cuav_prev), np.inf)              # lower = more critical MUAV served
@@ -439,7 +441,7 @@ def rendezvous(cuav_prev: np.ndarray, muav_now: np.ndarray, pairs: list[tuple[in
     moving = np.any(new != cuav_prev, axis=1)
     while True:
         clash = [(i, j) for i in range(len(new)) for j in range(i + 1, len(new))
-                 if np.linalg.norm(new[i] - new[j]) < sc.fleet.d_safe]
+                 if (moving[i] or moving[j]) and np.linalg.norm(new[i] - new[j]) < sc.fleet.d_safe]
         if not clash:
             return new
         i, j = clash[0]

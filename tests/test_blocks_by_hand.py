@@ -165,3 +165,27 @@ def test_a_follower_yields_to_every_other_cuav():
     for out in (new, pair):
         for i, j in itertools.combinations(range(3), 2):
             assert np.linalg.norm(out[i] - out[j]) >= sc.fleet.d_safe
+
+
+def test_rendezvous_returns_when_the_previous_positions_already_clash():
+    """Holding cannot separate CUAVs that were already closer than d_safe at t-1 (a custom policy's CUAVs, or
+    a direct call): such a pair is left as it was and the other conflicts are still resolved, instead of the
+    priority loop holding the same CUAV forever."""
+    import signal
+
+    def stuck(*_):
+        raise TimeoutError("rendezvous did not return")
+
+    old = signal.signal(signal.SIGALRM, stuck)
+    signal.alarm(10)
+    try:
+        cuav = _p((0, 0), (10, 0), (100, 0), (130, 0))
+        muav = _p((0, 0), (0, 0), (0, 0), (105, 0))
+        new = rendezvous(cuav, muav, [(3, 3)], np.array([1e3, 1e3, 1e3, 1e3]), SC)
+        # CUAVs 0 and 1 hover 10 m apart, as before; CUAV 3 would land 5 m from the hovering CUAV 2: it holds
+        np.testing.assert_array_equal(new, cuav)
+        moving = rendezvous(cuav, _p((0, 0), (0, 0), (0, 0), (200, 0)), [(3, 3)], np.full(4, 1e3), SC)
+        np.testing.assert_allclose(moving, _p((0, 0), (10, 0), (100, 0), (150, 0)))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
