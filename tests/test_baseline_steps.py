@@ -217,3 +217,48 @@ def test_every_admitted_pair_is_within_d_wpt_and_one_to_one():
                 else:
                     assert dec.wpt_power[n, m] == 0
             assert np.all(dec.admission.sum(axis=0) <= 1) and np.all(dec.admission.sum(axis=1) <= 1)
+
+
+def _nearest_on_boundaries(start, goal, placed, step, d_safe, k=20000):
+    """The nearest feasible point to `goal` when `goal` is infeasible lies on a boundary circle of the feasible
+    set (the speed circle or a d_safe circle) or is a corner: sample every circle densely."""
+    circles = [(start[:2], step)] + [(p[:2], d_safe) for p in placed]
+    ang = np.linspace(0, 2 * np.pi, k, endpoint=False)
+    pts = np.concatenate([c + r * np.column_stack([np.cos(ang), np.sin(ang)]) for c, r in circles])
+    ok = np.linalg.norm(pts - start[:2], axis=1) <= step * (1 + 1e-9)
+    for p in placed:
+        ok &= np.linalg.norm(pts - p[:2], axis=1) >= d_safe * (1 - 1e-9)
+    return float(np.min(np.linalg.norm(pts[ok] - goal[:2], axis=1)))
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e-13, 0.3, 0.9])
+@pytest.mark.parametrize("angle", [0.3, 2.0, 4.4])
+def test_deflection_of_a_goal_on_or_next_to_a_placed_muav(offset, angle):
+    """The greedy goal (nearly) on top of an already placed MUAV: the answer is on its d_safe circle, as near to
+    the goal as any point of the feasible set (the radial projection when the goal is off the centre)."""
+    start = np.array([0.0, 0.0, H])
+    p = np.array([5.0, 0.0, H])
+    goal = p + offset * np.array([np.cos(angle), np.sin(angle), 0.0])
+    q, gap = deflect(start, goal, [p], 25.0, 20.0)
+    assert gap == pytest.approx(20.0, rel=1e-8) and gap >= 20.0
+    best = _nearest_on_boundaries(start, goal, [p], 25.0, 20.0)
+    assert np.linalg.norm(q - goal) <= best + 1e-6
+    if offset > 1e-12:
+        np.testing.assert_allclose(q[:2], p[:2] + 20.0 * (1 + 1e-9) * (goal - p)[:2] / offset, rtol=1e-9)
+
+
+def test_circle_crossings_of_tangent_secant_and_apart_circles():
+    from rhao.baselines import _circle_crossings
+    c1, c2 = np.array([1.0, 2.0]), np.array([4.0, 6.0])                 # 5 m apart
+    two = _circle_crossings(c1, 3.0, c2, 4.0)                          # a 3-4-5 triangle: crossings at right angles
+    assert len(two) == 2
+    for x in two:
+        assert np.linalg.norm(x - c1) == pytest.approx(3.0) and np.linalg.norm(x - c2) == pytest.approx(4.0)
+    np.testing.assert_allclose(two, [[0.16, 4.88], [4.0, 2.0]], rtol=1e-12)   # a = 1.8, h = 2.4 along (-0.8, 0.6)
+    touch = _circle_crossings(np.zeros(2), 2.0, np.array([5.0, 0.0]), 3.0)   # externally tangent
+    np.testing.assert_allclose(touch, [[2.0, 0.0], [2.0, 0.0]])
+    inner = _circle_crossings(np.zeros(2), 5.0, np.array([2.0, 0.0]), 3.0)   # internally tangent
+    np.testing.assert_allclose(inner, [[5.0, 0.0], [5.0, 0.0]])
+    assert _circle_crossings(np.zeros(2), 2.0, np.array([5.1, 0.0]), 3.0) == []      # apart
+    assert _circle_crossings(np.zeros(2), 5.0, np.array([1.9, 0.0]), 3.0) == []      # one inside the other
+    assert _circle_crossings(np.zeros(2), 2.0, np.zeros(2), 2.0) == []               # the same centre

@@ -20,6 +20,13 @@ def _p(*xy, z=H):
     return np.array([[x, y, z] for x, y in xy], float)
 
 
+OFF = np.array([256.0, -64.0, 0.0])            # the follower tests' formation is centred here, not at the origin
+
+
+def _f(*xy, z=H):
+    return _p(*xy, z=z) + OFF
+
+
 def test_an_assigned_cuav_flies_at_full_speed_or_lands_on_its_muav():
     step = SC.fleet.v_max_cuav * SC.tau                      # 20 m
     cuav = _p((0, 0), (500, 0), (900, 900))
@@ -123,24 +130,25 @@ def test_the_criticality_cost_against_brute_force(seed):
 
 
 def test_followers_fly_toward_the_formation_radius_on_their_bearing():
-    """MUAVs at (+-100, 0) and (0, 0): centroid (0, 0), radius 100 m.  CUAV 0 at (300, 0) flies 20 m toward
-    (100, 0); CUAV 1 at (0, -60) is inside the radius and holds; CUAV 2 (assigned) flies to its MUAV as in
-    RHAO; the altitude difference to the centroid is not flown."""
+    """MUAVs at (+-100, 0) and (0, 0) about the point OFF: centroid OFF, radius 100 m.  CUAV 0 at OFF + (300, 0)
+    flies 20 m toward OFF + (100, 0); CUAV 1 at OFF + (0, -60) is inside the radius and holds; CUAV 2
+    (assigned) flies to its MUAV as in RHAO; the altitude difference to the centroid is not flown."""
     sc = SC.replace(**{"fleet.n_cuav": 3})
-    muav = _p((100, 0), (-100, 0), (0, 0))
-    cuav = np.array([[300.0, 0, H + 30], [0, -60, H], [-100, 45, H]])
+    muav = _f((100, 0), (-100, 0), (0, 0))
+    cuav = np.array([[300.0, 0, H + 30], [0, -60, H], [-100, 45, H]]) + OFF
     pol = make_policy("rhao-follow", sc)
     new = pol.cuav_flight(_obs(muav, cuav, [12e3, 3e3, 12e3]), muav, [(1, 2)])
-    np.testing.assert_allclose(new, [[280.0, 0, H + 30], [0, -60, H], [-100, 25, H]], rtol=1e-14, atol=1e-12)
+    np.testing.assert_allclose(new, np.array([[280.0, 0, H + 30], [0, -60, H], [-100, 25, H]]) + OFF, rtol=1e-14,
+                               atol=1e-12)
     # off-axis: the goal is the point at the radius on the CUAV's own bearing from the centroid
-    diag = pol.cuav_flight(_obs(muav, _p((300, 400), (0, -60), (-500, 500)), [12e3] * 3), muav, [])
-    np.testing.assert_allclose(diag[0], [300 - 12.0, 400 - 16.0, H], rtol=1e-14)
+    diag = pol.cuav_flight(_obs(muav, _f((300, 400), (0, -60), (-500, 500)), [12e3] * 3), muav, [])
+    np.testing.assert_allclose(diag[0], OFF + [300 - 12.0, 400 - 16.0, H], rtol=1e-14)
     goal = np.array([-100 / np.sqrt(2), 100 / np.sqrt(2)])
     gap = goal - [-500, 500]
-    np.testing.assert_allclose(diag[2, :2], [-500, 500] + 20 * gap / np.linalg.norm(gap), rtol=1e-12)
+    np.testing.assert_allclose(diag[2, :2], OFF[:2] + [-500, 500] + 20 * gap / np.linalg.norm(gap), rtol=1e-12)
     # one short step from the goal: it lands on it
-    near = pol.cuav_flight(_obs(muav, _p((110, 0), (0, -60), (-100, 45)), [12e3] * 3), muav, [])
-    np.testing.assert_allclose(near[0], [100.0, 0, H], rtol=1e-14)
+    near = pol.cuav_flight(_obs(muav, _f((110, 0), (0, -60), (-100, 45)), [12e3] * 3), muav, [])
+    np.testing.assert_allclose(near[0], OFF + [100.0, 0, H], rtol=1e-14)
     # rhao (no following) leaves the unassigned CUAVs where they are
     plain = make_policy("rhao", sc).cuav_flight(_obs(muav, cuav, [12e3] * 3), muav, [])
     np.testing.assert_array_equal(plain, cuav)
@@ -149,24 +157,42 @@ def test_followers_fly_toward_the_formation_radius_on_their_bearing():
 def test_a_follower_yields_to_every_other_cuav():
     """Followers whose steps would come within d_safe of another CUAV hold: CUAV 0 (following) would land 18 m
     from CUAV 1 (inside the radius, hovering) and holds; of two followers that would meet (CUAVs 0 and 1 of
-    the second case, mirror images), the first holds and the second flies; a far follower is not affected."""
+    the second case, mirror images), the first holds and the second flies; a far follower is not affected;
+    exactly d_safe apart is no conflict."""
     sc = SC.replace(**{"fleet.n_cuav": 3})
-    muav = _p((100, 0), (-100, 0), (0, 0))
+    muav = _f((100, 0), (-100, 0), (0, 0))
     pol = make_policy("rhao-follow", sc)
-    far = _p((300, 300))[0] + 20 * np.array([-1, -1, 0]) / np.sqrt(2)
-    new = pol.cuav_flight(_obs(muav, _p((130, 0), (95, 10), (300, 300)), [12e3] * 3), muav, [])
-    np.testing.assert_allclose(new, [[130.0, 0, H], [95, 10, H], far], rtol=1e-14)
-    pair = pol.cuav_flight(_obs(muav, _p((130, 11), (130, -11), (300, 300)), [12e3] * 3), muav, [])
+    far = OFF + _p((300, 300))[0] + 20 * np.array([-1, -1, 0]) / np.sqrt(2)
+    new = pol.cuav_flight(_obs(muav, _f((130, 0), (95, 10), (300, 300)), [12e3] * 3), muav, [])
+    np.testing.assert_allclose(new, np.array([OFF + [130.0, 0, H], OFF + [95, 10, H], far]), rtol=1e-14)
+    pair = pol.cuav_flight(_obs(muav, _f((130, 11), (130, -11), (300, 300)), [12e3] * 3), muav, [])
     goal = np.array([130.0, -11.0]) * 100 / np.hypot(130, 11)
     gap = goal - [130, -11]
-    np.testing.assert_allclose(pair[0], [130, 11, H])
-    np.testing.assert_allclose(pair[1, :2], [130, -11] + 20 * gap / np.linalg.norm(gap), rtol=1e-14)
+    np.testing.assert_allclose(pair[0], OFF + [130, 11, H])
+    np.testing.assert_allclose(pair[1, :2], OFF[:2] + [130, -11] + 20 * gap / np.linalg.norm(gap), rtol=1e-14)
     np.testing.assert_allclose(pair[2], far, rtol=1e-14)
     for out in (new, pair):
         for i, j in itertools.combinations(range(3), 2):
             assert np.linalg.norm(out[i] - out[j]) >= sc.fleet.d_safe
+    wide = _f((120, 0), (-120, 0), (0, 0))                              # radius 120 m
+    edge = pol.cuav_flight(_obs(wide, _f((150, 0), (110, 0), (300, 300)), [12e3] * 3), wide, [])
+    np.testing.assert_array_equal(edge[1], OFF + [110.0, 0, H])           # inside the radius: hovers
+    assert np.linalg.norm(edge[0] - edge[1]) == sc.fleet.d_safe          # lands exactly d_safe from it
+    np.testing.assert_allclose(edge[0], OFF + [130.0, 0, H], rtol=1e-15)
 
 
+@pytest.mark.parametrize(("shift", "winner"), [(-0.05, 1), (0.05, 0)])
+def test_the_criticality_weight_is_the_hover_power(shift, winner):
+    """Two candidates, one CUAV: MUAV 0 (1 kJ) 400 m away, MUAV 1 (3 kJ) at the distance where the costs
+    d / (v_max^c tau) + B / ((P(0) + P_tx) tau) tie, moved by +-5 cm: the nearer side of the tie wins.  Any
+    other hover power (P at 1 m/s, say) moves the tie by about 2 m."""
+    sc = SC.replace(**{"fleet.n_cuav": 1})
+    hover = (sc.propulsion.p0 + sc.propulsion.p1 + sc.radio.p_tx) * sc.tau
+    slots = sc.fleet.v_max_cuav * sc.tau
+    tie = 400.0 - slots * (3e3 - 1e3) / hover
+    muav = _p((400, 0), (0, tie + shift), (-300, -300))
+    pairs = make_policy("rhao-crit", sc).admission(_obs(muav, _p((0, 0)), [1e3, 3e3, 12e3]))
+    assert pairs == [(winner, 0)]
 def test_rendezvous_returns_when_the_previous_positions_already_clash():
     """Holding cannot separate CUAVs that were already closer than d_safe at t-1 (a custom policy's CUAVs, or
     a direct call): such a pair is left as it was and the other conflicts are still resolved, instead of the

@@ -1,0 +1,105 @@
+"""mpc-W's choices on single observations, recomputed here: the warm start and the applied plan are the
+feasible minimisers of the window mean rho (by the evaluator), the fallbacks (a prior that is not positive
+definite; no feasible candidate) apply RHAO's step, and every log entry is present with its value."""
+
+import numpy as np
+import pytest
+
+from ocp import Scenario, evaluate, model
+from ocp.evaluate import InitialState
+from rhao import RHAO, Observation, RHAOMonotone
+from rhao.mpc import MPC, mpc_options, predicted_path, prior_covariance
+
+SC = Scenario().replace(horizon=6)
+F, Q, J0 = model.dynamics(SC)
+H = SC.fleet.altitude
+LOG = {"window", "pairs", "ipopt_iterations", "solve_time", "ipopt_status", "warm_start", "status", "choice",
+       "window_rho", "rho_slot"}
+
+
+def _obs(t=2, battery=(12e3, 12e3, 12e3), j_pred=None, near=True):
+    xi = np.array([300.0, 300.0, 50.0])
+    ang = np.arange(3) * 2 * np.pi / 3
+    radius = 40.0 if near else 150.0
+    muav = np.column_stack([xi[0] + radius * np.cos(ang), xi[1] + radius * np.sin(ang), np.full(3, H)])
+    jp = model.predict_fim(J0, F, Q) if j_pred is None else j_pred
+    return Observation(t, muav, SC.cuav_initial.copy(), np.array(battery, float), np.full(SC.m, 5e4),
+                       np.r_[xi, 1.0, -0.5, 0.0], jp)
+
+
+def _same_decision(a, b):
+    for f in ("muav", "delta", "cuav", "admission", "wpt_power"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_a_prior_that_is_not_positive_definite_applies_rhaos_step():
+    obs = _obs(j_pred=np.linalg.inv(Q / 2 + 1e-9 * np.eye(6)))
+    with pytest.raises(np.linalg.LinAlgError):
+        prior_covariance(obs.j_pred, F, Q)
+    mpc = MPC(SC, 2)
+    mpc._prev = mpc._window_plan(obs, 2)                      # a shift that the fallback must forget
+    dec = mpc.step(obs)
+    _same_decision(dec, RHAO(SC).step(obs))
+    log = dec.log
+    assert set(log) == LOG - {"warm_start"}
+    assert (log["status"], log["choice"], log["window"], log["ipopt_iterations"], log["solve_time"],
+            log["ipopt_status"]) == ("prior-not-spd", "rhao-infeasible", 2, 0, 0.0, "")
+    assert np.isnan(log["window_rho"]) and np.isnan(log["rho_slot"])
+    assert log["pairs"] == [] and mpc._prev is None
+
+
+def test_the_warm_start_and_the_choice_are_the_feasible_minimisers():
+    """Near the target RHAO's plain step overshoots and rhao-mm's is better on the window: the warm start is
+    chosen by the window mean rho, not by name; the applied plan is the best feasible candidate."""
+    obs = _obs()
+    mpc = MPC(SC, 1)
+    init = InitialState(obs.muav, obs.cuav, obs.muav_battery, obs.cuav_battery, prior_covariance(obs.j_pred, F, Q))
+    path = predicted_path(SC, obs.state_pred, 1)
+    scores = {}
+    for name, pol in (("rhao-mm", RHAOMonotone(SC)), ("rhao", RHAO(SC))):
+        d = pol.step(obs)
+        scores[name] = evaluate(mpc.hold_after(obs, 1, d.muav, d.delta), path, SC, initial=init)
+    assert scores["rhao-mm"].feasible and scores["rhao"].feasible
+    assert scores["rhao-mm"].mean_rho < scores["rhao"].mean_rho
+    dec = mpc.step(obs)
+    log = dec.log
+    assert set(log) == LOG
+    assert log["warm_start"] == "rhao-mm"
+    assert log["status"] == "ok" and log["ipopt_status"] and log["ipopt_iterations"] > 0 and log["solve_time"] > 0
+    best = min(s.mean_rho for s in scores.values())
+    assert log["window_rho"] <= best * (1 + 1e-12)
+    assert log["choice"] in ("nlp", "rhao-mm")
+    assert log["rho_slot"] == pytest.approx(log["window_rho"], rel=1e-12)        # W = 1: one slot
+    chosen = evaluate(mpc.hold_after(obs, 1, dec.muav, dec.delta), path, SC, initial=init)
+    assert chosen.feasible and chosen.mean_rho == pytest.approx(log["window_rho"], rel=1e-12)
+    # Blocks 3 and 4 at the MPC's positions
+    cuav, a, p = mpc.charge(obs, dec.muav, log["pairs"])
+    np.testing.assert_array_equal(dec.cuav, cuav)
+    np.testing.assert_array_equal(dec.wpt_power, p)
+
+
+def test_no_feasible_candidate_applies_rhaos_step():
+    """MUAVs with 100 J left cannot finish the slot (hovering alone costs ~169 J, C2): no start and no NLP
+    solution is feasible, so RHAO's step is applied and its window rho logged."""
+    obs = _obs(battery=(100.0, 100.0, 100.0), near=False)
+    mpc = MPC(SC, 1, mpc_options(max_iter=20))
+    dec = mpc.step(obs)
+    _same_decision(dec, RHAO(SC).step(obs))
+    log = dec.log
+    assert set(log) == LOG and log["choice"] == "rhao-infeasible"
+    init = InitialState(obs.muav, obs.cuav, obs.muav_battery, obs.cuav_battery, prior_covariance(obs.j_pred, F, Q))
+    r = RHAO(SC).step(obs)
+    rhao_window = evaluate(mpc.hold_after(obs, 1, r.muav, r.delta), predicted_path(SC, obs.state_pred, 1), SC,
+                           initial=init)
+    assert not rhao_window.feasible
+    assert log["window_rho"] == pytest.approx(rhao_window.mean_rho, rel=1e-12)
+    assert log["rho_slot"] == pytest.approx(float(rhao_window.rho[1]), rel=1e-12)
+
+
+def test_prepare_builds_every_window_length_the_mission_uses():
+    short = SC.replace(horizon=2)
+    mpc = MPC(short, 3)
+    mpc.prepare()
+    assert sorted(mpc._ocps) == [1, 2]
+    assert all(mpc._ocps[k].horizon == k for k in (1, 2))
+    assert mpc.ocp(2) is mpc._ocps[2]                       # built once
