@@ -94,6 +94,8 @@ def test_wpt_admits_only_pairs_within_d_wpt_and_only_the_given_pairs():
     a, p = wpt_power(muav, muav, cuav, cuav, [(0, 0), (1, 1)], np.full(3, 5e3), np.full(3, 60e3), SC)
     assert a.tolist() == [[1, 0, 0], [0, 0, 0], [0, 0, 0]]                # 50 m: in (C5b); 50 m + 1 nm: out
     assert p[0, 0] == SC.energy.p_wpt_max and p.sum() == p[0, 0]           # (2, 2) is in range but not a pair
+    a, p = wpt_power(muav, muav, cuav, cuav, [(1, 1), (0, 0)], np.full(3, 5e3), np.full(3, 60e3), SC)
+    assert a.tolist() == [[1, 0, 0], [0, 0, 0], [0, 0, 0]]                # an out-of-range pair first: the rest still
 
 
 def _obs(muav, cuav, battery):
@@ -215,3 +217,24 @@ def test_rendezvous_returns_when_the_previous_positions_already_clash():
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
+
+
+def test_the_socp_pair_differences_and_a_zero_gradient():
+    """The pair differences by the incidence product equal the gathers used for very large swarms; a MUAV
+    with no gradient (it does not sense) stays where it is."""
+    from rhao.blocks import ClarabelTrajectorySOCP
+    sc = SC.replace(**{"fleet.n_muav": 4})
+    socp = ClarabelTrajectorySOCP(sc)
+    a = np.random.default_rng(0).normal(size=(4, 2))
+    want = np.array([a[i] - a[j] for i, j in socp.pairs])
+    np.testing.assert_array_equal(socp._pair_difference(a), want)
+    socp._incidence = None
+    np.testing.assert_array_equal(socp._pair_difference(a), want)
+    start = sc.muav_initial[:, :2]
+    w = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, -2.0], [0.5, 0.5]])
+    new, status = ClarabelTrajectorySOCP(sc).solve(w, start, start)      # the closed form r w_n / ||w_n||, 0 at w_n = 0
+    assert status == "optimal"
+    np.testing.assert_array_equal(new[1], start[1])
+    np.testing.assert_allclose(new[0], start[0] + [25.0, 0.0], rtol=1e-14)
+    ip, status = ClarabelTrajectorySOCP(sc, shortcut=False).solve(w, start, start)   # any point of MUAV 1's ball
+    assert status == "optimal" and np.sum(w * ip) == pytest.approx(np.sum(w * new), rel=1e-7)

@@ -29,6 +29,15 @@ class Hover(Policy):
                         {"status": "held"})
 
 
+class Quiet(Policy):
+    """Hover without a status in its log."""
+    name = "quiet-test"
+
+    def step(self, obs):
+        n, m = len(obs.muav), len(obs.cuav)
+        return Decision(obs.muav.copy(), np.full(n, 0.5), obs.cuav.copy(), np.zeros((n, m)), np.zeros((n, m)))
+
+
 class Nameless(Hover):
     name = Policy.name
 
@@ -78,6 +87,33 @@ def test_a_custom_policy_is_found_named_and_run(module):
     assert trace.plan.method == "hover-test"
     np.testing.assert_array_equal(trace.plan.muav[3], SC.muav_initial)
     assert trace.plan.info.status == "held" and trace.plan.info.iterations == 0
+    quiet = simulate(SC, draw_realisation(SC, 0, 0), make_policy(f"{module}:Quiet", SC))
+    assert quiet.plan.info.status == "ok" and quiet.plan.info.iterations == 0
+
+
+def test_the_observed_batteries_are_the_evaluators():
+    """The charges a policy observes at slot t are the evaluator's battery trajectories at t - 1, with CUAVs
+    that move (rhao-follow) and WPT (a high trigger)."""
+    from ocp.evaluate import battery_trajectories
+    from rhao.energy import RHAOFollow
+
+    class Recorder(RHAOFollow):
+        def reset(self, rng):
+            super().reset(rng)
+            self.seen = []
+
+        def step(self, obs):
+            self.seen.append((obs.muav_battery.copy(), obs.cuav_battery.copy()))
+            return super().step(obs)
+
+    sc = Scenario().replace(horizon=6, **{"energy.b_trig": 11.9e3, "fleet.cuav_ring_radius": 150.0})
+    pol = Recorder(sc)
+    trace = simulate(sc, draw_realisation(sc, 0, 0), pol)
+    bm, bc = battery_trajectories(sc, trace.plan)
+    assert np.any(trace.plan.wpt_power > 0) and np.any(np.diff(trace.plan.cuav, axis=0) != 0)
+    for t, (m, c) in enumerate(pol.seen, start=1):
+        np.testing.assert_allclose(m, bm[t - 1], rtol=1e-12)
+        np.testing.assert_allclose(c, bc[t - 1], rtol=1e-12)
 
 
 @pytest.mark.parametrize(("attr", "why"), [
@@ -133,7 +169,7 @@ def test_the_trace_records_the_estimator_and_the_slots():
     trace = simulate(sc, r, "rhao")
     np.testing.assert_array_equal(trace.estimates[0], r.target[0] + r.prior_error)
     assert np.isnan(trace.ranges[0]).all() and np.isfinite(trace.ranges[1:]).all()
-    assert trace.estimates.shape == (5, 6) and trace.covariances.shape == (5, 6, 6)
+    assert trace.estimates.shape == (5, 6) and trace.covariances.shape == (5, 6, 6) and trace.ranges.shape == (5, 3)
     slots = trace.plan.info.slots
     assert [s["slot"] for s in slots] == [1, 2, 3, 4] and all(s["step_time"] > 0 for s in slots)
     assert trace.plan.info.iterations == sum(s["sca_iterations"] for s in slots)
