@@ -55,6 +55,10 @@ def test_priority_ties_and_a_hovering_cuav():
     np.testing.assert_allclose(hover, _p((20, 0), (50, 0)))               # 30 m apart: no clash, it flies
     close = rendezvous(_p((0, 0), (35, 0)), _p((45, 0)), [(0, 0)], np.array([3e3]), SC)
     np.testing.assert_allclose(close, _p((0, 0), (35, 0)))                # 15 m from the hovering one: holds
+    # a CUAV climbing toward its MUAV (every coordinate changes) is moving too: with the lower priority it holds
+    climb = rendezvous(cuav, np.array([[45.0, 10.0, H + 20], [5.0, 0.0, H]]), [(0, 0), (1, 1)],
+                       np.array([5e3, 1e3]), SC)
+    np.testing.assert_allclose(climb, _p((0, 0), (30, 0)))
     # exactly d_safe apart is no conflict (C7b is ||u_m - u_m'|| >= d_safe)
     edge = rendezvous(_p((0, 0), (40, 0)), _p((45, 0)), [(0, 0)], np.array([3e3]), SC)
     np.testing.assert_allclose(edge, _p((20, 0), (40, 0)))

@@ -38,6 +38,16 @@ class Quiet(Policy):
         return Decision(obs.muav.copy(), np.full(n, 0.5), obs.cuav.copy(), np.zeros((n, m)), np.zeros((n, m)))
 
 
+class Settled(Hover):
+    """Hover, logging the status an SCA that converged logs."""
+    name = "settled-test"
+
+    def step(self, obs):
+        dec = super().step(obs)
+        dec.log["status"] = "optimal"
+        return dec
+
+
 class Nameless(Hover):
     name = Policy.name
 
@@ -89,6 +99,8 @@ def test_a_custom_policy_is_found_named_and_run(module):
     assert trace.plan.info.status == "held" and trace.plan.info.iterations == 0
     quiet = simulate(SC, draw_realisation(SC, 0, 0), make_policy(f"{module}:Quiet", SC))
     assert quiet.plan.info.status == "ok" and quiet.plan.info.iterations == 0
+    settled = simulate(SC, draw_realisation(SC, 0, 0), make_policy(f"{module}:Settled", SC))
+    assert settled.plan.info.status == "ok"                     # "optimal" slots are "ok" in the plan
 
 
 def test_the_observed_batteries_are_the_evaluators():

@@ -105,7 +105,7 @@ def test_proximal_socp_matches_a_cvxpy_solve(seed, lipschitz):
     prob = cp.Problem(cp.Minimize(obj), _linearised(sc, start, iterate, q))
     prob.solve(solver=cp.CLARABEL)
     new, status = ProximalSOCP(sc).solve(w, lipschitz, start, iterate)
-    assert status in ("optimal", "optimal_inaccurate")
+    assert status == "optimal"                                  # Clarabel's "Solved"
     np.testing.assert_allclose(new, q.value, atol=2e-3 * max(1.0, 1 / lipschitz))
     value = lipschitz / 2 * np.sum((new - iterate) ** 2) - np.sum(w * new)
     assert value == pytest.approx(prob.value, rel=1e-6, abs=1e-6)
