@@ -13,6 +13,22 @@ from rhao.blocks import assign_chargers, rendezvous, wpt_power
 
 SC = Scenario()
 H = SC.fleet.altitude
+
+
+@pytest.fixture(autouse=True)
+def _no_hang():
+    """Blocks 3's conflict loop and the followers' loop run until no conflict is left: a loop that cannot
+    progress fails its test after 20 s instead of hanging the suite."""
+    import signal
+
+    def stuck(*_):
+        raise TimeoutError("did not return within 20 s")
+
+    old = signal.signal(signal.SIGALRM, stuck)
+    signal.alarm(20)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)
 F, Q, J0 = model.dynamics(SC)
 
 
@@ -35,6 +51,8 @@ def test_an_assigned_cuav_flies_at_full_speed_or_lands_on_its_muav():
     np.testing.assert_allclose(new[0], [12.0, 16.0, H], rtol=1e-14)        # 50 m away: 20 m along (3, 4)/5
     np.testing.assert_allclose(new[1], [508.0, 6.0, H], rtol=1e-14)        # 10 m away: it arrives
     np.testing.assert_array_equal(new[2], cuav[2])                          # unassigned: hovers
+    close = rendezvous(cuav, _p((0.3, 0.4)), [(0, 0)], np.array([1e3]), SC)
+    np.testing.assert_allclose(close[0], [0.3, 0.4, H], rtol=1e-14)        # 0.5 m away: it arrives too
     assert np.linalg.norm(new[0] - cuav[0]) == pytest.approx(step)
     # a 3-D gap is flown in 3-D; a CUAV already on its MUAV stays
     up = rendezvous(_p((0, 0)), _p((0, 0), z=H + 60), [(0, 0)], np.array([1e3]), SC)
@@ -85,6 +103,7 @@ def test_wpt_power_takes_the_smallest_cap():
     rich = sc.replace(**{"energy.harvest_power": 1000.0})
     assert power(5e3, 200.0, rich) == pytest.approx(200.0 / sc.tau, rel=1e-12)   # B^c / tau (eq. wpt_power)
     assert power(5e3, 10.0, sc.replace(**{"energy.harvest_power": 0.0})) == 0.0    # never negative
+    assert power(5e3, 200.0, rich.replace(tau=2.0)) == pytest.approx(100.0, rel=1e-12)   # B^c / tau, tau = 2 s
     assert power(20.5e3, 60e3) == 0.0                                     # a MUAV above B^max gets nothing
     slow = sc.replace(tau=2.0)
     a, p = wpt_power(q0, q1, u0, u1, [(0, 0)], np.array([19.9e3]), np.array([60e3]), slow)
@@ -155,6 +174,9 @@ def test_followers_fly_toward_the_formation_radius_on_their_bearing():
     # one short step from the goal: it lands on it
     near = pol.cuav_flight(_obs(muav, _f((110, 0), (0, -60), (-100, 45)), [12e3] * 3), muav, [])
     np.testing.assert_allclose(near[0], OFF + [100.0, 0, H], rtol=1e-14)
+    # exactly at the radius: it holds (no step of length 0)
+    edge = pol.cuav_flight(_obs(muav, _f((0, 100), (0, -60), (-100, 45)), [12e3] * 3), muav, [])
+    np.testing.assert_array_equal(edge[0], OFF + [0.0, 100, H])
     # rhao (no following) leaves the unassigned CUAVs where they are
     plain = make_policy("rhao", sc).cuav_flight(_obs(muav, cuav, [12e3] * 3), muav, [])
     np.testing.assert_array_equal(plain, cuav)
@@ -202,25 +224,14 @@ def test_the_criticality_weight_is_the_hover_power(shift, winner):
 def test_rendezvous_returns_when_the_previous_positions_already_clash():
     """Holding cannot separate CUAVs that were already closer than d_safe at t-1 (a custom policy's CUAVs, or
     a direct call): such a pair is left as it was and the other conflicts are still resolved, instead of the
-    priority loop holding the same CUAV forever."""
-    import signal
-
-    def stuck(*_):
-        raise TimeoutError("rendezvous did not return")
-
-    old = signal.signal(signal.SIGALRM, stuck)
-    signal.alarm(10)
-    try:
-        cuav = _p((0, 0), (10, 0), (100, 0), (130, 0))
-        muav = _p((0, 0), (0, 0), (0, 0), (105, 0))
-        new = rendezvous(cuav, muav, [(3, 3)], np.array([1e3, 1e3, 1e3, 1e3]), SC)
-        # CUAVs 0 and 1 hover 10 m apart, as before; CUAV 3 would land 5 m from the hovering CUAV 2: it holds
-        np.testing.assert_array_equal(new, cuav)
-        moving = rendezvous(cuav, _p((0, 0), (0, 0), (0, 0), (200, 0)), [(3, 3)], np.full(4, 1e3), SC)
-        np.testing.assert_allclose(moving, _p((0, 0), (10, 0), (100, 0), (150, 0)))
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+    priority loop holding the same CUAV forever (`_no_hang` fails the test then)."""
+    cuav = _p((0, 0), (10, 0), (100, 0), (130, 0))
+    muav = _p((0, 0), (0, 0), (0, 0), (105, 0))
+    new = rendezvous(cuav, muav, [(3, 3)], np.array([1e3, 1e3, 1e3, 1e3]), SC)
+    # CUAVs 0 and 1 hover 10 m apart, as before; CUAV 3 would land 5 m from the hovering CUAV 2: it holds
+    np.testing.assert_array_equal(new, cuav)
+    moving = rendezvous(cuav, _p((0, 0), (0, 0), (0, 0), (200, 0)), [(3, 3)], np.full(4, 1e3), SC)
+    np.testing.assert_allclose(moving, _p((0, 0), (10, 0), (100, 0), (150, 0)))
 
 
 def test_the_socp_pair_differences_and_a_zero_gradient():

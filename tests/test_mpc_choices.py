@@ -68,7 +68,7 @@ def test_the_warm_start_and_the_choice_are_the_feasible_minimisers():
     assert log["status"] == "ok" and log["ipopt_status"] and log["ipopt_iterations"] > 0 and log["solve_time"] > 0
     best = min(s.mean_rho for s in scores.values())
     assert log["window_rho"] <= best * (1 + 1e-12)
-    assert log["choice"] in ("nlp", "rhao-mm")
+    assert log["choice"] == "nlp" and log["window_rho"] < best * (1 - 1e-7)      # Ipopt improves on the start
     assert log["rho_slot"] == pytest.approx(log["window_rho"], rel=1e-12)        # W = 1: one slot
     chosen = evaluate(mpc.hold_after(obs, 1, dec.muav, dec.delta), path, SC, initial=init)
     assert chosen.feasible and chosen.mean_rho == pytest.approx(log["window_rho"], rel=1e-12)
@@ -103,3 +103,36 @@ def test_prepare_builds_every_window_length_the_mission_uses():
     assert sorted(mpc._ocps) == [1, 2]
     assert all(mpc._ocps[k].horizon == k for k in (1, 2))
     assert mpc.ocp(2) is mpc._ocps[2]                       # built once
+
+
+def test_the_window_nlp_settings_and_window_names():
+    """mpc_options: the initial state as parameters, the warm start's covariance scale, 200 iterations and 30 s
+    per solve (the module's docstring); a caller's changes override them."""
+    from rhao.mpc import parse_window
+    o = mpc_options()
+    assert (o.parametric_initial, o.cov_scale, o.max_iter, o.max_wall_time) == (True, "warm-start", 200, 30.0)
+    assert mpc_options(max_iter=5).max_iter == 5 and mpc_options(max_iter=5).max_wall_time == 30.0
+    assert [parse_window(n) for n in ("mpc-1", "mpc-25", "mpc-0", "mpc-01", "mpc-2x", "rhao", "xmpc-2")] == [
+        1, 25, None, None, None, None, None]
+    with pytest.raises(ValueError, match="window = 0: allowed an integer >= 1"):
+        MPC(SC, 0)
+    with pytest.raises(ValueError, match="parametric_initial"):
+        MPC(SC, 2, mpc_options(parametric_initial=False))
+    assert MPC(SC, 2).options == mpc_options() and MPC(SC, 2).name == "mpc-2"
+
+
+def test_a_failed_solve_applies_the_best_start():
+    """Ipopt stopped after one iteration: not used; the better of the two feasible steps (rhao-mm's here) is
+    applied, with Blocks 3 and 4 at its positions."""
+    obs = _obs()
+    mpc = MPC(SC, 1, mpc_options(max_iter=1))
+    dec = mpc.step(obs)
+    log = dec.log
+    assert log["ipopt_status"] == log["status"] == "Maximum_Iterations_Exceeded"
+    assert log["choice"] == "rhao-mm" == log["warm_start"]
+    mm = RHAOMonotone(SC).step(obs)
+    np.testing.assert_array_equal(dec.muav, mm.muav)
+    np.testing.assert_array_equal(dec.delta, mm.delta)
+    cuav, a, p = mpc.charge(obs, mm.muav, log["pairs"])
+    np.testing.assert_array_equal(dec.cuav, cuav)
+    np.testing.assert_array_equal(dec.admission, a)

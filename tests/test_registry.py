@@ -191,3 +191,17 @@ def test_the_trace_records_the_estimator_and_the_slots():
     assert len(simulate(sc, r, "rhao", horizon=2).plan.info.slots) == 2
     with pytest.raises(ValueError, match="realisation covers 4 slots, 5 requested"):
         simulate(sc, r, "rhao", horizon=5)
+
+
+def test_a_muav_senses_until_its_charge_goes_below_zero():
+    """energy.depleted = "stop", B1 hovering from 0.5 J above one slot's hover energy: after slot 1 the MUAVs
+    hold 0.5 J and still sense; after slot 2 they are below zero and take no range from then on, and the EKF
+    (predicting only) stays finite."""
+    hover = (SC.propulsion.p0 + SC.propulsion.p1 + SC.radio.p_tx) * SC.tau
+    sc = SC.replace(horizon=3, **{"energy.depleted": "stop", "energy.muav_battery_init": hover + 0.5})
+    trace = simulate(sc, draw_realisation(sc, 0, 0), "b1-static")
+    assert np.isfinite(trace.ranges[1]).all()
+    assert np.isnan(trace.ranges[2:]).all()
+    assert np.isfinite(trace.estimates).all() and np.isfinite(trace.covariances).all()
+    # without measurements the covariance only grows
+    assert np.trace(trace.covariances[3]) > np.trace(trace.covariances[2]) > np.trace(trace.covariances[1])

@@ -306,6 +306,9 @@ def test_rhao_prox_falls_back_to_the_safe_action(fail):
     later, *_ = sca_proximal(_ScriptedProx(SC, 3, fail), jp, xi, start, SC, 0.0, 30)
     np.testing.assert_allclose(later.positions, ok.positions, rtol=1e-12)
     assert later.iterations == 4 and later.socp_failures == 1
+    want = {"MaxIterations": "socp_failed: MaxIterations", ValueError: "socp_failed: ValueError",
+            "nan": "socp_failed: non-finite solution"}[fail]
+    assert res.status == later.status == want
 
 
 @pytest.mark.parametrize("near", [False, True])
@@ -356,3 +359,105 @@ def test_rhao_prox_weights_and_majoriser_recomputed(near):
         assert res.iterations == len(res.steps) and res.monotone
         if not backtrack:
             assert weight == L
+
+
+@pytest.mark.parametrize("kind", ["rhao", "prox"])
+def test_the_shortcut_is_refused_when_a_pair_separates_too_little(kind):
+    """Two MUAVs that moved apart from their start (iterate 30 m apart, start 20 m): the linearised row needs
+    d^T (q_i - q_j) >= (d_safe^2 + ||d||^2) / 2, i.e. the pair 1.67 m farther apart than at the start.  The
+    unconstrained step separates them by 1.4 m only, so the exact shortcut must not be taken; the result is
+    cvxpy's, with the row active."""
+    sc = SC.replace(**{"fleet.n_muav": 2, "fleet.formation_radius": 10.0})
+    start = np.array([[300.0, 310.0], [300.0, 290.0]])
+    iterate = start + [[0.0, 5.0], [0.0, -5.0]]
+    q = cp.Variable((2, 2))
+    cons = _linearised(sc, start, iterate, q)
+    if kind == "prox":
+        w, L = np.array([[0.0, -4.3], [0.0, 4.3]]), 1.0
+        free = iterate + w / L
+        prob = cp.Problem(cp.Minimize(L / 2 * cp.sum_squares(q - iterate) - cp.sum(cp.multiply(w, q))), cons)
+        new, status = ProximalSOCP(sc).solve(w, L, start, iterate)
+    else:
+        w = np.array([[1.0, 0.028], [-1.0, -0.028]])               # mostly sideways, slightly apart
+        r = sc.fleet.v_max_muav * sc.tau
+        free = start + r * w / np.linalg.norm(w, axis=1, keepdims=True)
+        prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(w, q))), cons)
+        new, status = ClarabelTrajectorySOCP(sc).solve(w, start, iterate)
+    d = iterate[0] - iterate[1]
+    need = (sc.fleet.d_safe ** 2 + d @ d) / 2 - d @ (start[0] - start[1])
+    assert 0 < d @ (free[0] - free[1] - start[0] + start[1]) < need          # the free step breaks the row
+    prob.solve(solver=cp.CLARABEL)
+    assert status == "optimal"
+    np.testing.assert_allclose(new, q.value, atol=2e-3)
+    assert 2 * d @ (new[0] - new[1]) >= sc.fleet.d_safe ** 2 + d @ d - 1e-4
+
+
+class _Almost:
+    """Clarabel's answer with its status replaced by AlmostSolved (reduced accuracy)."""
+
+    def __init__(self, solver):
+        self.solver = solver
+
+    def update(self, **kw):
+        self.solver.update(**kw)
+
+    def solve(self):
+        sol = self.solver.solve()
+
+        class Sol:
+            status = "AlmostSolved"
+            x = sol.x
+        return Sol()
+
+
+def test_a_reduced_accuracy_solve_is_used_and_reported():
+    rng = np.random.default_rng(1)
+    start, iterate, w = _tight_case(rng)
+    for socp, args in ((ClarabelTrajectorySOCP(TIGHT, shortcut=False), (w, start, iterate)),
+                       (ProximalSOCP(TIGHT), (w, 0.5, start, iterate))):
+        exact, status = socp.solve(*args)
+        assert status == "optimal"
+        socp.solver = _Almost(socp.solver)
+        almost, status = socp.solve(*args)
+        assert status == "optimal_inaccurate"
+        np.testing.assert_allclose(almost, exact, rtol=1e-9)
+
+
+def test_rhao_prox_without_a_finite_bound_hovers():
+    """The target estimate at the swarm's altitude inside a MUAV's speed ball: no finite L, no SOCP."""
+    jp, _, start = _closed_loop_state()
+    xi = np.array([start[0, 0] + 5.0, start[0, 1], H])
+    res, weight, bound, returned = sca_proximal(ProximalSOCP(SC), jp, xi, start, SC, 1e-4, 30)
+    assert bound == np.inf
+    assert (res.stop, res.status, res.iterations, res.steps) == ("no_bound", "no_bound", 0, [])
+    np.testing.assert_array_equal(res.positions, start)
+    np.testing.assert_array_equal(res.delta, delta_star(start, SC))
+
+
+def test_the_gradient_with_another_transmit_power():
+    """sensing_gradient against central differences of rho_t with P_tx = 2 W and kappa_s = 1e-8 (c_n = delta_n
+    P_tx / kappa_s, not delta_n / (P_tx kappa_s))."""
+    sc = SC.replace(**{"radio.p_tx": 2.0, "radio.kappa_s": 1e-8})
+    jp, xi, q = _closed_loop_state(near=True)
+    delta = delta_star(q, sc)
+    w = sensing_gradient(jp, q, xi, delta, sc)
+    h = 1e-3
+    for n in range(3):
+        for k in range(2):
+            up, dn = q.copy(), q.copy()
+            up[n, k] += h
+            dn[n, k] -= h
+            fd = -(slot_rho(jp, up, xi, delta, sc) - slot_rho(jp, dn, xi, delta, sc)) / (2 * h)
+            assert w[n, k] == pytest.approx(fd, rel=1e-5, abs=1e-9 * np.abs(w).max())
+
+
+def test_a_large_swarm_takes_the_gather_path():
+    """Above 500 000 pair-MUAV entries (here N = 101) the pair differences are gathers, not a product."""
+    sc = SC.replace(**{"fleet.n_muav": 101, "fleet.formation_radius": 400.0})
+    socp = ClarabelTrajectorySOCP(sc)
+    assert socp._incidence is None
+    start = sc.muav_initial[:, :2]
+    w = start - start.mean(axis=0)                                   # outward: no pair comes closer
+    new, status = socp.solve(w, start, start)
+    assert status == "optimal"
+    np.testing.assert_allclose(new, start + 25.0 * w / np.linalg.norm(w, axis=1, keepdims=True), rtol=1e-12)
