@@ -136,3 +136,21 @@ def test_a_failed_solve_applies_the_best_start():
     cuav, a, p = mpc.charge(obs, mm.muav, log["pairs"])
     np.testing.assert_array_equal(dec.cuav, cuav)
     np.testing.assert_array_equal(dec.admission, a)
+
+
+def test_rhaos_step_applied_when_it_is_the_best_start():
+    """With the rhao-mm start replaced by hovering (worse on the window here) and Ipopt stopped after one
+    iteration, RHAO's step is the best feasible candidate: its decision is applied as it is, logged "rhao"."""
+    from rhao import Decision, Policy
+
+    class Hover(Policy):
+        def step(self, obs):
+            n, m = len(obs.muav), len(obs.cuav)
+            return Decision(obs.muav.copy(), np.full(n, 0.5), obs.cuav.copy(), np.zeros((n, m)), np.zeros((n, m)))
+
+    obs = _obs(near=False)
+    mpc = MPC(SC, 1, mpc_options(max_iter=1))
+    mpc.rhao_mm = Hover(SC)
+    dec = mpc.step(obs)
+    assert dec.log["choice"] == "rhao" == dec.log["warm_start"]
+    _same_decision(dec, RHAO(SC).step(obs))
