@@ -123,6 +123,7 @@ def test_bound_is_certified_and_reports_its_solve(run0):
     assert np.mean(b.slot_rho[1:]) == pytest.approx(b.primal, rel=1e-6)
 
 
+@pytest.mark.comparison                   # every method and the references on a run: left out of the mutation suite
 @pytest.mark.parametrize("scenario, bracket", [(SC, 1.03), (SC.replace(**{"fleet.n_muav": 2}), 4.5),
                                                (SC.replace(**{"fleet.n_muav": 4}), 1.03),
                                                (SC.replace(**{"target.vertical_noise": True}), 1.03)],
@@ -207,6 +208,7 @@ def test_static_plan_sits_above_the_bound(run0):
     assert b.value < evaluate(static_plan(SC, T), real.target_positions, SC).mean_rho
 
 
+@pytest.mark.comparison                   # three closed-loop runs at T = 120: left out of the mutation suite
 def test_long_horizon_bound_is_below_every_closed_loop_plan_that_meets_its_constraints():
     """T = 120 (where WPT is needed): every closed-loop plan that meets C1, C6a and C8, whatever its batteries,
     is above the bound, and the best of them within a few per cent (the bound is not vacuous)."""

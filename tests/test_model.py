@@ -172,3 +172,21 @@ def test_measurement_fim_closed_form_and_shape_errors():
         model.measurement_fim(qs, xi, deltas[:1], R)
     with pytest.raises(ValueError, match="allowed"):
         model.measurement_fim(np.zeros((0, 3)), xi, np.zeros(0), R)
+
+
+def test_measurement_fim_goes_symbolic_when_only_the_splits_are_symbols():
+    """Numeric positions and target with symbolic time splits (the NLP's delta variables) give a CasADi
+    expression equal to the closed form at the splits' values; mismatched lengths are refused on both paths,
+    with the allowed shapes in the message."""
+    qs = [np.array([0.0, 0.0, 100.0]), np.array([300.0, -40.0, 100.0])]
+    xi = np.array([100.0, 50.0, 40.0])
+    d = ca.SX.sym("d", 2)
+    expr = model.measurement_fim(qs, xi, [d[0], d[1]], R)
+    assert isinstance(expr, ca.SX)
+    value = np.array(ca.Function("f", [d], [expr])([0.3, 0.9]))
+    np.testing.assert_allclose(value, model.measurement_fim(np.array(qs), xi, np.array([0.3, 0.9]), R),
+                               rtol=1e-13, atol=0)
+    with pytest.raises(ValueError):
+        model.measurement_fim([ca.DM(q) for q in qs], xi, [d[0], d[1], d[0]], R)
+    with pytest.raises(ValueError, match=r"allowed \(N, 3\) and \(N,\), N >= 1"):
+        model.measurement_fim(np.array(qs), xi, np.array([0.3]), R)

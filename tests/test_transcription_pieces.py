@@ -1,0 +1,476 @@
+"""The pieces of the whole-horizon transcription (`ocp.transcription`), on tiny horizons (T = 2-3, NLPs built
+in a fraction of a second, without the disk cache): the lifted recursion's algebra, the target paths, the
+decision-vector layout and bounds, the plan <-> vector round trip, and the NLP's objective and every
+constraint row at a known plan against the evaluator and hand formulas."""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ocp import Scenario, draw_realisation, evaluate, model, static_plan
+from ocp.evaluate import InitialState, pcrb_trajectory
+from ocp.reference import pursuit_plan
+from ocp.transcription import (
+    ENERGY,
+    LENGTH,
+    OCPOptions,
+    OCPSolution,
+    WholeHorizonOCP,
+    _from_tril,
+    _Layout,
+    _positive,
+    _same_state,
+    _slot_records,
+    _worst_residual,
+    admission_fractionality,
+    posterior_residual,
+    predict_covariance,
+    prior_mean_path,
+    target_path,
+)
+
+NOCACHE = OCPOptions(cache=False)
+
+
+def _random_spd(rng, n=6, scale=1.0):
+    a = rng.standard_normal((n, n))
+    return scale * (a @ a.T + n * np.eye(n))
+
+
+# ---------------------------------------------------------------------------------------------
+# The lifted recursion's algebra
+# ---------------------------------------------------------------------------------------------
+
+def test_predict_covariance_by_hand():
+    """Per axis, F = [[1, tau], [0, 1]] on (position, velocity): F diag(p, v) F^T = [[p + tau^2 v, tau v],
+    [tau v, v]]; plus Q."""
+    tau = 2.0
+    F = model.transition_matrix(tau)
+    P = np.diag([4.0, 5.0, 6.0, 1.0, 2.0, 3.0])
+    Q = np.arange(36.0).reshape(6, 6)
+    expect = np.zeros((6, 6))
+    for k in range(3):
+        p, v = P[k, k], P[k + 3, k + 3]
+        expect[k, k], expect[k, k + 3], expect[k + 3, k], expect[k + 3, k + 3] = p + tau ** 2 * v, tau * v, tau * v, v
+    np.testing.assert_allclose(predict_covariance(P, F, Q), expect + Q, rtol=1e-15)
+
+
+def test_posterior_residual_is_its_formula_and_vanishes_only_at_the_posterior():
+    rng = np.random.default_rng(4)
+    Pp, J = _random_spd(rng), _random_spd(rng, scale=0.1)
+    P = _random_spd(rng)
+    expect = P + (Pp @ J @ P + P @ J @ Pp) / 2 - Pp
+    np.testing.assert_allclose(posterior_residual(P, Pp, J), expect, rtol=1e-12, atol=1e-12)
+    assert np.abs(expect - expect.T).max() <= 1e-9                           # symmetric for symmetric inputs
+    post = np.linalg.inv(np.linalg.inv(Pp) + J)
+    assert np.abs(posterior_residual(post, Pp, J)).max() <= 1e-10 * np.abs(Pp).max()
+    # no measurement: the posterior is the prediction; residual P - Pp otherwise
+    np.testing.assert_allclose(posterior_residual(P, Pp, np.zeros((6, 6))), P - Pp, rtol=1e-15)
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_from_tril_places_the_entries_in_numpys_tril_order(symmetric):
+    v = ca.DM(np.arange(1.0, 22.0))
+    m = np.array(_from_tril(v, symmetric))
+    expect = np.zeros((6, 6))
+    expect[np.tril_indices(6)] = np.arange(1.0, 22.0)
+    if symmetric:
+        expect = expect + np.tril(expect, -1).T
+    np.testing.assert_array_equal(m, expect)
+    assert m.shape == (6, 6)
+    assert m[1, 0] == 2.0 and m[5, 5] == 21.0 and m[5, 0] == 16.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Target paths
+# ---------------------------------------------------------------------------------------------
+
+def test_prior_mean_path_moves_at_the_initial_velocity():
+    sc = Scenario().replace(tau=2.0)
+    state0 = np.array([1.0, 2.0, 3.0, 0.5, -1.0, 0.25])
+    path = prior_mean_path(sc, state0, 4)
+    t = 2.0 * np.arange(5)[:, None]
+    np.testing.assert_allclose(path, state0[:3] + t * state0[3:], rtol=1e-15)
+    assert prior_mean_path(sc, state0, 0).shape == (1, 3)
+
+
+def test_target_path_clairvoyant_is_the_truth_and_nominal_the_prior_mean():
+    sc = Scenario().replace(horizon=5)
+    real = draw_realisation(sc, 0, 2)
+    clair = target_path(sc, real)
+    np.testing.assert_array_equal(clair, real.target_positions[:6])
+    clair[0] = 0.0                                                             # a copy
+    assert np.all(real.target_positions[0] != 0.0)
+    np.testing.assert_array_equal(target_path(sc, real, "clairvoyant", 3), real.target_positions[:4])
+    nominal = target_path(sc, real, "nominal", 3)
+    start = sc.target_initial_state + real.prior_error
+    np.testing.assert_allclose(nominal, start[:3] + sc.tau * np.arange(4)[:, None] * start[3:], rtol=1e-13)
+    assert target_path(sc, real, "nominal").shape == (6, 3)
+    with pytest.raises(ValueError, match="information = 'oracle': allowed one of clairvoyant, nominal"):
+        target_path(sc, real, "oracle")
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers
+# ---------------------------------------------------------------------------------------------
+
+def test_admission_fractionality_by_hand():
+    a = np.zeros((3, 1, 2))
+    a[0] = 0.5                                                                  # slot 0 is ignored
+    a[1] = [[0.3, 1.0]]
+    a[2] = [[0.9, 1e-6 * 2]]
+    frac, count = admission_fractionality(a, 1e-6)
+    assert frac == pytest.approx(0.3, abs=1e-15) and count == 3             # 0.3, 0.1 and 2e-6 > tol
+    assert admission_fractionality(a, 0.2) == (pytest.approx(0.3, abs=1e-15), 1)
+    assert admission_fractionality(np.zeros((3, 2, 0)), 1e-6) == (0.0, 0)     # no CUAVs
+    frac, count = admission_fractionality(np.full((3, 1, 1), 1e-6), 1e-6)    # exactly tol: not counted
+    assert count == 0 and frac == 1e-6
+
+
+def test_layout_is_slot_major_with_blocks_in_insertion_order():
+    lay = _Layout(3, {"a": 2, "b": 1, "c": 3})
+    assert lay.size == 18
+    np.testing.assert_array_equal(lay.index["a"], [[0, 1], [6, 7], [12, 13]])
+    np.testing.assert_array_equal(lay.index["b"], [[2], [8], [14]])
+    np.testing.assert_array_equal(lay.index["c"], [[3, 4, 5], [9, 10, 11], [15, 16, 17]])
+    x = np.zeros(lay.size)
+    lay.put(x, "c", np.arange(9.0))
+    np.testing.assert_array_equal(lay.get(x, "c"), np.arange(9.0).reshape(3, 3))
+    np.testing.assert_array_equal(x[[3, 4, 5, 9]], [0, 1, 2, 3])
+    assert not lay.get(x, "a").any() and lay.get(x, "b").shape == (3, 1)
+
+
+def test_worst_residual_takes_the_largest_violation_of_any_bound():
+    lbx, ubx, lbg, ubg = np.array([0.0, -1.0]), np.array([1.0, 1.0]), np.array([0.0]), np.array([2.0])
+    assert _worst_residual(np.array([0.5, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.0
+    assert _worst_residual(np.array([-0.25, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.25
+    assert _worst_residual(np.array([0.5, 1.5]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.5
+    assert _worst_residual(np.array([0.5, 0.0]), np.array([-0.75]), lbx, ubx, lbg, ubg) == 0.75
+    assert _worst_residual(np.array([0.5, 0.0]), np.array([3.0]), lbx, ubx, lbg, ubg) == 1.0
+    assert _worst_residual(np.array([2.0, -3.0]), np.array([2.5]), lbx, ubx, lbg, ubg) == 2.0
+    assert _worst_residual(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)) == 0.0
+
+
+def test_positive_falls_back_to_the_unit_only_at_zero():
+    assert _positive(3.0, 100.0) == 3.0 and _positive(0.0, 100.0) == 100.0 and _positive(1e-300, 7.0) == 1e-300
+
+
+def test_same_state_compares_every_field():
+    sc = Scenario()
+    a = InitialState.default(sc)
+    assert _same_state(a, InitialState.default(sc))
+    for field in ("muav", "cuav", "muav_battery", "cuav_battery", "covariance"):
+        value = np.array(getattr(a, field), dtype=float)
+        value.flat[0] += 1.0
+        assert not _same_state(a, dataclasses.replace(a, **{field: value})), field
+
+
+def test_slot_records_give_each_slots_rho_and_worst_constraint():
+    sc = Scenario().replace(horizon=3, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
+    plan = static_plan(sc, 3)
+    plan.muav[2:, 0, 0] += 30.0                                                 # slot 2: a 30 m step (C6a)
+    plan.delta[3, 0] = -0.25                                                    # slot 3: C8 broken by 0.25
+    m = evaluate(plan, np.tile(sc.target.initial_position, (4, 1)), sc)
+    records = _slot_records(m)
+    assert [r["slot"] for r in records] == [1, 2, 3]
+    assert [r["rho"] for r in records] == [float(v) for v in m.rho[1:]]
+    assert records[1]["worst_constraint"] == "C6a" and records[1]["worst_residual"] == pytest.approx(0.2)
+    assert records[2]["worst_constraint"] == "C8" and records[2]["worst_residual"] == pytest.approx(0.25)
+    for r in records:
+        t = r["slot"]
+        values = {c: v[t] for c, v in m.residuals.items() if not np.isnan(v[t])}
+        assert r["worst_residual"] == max(values.values())
+
+
+def test_solution_feasibility_reads_the_evaluated_residuals():
+    sc = Scenario().replace(horizon=2, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
+    plan = static_plan(sc, 2)
+    plan.delta[2, 0] = -2e-6                                                    # C8 broken by 2e-6
+    m = evaluate(plan, np.tile(sc.target.initial_position, (3, 1)), sc)
+    sol = OCPSolution(plan=plan, metrics=m, objective=0.0, success=True, max_fractional=0.0, n_fractional=0)
+    assert sol.worst_violation() == ("C8", pytest.approx(2e-6))
+    assert not sol.feasible() and sol.feasible(ignore=("C8",))
+    m.fault = "rho is not finite"
+    assert not sol.feasible(ignore=("C8",))
+
+
+# ---------------------------------------------------------------------------------------------
+# A built NLP: sizes, bounds, the round trip and every constraint row at a known plan
+# ---------------------------------------------------------------------------------------------
+
+SC = Scenario().replace(horizon=3, **{"fleet.n_muav": 2, "fleet.n_cuav": 2,
+                                      "fleet.cuav_initial_xy": [[330.0, 150.0], [476.0, 476.0]]})
+T = 3
+
+
+def _ocp(mode, flow="product"):
+    """Built afresh in each test (a cached build would credit only the first test that made it with calling
+    the NLP's construction)."""
+    return WholeHorizonOCP(SC, T, mode, dataclasses.replace(NOCACHE, relaxed_flow=flow))
+
+
+def _charging_plan(sc=SC, horizon=T, fractional=False):
+    """A moving plan in which CUAV 0 flies next to MUAV 1 and charges it from slot 2 (fractionally if asked)."""
+    truth = np.asarray(sc.target.initial_position, float) + np.outer(np.arange(horizon + 1), [5.0, 2.0, 0.0])
+    plan = pursuit_plan(sc, truth, horizon, radius=sc.fleet.formation_radius)
+    for t in range(1, horizon + 1):
+        goal = plan.muav[t, 1, :2] + [30.0, 0.0]
+        prev = plan.cuav[t - 1, 0, :2]
+        step = goal - prev
+        plan.cuav[t, 0, :2] = prev + step * min(1.0, 20.0 / np.linalg.norm(step))
+        plan.cuav[t, 1, :2] = plan.cuav[t - 1, 1, :2] + [3.0, -4.0]
+    a = 0.6 if fractional else 1.0
+    plan.admission[2:, 1, 0] = a
+    plan.wpt_power[2:, 1, 0] = 250.0
+    if fractional:
+        plan.admission[3, 0, 1], plan.wpt_power[3, 0, 1] = 0.3, 100.0
+    return plan, truth
+
+
+def _params(ocp, path, admission=None):
+    p = [np.asarray(path)[1: ocp.horizon + 1].ravel()]
+    if ocp.mode == "fixed":
+        p.append(admission[1:].ravel())
+    return np.concatenate(p)
+
+
+def test_wrong_mode_or_flow_is_refused():
+    with pytest.raises(ValueError, match="mode = 'both': allowed one of relaxed, fixed"):
+        WholeHorizonOCP(SC, T, "both", NOCACHE)
+    with pytest.raises(ValueError, match="relaxed_flow = 'cubic'"):
+        WholeHorizonOCP(SC, T, "relaxed", dataclasses.replace(NOCACHE, relaxed_flow="cubic"))
+
+
+def test_sizes_and_bounds_of_the_decision_vector():
+    fixed, relaxed = _ocp("fixed"), _ocp("relaxed")
+    assert fixed.horizon == T and fixed.mode == "fixed" and not fixed.cache_hit
+    assert list(fixed.layout.index) == ["q", "u", "delta", "p", "bm", "bc", "cov"]
+    assert list(relaxed.layout.index) == ["q", "u", "delta", "p", "a", "bm", "bc", "cov"]
+    per_slot = {"q": 4, "u": 4, "delta": 2, "p": 4, "a": 4, "bm": 2, "bc": 2, "cov": 21}
+    for ocp in (fixed, relaxed):
+        for name, idx in ocp.layout.index.items():
+            assert idx.shape == (T, per_slot[name]), name
+        assert ocp.layout.size == T * sum(per_slot[n] for n in ocp.layout.index)
+    e = SC.energy
+    lbx, ubx = relaxed._lbx, relaxed._ubx
+    lay = relaxed.layout
+    for name, lo, hi in (("delta", 0, 1), ("p", 0, 1), ("a", 0, 1), ("bm", 0, e.muav_battery_max / 1e3),
+                         ("bc", 0, e.cuav_battery_max / 1e3), ("q", -np.inf, np.inf), ("u", -np.inf, np.inf)):
+        assert np.all(lbx[lay.index[name]] == lo) and np.all(ubx[lay.index[name]] == hi), name
+    cov_lo = lbx[lay.index["cov"]]
+    diagonal = np.tril_indices(6)[0] == np.tril_indices(6)[1]
+    assert np.all(cov_lo[:, diagonal] == 0.0) and np.all(cov_lo[:, ~diagonal] == -np.inf)
+    assert np.all(ubx[lay.index["cov"]] == np.inf)
+    assert ENERGY == 1e3 and LENGTH == 100.0
+
+
+@pytest.mark.parametrize("key", [("fixed", "product"), ("relaxed", "product"), ("relaxed", "linear")])
+def test_a_plan_survives_the_round_trip_through_the_decision_vector(key):
+    ocp = _ocp(*key)
+    plan, truth = _charging_plan(fractional=key[0] == "relaxed")
+    x = ocp.initial_guess(plan, truth)
+    lay = ocp.layout
+    np.testing.assert_allclose(lay.get(x, "q"), plan.muav[1:, :, :2].reshape(T, -1) / LENGTH, rtol=1e-15)
+    np.testing.assert_allclose(lay.get(x, "bm") * ENERGY, evaluate(plan, truth, SC).muav_battery[1:], rtol=1e-12)
+    np.testing.assert_allclose(lay.get(x, "bc") * ENERGY, evaluate(plan, truth, SC).cuav_battery[1:], rtol=1e-12)
+    power = (plan.wpt_power[1:] / SC.energy.p_wpt_max).reshape(T, -1)
+    flow = (plan.wpt_power[1:] * plan.admission[1:] / SC.energy.p_wpt_max).reshape(T, -1)
+    np.testing.assert_allclose(lay.get(x, "p"), flow if key[1] == "linear" else power, rtol=1e-15)
+    back = ocp._plan(x, plan.admission if key[0] == "fixed" else None, "back")
+    assert back.method == "back"
+    for field in ("muav", "cuav", "admission", "wpt_power"):
+        np.testing.assert_allclose(getattr(back, field), getattr(plan, field), rtol=1e-14, atol=1e-12, err_msg=field)
+    np.testing.assert_allclose(back.delta[1:], plan.delta[1:], rtol=1e-15)
+    assert np.all(np.isnan(back.delta[0]))
+
+
+def test_the_plan_of_a_vector_clips_to_the_bounds_and_snaps_small_admissions():
+    ocp = _ocp("relaxed")
+    plan, truth = _charging_plan(fractional=True)
+    x = ocp.initial_guess(plan, truth)
+    lay = ocp.layout
+    d = lay.get(x, "delta").copy()
+    d[0, 0], d[1, 1] = -1e-8, 1 + 1e-8
+    lay.put(x, "delta", d)
+    a = lay.get(x, "a").copy()
+    a[2, 1] = 0.99 * ocp.options.admission_snap                                 # slot 3, pair (0, 1): snapped
+    a[1, 2] = 1.5                                                               # clipped to 1
+    lay.put(x, "a", a)
+    back = ocp._plan(x, None, "clipped")
+    assert back.delta[1, 0] == 0.0 and back.delta[2, 1] == 1.0
+    assert back.admission[3, 0, 1] == 0.0 and back.wpt_power[3, 0, 1] == 0.0
+    assert back.admission[2, 1, 0] == 1.0
+    assert np.all(back.wpt_power <= back.admission * SC.energy.p_wpt_max + 1e-12)
+    # the linear flow returns p = w / a, and no power where a = 0
+    lin = _ocp("relaxed", "linear")
+    x = lin.initial_guess(plan, truth)
+    back = lin._plan(x, None, "linear")
+    np.testing.assert_allclose(back.wpt_power[3, 0, 1], 100.0, rtol=1e-12)
+    assert back.wpt_power[1, 1, 0] == 0.0
+
+
+def test_the_initial_guess_refuses_another_horizon():
+    plan, truth = _charging_plan(horizon=T + 1)
+    with pytest.raises(ValueError, match=f"horizon {T + 1}, the OCP {T}"):
+        _ocp("fixed").initial_guess(plan, truth)
+
+
+@pytest.mark.parametrize("key", [("fixed", "product"), ("relaxed", "product"), ("relaxed", "linear")])
+def test_every_constraint_row_at_a_known_plan(key):
+    """At the vector of a plan, the NLP's objective is the evaluator's mean rho, the lifted recursion and the
+    batteries hold exactly, and every other row is its hand formula, in slot-major order."""
+    ocp = _ocp(*key)
+    relaxed = key[0] == "relaxed"
+    plan, truth = _charging_plan(fractional=relaxed)
+    path = truth + [0.0, 0.0, 3.0]                                             # the FIM path need not be the truth
+    x = ocp.initial_guess(plan, path)
+    p = _params(ocp, path, plan.admission)
+    m = evaluate(plan, path, SC)
+    assert float(ocp._objective(x, p)) == pytest.approx(m.mean_rho, rel=1e-10)
+    f, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
+    kinds, e, fl = ocp.kinds, SC.energy, SC.fleet
+    u_steps = np.sum(np.diff(plan.cuav[:, :, :2], axis=0) ** 2, axis=-1)
+    tie = ocp.options.cuav_motion_weight * u_steps.sum() / LENGTH ** 2 / T
+    if relaxed:
+        tie += ocp.options.admission_weight * plan.admission[1:].sum() / T
+    assert f[0] == pytest.approx(m.mean_rho + tie, rel=1e-10)
+    assert np.abs(g[kinds == "pcrb"]).max() <= 1e-9 and np.sum(kinds == "pcrb") == 21 * T
+    assert np.abs(g[kinds == "battery"]).max() <= 1e-9 and np.sum(kinds == "battery") == (SC.n + SC.m) * T
+    np.testing.assert_allclose(g[kinds == "C1"], m.rate[1:].ravel() / SC.radio.rate_min, rtol=1e-10)
+    steps = np.sum(np.diff(plan.muav, axis=0) ** 2, axis=-1)
+    np.testing.assert_allclose(g[kinds == "C6a"], steps.ravel() / (fl.v_max_muav * SC.tau) ** 2, rtol=1e-10)
+    np.testing.assert_allclose(g[kinds == "C6b"], u_steps.ravel() / (fl.v_max_cuav * SC.tau) ** 2, rtol=1e-10)
+    for kind, pos in (("C7a", plan.muav), ("C7b", plan.cuav)):
+        gap2 = np.sum((pos[1:, 0] - pos[1:, 1]) ** 2, axis=-1)
+        np.testing.assert_allclose(g[kinds == kind], gap2 / fl.d_safe ** 2, rtol=1e-10)
+    link2 = np.sum((plan.muav[1:, :, None] - plan.cuav[1:, None]) ** 2, axis=-1)   # (T, N, M)
+    gap = (link2 - e.d_wpt ** 2) / e.d_wpt ** 2
+    a = plan.admission[1:]
+    if relaxed:
+        np.testing.assert_allclose(g[kinds == "C5b"], (a * gap).ravel(), rtol=1e-10, atol=1e-12)
+        lhs = (plan.wpt_power[1:] / e.p_wpt_max * (a if key[1] == "linear" else 1.0) - a).ravel()
+        np.testing.assert_allclose(g[kinds == "C5a"], lhs, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(g[kinds == "C4b"], a.sum(axis=1).ravel(), rtol=1e-12)
+        np.testing.assert_allclose(g[kinds == "C4c"], a.sum(axis=2).ravel(), rtol=1e-12)
+    else:
+        np.testing.assert_allclose(g[kinds == "C5b"], gap.ravel(), rtol=1e-10)
+        assert not np.isin(["C4b", "C4c", "C5a"], kinds).any()
+        np.testing.assert_array_equal(ocp._c5b_rows, np.flatnonzero(kinds == "C5b"))
+    # the bounds of each kind
+    bounds = {"pcrb": (0, 0), "battery": (0, 0), "C1": (1, np.inf), "C6a": (-np.inf, 1), "C6b": (-np.inf, 1),
+              "C7a": (1, np.inf), "C7b": (1, np.inf), "C5b": (-np.inf, ocp.options.c5b_relaxation if relaxed else 0),
+              "C5a": (-np.inf, 0), "C4b": (-np.inf, 1), "C4c": (-np.inf, 1)}
+    assert set(kinds) == set(bounds) - (set() if relaxed else {"C5a", "C4b", "C4c"})
+    for kind, (lo, hi) in bounds.items():
+        rows = kinds == kind
+        assert np.all(ocp._lbg[rows] == lo) and np.all(ocp._ubg[rows] == hi), kind
+    if not relaxed:                         # the plan meets every row once C5b is lifted where a = 0, as a solve does
+        ubg = ocp._ubg.copy()
+        ubg[ocp._c5b_rows] = np.where(a.ravel() > 0, 0.0, np.inf)
+        assert ocp._iterate(x, None, None, p, ocp._ubx, ubg).violation <= 1e-9
+        assert ocp._iterate(x, None, None, p, ocp._ubx, ocp._ubg).violation == pytest.approx(gap.max())
+
+
+def test_a_broken_plan_shows_in_its_rows():
+    """Displacing one MUAV's slot-2 position breaks the lifted recursion at the plan's covariance rows of slot
+    2 only if the covariances are not recomputed: here they are, so only the geometric rows move."""
+    ocp = _ocp("fixed")
+    plan, truth = _charging_plan()
+    plan.muav[2, 0, 0] += 40.0
+    x = ocp.initial_guess(plan, truth)
+    p = _params(ocp, truth, plan.admission)
+    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
+    c6a = g[ocp.kinds == "C6a"].reshape(T, SC.n)
+    assert c6a[1, 0] > 1 and c6a[2, 0] > 1 and c6a[0, 0] <= 1
+    assert np.abs(g[ocp.kinds == "pcrb"]).max() <= 1e-9
+
+
+def test_the_nominal_scale_makes_the_formation_covariances_unit_diagonal():
+    """D_t is sqrt(diag P_t) of the formation translating with the noise-free target path: at that plan the
+    scaled covariances have unit diagonal (Cholesky rows of unit norm); the warm-start scale is the plan's own."""
+    sc = Scenario().replace(horizon=3, **{"fleet.n_muav": 2, "fleet.n_cuav": 1})
+    path = prior_mean_path(sc, sc.target_initial_state, 3)
+    plan = static_plan(sc, 3)
+    plan.muav[:, :, :2] = sc.muav_initial[None, :, :2] + (path[:, None, :2] - path[0, :2])
+    plan.delta[1:] = [[float(model.delta_opt(q, sc.radio)) for q in row] for row in plan.muav[1:]]
+    for cholesky in (True, False):
+        ocp = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, cholesky=cholesky))
+        cov = np.linalg.inv(pcrb_trajectory(sc, plan.muav, plan.delta, path))[1:]
+        np.testing.assert_allclose(ocp.covariance_scale(plan, path), np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
+        x = ocp.initial_guess(plan, path)
+        v = ocp.layout.get(x, "cov")
+        full = np.zeros((3, 6, 6))
+        full[:, np.tril_indices(6)[0], np.tril_indices(6)[1]] = v
+        scaled = full @ np.swapaxes(full, 1, 2) if cholesky else full + np.swapaxes(np.tril(full, -1), 1, 2)
+        np.testing.assert_allclose(np.einsum("tii->ti", scaled), 1.0, rtol=1e-10)
+    warm = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
+    other = static_plan(sc, 3)
+    cov = np.linalg.inv(pcrb_trajectory(sc, other.muav, other.delta, path))[1:]
+    np.testing.assert_allclose(warm.covariance_scale(other, path), np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
+    assert not np.allclose(ocp.covariance_scale(other, path), warm.covariance_scale(other, path))
+
+
+# ---------------------------------------------------------------------------------------------
+# Tiny solves
+# ---------------------------------------------------------------------------------------------
+
+SC1 = Scenario().replace(horizon=2, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
+
+
+def test_a_tiny_solve_is_scored_by_the_evaluator_and_beats_its_start():
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
+    start = static_plan(SC1, 2)
+    sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)))
+    assert sol.success and sol.feasible() and sol.plan.info.status == "Solve_Succeeded"
+    assert sol.plan.method == "ocp-fixed"
+    assert sol.objective == pytest.approx(sol.metrics.mean_rho, rel=1e-8)
+    assert sol.metrics.mean_rho == evaluate(sol.plan, truth, SC1).mean_rho
+    assert sol.metrics.mean_rho < evaluate(start, truth, SC1).mean_rho * (1 - 1e-3)
+    assert sol.plan.info.iterations == sum(r["iterations"] for r in ocp.trace) > 0
+    assert [r["slot"] for r in sol.plan.info.slots] == [1, 2]
+    lam_x, lam_g = sol.duals
+    assert lam_x.shape == (ocp.layout.size,) and lam_g.shape == ocp._lbg.shape
+    assert (sol.max_fractional, sol.n_fractional) == (0.0, 0)
+    # C1 is tight at the optimum of a one-MUAV plan: delta = delta*
+    star = [float(model.delta_opt(q, SC1.radio)) for q in sol.plan.muav[1:, 0]]
+    np.testing.assert_allclose(sol.plan.delta[1:, 0], star, atol=1e-6)
+
+
+def test_a_fixed_solve_checks_its_schedule_and_its_initial_state():
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
+    start = static_plan(SC1, 2)
+    for bad in (np.zeros((2, 1, 1)), np.full((3, 1, 1), 1.5), np.full((3, 1, 1), -0.5)):
+        with pytest.raises(ValueError, match=r"admission must have shape \(3, 1, 1\) with entries in \[0, 1\]"):
+            ocp.solve(start, truth, admission=bad)
+    moved = dataclasses.replace(InitialState.default(SC1), muav=SC1.muav_initial + [5.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="parametric_initial=True"):
+        ocp.solve(start, truth, initial=moved)
+    # the scenario's own state is accepted as it is
+    sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)), initial=InitialState.default(SC1))
+    assert sol.success
+
+
+def test_a_parametric_solve_starts_from_the_given_state():
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True))
+    d = InitialState.default(SC1)
+    moved = dataclasses.replace(d, muav=d.muav + [10.0, -5.0, 0.0], muav_battery=d.muav_battery - 2000.0,
+                                covariance=d.covariance * 0.5)
+    start = static_plan(SC1, 2)
+    start.muav[:] = moved.muav
+    sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)), initial=moved)
+    assert sol.success and sol.feasible()
+    np.testing.assert_array_equal(sol.plan.muav[0], moved.muav)
+    m = evaluate(sol.plan, truth, SC1, initial=moved)
+    assert sol.metrics.mean_rho == m.mean_rho and sol.objective == pytest.approx(m.mean_rho, rel=1e-8)
+    assert m.muav_battery[0] == d.muav_battery[0] - 2000.0
+    params = ocp._initial_params(moved)
+    np.testing.assert_array_equal(params, np.concatenate([moved.muav[:, :2].ravel(), moved.cuav[:, :2].ravel(),
+                                                          moved.muav_battery / 1e3, moved.cuav_battery / 1e3,
+                                                          moved.covariance[np.tril_indices(6)]]))
+    with pytest.raises(ValueError, match=r"initial state: positions must be \(1, 3\) and \(1, 3\)"):
+        ocp._initial_params(dataclasses.replace(moved, covariance=np.eye(3)))
