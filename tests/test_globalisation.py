@@ -65,7 +65,7 @@ def test_the_callback_keeps_the_lowest_feasible_iterate_and_stops_at_the_limit()
 
 # --- the trust region ---------------------------------------------------------------------------------------
 
-def _fake(script, radius_m=LENGTH, max_iter=1000, start=None):
+def _fake(script, radius_m=LENGTH, max_iter=1000, start=None, max_wall_time=600.0):
     """An object with what `WholeHorizonOCP._trust_region` uses; `_ipopt` returns the scripted iterates in
     turn and records the box it was given."""
     start = start or _it(10.0, iterations=0, status="")
@@ -77,7 +77,7 @@ def _fake(script, radius_m=LENGTH, max_iter=1000, start=None):
         return queue.pop(0)
 
     fake = SimpleNamespace(
-        options=OCPOptions(trust_radius=radius_m, max_iter=max_iter, max_wall_time=600.0),
+        options=OCPOptions(trust_radius=radius_m, max_iter=max_iter, max_wall_time=max_wall_time),
         layout=SimpleNamespace(index={"q": np.array([[0, 1]]), "u": np.array([[2]])}),
         _lbx=np.full(4, -np.inf), _ipopt=ipopt,
         _iterate=lambda x, lam_x, lam_g, p, ubx, ubg: start)
@@ -136,3 +136,21 @@ def test_the_budget_and_the_stall_end_the_loop_with_their_status():
     same = [_it(10.0, iterations=1)]                                # accepted but did not move: stalled
     fake, _ = _fake(same)
     assert _run(fake).status.startswith("Trust_Region_Stalled")
+
+
+def test_the_trace_records_every_solve():
+    script = [_it(12.0, violation=1e-3, x=(0.3, 0, 0, 0), iterations=4, status="Infeasible_Problem_Detected"),
+              _it(8.0, x=(0.2, 0, 0, 0), success=True, iterations=6)]
+    fake, _ = _fake(script)
+    _run(fake)
+    assert fake.trace == [
+        {"radius_m": pytest.approx(LENGTH), "status": "Infeasible_Problem_Detected", "iterations": 4,
+         "objective": 12.0, "violation": 1e-3, "touches": False, "accepted": False},
+        {"radius_m": pytest.approx(LENGTH / 4), "status": "Solve_Succeeded", "iterations": 6, "objective": 8.0,
+         "violation": 0.0, "touches": False, "accepted": True}]
+
+
+def test_the_wall_time_limit_ends_the_loop_with_its_status():
+    fake, _ = _fake([_it(9.0, x=(1.0, 0, 0, 0), iterations=3)], max_wall_time=0.0)
+    out = _run(fake)
+    assert out.status == "Maximum_WallTime_Exceeded" and not out.success and out.f == 9.0 and out.iterations == 3

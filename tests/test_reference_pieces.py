@@ -399,3 +399,129 @@ def test_charged_adds_the_earlier_solves():
     plan.info = SolveInfo(status="s", iterations=5, wall_time=1.5)
     out = ref._charged(plan, [SolveInfo(iterations=2, wall_time=0.25), SolveInfo(iterations=3, wall_time=0.5)])
     assert out is plan and (out.info.iterations, out.info.wall_time, out.info.status) == (10, 2.25, "s")
+
+
+# ---------------------------------------------------------------------------------------------
+# solve_references on a tiny instance: which solves it makes, from which starts, and what it charges
+# ---------------------------------------------------------------------------------------------
+
+SCR = Scenario().replace(horizon=2, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
+
+
+@pytest.fixture
+def solves(monkeypatch):
+    """Record every `WholeHorizonOCP.solve` (mode, start, arguments, result); NLPs built afresh."""
+    from ocp.transcription import WholeHorizonOCP
+
+    calls = []
+    real = WholeHorizonOCP.solve
+
+    def spy(self, start, truth, fim_path=None, admission=None, method=None, **kw):
+        sol = real(self, start, truth, fim_path, admission, method, **kw)
+        calls.append(SimpleNamespace(mode=self.mode, start=start, truth=np.array(truth), fim_path=fim_path,
+                                     admission=None if admission is None else np.array(admission), method=method,
+                                     sol=sol, iterations=sol.plan.info.iterations, wall=sol.plan.info.wall_time))
+        return sol
+
+    monkeypatch.setattr(WholeHorizonOCP, "solve", spy)
+    ref.build_ocp.cache_clear()
+    yield calls
+    ref.build_ocp.cache_clear()
+
+
+def _rhao_like(sc, real, T):
+    plan = ref.pursuit_plan(sc, real.target_positions, T, radius=sc.fleet.formation_radius, method="rhao")
+    return plan
+
+
+@pytest.mark.parametrize("information", ["clairvoyant", "nominal"])
+def test_solve_references_makes_the_documented_solves_and_charges_them(solves, information):
+    from ocp import draw_realisation
+    from ocp.transcription import target_path
+
+    T = 2
+    real = draw_realisation(SCR, 0, 0)
+    truth = real.target_positions[: T + 1]
+    path = target_path(SCR, real, information, T)
+    rhao = _rhao_like(SCR, real, T)
+    refs = ref.solve_references(SCR, real, rhao, information=information, starts=2)
+    assert set(refs) == {"ocp-fixed", "ocp-relaxed", "ocp-rounded"}
+    assert all(p.method == k for k, p in refs.items())
+    assert [c.mode for c in solves] == ["fixed"] * 3 + ["fixed"] * 2 + ["relaxed", "fixed"]
+    for c in solves:
+        np.testing.assert_array_equal(c.truth, truth)
+        np.testing.assert_array_equal(c.fim_path, path)
+    # the base: the pursuit plan and the diverse formations on the FIM path, without WPT
+    bases = solves[:3]
+    assert [c.start.method for c in bases] == ["pursuit", "start-0", "start-1"]
+    assert all(c.method == "ocp-rounded" and not c.admission.any() for c in bases)
+    np.testing.assert_array_equal(bases[0].start.muav, ref.pursuit_plan(SCR, path, T).muav)
+    feasible = [c.sol for c in bases if c.sol.feasible()]
+    assert feasible
+    base = min(feasible, key=lambda s: evaluate(s.plan, path, SCR).mean_rho)
+    optima = tuple(c.sol.metrics.mean_rho if c.sol.feasible() else np.nan for c in bases)
+    assert all(p.info.local_optima == optima for p in refs.values())
+    # ocp-fixed: best of the base re-routed to RHAO's schedule, and RHAO's plan, with RHAO's admission
+    fixed = solves[3:5]
+    assert [c.start.method for c in fixed] == ["rendezvous", "rhao"] and all(c.method == "ocp-fixed" for c in fixed)
+    assert all(np.array_equal(c.admission, rhao.admission) for c in fixed)
+    np.testing.assert_array_equal(fixed[0].start.muav, base.plan.muav)
+    np.testing.assert_array_equal(refs["ocp-fixed"].admission, rhao.admission)
+    spent = sum(c.iterations for c in bases)
+    spent_wall = sum(c.wall for c in bases)
+    assert refs["ocp-fixed"].info.iterations == spent + sum(c.iterations for c in fixed)
+    assert refs["ocp-fixed"].info.wall_time == pytest.approx(spent_wall + sum(c.wall for c in fixed), rel=1e-12)
+    # ocp-relaxed from the base; ocp-rounded re-solved from its rounding, charged for both
+    relaxed, rounded = solves[5], solves[6]
+    np.testing.assert_array_equal(relaxed.start.muav, base.plan.muav)
+    assert relaxed.method == "ocp-relaxed" and relaxed.admission is None
+    assert rounded.start.method == "rounded-start" and rounded.method == "ocp-rounded"
+    want_a, want_p = ref.round_admission(relaxed.sol.plan, SCR)
+    np.testing.assert_array_equal(rounded.start.admission, want_a)
+    np.testing.assert_array_equal(rounded.start.wpt_power, want_p)
+    assert refs["ocp-relaxed"].info.iterations == spent + relaxed.iterations
+    assert refs["ocp-rounded"].info.iterations == spent + relaxed.iterations + rounded.iterations
+    assert refs["ocp-rounded"].info.wall_time == pytest.approx(spent_wall + relaxed.wall + rounded.wall, rel=1e-12)
+    # the rounded reference is the better of the rounded re-solve and the base solve, on the FIM path
+    cands = [s for s in (rounded.sol, base) if s.feasible()]
+    best = min(evaluate(s.plan, path, SCR).mean_rho for s in cands)
+    assert evaluate(refs["ocp-rounded"], path, SCR).mean_rho == best
+    if refs["ocp-rounded"].info.status.endswith("(base schedule: better than the rounded one)"):
+        assert not np.array_equal(want_a, base.plan.admission)
+
+
+def test_solve_references_in_one_mode_only(solves):
+    from ocp import draw_realisation
+
+    real = draw_realisation(SCR, 0, 1)
+    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("fixed",), starts=0)
+    assert set(refs) == {"ocp-fixed"} and [c.mode for c in solves] == ["fixed"] * 3
+    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("relaxed",), starts=0)
+    assert set(refs) == {"ocp-relaxed", "ocp-rounded"}
+    assert [c.mode for c in solves[3:]] == ["fixed", "relaxed", "fixed"]
+
+
+def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
+    """No MUAV can fly T slots on its charge: the pursuit and diverse starts take the first schedule start's
+    schedule, with CUAVs re-routed to it; with no schedule start there is no base solve at all."""
+    from ocp import draw_realisation
+
+    q0 = Scenario().replace(**{"fleet.n_muav": 1}).muav_initial[0]
+    sc = SCR.replace(**{"energy.muav_battery_init": 200.0, "fleet.cuav_initial_xy": [[q0[0] + 30, q0[1]]]})
+    assert ref.needs_wpt(sc, 2)
+    real = draw_realisation(sc, 0, 0)
+    lead = static_plan(sc, 2, "lead")
+    lead.admission[1:], lead.wpt_power[1:] = 1.0, 300.0
+    refs = ref.solve_references(sc, real, lead, modes=("fixed",), schedule_starts=[lead], starts=1)
+    bases = solves[:3]
+    assert [c.start.method for c in bases] == ["rendezvous", "rendezvous", "lead"]
+    for c in bases:
+        np.testing.assert_array_equal(c.start.admission, lead.admission)
+        np.testing.assert_array_equal(c.start.wpt_power, lead.wpt_power)
+        assert c.admission is None
+    assert len(refs["ocp-fixed"].info.local_optima) == 3
+    solves.clear()
+    refs = ref.solve_references(sc, real, lead, modes=("fixed",), starts=1)
+    assert [c.start.method for c in solves] == ["rendezvous", "lead"]          # only ocp-fixed's two solves
+    np.testing.assert_array_equal(solves[0].start.muav, ref.pursuit_plan(sc, real.target_positions[:3], 2).muav)
+    assert refs["ocp-fixed"].info.local_optima == ()

@@ -4,12 +4,13 @@ decision-vector layout and bounds, the plan <-> vector round trip, and the NLP's
 constraint row at a known plan against the evaluator and hand formulas."""
 
 import dataclasses
+import os
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from ocp import Scenario, draw_realisation, evaluate, model, static_plan
+from ocp import Scenario, draw_realisation, evaluate, model, solver_cache, static_plan
 from ocp.evaluate import InitialState, pcrb_trajectory
 from ocp.reference import pursuit_plan
 from ocp.transcription import (
@@ -474,3 +475,93 @@ def test_a_parametric_solve_starts_from_the_given_state():
                                                           moved.covariance[np.tril_indices(6)]]))
     with pytest.raises(ValueError, match=r"initial state: positions must be \(1, 3\) and \(1, 3\)"):
         ocp._initial_params(dataclasses.replace(moved, covariance=np.eye(3)))
+
+
+def test_the_horizon_argument_overrides_the_scenarios():
+    sc = Scenario().replace(**{"fleet.n_muav": 1, "fleet.n_cuav": 1})          # horizon 60
+    ocp = WholeHorizonOCP(sc, np.int64(2), "fixed", NOCACHE)
+    assert ocp.horizon == 2 and isinstance(ocp.horizon, int)
+    assert ocp.layout.index["cov"].shape == (2, 21) and ocp._cov_scale.shape == (2, 6)
+
+
+def test_a_warm_start_scaled_solve_from_another_state():
+    """cov_scale = "warm-start" with a parametric initial state: the scale is the start's own, a parameter, and
+    the solve is scored from the given state; a start whose row 0 is elsewhere is moved there."""
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start",
+                                                                parametric_initial=True))
+    d = InitialState.default(SC1)
+    moved = dataclasses.replace(d, muav=d.muav + [20.0, 0.0, 0.0], covariance=d.covariance * 0.25)
+    start = static_plan(SC1, 2)                                                  # row 0 at the scenario's start
+    sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)), initial=moved)
+    assert sol.success and sol.feasible(), sol.plan.info.status
+    np.testing.assert_array_equal(sol.plan.muav[0], moved.muav)
+    assert np.array_equal(start.muav[0], SC1.muav_initial)                      # the start itself is not changed
+    m = evaluate(sol.plan, truth, SC1, initial=moved)
+    assert sol.objective == pytest.approx(m.mean_rho, rel=1e-8)
+    shifted = dataclasses.replace(start, muav=start.muav.copy())
+    shifted.muav[0] = moved.muav
+    cov = np.linalg.inv(pcrb_trajectory(SC1, shifted.muav, shifted.delta, truth, np.linalg.inv(moved.covariance)))[1:]
+    np.testing.assert_allclose(ocp.covariance_scale(start, truth, moved), np.sqrt(np.einsum("tii->ti", cov)),
+                               rtol=1e-12)
+
+
+def test_the_iteration_budget_spans_the_trust_region_solves():
+    """max_iter is the budget of the whole solve: a later trust-region solve gets only what is left, and an
+    unboxed solve stopped by the budget or the wall-time limit reports it as Ipopt would."""
+    sc = Scenario().replace(horizon=3, **{"fleet.n_muav": 2, "fleet.n_cuav": 1})
+    truth = draw_realisation(sc, 0, 0).target_positions[:4]
+    zero = np.zeros((4, 2, 1))
+    boxed = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, trust_radius=0.5, max_iter=25))
+    sol = boxed.solve(static_plan(sc, 3), truth, admission=zero)
+    assert len(boxed.trace) >= 2 and sum(r["iterations"] for r in boxed.trace) == 25 == sol.plan.info.iterations
+    assert sol.plan.info.status == "Maximum_Iterations_Exceeded" and not sol.success
+    unboxed = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, trust_radius=None, max_iter=2))
+    sol = unboxed.solve(static_plan(sc, 3), truth, admission=zero)
+    assert sol.plan.info.status.startswith("Maximum_Iterations_Exceeded") and sol.plan.info.iterations == 2
+    late = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, trust_radius=None, max_wall_time=1e-5))
+    sol = late.solve(static_plan(sc, 3), truth, admission=zero)
+    assert sol.plan.info.status.startswith("Maximum_WallTime_Exceeded") and not sol.success
+    assert np.isfinite(sol.metrics.mean_rho)
+
+
+def test_a_built_nlp_is_stored_and_found_in_the_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    zero = np.zeros((3, 1, 1))
+    first = WholeHorizonOCP(SC1, 2, "fixed")
+    assert not first.cache_hit and len(list(tmp_path.rglob("nlp-*.npz"))) == 1
+    second = WholeHorizonOCP(SC1, 2, "fixed")
+    assert second.cache_hit
+    a, b = first.solve(static_plan(SC1, 2), truth, admission=zero), second.solve(static_plan(SC1, 2), truth,
+                                                                                  admission=zero)
+    np.testing.assert_array_equal(a.plan.muav, b.plan.muav)
+    assert a.objective == b.objective and a.plan.info.iterations == b.plan.info.iterations
+    np.testing.assert_array_equal(second.kinds, first.kinds)
+    with solver_cache.enabled(False):
+        assert not WholeHorizonOCP(SC1, 2, "fixed").cache_hit
+    assert not WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).cache_hit
+
+
+def test_a_jit_build_compiles_in_a_temporary_folder(monkeypatch, tmp_path):
+    """With jit, Ipopt's functions are compiled (gcc, -O1) in a fresh temporary folder, removed afterwards, so
+    nothing is written next to the current directory; without, the solver is made where the process is."""
+    made = []
+    real = ca.nlpsol
+
+    def spy(name, plugin, nlp, opts):
+        made.append((os.getcwd(), opts))
+        return real(name, plugin, nlp, {k: v for k, v in opts.items()
+                                        if k not in ("jit", "compiler", "jit_cleanup", "jit_options")})
+
+    monkeypatch.setattr(ca, "nlpsol", spy)
+    monkeypatch.chdir(tmp_path)
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, jit=True))
+    (folder, opts), = made
+    assert opts["jit"] is True and opts["compiler"] == "shell" and opts["jit_cleanup"] is True
+    assert opts["jit_options"] == {"flags": ["-O1"], "verbose": False}
+    assert os.path.basename(folder).startswith("rhao-bench-jit-") and folder != str(tmp_path)
+    assert not os.path.exists(folder) and os.getcwd() == str(tmp_path) and list(tmp_path.iterdir()) == []
+    assert ocp.solver_options is opts and not ocp.cache_hit
+    WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
+    assert made[1][0] == str(tmp_path) and "jit" not in made[1][1]
