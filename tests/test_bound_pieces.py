@@ -4,6 +4,7 @@ by hand, the information cap's recursion, the scaled relaxation against an unsca
 module's docstring, and the bound below brute force and monotone in the obvious directions."""
 
 import itertools
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -111,6 +112,16 @@ def test_every_cut_coefficient_by_hand(changes, xy, z):
             np.testing.assert_array_equal(cuts.cone[k, n], 0.0)
 
 
+def test_no_time_to_sense_gives_a_zero_cap_and_no_floor():
+    """A rate floor above every reachable capacity: delta_cap = 0, so no information and no vertical floor
+    (computed without a division warning)."""
+    sc = Scenario().replace(**{"fleet.n_muav": 2, "radio.rate_min": 1e9})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cuts = bm.path_cuts(sc, _path(sc, 3), 3)
+    assert np.all(cuts.delta_cap == 0) and np.all(cuts.floor == 0) and np.all(cuts.trace_scale > 0)
+
+
 def test_cone_cut_vanishes_once_the_disk_covers_the_target():
     sc = Scenario().replace(**{"fleet.n_muav": 1})
     q0 = sc.muav_initial[0]
@@ -130,17 +141,18 @@ def _rim_angle(w, radius, samples=200000):
 
 
 @pytest.mark.parametrize("w, radius", [((200.0, 50.0, 60.0), 25.0), ((80.0, -30.0, 50.0), 75.0),
-                                       ((0.0, 300.0, 10.0), 150.0), ((10.0, 0.0, 50.0), 40.0)])
+                                       ((0.0, 300.0, 10.0), 150.0), ((10.0, 0.0, 50.0), 40.0),
+                                       ((20.0, 0.0, 20.0), 28.0), ((20.0, 0.0, 20.0), 40.0)])
 def test_direction_cone_is_a_tight_upper_bound_on_the_disks_angle(w, radius):
     """W3 = u0 u0^T - cos^2(beta) I with beta at most the sampling allowance above the disk's largest angle
     (found here on 200000 rim points); W3 = 0 when that angle reaches 90 deg."""
     w = np.array(w)
-    w3 = bm._direction_cone(w[None, None], np.array([radius]), np.array([[np.linalg.norm(w) - radius]]))[0, 0]
+    d_lo = np.hypot(w[2], max(np.hypot(w[0], w[1]) - radius, 0.0))       # the disk's nearest point
+    w3 = bm._direction_cone(w[None, None], np.array([radius]), np.array([[d_lo]]))[0, 0]
     full = np.zeros((3, 3))
     full[np.triu_indices(3)] = w3
     full = full + np.triu(full, 1).T
     true = _rim_angle(w, radius)
-    d_lo = np.linalg.norm(w) - radius
     allowance = np.pi / 720 * radius / d_lo
     if true + allowance >= np.pi / 2:
         np.testing.assert_array_equal(w3, 0.0)
@@ -195,9 +207,11 @@ def test_information_cap_is_capped_where_a_muav_can_reach_the_target():
     """A target at the MUAVs' altitude inside a reachable disk: d_lo = 0, an unbounded trace cap, held at 1e12."""
     sc = Scenario().replace(**{"fleet.n_muav": 1})
     path = _path(sc, 2, xy=sc.muav_initial[0, :2] + [10.0, 0.0], z=sc.fleet.altitude)
-    cuts = bm.path_cuts(sc, path, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                                       # the zero ranges divide silently
+        cuts = bm.path_cuts(sc, path, 2)
+        cap = bm._information_cap(sc, cuts, 2)
     assert np.all(cuts.trace_scale == 0) and np.all(cuts.floor == 0)
-    cap = bm._information_cap(sc, cuts, 2)
     assert np.all(np.isfinite(cap))
     F, Q, J0 = model.dynamics(sc)
     np.testing.assert_allclose(np.diag(cap[1])[:3], np.diag(model.predict_fim(J0, F, Q))[:3] + 1e12, rtol=1e-12)
@@ -290,7 +304,7 @@ def test_the_bound_records_its_solve():
     assert same.value == pytest.approx(b.value, rel=1e-9)
     one = bm.lower_bound(sc, real.target_positions, horizon=1)
     assert one.slot_rho.shape == (2,) and one.value > b.value        # slot 1 alone: the least informed
-    with pytest.raises(ValueError, match=r"target path has shape \(2, 3\), expected \(3, 3\) or longer"):
+    with pytest.raises(ValueError, match=r"^target path has shape \(2, 3\), expected \(3, 3\) or longer$"):
         bm.lower_bound(sc, real.target_positions[:2])
     with pytest.raises(ValueError, match="target path has shape"):
         bm.lower_bound(sc, real.target_positions[:, :2])

@@ -109,7 +109,7 @@ def test_target_path_clairvoyant_is_the_truth_and_nominal_the_prior_mean():
     start = sc.target_initial_state + real.prior_error
     np.testing.assert_allclose(nominal, start[:3] + sc.tau * np.arange(4)[:, None] * start[3:], rtol=1e-13)
     assert target_path(sc, real, "nominal").shape == (6, 3)
-    with pytest.raises(ValueError, match="information = 'oracle': allowed one of clairvoyant, nominal"):
+    with pytest.raises(ValueError, match="^information = 'oracle': allowed one of clairvoyant, nominal$"):
         target_path(sc, real, "oracle")
 
 
@@ -238,9 +238,9 @@ def _params(ocp, path, admission=None):
 
 
 def test_wrong_mode_or_flow_is_refused():
-    with pytest.raises(ValueError, match="mode = 'both': allowed one of relaxed, fixed"):
+    with pytest.raises(ValueError, match="^mode = 'both': allowed one of relaxed, fixed$"):
         WholeHorizonOCP(SC, T, "both", NOCACHE)
-    with pytest.raises(ValueError, match="relaxed_flow = 'cubic'"):
+    with pytest.raises(ValueError, match="^relaxed_flow = 'cubic': allowed 'product' or 'linear'$"):
         WholeHorizonOCP(SC, T, "relaxed", dataclasses.replace(NOCACHE, relaxed_flow="cubic"))
 
 
@@ -314,7 +314,7 @@ def test_the_plan_of_a_vector_clips_to_the_bounds_and_snaps_small_admissions():
 
 def test_the_initial_guess_refuses_another_horizon():
     plan, truth = _charging_plan(horizon=T + 1)
-    with pytest.raises(ValueError, match=f"horizon {T + 1}, the OCP {T}"):
+    with pytest.raises(ValueError, match=f"^plan 'pursuit' has horizon {T + 1}, the OCP {T}$"):
         _ocp("fixed").initial_guess(plan, truth)
 
 
@@ -445,10 +445,12 @@ def test_a_fixed_solve_checks_its_schedule_and_its_initial_state():
     ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
     start = static_plan(SC1, 2)
     for bad in (np.zeros((2, 1, 1)), np.full((3, 1, 1), 1.5), np.full((3, 1, 1), -0.5)):
-        with pytest.raises(ValueError, match=r"admission must have shape \(3, 1, 1\) with entries in \[0, 1\]"):
+        with pytest.raises(ValueError, match=r"^admission must have shape \(3, 1, 1\) with entries in \[0, 1\]$"):
             ocp.solve(start, truth, admission=bad)
     moved = dataclasses.replace(InitialState.default(SC1), muav=SC1.muav_initial + [5.0, 0.0, 0.0])
-    with pytest.raises(ValueError, match="parametric_initial=True"):
+    folded = ("^this OCP was built with the scenario's initial state folded in; build it with "
+              r"OCPOptions\(parametric_initial=True\) to solve from another one$")
+    with pytest.raises(ValueError, match=folded):
         ocp.solve(start, truth, initial=moved)
     # the scenario's own state is accepted as it is
     sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)), initial=InitialState.default(SC1))
@@ -473,7 +475,8 @@ def test_a_parametric_solve_starts_from_the_given_state():
     np.testing.assert_array_equal(params, np.concatenate([moved.muav[:, :2].ravel(), moved.cuav[:, :2].ravel(),
                                                           moved.muav_battery / 1e3, moved.cuav_battery / 1e3,
                                                           moved.covariance[np.tril_indices(6)]]))
-    with pytest.raises(ValueError, match=r"initial state: positions must be \(1, 3\) and \(1, 3\)"):
+    shapes = r"^initial state: positions must be \(1, 3\) and \(1, 3\), the covariance \(6, 6\)$"
+    with pytest.raises(ValueError, match=shapes):
         ocp._initial_params(dataclasses.replace(moved, covariance=np.eye(3)))
 
 
@@ -565,3 +568,33 @@ def test_a_jit_build_compiles_in_a_temporary_folder(monkeypatch, tmp_path):
     assert ocp.solver_options is opts and not ocp.cache_hit
     WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
     assert made[1][0] == str(tmp_path) and "jit" not in made[1][1]
+
+
+def test_the_initial_guess_from_another_state():
+    """From a given initial state the batteries and covariances of the guess are those of the start moved to
+    that state; with the warm-start scale its scaled covariances have unit diagonal."""
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start",
+                                                                parametric_initial=True))
+    d = InitialState.default(SC1)
+    moved = dataclasses.replace(d, muav=d.muav + [0.0, 20.0, 0.0], muav_battery=d.muav_battery - 500.0,
+                                covariance=d.covariance * 0.5)
+    start = static_plan(SC1, 2)
+    start.muav[1:, 0, 0] += 10.0
+    x = ocp.initial_guess(start, truth, moved)
+    shifted = dataclasses.replace(start, muav=start.muav.copy())
+    shifted.muav[0] = moved.muav
+    m = evaluate(shifted, truth, SC1, initial=moved)
+    np.testing.assert_allclose(ocp.layout.get(x, "bm").ravel() * ENERGY, m.muav_battery[1:, 0], rtol=1e-12)
+    v = ocp.layout.get(x, "cov")
+    chol = np.zeros((2, 6, 6))
+    chol[:, np.tril_indices(6)[0], np.tril_indices(6)[1]] = v
+    np.testing.assert_allclose(np.einsum("tij,tij->ti", chol, chol), 1.0, rtol=1e-10)   # rows of unit norm
+
+
+def test_a_scenario_without_wpt_power_builds_and_guesses():
+    sc = SC1.replace(**{"energy.p_wpt_max": 0.0})
+    ocp = WholeHorizonOCP(sc, 2, "relaxed", NOCACHE)
+    plan = static_plan(sc, 2)
+    x = ocp.initial_guess(plan, np.tile(sc.target.initial_position, (3, 1)))
+    assert not ocp.layout.get(x, "p").any() and np.all(np.isfinite(x))
