@@ -349,3 +349,52 @@ def test_the_bound_rises_as_the_relaxation_tightens(field, values):
         assert b.certified
         out.append(b.value)
     assert out[0] < out[1] < out[2]
+
+
+def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement():
+    """In `_relaxation`'s congruence-scaled variables, each cut evaluated at a measurement M~ is the cut of
+    `Cuts` at M = diag(s) M~ diag(s), s = sqrt(diag J_cap[t])[:3] (slot by slot, MUAV by MUAV, in the order the
+    constraints are built: the LMI and the objective's Schur block, then per MUAV the trace cap, both vertical
+    shares, the two cones of the floor, the bearing cone and the direction cone)."""
+    sc = Scenario().replace(horizon=2, **{"fleet.n_muav": 2})
+    T, N = 2, 2
+    path = _path(sc, T, velocity=(5.0, 2.0))
+    cuts = bm.path_cuts(sc, path, T)
+    problem, _ = bm._relaxation(sc, cuts, T)
+    cons = problem.constraints
+    assert len(cons) == T * (2 + 7 * N)
+    cap = bm._information_cap(sc, cuts, T)
+    rng = np.random.default_rng(2)
+
+    def side(con):                                   # cvxpy keeps `a <= b` as args (a, b)
+        return con.args[0].value, con.args[1].value
+
+    for k, n in itertools.product(range(T), range(N)):
+        base = k * (2 + 7 * N) + 2 + 7 * n
+        (ms,) = {v for v in cons[base].variables() if v.shape == (3, 3)}
+        a = rng.standard_normal((3, 3))
+        ms.value = a @ a.T + np.eye(3)
+        s = np.sqrt(np.diag(cap[k + 1]))[:3]
+        M = np.diag(s) @ ms.value @ np.diag(s)
+        c, hh, mzz = np.trace(M), M[0, 0] + M[1, 1], M[2, 2]
+        lo, hi = side(cons[base])
+        assert lo == pytest.approx(cuts.trace_scale[k, n] * c, rel=1e-9) and hi == cuts.delta_cap[k, n]
+        share = (cuts.h_lo2[k, n] * mzz, cuts.dz2[k, n] * hh, cuts.h_hi2[k, n] * mzz)
+        assert side(cons[base + 1]) == (pytest.approx(share[0], rel=1e-9), pytest.approx(share[1], rel=1e-9))
+        assert side(cons[base + 2]) == (pytest.approx(share[1], rel=1e-9), pytest.approx(share[2], rel=1e-9))
+        (root,) = {v for v in cons[base + 3].variables() if v.shape == ()}
+        root.value = 0.7
+        g = cuts.floor[k, n] * c
+        lo, hi = side(cons[base + 3])
+        assert lo == pytest.approx(0.49, rel=1e-12) and hi == pytest.approx(g, rel=1e-9)
+        lo, hi = side(cons[base + 4])
+        assert lo == pytest.approx(g ** 2 / 0.7, rel=1e-9) and hi == pytest.approx(mzz, rel=1e-9)
+        w = cuts.cone[k, n]
+        lo, hi = side(cons[base + 5])
+        assert hi - lo == pytest.approx(w[0] * M[0, 0] + 2 * w[1] * M[0, 1] + w[2] * M[1, 1], rel=1e-9, abs=1e-12)
+        w3 = np.zeros((3, 3))
+        w3[np.triu_indices(3)] = cuts.cone3[k, n]
+        w3 = w3 + np.triu(w3, 1).T
+        lo, hi = side(cons[base + 6])
+        assert hi - lo == pytest.approx(np.sum(w3 * M), rel=1e-9, abs=1e-12)
+    assert np.any(cuts.cone[..., 1] != 0)                                  # the xy coefficient is exercised
