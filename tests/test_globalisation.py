@@ -154,3 +154,16 @@ def test_the_wall_time_limit_ends_the_loop_with_its_status():
     fake, _ = _fake([_it(9.0, x=(1.0, 0, 0, 0), iterations=3)], max_wall_time=0.0)
     out = _run(fake)
     assert out.status == "Maximum_WallTime_Exceeded" and not out.success and out.f == 9.0 and out.iterations == 3
+
+
+def test_the_callback_counts_the_tolerance_as_feasible_and_keeps_the_multipliers():
+    cb = _BestIterate(2, 1, 0, TOL)
+    cb.reset(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), np.array([0.0]), np.array([0.0]))
+    lam_x, lam_g = np.array([0.25, -0.5]), np.array([3.0])
+    cb.eval([np.array([0.1, 0.2]), np.array([4.0]), np.array([TOL]), lam_x, lam_g, np.zeros(0)])
+    f, x, kept_x, kept_g, k = cb.best
+    assert (f, k) == (4.0, 0) and x.tolist() == [0.1, 0.2]
+    np.testing.assert_array_equal(kept_x, lam_x)
+    np.testing.assert_array_equal(kept_g, lam_g)
+    lam_x[0] = 9.0                                                       # copies, not views
+    assert kept_x[0] == 0.25

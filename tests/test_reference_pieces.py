@@ -25,14 +25,16 @@ def _still_target(sc, xy, horizon):
 # pursuit_plan
 # ---------------------------------------------------------------------------------------------
 
-def test_pursuit_closes_in_at_full_speed_then_holds_the_ring():
-    """One MUAV 200 m east of a still target, ring radius 50 m: 25 m per slot due west for 6 slots, then
-    on the ring (150 m from the start) for good; delta = delta* every slot; the CUAV hovers, no WPT."""
+@pytest.mark.parametrize("tau", [1.0, 2.0])
+def test_pursuit_closes_in_at_full_speed_then_holds_the_ring(tau):
+    """One MUAV 200 m east of a still target, ring radius 50 m: v_max tau per slot due west, then on the ring
+    (150 m from the start) for good; delta = delta* every slot; the CUAV hovers, no WPT."""
+    SC1 = globals()["SC1"].replace(tau=tau)
     q0 = SC1.muav_initial[0]
     path = _still_target(SC1, q0[:2] - [200.0, 0.0], 10)
     plan = ref.pursuit_plan(SC1, path, 10, radius=50.0, method="chase")
     assert plan.method == "chase" and plan.horizon == 10
-    step = SC1.fleet.v_max_muav * SC1.tau                                     # 25 m
+    step = SC1.fleet.v_max_muav * tau                                         # 25 or 50 m
     expect_x = q0[0] - np.minimum(step * np.arange(11), 150.0)
     np.testing.assert_allclose(plan.muav[:, 0, 0], expect_x, atol=1e-9)
     np.testing.assert_allclose(plan.muav[:, 0, 1], q0[1], atol=1e-9)
@@ -135,10 +137,11 @@ def test_diverse_starts_lay_bearings_out_in_the_documented_sequence(monkeypatch,
 # rendezvous_plan
 # ---------------------------------------------------------------------------------------------
 
-def test_rendezvous_flies_each_cuav_to_its_next_partner_then_hovers():
+@pytest.mark.parametrize("tau", [1.0, 2.0])
+def test_rendezvous_flies_each_cuav_to_its_next_partner_then_hovers(tau):
     """CUAV 0 is admitted to MUAV 0 in slot 4 only: it flies at v_max^c straight at MUAV 0's slot-4 position,
     arrives there and hovers after; CUAV 1 has no admission and hovers at its start."""
-    sc = Scenario().replace(horizon=8, **{"fleet.n_muav": 1, "fleet.n_cuav": 2})
+    sc = Scenario().replace(horizon=8, tau=tau, **{"fleet.n_muav": 1, "fleet.n_cuav": 2})
     plan = static_plan(sc, 8)
     plan.muav[1:, 0, 0] += np.arange(1, 9) * 5.0                          # MUAV 0 drifts east 5 m per slot
     admission = np.zeros((9, 1, 2))
@@ -333,6 +336,8 @@ def test_best_of_keeps_a_start_clearly_better_than_every_solve(truth2):
     row0[0] = 1.0
     ocp, _ = _fake_ocp([_solution(worse, truth2)] * 2)
     assert ref.best_of(ocp, [worse, good], truth2, admission=row0).plan.method == "ocp-fixed"
+    ocp, _ = _fake_ocp([_solution(worse, truth2)] * 2)                   # a start of the kept schedule after one
+    assert ref.best_of(ocp, [first, good], truth2, admission=row0).plan.method == "ocp-fixed"   # that is not
     ocp, _ = _fake_ocp([_solution(worse, truth2)] * 2, mode="relaxed")
     assert ref.best_of(ocp, [worse, good], truth2, admission=schedule).plan.method == "ocp-relaxed"
     # a start better by less than 1e-6 relative does not replace the solve
@@ -499,12 +504,17 @@ def test_solve_references_in_one_mode_only(solves):
     refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("relaxed",), starts=0)
     assert set(refs) == {"ocp-relaxed", "ocp-rounded"}
     assert [c.mode for c in solves[3:]] == ["fixed", "relaxed", "fixed"]
+    longer = SCR.replace(horizon=4)                                         # the horizon argument wins
+    refs = ref.solve_references(longer, draw_realisation(longer, 0, 1), _rhao_like(SCR, real, 2), modes=("fixed",),
+                                starts=0, horizon=2)
+    assert refs["ocp-fixed"].horizon == 2
 
 
 def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
     """No MUAV can fly T slots on its charge: the pursuit and diverse starts take the first schedule start's
     schedule, with CUAVs re-routed to it; with no schedule start there is no base solve at all."""
     from ocp import draw_realisation
+    from ocp.transcription import target_path
 
     q0 = Scenario().replace(**{"fleet.n_muav": 1}).muav_initial[0]
     sc = SCR.replace(**{"energy.muav_battery_init": 200.0, "fleet.cuav_initial_xy": [[q0[0] + 30, q0[1]]]})
@@ -512,10 +522,16 @@ def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
     real = draw_realisation(sc, 0, 0)
     lead = static_plan(sc, 2, "lead")
     lead.admission[1:], lead.wpt_power[1:] = 1.0, 300.0
-    refs = ref.solve_references(sc, real, lead, modes=("fixed",), schedule_starts=[lead], starts=1)
+    refs = ref.solve_references(sc, real, lead, modes=("fixed",), schedule_starts=[lead], starts=1,
+                                information="nominal")
     bases = solves[:3]
     assert [c.start.method for c in bases] == ["rendezvous", "rendezvous", "lead"]
+    nominal = target_path(sc, real, "nominal", 2)
+    for c in solves:
+        np.testing.assert_array_equal(c.fim_path, nominal)
+        np.testing.assert_array_equal(c.truth, real.target_positions[:3])
     for c in bases:
+        assert c.method == "ocp-rounded"
         np.testing.assert_array_equal(c.start.admission, lead.admission)
         np.testing.assert_array_equal(c.start.wpt_power, lead.wpt_power)
         assert c.admission is None

@@ -195,6 +195,9 @@ def test_solution_feasibility_reads_the_evaluated_residuals():
     assert not sol.feasible() and sol.feasible(ignore=("C8",))
     m.fault = "rho is not finite"
     assert not sol.feasible(ignore=("C8",))
+    plan.delta[2, 0] = -1e-6                                                    # exactly at the tolerance: holds
+    sol.metrics = evaluate(plan, np.tile(sc.target.initial_position, (3, 1)), sc)
+    assert sol.worst_violation() == ("C8", 1e-6) and sol.feasible()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -577,15 +580,16 @@ def test_the_initial_guess_from_another_state():
     ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start",
                                                                 parametric_initial=True))
     d = InitialState.default(SC1)
-    moved = dataclasses.replace(d, muav=d.muav + [0.0, 20.0, 0.0], muav_battery=d.muav_battery - 500.0,
-                                covariance=d.covariance * 0.5)
+    moved = dataclasses.replace(d, muav=d.muav + [0.0, 20.0, 0.0], cuav=d.cuav + [-15.0, 0.0, 0.0],
+                                muav_battery=d.muav_battery - 500.0, covariance=d.covariance * 0.5)
     start = static_plan(SC1, 2)
     start.muav[1:, 0, 0] += 10.0
     x = ocp.initial_guess(start, truth, moved)
-    shifted = dataclasses.replace(start, muav=start.muav.copy())
-    shifted.muav[0] = moved.muav
+    shifted = dataclasses.replace(start, muav=start.muav.copy(), cuav=start.cuav.copy())
+    shifted.muav[0], shifted.cuav[0] = moved.muav, moved.cuav
     m = evaluate(shifted, truth, SC1, initial=moved)
     np.testing.assert_allclose(ocp.layout.get(x, "bm").ravel() * ENERGY, m.muav_battery[1:, 0], rtol=1e-12)
+    np.testing.assert_allclose(ocp.layout.get(x, "bc").ravel() * ENERGY, m.cuav_battery[1:, 0], rtol=1e-12)
     v = ocp.layout.get(x, "cov")
     chol = np.zeros((2, 6, 6))
     chol[:, np.tril_indices(6)[0], np.tril_indices(6)[1]] = v
@@ -598,3 +602,68 @@ def test_a_scenario_without_wpt_power_builds_and_guesses():
     plan = static_plan(sc, 2)
     x = ocp.initial_guess(plan, np.tile(sc.target.initial_position, (3, 1)))
     assert not ocp.layout.get(x, "p").any() and np.all(np.isfinite(x))
+
+
+def test_a_parametric_nlp_reads_its_initial_state_from_the_parameters():
+    """Two MUAVs, two CUAVs, a full prior covariance: at a plan's vector the parametric NLP's objective is the
+    evaluator's mean rho from that state, and the lifted recursion and batteries hold."""
+    ocp = WholeHorizonOCP(SC, T, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True))
+    plan, truth = _charging_plan()
+    d = InitialState.default(SC)
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal((6, 6))
+    moved = dataclasses.replace(d, muav=d.muav + [4.0, -3.0, 0.0], cuav=d.cuav + [2.0, 1.0, 0.0],
+                                muav_battery=d.muav_battery - [100.0, 300.0], cuav_battery=d.cuav_battery - [50.0, 0.0],
+                                covariance=d.covariance + 0.2 * a @ a.T)
+    plan.muav[0], plan.cuav[0] = moved.muav, moved.cuav
+    x = ocp.initial_guess(plan, truth, moved)
+    p = np.concatenate([_params(ocp, truth, plan.admission), ocp._initial_params(moved)])
+    m = evaluate(plan, truth, SC, initial=moved)
+    assert float(ocp._objective(x, p)) == pytest.approx(m.mean_rho, rel=1e-10)
+    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
+    assert np.abs(g[ocp.kinds == "pcrb"]).max() <= 1e-9 and np.abs(g[ocp.kinds == "battery"]).max() <= 1e-9
+
+
+def test_the_lifted_rows_are_the_scaled_posterior_residual_off_the_recursion():
+    """With slot 1's covariance factor replaced by the identity, its 21 rows are the lower triangle of
+    D^-1 (P + (Pp J_M P + P J_M Pp) / 2 - Pp) D^-1 at P = D D (D the nominal scale), in numpy's tril order."""
+    ocp = _ocp("fixed")
+    plan, truth = _charging_plan()
+    x = ocp.initial_guess(plan, truth)
+    v = ocp.layout.get(x, "cov").copy()
+    v[0] = np.eye(6)[np.tril_indices(6)]
+    ocp.layout.put(x, "cov", v)
+    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, _params(ocp, truth, plan.admission)))
+    D = np.diag(ocp._cov_scale[0])
+    F, Q, J0 = model.dynamics(SC)
+    P = D @ D
+    j_meas = model.measurement_fim(plan.muav[1], truth[1], plan.delta[1], SC.radio)
+    Di = np.linalg.inv(D)
+    res = Di @ posterior_residual(P, predict_covariance(np.linalg.inv(J0), F, Q), j_meas) @ Di
+    np.testing.assert_allclose(g[ocp.kinds == "pcrb"][:21], res[np.tril_indices(6)], rtol=1e-9, atol=1e-12)
+
+
+def test_a_fixed_solve_bounds_the_admitted_pairs_and_passes_its_parameters(monkeypatch):
+    """The solve's bounds: p <= a (units of P^max) and C5b <= 0 where a pair is admitted, lifted where it is
+    not; its parameters: the FIM path, the schedule, the initial state and the warm start's own scale."""
+    sc = SC
+    ocp = WholeHorizonOCP(sc, T, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True,
+                                                              cov_scale="warm-start"))
+    plan, truth = _charging_plan()
+    d = InitialState.default(sc)
+    moved = dataclasses.replace(d, covariance=d.covariance * 0.5)
+    seen = []
+    monkeypatch.setattr(ocp, "_trust_region", lambda x0, p, ubx, ubg, duals: seen.append((p, ubx, ubg)) or
+                        WholeHorizonOCP._trust_region(ocp, x0, p, ubx, ubg, duals))
+    schedule = plan.admission.copy()
+    schedule[0] = 1.0                                                          # row 0 is ignored
+    sol = ocp.solve(plan, truth, admission=schedule, initial=moved)
+    (p, ubx, ubg), = seen
+    a = plan.admission[1:]
+    np.testing.assert_array_equal(ubx[ocp.layout.index["p"]], a.reshape(T, -1))
+    np.testing.assert_array_equal(ubg[ocp._c5b_rows], np.where(a.ravel() > 0, 0.0, np.inf))
+    scale = ocp.covariance_scale(plan, truth, moved)
+    np.testing.assert_array_equal(p, np.concatenate([truth[1:].ravel(), a.ravel(), ocp._initial_params(moved),
+                                                     scale.ravel()]))
+    assert not np.allclose(scale, ocp.covariance_scale(plan, truth))
+    np.testing.assert_array_equal(sol.plan.admission[1:], a)
