@@ -188,6 +188,8 @@ def test_measurement_fim_goes_symbolic_when_only_the_splits_are_symbols():
                                rtol=1e-13, atol=0)
     with pytest.raises(ValueError):
         model.measurement_fim([ca.DM(q) for q in qs], xi, [d[0], d[1], d[0]], R)
+    with pytest.raises(ValueError, match=r"allowed \(N, 3\) and \(N,\), N >= 1$"):
+        model.measurement_fim([], xi, [], R)                                   # no MUAV, as lists
     with pytest.raises(ValueError, match=r"^measurement_fim: positions of shape \(2, 3\) with splits of shape \(1,\): "
                                            r"allowed \(N, 3\) and \(N,\), N >= 1$"):
         model.measurement_fim(np.array(qs), xi, np.array([0.3]), R)

@@ -488,6 +488,10 @@ def test_the_horizon_argument_overrides_the_scenarios():
     ocp = WholeHorizonOCP(sc, np.int64(2), "fixed", NOCACHE)
     assert ocp.horizon == 2 and isinstance(ocp.horizon, int)
     assert ocp.layout.index["cov"].shape == (2, 21) and ocp._cov_scale.shape == (2, 6)
+    plan = static_plan(sc, 2)
+    back = ocp._plan(ocp.initial_guess(plan, np.tile(sc.target.initial_position, (3, 1))), plan.admission, "back")
+    assert back.horizon == 2
+    np.testing.assert_allclose(back.muav, plan.muav, rtol=1e-15)
 
 
 def test_a_warm_start_scaled_solve_from_another_state():
@@ -539,6 +543,9 @@ def test_a_built_nlp_is_stored_and_found_in_the_cache(tmp_path, monkeypatch):
     assert not first.cache_hit and len(list(tmp_path.rglob("nlp-*.npz"))) == 1
     second = WholeHorizonOCP(SC1, 2, "fixed")
     assert second.cache_hit
+    functions, arrays = solver_cache.load(solver_cache.key_material(SC1, 2, "fixed", OCPOptions()))
+    assert set(functions) == {"nlp", "objective", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"}   # derivatives kept
+    assert set(arrays) == {"lbg", "ubg", "kinds"}
     a, b = first.solve(static_plan(SC1, 2), truth, admission=zero), second.solve(static_plan(SC1, 2), truth,
                                                                                   admission=zero)
     np.testing.assert_array_equal(a.plan.muav, b.plan.muav)
