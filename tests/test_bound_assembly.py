@@ -246,3 +246,14 @@ def test_the_default_run_that_stalled_at_a_residual_tolerance_of_1e_7_certifies(
     b = lower_bound(sc, draw_realisation(sc, 0, 8))
     assert b.status == "Solved" and b.certified
     assert b.dual_residual <= bound_module.SOLVER_OPTIONS["tol_feas"] and b.duality_gap <= 1e-7 * b.value
+
+
+def test_an_almost_solved_bound_keeps_its_objectives_but_certifies_nothing(monkeypatch):
+    """The same run at tol_feas = 1e-7 ends AlmostSolved: no value, but both objectives and the residuals of
+    the iterate are recorded."""
+    monkeypatch.setitem(bound_module.SOLVER_OPTIONS, "tol_feas", 1e-7)
+    sc = Scenario()
+    b = lower_bound(sc, draw_realisation(sc, 0, 8))
+    assert b.status == "AlmostSolved" and not b.certified and np.isnan(b.value)
+    assert np.isfinite(b.primal) and b.primal - b.duality_gap == pytest.approx(b.primal, rel=1e-6)
+    assert b.dual_residual > 1e-7 and np.isnan(b.slot_rho[1:]).all()

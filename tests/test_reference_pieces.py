@@ -541,3 +541,31 @@ def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
     assert [c.start.method for c in solves] == ["rendezvous", "lead"]          # only ocp-fixed's two solves
     np.testing.assert_array_equal(solves[0].start.muav, ref.pursuit_plan(sc, real.target_positions[:3], 2).muav)
     assert refs["ocp-fixed"].info.local_optima == ()
+
+
+def test_a_solve_exactly_at_good_enough_stops_the_multi_start(solves):
+    """`good_enough` is inclusive: a base solve whose mean rho equals it ends the base's multi-start."""
+    from ocp import draw_realisation
+
+    real = draw_realisation(SCR, 0, 0)
+    rhao = _rhao_like(SCR, real, 2)
+    ref.solve_references(SCR, real, rhao, modes=("fixed",), starts=2)
+    first_base, fixed = solves[0].sol, [c.sol.metrics.mean_rho for c in solves[3:]]
+    assert first_base.feasible() and len(fixed) == 2
+    at = first_base.metrics.mean_rho
+    solves.clear()
+    refs = ref.solve_references(SCR, real, rhao, modes=("fixed",), starts=2, good_enough=at)
+    assert refs["ocp-fixed"].info.local_optima == (at,)
+    # the first base solve only, then ocp-fixed's starts: both, unless the first is at or below `at`
+    assert len(solves) == 1 + (1 if fixed[0] <= at else 2)
+
+
+def test_a_horizon_shorter_than_the_scenarios_builds_every_nlp_for_it(solves):
+    from ocp import draw_realisation
+
+    sc = SCR.replace(horizon=3)
+    real = draw_realisation(sc, 0, 0)
+    rhao = _rhao_like(sc, real, 2)
+    refs = ref.solve_references(sc, real, rhao, starts=0, horizon=2)
+    assert {c.mode for c in solves} == {"fixed", "relaxed"}
+    assert all(p.horizon == 2 for p in refs.values())
