@@ -63,7 +63,7 @@ class Task:
 def task_of(args, sc: Scenario, run: int) -> Task:
     """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
     return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
-                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, cache=getattr(args, "cache", True))
+                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, cache=args.cache)
 
 
 @dataclass

@@ -215,7 +215,7 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
     for s in starts:
         solutions.append(ocp.solve(s, truth, fim_path, admission, method))
         solved.append(s)
-        if solutions[-1].feasible(ignore) and solutions[-1].metrics.mean_rho <= good_enough:
+        if _good_enough(solutions[-1], good_enough, ignore):
             break
     wall, iters = sum(s.plan.info.wall_time for s in solutions), sum(s.plan.info.iterations for s in solutions)
 
@@ -237,6 +237,12 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
             best = kept
     best.plan.info = dataclasses.replace(best.plan.info, wall_time=wall, iterations=iters)
     return best
+
+
+def _good_enough(sol: OCPSolution, good_enough: float, ignore: tuple[str, ...] = ()) -> bool:
+    """The stop rule of a multi-start: `sol` is feasible (but for `ignore`) and its evaluated mean rho on the
+    true path is at most `good_enough`."""
+    return sol.feasible(ignore) and sol.metrics.mean_rho <= good_enough
 
 
 def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, method: str,
@@ -310,7 +316,7 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     bases = []
     for start, admission in _base_starts(sc, path, T, pursuit, rhao_plan, schedule_starts, starts):
         bases.append(fixed_ocp.solve(start, truth, path, admission, method="ocp-rounded"))
-        if bases[-1].feasible() and bases[-1].metrics.mean_rho <= good_enough:
+        if _good_enough(bases[-1], good_enough):
             break
     optima = tuple(b.metrics.mean_rho if b.feasible() else np.nan for b in bases)
     spent = [b.plan.info for b in bases]                           # solves every reference builds on
