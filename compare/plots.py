@@ -43,7 +43,8 @@ def _num(x: float) -> str:
     """Three significant digits, without an exponent from 1e-3 up."""
     if not np.isfinite(x):
         return "n/a"
-    return f"{x:,.0f}" if abs(x) >= 1000 else f"{x:.3g}" if abs(x) >= 1e-3 or x == 0 else f"{x:.2g}"
+    # from 999.5 up, three significant digits round to 1000, which `.3g` would print as 1e+03
+    return f"{x:,.0f}" if abs(x) >= 999.5 else f"{x:.3g}" if abs(x) >= 1e-3 or x == 0 else f"{x:.2g}"
 
 
 def _pct(x: float) -> str:
