@@ -71,7 +71,7 @@ def references(runs: pd.DataFrame) -> tuple[pd.Series, bool]:
             return ref, True
     finite = runs[np.isfinite(runs["mean_rho"].to_numpy(float))]
     if finite.empty:
-        return pd.Series(dtype=str), False
+        return pd.Series(dtype=str, index=pd.Index([], name="run"), name="method"), False
     return finite.loc[finite.groupby("run")["mean_rho"].idxmin()].set_index("run")["method"], False
 
 

@@ -12,6 +12,7 @@ import pandas as pd
 from matplotlib.colors import to_rgba
 
 from compare import plots, tables
+from ocp import Scenario
 
 T = 4
 RUNS = 2
@@ -115,6 +116,21 @@ def _excess(per_slot, m, column):
 
 
 
+def test_when_every_method_raised_and_there_is_no_reference_the_figures_say_so():
+    """`--ocp none` and every run of every method an error row: no scores, nothing to measure against."""
+    runs = tables.add_gaps(pd.DataFrame([tables.error_row(m, r, "error: boom") for m in ("rhao", "mine")
+                                         for r in range(RUNS)]))
+    ref, is_ocp = plots.references(runs)
+    assert ref.empty and not is_ocp
+    assert plots.tiers(runs) == []
+    per_slot = pd.DataFrame(columns=tables.PER_SLOT_COLUMNS)
+    traj = pd.DataFrame(columns=tables.TRAJECTORY_COLUMNS)
+    figs = plots.figures(per_slot, runs, traj, Scenario(), ["rhao", "mine"])
+    for name, text in (("rho.png", "no run has a reference to measure against"),
+                       ("pos_bound.png", "no run has a reference to measure against"),
+                       ("gap.png", "no OCP reference (--ocp none): no gaps to draw")):
+        ax, = figs[name].axes
+        assert not ax.axison and ax.texts[0].get_text() == text, name
 
 
 
