@@ -210,3 +210,176 @@ def test_task_toml_and_the_runs_of_a_store(tmp_path):
         other = [dataclasses.replace(t, seed=4) for t in tasks]
         done, elapsed, rejected = checkpoint.load_runs(store, other)
         assert done == {} and elapsed == 0.0 and set(rejected) == {0, 2}
+
+
+# ---------------------------------------------------------------------------------------------
+# The partial folder's names, its lock, and what a damaged store reports
+# ---------------------------------------------------------------------------------------------
+
+def test_the_fingerprint_is_the_sha256_of_the_documented_task_document():
+    import hashlib
+
+    from ocp.scenario import scenario_to_dict
+    sc = Scenario().replace(horizon=2)
+    task = Task(sc, 5, 3, ("rhao", "b1-static"), "fixed", "nominal", 60.0, 300, True, 4, 0.25)
+    doc = {"scenario": scenario_to_dict(sc), "seed": 5, "run": 3, "methods": ["rhao", "b1-static"], "ocp": "fixed",
+           "information": "nominal", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": True, "ocp_starts": 4,
+           "ocp_gap_tol": 0.25}
+    want = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+    assert task_fingerprint(task) == want
+    extra = {"point": 2, "values": ["3", "'a'"]}
+    assert task_fingerprint(task, **extra) == hashlib.sha256(json.dumps(doc | extra, sort_keys=True).encode()
+                                                             ).hexdigest()
+    # a value JSON cannot hold is hashed by its repr, not refused
+    assert task_fingerprint(task, point=(1, 2)) == task_fingerprint(task, point=[1, 2])
+    assert len(task_fingerprint(task, when=Scenario)) == 64
+
+
+def test_partial_and_output_folder_names(tmp_path):
+    out = tmp_path / "results"
+    assert checkpoint.partial_folder(out) == tmp_path / "results.partial"
+    assert checkpoint.output_folder(tmp_path / "results.partial") == out
+    assert checkpoint.output_folder(out) == out
+    assert checkpoint.output_folder(tmp_path / "a.partial.partial") == tmp_path / "a.partial"
+    assert checkpoint.run_key(7) == "run-00007" and checkpoint.run_key(12345) == "run-12345"
+    assert checkpoint.sha256(b"abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+
+
+def test_atomic_write_leaves_the_file_and_nothing_else(tmp_path):
+    path = tmp_path / "f.json"
+    checkpoint.atomic_write(path, b"one")
+    checkpoint.atomic_write(path, b"two")
+    assert path.read_bytes() == b"two" and [p.name for p in tmp_path.iterdir()] == ["f.json"]
+
+
+def test_a_store_holds_its_lock_until_closed_and_a_refused_open_releases_it(tmp_path):
+    import os
+    folder = tmp_path / "p.partial"
+    store = Store.create(folder, "sweep", "task.json", b"{}")
+    assert engine.is_locked(folder) == str(os.getpid())
+    assert sorted(p.name for p in folder.iterdir()) == ["checkpoint.json", "lock", "runs", "task.json"]
+    meta = json.loads((folder / checkpoint.MANIFEST).read_text())
+    assert meta == {"tool": "rhao-bench", "format": checkpoint.FORMAT, "command": "sweep", "task_file": "task.json",
+                    "task_sha256": checkpoint.sha256(b"{}")}
+    with pytest.raises(engine.FolderInUse):
+        Store.open(folder, "sweep")
+    store.close()
+    assert engine.is_locked(folder) is None
+    with pytest.raises(FileExistsError):
+        Store.create(folder, "sweep", "task.json", b"{}")
+    with pytest.raises(CheckpointError, match=r"holds a sweep: resume it with 'compare sweep --resume'"):
+        Store.open(folder, "compare")
+    assert engine.is_locked(folder) is None                     # the refusal let go of the lock
+    with Store.open(folder, "sweep") as store:
+        assert store.task() == b"{}" and store.task_name == "task.json"
+        assert engine.is_locked(folder) == str(os.getpid())
+    assert engine.is_locked(folder) is None
+    store = Store.open(folder, "sweep")
+    store.remove()
+    assert not folder.exists()
+
+
+def test_verify_reads_the_task_file_from_the_folder_only(tmp_path):
+    folder = tmp_path / "p.partial"
+    Store.create(folder, "compare", "task.toml", b"horizon = 2\n").close()
+    manifest = folder / checkpoint.MANIFEST
+    meta = json.loads(manifest.read_text())
+    (tmp_path / "task.toml").write_bytes(b"horizon = 2\n")
+    manifest.write_text(json.dumps(meta | {"task_file": "../task.toml"}))
+    assert Store.verify(folder, "compare") == "task.toml"          # the folder's own copy, not the sibling
+    (folder / "task.toml").unlink()
+    with pytest.raises(CheckpointError) as e:
+        Store.verify(folder, "compare")
+    assert str(e.value) == (f"{folder / 'task.toml'} does not match the hash in {manifest} (edited or damaged): "
+                            "refusing to resume; delete the partial folder and start afresh")
+    for broken in (json.dumps({k: v for k, v in meta.items() if k != "task_sha256"}), "[1]", "null"):
+        manifest.write_text(broken)
+        with pytest.raises(CheckpointError) as e:
+            Store.verify(folder, "compare")
+        assert str(e.value) == (f"{manifest} is missing or damaged (or {folder} was written by an older version); "
+                                f"delete {folder} and start afresh")
+    manifest.write_text(json.dumps(meta | {"format": 3}))
+    with pytest.raises(CheckpointError) as e:
+        Store.verify(folder, "compare")
+    assert str(e.value) == (f"{folder}: written by another version of compare (checkpoint format 3, this one reads "
+                            f"{checkpoint.FORMAT}); delete it and start afresh")
+    manifest.unlink()
+    with pytest.raises(CheckpointError, match="is missing or damaged"):
+        Store.verify(folder, "compare")
+
+
+def test_save_replaces_a_run_and_recreates_a_deleted_runs_folder(tmp_path):
+    store = Store.create(tmp_path / "p.partial", "compare", "task.toml", b"")
+    runs = tmp_path / "p.partial" / "runs"
+    store.save("run-00000", "A", FRAMES, 1.0)
+    store.save("run-00000", "B", {"u": pd.DataFrame({"v": [2.5]})}, 3.0)
+    loaded, why = store.load("run-00000", "B")
+    assert why == "" and list(loaded.frames) == ["u"] and loaded.elapsed == 3.0
+    assert sorted(p.name for p in (runs / "run-00000").iterdir()) == ["manifest.json", "u.csv"]
+    meta = json.loads((runs / "run-00000" / "manifest.json").read_text())
+    assert meta["format"] == checkpoint.FORMAT and meta["key"] == "run-00000" and meta["fingerprint"] == "B"
+    shutil.rmtree(runs)
+    store.save("run-00001", "A", FRAMES, 2.0)
+    assert [p.name for p in runs.iterdir()] == ["run-00001"]           # no temporary folder left behind
+    store.close()
+
+
+@pytest.mark.parametrize("damage", ["manifest", "frame", "elapsed", "columns", "unparsable"])
+def test_a_damaged_run_is_reported_damaged(tmp_path, damage):
+    store = Store.create(tmp_path / "p.partial", "compare", "task.toml", b"")
+    store.save("run-00000", "A", FRAMES, 1.0)
+    folder = tmp_path / "p.partial" / "runs" / "run-00000"
+    meta = json.loads((folder / "manifest.json").read_text())
+    if damage == "manifest":
+        (folder / "manifest.json").write_text("{not json")
+    elif damage == "frame":
+        (folder / "t.csv").unlink()
+    elif damage == "elapsed":
+        (folder / "manifest.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "elapsed"}))
+    elif damage == "columns":
+        spec = meta["frames"]["t"]
+        spec["columns"] = ["a", "b", "c", "e"]
+        (folder / "manifest.json").write_text(json.dumps(meta))
+    else:
+        csv = folder / "t.csv"
+        csv.write_bytes(b'a,b\n"1,2\n')
+        meta["frames"]["t"]["sha256"] = checkpoint.sha256(csv.read_bytes())
+        (folder / "manifest.json").write_text(json.dumps(meta))
+    assert store.load("run-00000", "A") == (None, "damaged")
+    store.close()
+
+
+def test_read_frame_refuses_a_file_that_does_not_match(tmp_path):
+    spec = checkpoint.write_frame(FRAMES["t"], tmp_path / "t.csv")
+    assert spec["dtypes"] == ["float64", "string", "Int64", "bool"]
+    assert spec["sha256"] == checkpoint.sha256((tmp_path / "t.csv").read_bytes())
+    with pytest.raises(ValueError, match=r"^t.csv: content does not match its hash$"):
+        checkpoint.read_frame(tmp_path / "t.csv", spec | {"sha256": "0" * 64})
+    with pytest.raises(ValueError, match=r"^t.csv: columns differ from the manifest$"):
+        checkpoint.read_frame(tmp_path / "t.csv", spec | {"columns": ["a", "b", "c", "x"]})
+    back = checkpoint.read_frame(tmp_path / "t.csv", spec)
+    assert back["a"].tolist()[1] == 0.1 + 0.2 and back["d"].dtype == bool
+
+
+def test_a_task_file_that_cannot_be_read_is_a_one_line_scenario_error(tmp_path):
+    from ocp import ScenarioError
+    for k, text in enumerate((b"horizon = [\n", b"horizon = 2\n", b"\xff\xfe")):
+        folder = tmp_path / f"p{k}.partial"
+        with Store.create(folder, "compare", "task.toml", text) as store:
+            with pytest.raises(ScenarioError) as e:
+                checkpoint.read_task_toml(store)
+        msg = str(e.value)
+        assert msg.startswith(f"{folder / 'task.toml'} cannot be read (") and "\n" not in msg
+        assert msg.endswith("); the partial folder is damaged: delete it and start afresh")
+        assert ("TOMLDecodeError", "KeyError: 'compare'", "UnicodeDecodeError")[k] in msg
+
+
+def test_task_toml_writes_the_settings_under_compare(tmp_path):
+    import tomllib
+    sc = Scenario().replace(horizon=2)
+    settings = {"seed": 3, "methods": ("rhao",), "ocp": "none", "information": "clairvoyant", "ocp_time_limit": 5.0,
+                "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5}
+    doc = tomllib.loads(checkpoint.task_toml(sc, settings, "compare --x", "abc", "v1").decode())
+    assert doc["compare"] == {"command": "compare --x", "git_commit": "abc", "code_version": "v1",
+                              **settings, "methods": ["rhao"]}
+    assert doc["horizon"] == 2

@@ -122,3 +122,63 @@ def test_output_folder_limits(tmp_path):
         validate.output_folder(tmp_path / ("a" * 250), "--out")
     with pytest.raises(UsageError, match="allowed well below the filesystem's 4096"):
         validate.output_folder(tmp_path.joinpath(*["b" * 200] * 21), "--out")
+
+
+def test_summary_fields_built_by_hand():
+    """`_summary_fields` called here (not only at import): every field's name, type, unit and description."""
+    runs = {f.name: f for f in schema.TABLES["runs"][1]}
+    want = [("method", "string", "", schema.METHOD.description), ("runs", "integer", "", "runs of the method")]
+    for col in SUMMARY_MEANS:
+        unit = runs[col].unit
+        want += [(col, "number", unit, f"mean over runs of {col}: {runs[col].description}"),
+                 (f"{col}_ci_low", "number", unit, f"low end of the 95 % paired bootstrap interval of {col}'s mean"),
+                 (f"{col}_ci_high", "number", unit, "high end of that interval")]
+    want += [("runs_with_bound", "integer", "", "runs with a certified lower bound"),
+             ("min_muav_battery", "number", "J", "lowest MUAV charge over every run"),
+             ("feasible_runs", "integer", "", "runs whose plan is feasible"),
+             ("runs_beating_reference", "integer", "", "runs where the method beat the reference"),
+             ("iterations", "number", "", "mean solver iterations per run")]
+    built = schema._summary_fields()
+    assert [(f.name, f.type, f.unit, f.description) for f in built] == want
+    assert built == schema.TABLES["summary"][1]
+    assert runs["gap"].unit == "1" and runs["mean_rho"].unit == runs["excess"].unit == "m^2 + (m/s)^2"
+
+
+def test_the_data_package_descriptor_in_full():
+    pkg = schema.datapackage(("timing",))
+    assert pkg == {
+        "profile": "tabular-data-package", "name": "rhao-bench-comparison",
+        "title": "A rhao-bench comparison: RHAO, its variants, B1-B4 and the whole-horizon reference",
+        "licenses": [{"name": "MIT", "path": "https://opensource.org/licenses/MIT"}],
+        "resources": [{
+            "name": "timing", "path": "timing.csv", "profile": "tabular-data-resource", "format": "csv",
+            "mediatype": "text/csv", "encoding": "utf-8",
+            "description": ("Wall time per (method, run); machine-dependent, so apart from the byte-reproducible "
+                            "tables."),
+            "schema": {"missingValues": [""], "fields": [
+                {"name": "method", "type": "string",
+                 "description": "a method, an OCP row, or lower-bound (the certified bound's solve)"},
+                {"name": "run", "type": "integer",
+                 "description": "the Monte-Carlo realisation r (common to every method; seeded by [seed, r])"},
+                {"name": "wall_time", "type": "number", "unit": "s",
+                 "description": "wall time of the method on the run"},
+            ]}}]}
+    assert [r["name"] for r in schema.datapackage()["resources"]] == ["target", "muavs", "cuavs", "per-slot", "runs",
+                                                                     "constraints", "summary", "timing"]
+
+
+def test_markdown_quotes_every_field():
+    assert schema.markdown("timing") == (
+        "| column | type | unit | meaning |\n|---|---|---|---|\n"
+        "| `method` | string |  | a method, an OCP row, or lower-bound (the certified bound's solve) |\n"
+        "| `run` | integer |  | the Monte-Carlo realisation r (common to every method; seeded by [seed, r]) |\n"
+        "| `wall_time` | number | s | wall time of the method on the run |")
+
+
+def test_conform_types_booleans_and_text_with_missing_cells():
+    df = pd.DataFrame({"method": ["a", None], "run": [0, 1], "feasible": [True, None], "mean_rho": [1, 2]})
+    out = schema.conform("runs", df)
+    assert str(out["feasible"].dtype) == "boolean" and out["feasible"].isna().tolist() == [False, True]
+    assert str(out["method"].dtype) == "string" and out["method"].isna().tolist() == [False, True]
+    assert str(out["mean_rho"].dtype) == "float64" and str(out["depleted_muav"].dtype) == "Int64"
+    assert list(out.columns) == [f.name for f in schema.TABLES["runs"][1]]
