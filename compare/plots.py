@@ -34,9 +34,15 @@ B_TRIG_GID = "b_trig"        # gids of the reference lines of battery.png (read 
 ZERO_GID = "c2_zero"
 
 
-def _style(method: str, i: int = 0):
-    colour, ls = STYLE.get(method, (None, "-"))
-    return colour or f"C{(i + 6) % 10}", ls
+def _style(method: str, methods=()) -> tuple[str, str]:
+    """`method`'s colour and line style: its own in `STYLE`; else, solid, the next of C6, C7, ... in the order
+    of the methods without one among `methods` (the comparison's order), so that a method has the same colour
+    in every figure of a comparison."""
+    if method in STYLE:
+        return STYLE[method]
+    user = [m for m in dict.fromkeys(methods) if m not in STYLE]
+    i = user.index(method) if method in user else len(user)
+    return f"C{(i + 6) % 10}", "-"
 
 
 def _num(x: float) -> str:
@@ -54,6 +60,11 @@ def _pct(x: float) -> str:
 def _methods(df: pd.DataFrame, order: list[str] | None) -> list[str]:
     present = list(dict.fromkeys(df["method"]))
     return present if order is None else [m for m in order if m in set(present)]
+
+
+def _palette(df: pd.DataFrame, order: list[str] | None) -> list[str]:
+    """The methods whose order gives the colours (`_style`): `order`, else the table's."""
+    return list(order) if order is not None else list(dict.fromkeys(df["method"]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -132,15 +143,16 @@ def _excess_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] 
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     gap = runs[gap_column] if gap_column in runs and is_ocp else pd.Series(np.nan, index=runs.index)
     n_runs = ex["run"].nunique()
+    palette = _palette(runs, order)
     for ax, (tier, methods) in zip(axes, panels, strict=True):
         log = tier == "far"
-        for i, m in enumerate(methods):
+        for m in methods:
             g = ex[ex["method"] == m]
             if g.empty:
                 continue
             by = g.groupby("slot")["excess"]
             mean, lo, hi = by.mean(), by.min(), by.max()
-            colour, ls = _style(m, i)
+            colour, ls = _style(m, palette)
             mean_gap = float(gap[runs["method"] == m].mean())           # NaN without a reference
             label = f"{m}: mean excess {_num(g['excess'].mean())} {unit}"
             if np.isfinite(mean_gap):
@@ -202,6 +214,7 @@ def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
     has_bound = "gap_to_bound" in runs and np.isfinite(runs["gap_to_bound"].to_numpy(float)).any()
     axes = fig.subplots(1, len(panels), squeeze=False, width_ratios=[len(m) + 0.6 for _, m in panels])[0]
     rng = np.random.default_rng(0)
+    palette = _palette(runs, order)
     for ax, (tier, methods) in zip(axes, panels, strict=True):
         ticks = []
         for i, m in enumerate(methods):
@@ -209,7 +222,7 @@ def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
             lo = 100 * g["gap"].to_numpy(float)
             hi = 100 * g["gap_to_bound"].to_numpy(float) if has_bound else np.full(len(g), np.nan)
             x = i + rng.uniform(-0.18, 0.18, len(g))
-            colour = _style(m, i)[0]
+            colour = _style(m, palette)[0]
             ax.vlines(x, lo, hi, color=colour, lw=1.3, alpha=0.75, gid=f"{m}:bracket")
             ax.plot(x, lo, "o", ms=4, color=colour, ls="none", gid=f"{m}:gap", zorder=3)
             if has_bound:
@@ -253,9 +266,10 @@ def battery_figure(per_slot: pd.DataFrame, sc: Scenario, order: list[str] | None
     fig = Figure(figsize=(3.6 * cols + 0.4, 2.5 * rows + 1.0), layout="constrained")
     axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
     b_trig = sc.energy.b_trig / 1e3
-    for k, (ax, m) in enumerate(zip(axes.flat, methods, strict=False)):
+    palette = _palette(per_slot, order)
+    for ax, m in zip(axes.flat, methods, strict=False):
         g = per_slot[per_slot["method"] == m]
-        colour, _ = _style(m, k)
+        colour, _ = _style(m, palette)
         below = 0
         for run, r in g.groupby("run"):
             kj = r["min_muav_battery"].to_numpy(float) / 1e3
@@ -440,13 +454,13 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order
         for r, methods in enumerate(rows_of):
             ax = axes[r, c]
             drawn = []
-            for i, method in enumerate(methods):
+            for method in methods:
                 s_ = g[(g["method"] == method) & np.isfinite(g[col].to_numpy(float))]
                 if s_.empty:
                     continue
                 x = s_[field].map(pos).to_numpy(float)
                 y = 100 * (s_[col].to_numpy(float) - shift)
-                colour, ls = _style(method, i)
+                colour, ls = _style(method, order)
                 ax.plot(x, y, color=colour, ls=ls, marker="o", ms=4, label=method, gid=method)
                 lo = 100 * (s_[f"{col}_ci_low"].to_numpy(float) - shift)
                 ax.fill_between(x, np.where(lo > 0, lo, np.nan), 100 * (s_[f"{col}_ci_high"].to_numpy(float) - shift),

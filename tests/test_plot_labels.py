@@ -9,7 +9,10 @@ import struct
 
 import numpy as np
 import pandas as pd
+import pytest
+from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import to_rgba
+from matplotlib.patches import Rectangle
 
 from compare import plots, tables
 from ocp import Scenario
@@ -19,6 +22,10 @@ RUNS = 2
 # rho of a method = K * a common per-slot base: its gap to the reference (ocp-fixed, K = 1) is K - 1
 K = {"rhao": 1.10, "rhao-mm": 1.01, "b1-static": 5.0, "mine": 1.3, "theirs": 1.005, "ocp-fixed": 1.0}
 ORDER = list(K)
+# each method's colour and line style in every figure drawn in ORDER: the built-in ones, then C6, C7, ... for the
+# methods without a style of their own, in ORDER's order
+STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "mine": ("C6", "-"),
+         "theirs": ("C7", "-"), "ocp-fixed": ("0.35", "-")}
 NEAR = ["rhao-mm", "theirs", "ocp-fixed"]
 MID = ["rhao", "mine"]
 FAR = ["b1-static"]
@@ -90,6 +97,39 @@ def test_numbers_have_three_significant_digits_and_no_exponent_from_a_thousandth
     assert plots._pct(float("nan")) == "n/a"
 
 
+def test_a_method_keeps_its_colour_and_line_style_and_user_methods_get_colours_of_their_own():
+    builtin = {c for c, _ in plots.STYLE.values()}
+    assert plots._style("rhao") == ("C0", "-") and plots._style("b4-random", ["x", "b4-random"]) == ("C4", ":")
+    assert plots._style("ocp-rounded", ORDER) == ("0.6", "-.")
+    assert [plots._style(m, ORDER) for m in ORDER] == [STYLE[m] for m in ORDER]
+    names = ["rhao", "u0", "b1-static", "u1", "u2", "u1", "u3"]
+    user = [plots._style(f"u{i}", names) for i in range(4)]
+    assert [c for c, _ in user] == ["C6", "C7", "C8", "C9"] and all(ls == "-" for _, ls in user)
+    assert not builtin & {c for c, _ in user}
+    assert plots._style("u4", names)[0] == "C0"        # a fifth one cycles (matplotlib's ten colours)
+    assert plots._style("u0") == ("C6", "-")
+
+
+def test_a_method_has_the_same_colour_in_every_figure():
+    """The user methods "mine" (intermediate) and "theirs" (near-optimal) sit in different panels of rho.png
+    and gap.png; each keeps its colour in every figure, and the two differ."""
+    per_slot, runs = _tables()
+    seen = {m: set() for m in ORDER}
+    for fig in (plots.rho_figure(per_slot, runs, ORDER), plots.pos_bound_figure(per_slot, runs, ORDER)):
+        for m in ORDER:
+            seen[m].add(_rgba(_line(fig, m)[1].get_color()))
+    gap = plots.gap_figure(runs, ORDER)
+    battery = plots.battery_figure(per_slot, Scenario(), ORDER)
+    for m in ORDER:
+        seen[m].add(_rgba(_line(gap, f"{m}:gap")[1].get_color()))
+        seen[m] |= {_rgba(_line(battery, f"{m}:run{r}")[1].get_color()) for r in range(RUNS)}
+    summary, _ = _sweep()
+    summary = pd.concat([summary, summary[summary["method"] == "rhao"].assign(method="theirs", gap=0.03),
+                         summary[summary["method"] == "rhao"].assign(method="mine", gap=0.3)])
+    sweep = plots.sweep_gap_figure(summary, "field", [], ORDER)
+    for m in ("rhao", "rhao-mm", "b1-static", "mine", "theirs"):
+        seen[m].add(_rgba(_line(sweep, m)[1].get_color()))
+    assert seen == {m: {_rgba(STYLE[m][0])} for m in ORDER}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -112,8 +152,69 @@ def _excess(per_slot, m, column):
     return np.array(out)
 
 
+@pytest.mark.parametrize("column, unit, what, gap", [("rho", "m$^2$", r"Sensing quality $\rho_t$", "gap"),
+                                                     ("pos_bound", "m", "PCRB position bound", "pos_gap")])
+def test_excess_figures_panels_titles_units_legends_and_bands(column, unit, what, gap):
+    per_slot, runs = _tables()
+    draw = plots.rho_figure if column == "rho" else plots.pos_bound_figure
+    fig = draw(per_slot, runs, ORDER)
+    axes = fig.axes
+    assert len(axes) == 3
+    assert [ax.get_title("left") for ax in axes] == TITLES
+    assert [ax.get_yscale() for ax in axes] == ["linear", "linear", "log"]
+    assert all(ax.get_ylabel() == f"excess [{unit}]" for ax in axes)
+    assert axes[-1].get_xlabel() == "slot t"
+    assert all(ax.get_shared_x_axes().joined(axes[0], ax) for ax in axes)
+    # the zero line (as good as the reference) on the linear panels, black; none on the log panel
+    assert [[y for y, c in _hlines(ax)] for ax in axes] == [[0.0], [0.0], []]
+    assert _hlines(axes[0])[0][1] == _rgba("k")
+    assert fig.get_suptitle() == (f"{what} per slot minus that of the run's reference (its best feasible "
+                                  f"whole-horizon plan)\nline: mean over {RUNS} runs, band: range over the "
+                                  "runs; 0: as good as the reference")
+    for ax, methods in zip(axes, (NEAR, MID, FAR), strict=True):
+        labels = []
+        for m in methods:
+            ex = _excess(per_slot, m, column)
+            mean_gap = runs.loc[runs["method"] == m, gap].mean()
+            label = f"{m}: mean excess {plots._num(ex[:, 0].mean())} {unit}, gap {plots._pct(mean_gap)}"
+            labels.append(label + (f" (the reference on {RUNS}/{RUNS} runs)" if m == "ocp-fixed" else ""))
+        assert _legend(ax) == labels
+    for m in ORDER:
+        ax, line = _line(fig, m)
+        colour, ls = STYLE[m]
+        assert _rgba(line.get_color()) == _rgba(colour) and line.get_linestyle() == ls
+        ex = _excess(per_slot, m, column)
+        log = m in FAR
+        np.testing.assert_allclose(line.get_ydata(), ex[:, 0], rtol=1e-12, atol=1e-15)
+        bands = [c for c in ax.collections if isinstance(c, PolyCollection)
+                 and tuple(c.get_facecolor()[0][:3]) == _rgba(colour)[:3]]
+        assert len(bands) == 1
+        band = bands[0]
+        assert 0 < band.get_alpha() < 1                             # see-through: overlapping bands stay legible
+        v = band.get_paths()[0].vertices
+        for t in range(1, T + 1):
+            at = v[v[:, 0] == t, 1]
+            lo, hi = ex[t - 1, 1], ex[t - 1, 2]
+            assert min(at) == pytest.approx(lo, rel=1e-12, abs=1e-15) and max(at) == pytest.approx(hi, rel=1e-12)
+            assert (lo > 0) or not log
+        assert line.get_zorder() > band.get_zorder()
 
 
+def test_on_the_log_panel_only_positive_excesses_are_drawn():
+    per_slot, runs = _tables()
+    far = per_slot["method"] == "b1-static"
+    # b1-static equal to the reference in slot 2 of every run: no point there on the log axis
+    for r in range(RUNS):
+        sel = far & (per_slot["run"] == r) & (per_slot["slot"] == 2)
+        ref = (per_slot["method"] == "ocp-fixed") & (per_slot["run"] == r) & (per_slot["slot"] == 2)
+        per_slot.loc[sel, "rho"] = float(per_slot.loc[ref, "rho"].iloc[0])
+    fig = plots.rho_figure(per_slot, runs, ORDER)
+    _, line = _line(fig, "b1-static")
+    y = np.asarray(line.get_ydata(), float)
+    assert np.isnan(y[1]) and np.all(y[[0, 2, 3]] > 0)
+    band = [c for c in fig.axes[2].collections if isinstance(c, PolyCollection)][0]
+    v = band.get_paths()[0].vertices
+    assert np.all(v[np.isfinite(v[:, 1]), 1] > 0)
 
 
 def test_when_every_method_raised_and_there_is_no_reference_the_figures_say_so():
@@ -133,22 +234,126 @@ def test_when_every_method_raised_and_there_is_no_reference_the_figures_say_so()
         assert not ax.axison and ax.texts[0].get_text() == text, name
 
 
+def test_the_order_given_orders_the_panels_legends_and_a_method_outside_it_is_left_out():
+    per_slot, runs = _tables()
+    order = ["theirs", "ocp-fixed", "rhao-mm", "rhao", "b1-static"]             # no "mine"
+    fig = plots.rho_figure(per_slot, runs, order)
+    assert [t.split(":")[0] for t in _legend(fig.axes[0])] == ["theirs", "ocp-fixed", "rhao-mm"]
+    assert [t.split(":")[0] for t in _legend(fig.axes[1])] == ["rhao"]
+    assert not _lines(fig, "mine")
+    default = plots.rho_figure(per_slot, runs)                                   # table order
+    assert [t.split(":")[0] for t in _legend(default.axes[0])] == NEAR
 
 
 # ---------------------------------------------------------------------------------------------
 # gap.png
 # ---------------------------------------------------------------------------------------------
 
+def test_gap_figure_panels_ticks_markers_scales_and_legend():
+    per_slot, runs = _tables()
+    fig = plots.gap_figure(runs, ORDER)
+    axes = fig.axes
+    assert len(axes) == 3
+    assert [ax.get_title() for ax in axes] == TITLES
+    assert [ax.get_yscale() for ax in axes] == ["linear", "linear", "log"]
+    assert axes[0].get_ylabel() == "gap to the optimum of (P) [%]"
+    assert [[y for y, _ in _hlines(ax)] for ax in axes] == [[0.0], [0.0], []]
+    for ax, methods in zip(axes, (NEAR, MID, FAR), strict=True):
+        assert ax.get_xlim() == pytest.approx((-0.6, len(methods) - 0.4))
+        assert list(ax.get_xticks()) == list(range(len(methods)))
+        ticks = [t.get_text() for t in ax.get_xticklabels()]
+        for i, m in enumerate(methods):
+            g = runs[runs["method"] == m]
+            lo, hi = 100 * g["gap"].mean(), 100 * g["gap_to_bound"].mean()
+            assert ticks[i] == f"{m}\n[{plots._num(lo)}, {plots._num(hi)} %]"
+            colour = STYLE[m][0]
+            _, dots = _line(fig, f"{m}:gap")
+            _, tris = _line(fig, f"{m}:gap_to_bound")
+            assert dots.get_marker() == "o" and tris.get_marker() == "v" and tris.get_markerfacecolor() == "none"
+            assert _rgba(dots.get_color()) == _rgba(colour) == _rgba(tris.get_markeredgecolor())
+            assert dots.get_linestyle() == "None" and tris.get_linestyle() == "None"
+            x = np.asarray(dots.get_xdata(), float)
+            assert np.all(np.abs(x - i) <= 0.18)                     # each run's dot sits over its tick
+            np.testing.assert_allclose(tris.get_xdata(), x)
+            bars, = [c for c in ax.collections if isinstance(c, LineCollection) and c.get_gid() == f"{m}:bracket"]
+            assert tuple(bars.get_color()[0][:3]) == _rgba(colour)[:3]
+            assert dots.get_zorder() > bars.get_zorder()
+    legend = _legend(fig.legends[0])
+    assert legend == ["gap to the reference (the true gap is at least this)",
+                      "gap to the certified lower bound (the true gap is at most this)"]
+    handles = fig.legends[0].legend_handles
+    assert [h.get_marker() for h in handles] == ["o", "v"] and handles[1].get_markerfacecolor() == "none"
+    assert fig.get_suptitle() == ("Each run's true gap lies on its bar: [gap to reference, gap to bound]; "
+                                  "tick labels: mean over runs")
+    # the panels' widths follow their method counts
+    widths = [ax.get_position().width for ax in axes]
+    assert widths[0] > widths[1] > widths[2]
 
 
+def test_gap_figure_without_a_bound_draws_the_dots_only():
+    _, runs = _tables(bound=False)
+    fig = plots.gap_figure(runs, ORDER)
+    assert _legend(fig.legends[0]) == ["gap to the reference (the true gap is at least this)"]
+    assert not _lines(fig, "rhao:gap_to_bound")
+    ticks = [t.get_text() for ax in fig.axes for t in ax.get_xticklabels()]
+    g = runs[runs["method"] == "rhao"]
+    assert f"rhao\n{plots._pct(g['gap'].mean())}" in ticks
+    _, dots = _line(fig, "rhao:gap")
+    np.testing.assert_allclose(dots.get_ydata(), 100 * g["gap"].to_numpy(float), rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
 # battery.png
 # ---------------------------------------------------------------------------------------------
 
+def test_battery_figure_grid_titles_labels_limits_and_shading():
+    sc = Scenario()
+    per_slot, _ = _tables()
+    methods = ["rhao", "rhao-mm", "b1-static", "mine"]
+    fig = plots.battery_figure(per_slot, sc, methods)
+    axes = fig.axes
+    assert len(axes) == 6                                        # 2 rows of 3; the last two switched off
+    assert [ax.axison for ax in axes] == [True] * 4 + [False] * 2
+    b_trig = sc.energy.b_trig / 1e3
+    lows = per_slot["min_muav_battery"] / 1e3
+    lo, hi = min(lows.min(), 0.0), max(lows.max(), b_trig)
+    span = hi - lo
+    for ax, m in zip(axes, methods, strict=False):
+        below = 1 if m == "rhao" else 0
+        assert ax.get_title() == f"{m}: {below}/{RUNS} runs below 0"
+        assert _rgba(ax.title.get_color()) == _rgba("r" if below else "k")
+        assert ax.get_ylim() == pytest.approx((lo - 0.05 * span, hi + 0.05 * span))
+        colour = STYLE[m][0]
+        for r in range(RUNS):
+            _, ln = _line(fig, f"{m}:run{r}")
+            assert _rgba(ln.get_color())[:3] == _rgba(colour)[:3]
+            want = per_slot[(per_slot["method"] == m) & (per_slot["run"] == r)]
+            np.testing.assert_allclose(ln.get_xdata(), want["slot"])
+            np.testing.assert_allclose(ln.get_ydata(), want["min_muav_battery"] / 1e3)
+        gids = {ln.get_gid(): ln for ln in ax.get_lines()}
+        assert _rgba(gids[plots.ZERO_GID].get_color()) == _rgba("r") and gids[plots.ZERO_GID].get_linestyle() == "-"
+        assert gids[plots.B_TRIG_GID].get_linestyle() == "--"
+        shade, = [p for p in ax.patches if isinstance(p, Rectangle)]
+        y0, y1 = shade.get_y(), shade.get_y() + shade.get_height()
+        assert y1 == 0.0 and y0 < lo - span                          # everything below 0 is shaded
+        assert _rgba(shade.get_facecolor())[:3] == _rgba("r")[:3] and shade.get_alpha() < 0.5
+    assert [ax.get_xlabel() for ax in axes[3:]] == ["slot t"] * 3
+    assert fig.get_supylabel() == "lowest battery over the MUAVs [kJ]"
+    assert fig.get_suptitle() == "Energy: the lowest MUAV battery per slot"
+    assert _legend(fig.legends[0]) == [f"$B^{{trig}}$ = {b_trig:g} kJ (charging trigger)",
+                                       "0 kJ: C2 bound (shaded: violated)", "one line per run"]
+    handles = fig.legends[0].legend_handles
+    assert handles[0].get_linestyle() == "--" and _rgba(handles[1].get_color()) == _rgba("r")
+    assert f"{b_trig:g}" == "6" and all(ax.get_shared_y_axes().joined(axes[0], ax) for ax in axes[:4])
 
 
+@pytest.mark.parametrize("n, shape", [(1, (1, 1)), (2, (1, 2)), (3, (1, 3)), (5, (2, 3)), (7, (3, 3))])
+def test_battery_panels_are_three_to_a_row(n, shape):
+    rows = [{"method": f"m{k}", "run": 0, "slot": t, "min_muav_battery": 5000.0} for k in range(n) for t in range(3)]
+    fig = plots.battery_figure(pd.DataFrame(rows), Scenario())
+    grid = fig.axes[0].get_subplotspec().get_gridspec()
+    assert (grid.nrows, grid.ncols) == shape and len(fig.axes) == shape[0] * shape[1]
+    assert sum(ax.axison for ax in fig.axes) == n
 
 
 # ---------------------------------------------------------------------------------------------
@@ -171,6 +376,49 @@ def _trajectories(methods=("rhao", "b1-static"), runs=(3, 5)):
     return pd.DataFrame(rows)
 
 
+def test_paths_figure_limits_labels_legend_and_markers():
+    sc = Scenario()
+    traj = _trajectories()
+    fig = plots.paths_figure(traj, sc, order=["rhao", "b1-static"])
+    assert fig.get_suptitle() == "Horizontal paths in run 3"              # the lowest run by default
+    axes = fig.axes
+    assert len(axes) == 2 and [ax.get_title() for ax in axes] == ["rhao", "b1-static"]
+    shown = traj[traj["run"] == 3]
+    bs = sc.radio.bs_position
+    xs, ys = np.append(shown["x"], bs[0]), np.append(shown["y"], bs[1])
+    pad = 0.04 * max(xs.max() - xs.min(), ys.max() - ys.min(), 1.0)
+    for ax in axes:
+        assert ax.get_xlim() == pytest.approx((xs.min() - pad, xs.max() + pad))
+        assert ax.get_ylim() == pytest.approx((ys.min() - pad, ys.max() + pad))
+        assert ax.get_aspect() == 1.0                                  # 1 m is 1 m on both axes
+        assert ax.get_xlabel() == "x [m]"
+    assert axes[0].get_ylabel() == "y [m]"
+    rhao = axes[0]
+    lines = {ln.get_gid(): ln for ln in rhao.get_lines() if ln.get_gid()}
+    assert _rgba(lines["target"].get_color())[:3] == _rgba("r")[:3]
+    np.testing.assert_allclose(lines["target"].get_xdata(), 100.0 + 10 * np.arange(T + 1))
+    assert [_rgba(lines[f"muav{i}"].get_color()) for i in range(2)] == [_rgba("tab:blue"), _rgba("tab:orange")]
+    assert lines["cuav0"].get_linestyle() == "--" and _rgba(lines["cuav0"].get_color()) == _rgba("0.35")
+    np.testing.assert_allclose(lines["muav1"].get_ydata(), 30.0 + 3)
+    band = lines["muav0:charging"]
+    assert _rgba(band.get_color())[:3] == _rgba("gold")[:3] and band.get_linewidth() > lines["muav0"].get_linewidth()
+    assert list(np.flatnonzero(np.isfinite(np.asarray(band.get_xdata(), float)))) == [2]
+    # the isolated charging slot is a dot of the band's colour; the starts and the base station are marked
+    marks = [(ln.get_marker(), tuple(np.atleast_1d(ln.get_xdata()).astype(float)),
+              tuple(np.atleast_1d(ln.get_ydata()).astype(float)), _rgba(ln.get_color())[:3])
+             for ln in rhao.get_lines() if ln.get_marker() not in ("None", None, "")]
+    assert ("o", (40.0,), (3.0,), _rgba("gold")[:3]) in marks
+    assert ("o", (0.0,), (3.0,), _rgba("tab:blue")[:3]) in marks
+    assert ("o", (1.0,), (33.0,), _rgba("tab:orange")[:3]) in marks
+    assert ("o", (100.0,), (53.0,), _rgba("r")[:3]) in marks
+    assert ("s", (-50.0,), (0.0,), _rgba("0.35")[:3]) in marks
+    assert ("s", (float(bs[0]),), (float(bs[1]),), _rgba("k")[:3]) in marks
+    assert _legend(fig.legends[0]) == ["target", "MUAV 0", "MUAV 1", "CUAV 0", "MUAV receiving WPT", "start",
+                                       "base station"]
+    assert fig.legends[0]._ncols == 5
+    again = plots.paths_figure(traj, sc, run=5)
+    assert again.get_suptitle() == "Horizontal paths in run 5"
+    np.testing.assert_allclose(_lines(again, "muav1")[0][1].get_ydata(), 30.0 + 5)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,8 +436,49 @@ def _window_runs(gaps=True):
     return df if gaps else df.assign(gap=np.nan)
 
 
+def test_window_figure_labels_intervals_scales_and_legend():
+    runs = _window_runs()
+    windows = {"mpc-1": 1, "mpc-4": 4, "mpc-2": 2}
+    fig = plots.window_figure(runs, windows)
+    ax, = fig.axes
+    assert ax.get_xlabel() == "window W [slots]" and ax.get_ylabel() == "gap to the whole-horizon reference [%]"
+    assert ax.get_title() == "mpc-W: gap against the window W (mean over runs, 95 % CI)"
+    assert ax.get_xscale() == "log"
+    assert list(ax.get_xticks()) == [1, 2, 4] and [t.get_text() for t in ax.get_xticklabels()] == ["1", "2", "4"]
+    assert _legend(ax) == ["rhao", "rhao-mm", "reference (whole-horizon OCP)", "mpc-W"]
+    _, line = _line(fig, "mpc-W")
+    assert line.get_marker() == "o" and line.get_linestyle() == "-"
+    cis = [tables.mean_ci(100 * runs.loc[runs["method"] == f"mpc-{w}", "gap"]) for w in (1, 2, 4)]
+    np.testing.assert_allclose(line.get_ydata(), [c[0] for c in cis], rtol=1e-12)
+    bars, = [c for c in ax.collections if isinstance(c, LineCollection)]
+    segs = bars.get_segments()
+    np.testing.assert_allclose([s[0, 1] for s in segs], [c[1] for c in cis], rtol=1e-12)
+    np.testing.assert_allclose([s[1, 1] for s in segs], [c[2] for c in cis], rtol=1e-12)
+    for m in ("rhao", "rhao-mm"):
+        mean, lo, hi = tables.mean_ci(100 * runs.loc[runs["method"] == m, "gap"])
+        _, ln = _line(fig, m)
+        assert ln.get_linestyle() == "--" and _rgba(ln.get_color()) == _rgba(STYLE[m][0])
+        np.testing.assert_allclose(ln.get_ydata(), mean, rtol=1e-12)
+        span, = [p for p in ax.patches if _rgba(p.get_facecolor())[:3] == _rgba(STYLE[m][0])[:3]]
+        assert (span.get_y(), span.get_y() + span.get_height()) == pytest.approx((lo, hi), rel=1e-12)
+        assert span.get_alpha() < 0.5
+    _, ref = _line(fig, "reference")
+    assert _rgba(ref.get_color()) == _rgba("k") and np.allclose(ref.get_ydata(), 0.0)
 
 
+def test_window_figure_without_a_reference_draws_mean_rho_and_no_reference_line():
+    runs = _window_runs(gaps=False)
+    fig = plots.window_figure(runs, {"mpc-1": 1, "mpc-4": 4, "mpc-2": 2})
+    ax, = fig.axes
+    assert ax.get_ylabel() == r"mean $\rho$ [m$^2$]"
+    assert not _lines(fig, "reference") and "reference (whole-horizon OCP)" not in _legend(ax)
+    _, line = _line(fig, "mpc-W")
+    means = [runs.loc[runs["method"] == f"mpc-{w}", "mean_rho"].mean() for w in (1, 2, 4)]
+    np.testing.assert_allclose(line.get_ydata(), means, rtol=1e-12)
+    _, ln = _line(fig, "rhao")
+    np.testing.assert_allclose(ln.get_ydata(), runs.loc[runs["method"] == "rhao", "mean_rho"].mean(), rtol=1e-12)
+    empty = plots.window_figure(runs[runs["method"] == "rhao"], {})
+    assert empty.axes[0].get_xscale() == "linear" and not _lines(empty, "mpc-W")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -213,15 +502,111 @@ def _sweep(gap=True, bound=True, other=None, values=(2, 3, 4)):
     return pd.DataFrame(rows), g
 
 
+def test_sweep_figure_rows_columns_titles_labels_and_ticks():
+    summary, g = _sweep(other=["a", "b"])
+    order = list(g)
+    fig = plots.sweep_gap_figure(summary, "field", ["other"], order)
+    axes = np.array(fig.axes).reshape(2, 2)
+    assert [[ax.get_title() for ax in row] for row in axes] == [["other = a", "other = b"],
+                                                                ["other = a; far: median gap > 100 %",
+                                                                 "other = b; far: median gap > 100 %"]]
+    assert all(ax.get_ylabel() == "gap to the optimum of (P) [%]" for ax in fig.axes)
+    assert [ax.get_xlabel() for ax in axes[1]] == ["field", "field"]
+    assert all(list(ax.get_xticks()) == [2.0, 3.0, 4.0] for ax in fig.axes)
+    assert all(ax.get_yscale() == "log" for ax in fig.axes)
+    assert fig.get_suptitle() == ("Gap vs field: mean over runs (dots), 95 % CI (band)\ndots: gap to the reference; "
+                                  "triangles: gap to the certified bound (the true gap lies between)")
+    assert _legend(axes[0, 0]) == ["rhao", "rhao-mm"] and _legend(axes[1, 1]) == ["b1-static"]
+    assert axes[0, 0].get_legend()._ncols == 2
+    for c, o in enumerate(("a", "b")):
+        scale = 1 if o == "a" else 2
+        for r, methods in enumerate((["rhao", "rhao-mm"], ["b1-static"])):
+            ax = axes[r, c]
+            for m in methods:
+                line, = [ln for ln in ax.get_lines() if ln.get_gid() == m]
+                tri, = [ln for ln in ax.get_lines() if ln.get_gid() == f"{m}:gap_to_bound"]
+                colour, ls = STYLE[m]
+                assert _rgba(line.get_color()) == _rgba(colour) == _rgba(tri.get_color())
+                assert line.get_linestyle() == ls and line.get_marker() == "o"
+                assert tri.get_marker() == "v" and tri.get_markerfacecolor() == "none"
+                assert tri.get_linewidth() < line.get_linewidth()
+                np.testing.assert_allclose(line.get_xdata(), [2, 3, 4])
+                np.testing.assert_allclose(line.get_ydata(), [100 * scale * v for v in g[m]], rtol=1e-12)
+                np.testing.assert_allclose(tri.get_ydata(), [100 * (1.1 * scale * v + 0.01) for v in g[m]],
+                                           rtol=1e-12)
+                band, = [b for b in ax.collections if isinstance(b, PolyCollection)
+                         and tuple(b.get_facecolor()[0][:3]) == _rgba(colour)[:3]]
+                v = band.get_paths()[0].vertices
+                for x, gv in zip((2, 3, 4), g[m], strict=True):
+                    at = v[v[:, 0] == x, 1]
+                    assert min(at) == pytest.approx(50 * scale * gv) and max(at) == pytest.approx(150 * scale * gv)
 
 
+def test_sweep_figure_text_values_a_missing_reference_and_a_zero():
+    summary, g = _sweep(bound=False, values=("low", "high", "mid"))
+    summary.loc[(summary["field"] == "mid"), "gap"] = np.nan
+    summary.loc[(summary["field"] == "low") & (summary["method"] == "rhao-mm"), ["gap", "gap_ci_low"]] = 0.0
+    fig = plots.sweep_gap_figure(summary, "field", [], list(g))
+    top, far = fig.axes
+    assert top.get_title() == "no feasible reference at field = mid"
+    assert far.get_title() == "no feasible reference at field = mid; far: median gap > 100 %"
+    assert list(top.get_xticks()) == [0, 1, 2] and [t.get_text() for t in far.get_xticklabels()] == ["low", "high",
+                                                                                                  "mid"]
+    assert top.get_yscale() == "linear" and [y for y, _ in _hlines(top)] == [0.0]     # a zero: linear with 0 drawn
+    assert far.get_yscale() == "log" and not _hlines(far)
+    _, line = _line(fig, "rhao")
+    np.testing.assert_allclose(line.get_xdata(), [0, 1])
+    assert not _lines(fig, "rhao:gap_to_bound")
+    assert fig.get_suptitle() == "Gap vs field: mean over runs (dots), 95 % CI (band)\ndots: gap to the reference"
+    band, = [b for b in top.collections if isinstance(b, PolyCollection)
+             and tuple(b.get_facecolor()[0][:3]) == _rgba(STYLE["rhao-mm"][0])[:3]]
+    v = np.concatenate([path.vertices for path in band.get_paths()])
+    assert 1.0 in v[:, 0] and 0.0 not in v[:, 0]              # no band where its lower end is not positive
 
 
+def test_sweep_figure_without_a_reference_draws_the_excess_over_the_best_method():
+    summary, g = _sweep(gap=False)
+    fig = plots.sweep_gap_figure(summary, "field", [], list(g))
+    assert fig.axes[0].get_ylabel() == ("excess over the run's best method [%]\n"
+                                        "(no OCP reference: mean_rho / best - 1)")
+    assert fig.get_suptitle() == "Excess vs field: mean over runs (dots), 95 % CI (band)"
+    _, line = _line(fig, "rhao")
+    np.testing.assert_allclose(line.get_ydata(), [100 * v for v in g["rhao"]], rtol=1e-12)
+    assert not _lines(fig, "rhao:gap_to_bound")
+    assert fig.axes[0].get_title() == "" and fig.axes[1].get_title() == "far: median gap > 100 %"
 
 
+def test_sweep_figure_keeps_every_method_in_one_row_when_none_is_far():
+    summary, g = _sweep()
+    summary = summary[summary["method"] != "b1-static"]
+    fig = plots.sweep_gap_figure(summary, "field", [], ["rhao", "rhao-mm"])
+    assert len(fig.axes) == 1 and fig.axes[0].get_title() == ""
+    float_x = summary.assign(field=summary["field"] * 0.5)
+    fig = plots.sweep_gap_figure(float_x, "field", [], ["rhao", "rhao-mm"])
+    _, line = _line(fig, "rhao")
+    np.testing.assert_allclose(line.get_xdata(), [1.0, 1.5, 2.0])
 
 
 # ---------------------------------------------------------------------------------------------
 # The set and the files
 # ---------------------------------------------------------------------------------------------
 
+def test_the_figure_set_its_file_names_and_pixel_sizes(tmp_path):
+    order = ["rhao-mm", "ocp-fixed"]
+    per_slot, runs = _tables(order)
+    runs = runs.assign(run=runs["run"] + 3)
+    per_slot = per_slot.assign(run=per_slot["run"] + 3)
+    traj = _trajectories(order, runs=(4, 3))
+    windows = {"mpc-1": 1}
+    figs = plots.figures(per_slot, runs, traj, Scenario(), order, windows=windows)
+    assert list(figs) == ["rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png"]
+    assert figs["paths.png"].get_suptitle() == "Horizontal paths in run 3"
+    written = plots.write_figures(tmp_path, per_slot, runs, traj, Scenario(), order, windows=windows)
+    assert [p.name for p in written] == list(figs) and all(p.parent == tmp_path for p in written)
+    for p in written:
+        dpi = 110 if p.name == "paths.png" else 120
+        w, h = figs[p.name].get_size_inches()
+        assert _png_size(p) == (round(w * dpi), round(h * dpi)), p.name
+    out = plots.save(figs["gap.png"], tmp_path / "g.png", dpi=50)
+    size = tuple(round(50 * s) for s in figs["gap.png"].get_size_inches())
+    assert out == tmp_path / "g.png" and _png_size(out) == size
