@@ -53,6 +53,8 @@ def test_split_and_join_are_inverse():
     assert list(t["cuavs"].columns) == ["method", "run", "slot", "cuav", "x", "y", "z", "wpt_power", "battery"]
     assert list(t["muavs"].index) == list(range(len(t["muavs"])))
     back = tables.join_trajectories(t)
+    # one row label per row (as read from the CSVs): `loc`, `reindex` and alignment need unique labels
+    assert list(back.index) == list(range(len(back))) == list(range(len(traj)))
     key = ["method", "run", "slot", "kind", "index"]
     pd.testing.assert_frame_equal(back.sort_values(key).reset_index(drop=True),
                                   traj.sort_values(key).reset_index(drop=True), check_dtype=False)
