@@ -610,3 +610,125 @@ def test_the_figure_set_its_file_names_and_pixel_sizes(tmp_path):
     out = plots.save(figs["gap.png"], tmp_path / "g.png", dpi=50)
     size = tuple(round(50 * s) for s in figs["gap.png"].get_size_inches())
     assert out == tmp_path / "g.png" and _png_size(out) == size
+
+
+# ---------------------------------------------------------------------------------------------
+# Legibility: reference lines in grey, bands see-through without an outline, the legends off the data
+# ---------------------------------------------------------------------------------------------
+
+def _grey(colour) -> bool:
+    r, g, b, _ = _rgba(colour)
+    return r == g == b
+
+
+def _bands(ax):
+    return [c for c in ax.collections if isinstance(c, PolyCollection)]
+
+
+def test_reference_lines_and_legend_markers_are_grey_and_bands_have_no_outline():
+    per_slot, runs = _tables()
+    rho = plots.rho_figure(per_slot, runs, ORDER)
+    gap = plots.gap_figure(runs, ORDER)
+    for fig in (rho, gap):
+        zero = [c for ax in fig.axes for _, c in _hlines(ax)]
+        assert len(zero) == 2 and all(_grey(c) for c in zero)        # never a method's colour
+    assert all(_grey(h.get_markeredgecolor()) for h in gap.legends[0].legend_handles)   # markers only: no line
+    for ax in rho.axes:
+        assert all(list(b.get_linewidth()) == [0] for b in _bands(ax)) and len(_bands(ax)) == len(ax.get_lines()) - (
+            ax.get_yscale() == "linear")
+    battery = plots.battery_figure(per_slot, Scenario(), ORDER)
+    window = plots.window_figure(_window_runs(), {"mpc-1": 1, "mpc-2": 2})
+    for ax in (battery.axes[0], window.axes[0]):
+        assert ax.patches and all(p.get_linewidth() == 0 and p.get_alpha() < 0.5 for p in ax.patches)
+    summary, g = _sweep()
+    sweep = plots.sweep_gap_figure(summary, "field", [], list(g))
+    bands = [b for ax in sweep.axes for b in _bands(ax)]
+    assert len(bands) == 3 and all(0 < b.get_alpha() < 0.5 and list(b.get_linewidth()) == [0] for b in bands)
+
+
+def test_log_panels_have_a_minor_grid_and_the_legends_sit_where_the_data_is_not():
+    per_slot, runs = _tables()
+    fig = plots.rho_figure(per_slot, runs, ORDER)
+    for ax in fig.axes:
+        log = ax.get_yscale() == "log"
+        assert all(t.gridline.get_visible() for t in ax.yaxis.get_major_ticks())
+        assert all(t.gridline.get_visible() == log for t in ax.yaxis.get_minor_ticks())
+        # the far panel's lines run across its whole height: its legend goes to the upper left, the others' to
+        # matplotlib's best place
+        assert ax.get_legend()._loc == (2 if log else 0)
+    for fig in (plots.battery_figure(per_slot, Scenario(), ORDER), plots.paths_figure(_trajectories(), Scenario())):
+        fig.draw_without_rendering()
+        legend = fig.legends[0].get_window_extent()
+        below = min(ax.get_tightbbox().y0 for ax in fig.axes if ax.axison)
+        assert legend.y1 <= below                                    # under every panel, its labels included
+
+
+def test_the_no_reference_message_is_centred():
+    per_slot, runs = _tables()
+    none = runs.assign(mean_rho=np.nan, reference="")
+    for fig in (plots.rho_figure(per_slot, none, ORDER), plots.gap_figure(none, ORDER)):
+        text = fig.axes[0].texts[0]
+        assert text.get_position() == (0.5, 0.5) and text.get_ha() == "center" and text.get_va() == "center"
+        assert text.get_transform() == fig.axes[0].transAxes or text.get_transform() == fig.axes[0].transData
+        assert fig.axes[0].get_xlim() == (0.0, 1.0) and fig.axes[0].get_ylim() == (0.0, 1.0)
+
+
+def test_battery_colours_follow_the_order_given_not_the_tables():
+    per_slot, _ = _tables()
+    table_first = per_slot.assign(method=per_slot["method"].map({"mine": "theirs", "theirs": "mine"}).fillna(
+        per_slot["method"]))
+    fig = plots.battery_figure(table_first, Scenario(), ORDER)           # "theirs" now comes first in the table
+    for m in ("mine", "theirs"):
+        assert _rgba(_line(fig, f"{m}:run0")[1].get_color()) == _rgba(STYLE[m][0])
+
+
+def test_the_paths_window_and_figure_size_keep_one_metre_one_metre_with_the_base_station_in_view():
+    sc = Scenario().replace(**{"radio.bs_position": (400.0, -120.0, 0.0)})
+    traj = _trajectories(("rhao",))
+    fig = plots.paths_figure(traj, sc)
+    ax, = fig.axes
+    marks = [(ln.get_marker(), tuple(np.atleast_1d(ln.get_xdata()).astype(float)),
+              tuple(np.atleast_1d(ln.get_ydata()).astype(float))) for ln in ax.get_lines()]
+    assert ("s", (400.0,), (-120.0,)) in marks
+    shown = traj[traj["run"] == 3]
+    xs, ys = np.append(shown["x"], 400.0), np.append(shown["y"], -120.0)
+    pad = 0.04 * max(xs.max() - xs.min(), ys.max() - ys.min())
+    assert ax.get_xlim() == pytest.approx((xs.min() - pad, xs.max() + pad))
+    assert ax.get_ylim() == pytest.approx((ys.min() - pad, ys.max() + pad))
+    ratio = (ys.max() - ys.min() + 2 * pad) / (xs.max() - xs.min() + 2 * pad)
+    assert 0.3 < ratio < 3.0
+    # one panel 3.9 in wide, as high as its window's aspect asks (1 m = 1 m fills it), plus the margins
+    assert tuple(fig.get_size_inches()) == pytest.approx((3.9 + 0.6, 3.9 * ratio + 0.45 + 1.1))
+    tall = traj.assign(y=traj["y"] * 100)
+    assert fig.get_size_inches()[1] < plots.paths_figure(tall, sc).get_size_inches()[1] == pytest.approx(
+        3.9 * 3.0 + 0.45 + 1.1)                                          # the aspect is capped at 3
+
+
+def test_sweep_columns_keep_the_grid_order_and_name_a_missing_reference_after_the_other_fields():
+    summary, g = _sweep(other=["b", "a"])
+    summary.loc[(summary["field"] == 3) & (summary["other"] == "a"), "gap"] = np.nan
+    fig = plots.sweep_gap_figure(summary, "field", ["other"], list(g))
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["other = b", "other = a; no feasible reference at field = 3",
+                      "other = b; far: median gap > 100 %",
+                      "other = a; no feasible reference at field = 3; far: median gap > 100 %"]
+
+
+def test_sweep_rows_at_the_far_boundary_and_with_only_far_methods():
+    summary, g = _sweep()
+    at = summary[summary["method"] == "rhao"].assign(method="edge", gap=1.0, gap_ci_low=0.5, gap_ci_high=1.5)
+    fig = plots.sweep_gap_figure(pd.concat([summary, at]), "field", [], [*g, "edge"])
+    top, far = fig.axes
+    assert _legend(top) == ["rhao", "rhao-mm", "edge"] and _legend(far) == ["b1-static"]   # median 100 %: not far
+    only_far = plots.sweep_gap_figure(summary[summary["method"] == "b1-static"], "field", [], ["b1-static"])
+    ax, = only_far.axes
+    assert ax.get_title() == "" and _legend(ax) == ["b1-static"]   # one row: nothing to set it apart from
+
+
+def test_window_figure_without_a_gap_column_draws_mean_rho():
+    runs = _window_runs().drop(columns="gap")
+    fig = plots.window_figure(runs, {"mpc-1": 1, "mpc-2": 2})
+    assert fig.axes[0].get_ylabel() == r"mean $\rho$ [m$^2$]" and not _lines(fig, "reference")
+    _, line = _line(fig, "mpc-W")
+    np.testing.assert_allclose(line.get_ydata(), [runs.loc[runs["method"] == f"mpc-{w}", "mean_rho"].mean()
+                                                  for w in (1, 2)], rtol=1e-12)
