@@ -656,7 +656,8 @@ def test_log_panels_have_a_minor_grid_and_the_legends_sit_where_the_data_is_not(
         # the far panel's lines run across its whole height: its legend goes to the upper left, the others' to
         # matplotlib's best place
         assert ax.get_legend()._loc == (2 if log else 0)
-    for fig in (plots.battery_figure(per_slot, Scenario(), ORDER), plots.paths_figure(_trajectories(), Scenario())):
+    paths = plots.paths_figure(_trajectories(("rhao", "b1-static", "mine", "theirs")), Scenario())
+    for fig in (plots.battery_figure(per_slot, Scenario(), ORDER), paths):
         fig.draw_without_rendering()
         legend = fig.legends[0].get_window_extent()
         below = min(ax.get_tightbbox().y0 for ax in fig.axes if ax.axison)
