@@ -106,3 +106,28 @@ def test_process_noise_statistics():
     var = dv.var(axis=0)
     assert var[:2] == pytest.approx([0.25, 0.25], rel=0.1)
     assert var[2] == 0.0
+
+
+def test_param_records_its_metadata_and_defaults():
+    """`param` is called at import, while the dataclasses are built; called directly here, its defaults
+    (the paper as source, no bounds, closed ends, any length) and every given field are pinned."""
+    from ocp.scenario import PAPER, param
+
+    f = param(2.5, "m", "a distance")
+    assert f.default == 2.5
+    assert dict(f.metadata) == dict(unit="m", doc="a distance", source=PAPER, lo=None, hi=None,
+                                    lo_open=False, hi_open=False, length=None)
+    g = param((1, 2), "s", "a pair", source="ours", lo=0, hi=9, lo_open=True, hi_open=True, length=2)
+    assert g.default == (1, 2)
+    assert dict(g.metadata) == dict(unit="s", doc="a pair", source="ours", lo=0, hi=9,
+                                    lo_open=True, hi_open=True, length=2)
+    # every leaf field of the scenario carries the same eight keys
+    import dataclasses
+    keys = {"unit", "doc", "source", "lo", "hi", "lo_open", "hi_open", "length"}
+    sc, leaves = Scenario(), 0
+    for top in dataclasses.fields(sc):
+        value = getattr(sc, top.name)
+        for leaf in dataclasses.fields(value) if dataclasses.is_dataclass(value) else (top,):
+            assert set(leaf.metadata) == keys, leaf.name
+            leaves += 1
+    assert leaves > 40
