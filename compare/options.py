@@ -27,11 +27,13 @@ MAX_STARTS = 1000                                  # a typo guard: each start is
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Prints an option's default once: not where the help text already states it, nor for None."""
+    """Prints an option's default once: not where the help text already states it, nor for None or a flag's
+    False (a default of 0 is shown)."""
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if "default" in text or action.default in (None, False) or action.default is argparse.SUPPRESS:
+        if "default" in text or action.default is None or action.default is False \
+                or action.default is argparse.SUPPRESS:
             return text
         return super()._get_help_string(action)
 

@@ -290,3 +290,13 @@ def test_the_help_shows_a_default_once():
     suppressed = argparse.Action(["--x"], "x", default=argparse.SUPPRESS, help="hidden")
     assert fmt._get_help_string(suppressed) == "hidden"
     assert fmt._get_help_string(argparse.Action(["--y"], "y", default=3)) == " (default: %(default)s)"
+
+
+def test_a_default_of_zero_is_shown():
+    """0 == False in Python: a zero default is a default to show, not a flag's False."""
+    actions = {a.dest: a for a in common_parser()._actions}
+    fmt = HelpFormatter("prog")
+    assert fmt._get_help_string(actions["seed"]) % vars(actions["seed"]) == (
+        "experiment seed; run r uses SeedSequence([seed, r]) (default: 0)")
+    assert fmt._get_help_string(argparse.Action(["--z"], "z", default=0.0, help="z")) == "z (default: %(default)s)"
+    assert fmt._get_help_string(argparse.Action(["--f"], "f", default=False, help="f")) == "f"
