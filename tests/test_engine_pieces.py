@@ -1,0 +1,698 @@
+"""`compare.engine`'s pieces one at a time: the parser's one-line errors, the records written beside the outputs
+(package versions, the git commit, the code hash of a tiny package tree hashed by hand, the code-version check),
+the CSV format, the output folders (only ours are ever replaced), the folder lock, the executors (in this process
+and a two-process pool running a module-level function), the progress line on a scripted backend and clock, and
+the signal handlers (called directly, no signal sent)."""
+
+import argparse
+import hashlib
+import io
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from compare import engine
+from compare.engine import (
+    MARKER,
+    FolderInUse,
+    FolderLock,
+    InProcess,
+    LocalPool,
+    Parser,
+    Progress,
+    Signals,
+    Terminated,
+    UsageError,
+)
+
+# ---------------------------------------------------------------------------------------------
+# The parser
+# ---------------------------------------------------------------------------------------------
+
+
+def small_parser(**kw):
+    p = Parser(prog="t", **kw)
+    p.add_argument("--horizon", type=int)
+    p.add_argument("--worker-timeout", type=float)
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("rest", nargs="*")
+    return p
+
+
+def error_of(parser, argv):
+    with pytest.raises(UsageError) as info:
+        parser.parse_args(argv)
+    return str(info.value)
+
+
+def test_parser_errors_are_usage_errors_of_one_line():
+    p = small_parser()
+    assert p.parse_args(["--horizon", "3", "--jobs=2"]) == argparse.Namespace(horizon=3, worker_timeout=None, jobs=2,
+                                                                              rest=[])
+    assert error_of(p, ["--horizon", "x"]) == "argument --horizon: invalid int value: 'x'"
+    assert error_of(p, ["--worker"]) == "unrecognized arguments: --worker (did you mean --worker-timeout?)"
+    assert error_of(p, ["--jo=3"]) == "unrecognized arguments: --jo (did you mean --jobs?)"
+    assert error_of(p, ["a", "--wrk", "1"]) == "unrecognized arguments: --wrk"      # nothing close enough
+    # an abbreviation is an unknown option, not the option it abbreviates
+    assert error_of(p, ["--hor", "3"]).startswith("unrecognized arguments: --hor")
+    # after "--" every token is a value, and a single dash is argparse's to judge
+    assert p.parse_args(["--", "--nope"]).rest == ["--nope"]
+    assert p.parse_args(["x", "--jobs", "4"]).jobs == 4
+    with pytest.raises(UsageError):
+        p.parse_args(["-q"])
+
+
+def test_parser_reads_sys_argv_by_default_and_abbreviations_can_be_asked_for(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["t", "--jobs", "5"])
+    assert small_parser().parse_args().jobs == 5
+    monkeypatch.setattr(sys, "argv", ["t", "--jbs", "5"])
+    assert error_of(small_parser(), None) == "unrecognized arguments: --jbs (did you mean --jobs?)"
+    assert small_parser().allow_abbrev is False
+    assert small_parser(allow_abbrev=True).allow_abbrev is True
+
+
+# ---------------------------------------------------------------------------------------------
+# Records
+# ---------------------------------------------------------------------------------------------
+
+
+def test_package_versions():
+    assert engine.VERSIONED == ("rhao-bench", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas", "matplotlib")
+    found = engine.package_versions()
+    assert list(found) == list(engine.VERSIONED)
+    assert found == {n: metadata.version(n) for n in engine.VERSIONED}
+    assert engine.package_versions(("numpy", "no-such-distribution-xyz")) == {
+        "numpy": metadata.version("numpy"), "no-such-distribution-xyz": "not installed"}
+    assert engine.package_versions(()) == {}
+
+
+class Git:
+    """A scripted `subprocess.run` for git_commit: the HEAD and the porcelain status it answers."""
+
+    def __init__(self, head="0123abc\n", status="", code=0, raises=None):
+        self.head, self.status, self.code, self.raises, self.calls = head, status, code, raises, []
+
+    def __call__(self, cmd, **kw):
+        self.calls.append((cmd, kw))
+        if self.raises is not None:
+            raise self.raises
+        out = self.head if cmd[1] == "rev-parse" else self.status
+        return subprocess.CompletedProcess(cmd, self.code if cmd[1] == "rev-parse" else 0, out, "")
+
+
+@pytest.mark.parametrize("git, expected", [
+    (Git(), "0123abc"),
+    (Git(status=" M compare/engine.py\n"), "0123abc-dirty"),
+    (Git(status="\n  \n"), "0123abc"),
+    (Git(code=128), "unknown"),
+    (Git(raises=FileNotFoundError("git")), "unknown"),
+    (Git(raises=subprocess.TimeoutExpired("git", 5)), "unknown"),
+])
+def test_git_commit(monkeypatch, git, expected):
+    monkeypatch.setattr(engine.subprocess, "run", git)
+    assert engine.git_commit() == expected
+    here = Path(engine.__file__).resolve().parent
+    cmd, kw = git.calls[0]
+    assert cmd == ["git", "rev-parse", "HEAD"]
+    assert kw == {"cwd": here, "capture_output": True, "text": True, "timeout": 5}
+    if git.raises is None:
+        assert git.calls[1] == (["git", "status", "--porcelain"], kw)
+
+
+def test_git_commit_of_this_checkout():
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(engine.__file__).parent, capture_output=True,
+                          text=True)
+    got = engine.git_commit()
+    if head.returncode == 0:
+        assert got.removesuffix("-dirty") == head.stdout.strip()
+    else:
+        assert got == "unknown"
+
+
+def tree(root: Path, files: dict):
+    for rel, data in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(data)
+
+
+def test_code_hash_of_a_tiny_tree_by_hand(tmp_path, monkeypatch):
+    tree(tmp_path, {
+        "pka/__init__.py": b"A = 1\n", "pka/sub/b.py": b"B\n", "pka/sub/a.py": b"", "pka/notes.txt": b"skip",
+        "pka/__pycache__/x.py": b"skip", "pka/.hidden/y.py": b"skip", "pka/sub/.dot.py": b"skip",
+        "pkb/__init__.py": b"C\n"})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(engine, "CODE_PACKAGES", ("pkb", "pka", "no_such_package_xyz"))
+    expected = hashlib.sha256(b"pkb/__init__.py\0C\n\0" + b"pka/__init__.py\0A = 1\n\0" + b"pka/sub/a.py\0\0"
+                              + b"pka/sub/b.py\0B\n\0").hexdigest()
+    assert engine.code_hash.__wrapped__() == expected
+    (tmp_path / "pka/sub/a.py").write_bytes(b" ")
+    assert engine.code_hash.__wrapped__() != expected
+    (tmp_path / "pka/sub/a.py").write_bytes(b"")
+    (tmp_path / "pka/sub/a.py").rename(tmp_path / "pka/sub/c.py")          # the path counts, not just the bytes
+    assert engine.code_hash.__wrapped__() != expected
+    for name in ("pka", "pkb"):
+        sys.modules.pop(name, None)
+
+
+def test_code_hash_covers_the_three_packages():
+    assert engine.CODE_PACKAGES == ("ocp", "rhao", "compare")
+    h = engine.code_hash()
+    assert h == engine.code_hash() and len(h) == 64 and int(h, 16) >= 0
+    digest = hashlib.sha256()
+    for name in engine.CODE_PACKAGES:
+        root = Path(engine.__file__).resolve().parent.parent / name
+        for path in sorted(root.rglob("*.py")):
+            rel = path.relative_to(root)
+            if "__pycache__" in rel.parts or any(p.startswith(".") for p in rel.parts):
+                continue
+            digest.update(f"{name}/{rel.as_posix()}\0".encode() + path.read_bytes() + b"\0")
+    assert h == digest.hexdigest()
+
+
+def test_code_version_and_its_check(monkeypatch, tmp_path):
+    now = engine.code_version()
+    assert now == f"{metadata.version('rhao-bench')} sha256:{engine.code_hash()[:16]}"
+    engine.check_code_version(now, "--resume X", tmp_path)
+    for stored, shown in (("0.0 sha256:0000", "0.0 sha256:0000"), (None, "unknown"), ("", "unknown")):
+        with pytest.raises(UsageError) as info:
+            engine.check_code_version(stored, "--resume X", tmp_path / "X.partial")
+        assert str(info.value) == (
+            f"--resume X: the code changed since the interrupted run (code {shown}, now {now}); its finished runs "
+            f"would mix two versions: delete {tmp_path / 'X.partial'} and start afresh")
+    monkeypatch.setattr(engine, "code_hash", lambda: "ab" * 32)
+    monkeypatch.setattr(engine, "package_versions", lambda names=engine.VERSIONED: {n: "9.9" for n in names})
+    assert engine.code_version() == "9.9 sha256:abababababababab"
+
+
+def test_experiment_record(monkeypatch):
+    monkeypatch.setattr(engine, "git_commit", lambda: "c0ffee")
+    monkeypatch.setattr(engine, "code_version", lambda: "1.2 sha256:00")
+    monkeypatch.setattr(engine, "package_versions", lambda names=engine.VERSIONED: {n: f"v-{n}" for n in names})
+    args = argparse.Namespace(methods=("rhao", "b1-static"), ocp="fixed", information="nominal", ocp_time_limit=5.0,
+                              ocp_max_iter=7, bound=False, ocp_starts=2, ocp_gap_tol=0.1, jobs=3, seed=4)
+    expected = {"methods": ["rhao", "b1-static"], "ocp": "fixed", "information": "nominal", "ocp_time_limit": 5.0,
+                "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.1,
+                "code_version": "1.2 sha256:00", "git_commit": "c0ffee", "version_rhao_bench": "v-rhao-bench",
+                "version_numpy": "v-numpy", "version_scipy": "v-scipy", "version_casadi": "v-casadi",
+                "version_cvxpy": "v-cvxpy", "version_clarabel": "v-clarabel", "version_pandas": "v-pandas",
+                "version_matplotlib": "v-matplotlib"}
+    rec = engine.experiment_record(args)
+    assert rec == expected and list(rec) == list(expected) and type(rec["methods"]) is list
+    executor = {"executor": "local", "executor_workers": 3}
+    assert engine.experiment_record(args, executor) == {**expected, **executor}
+
+
+def test_write_csv_reads_back_exactly(tmp_path):
+    df = pd.DataFrame({"a": [1, 2], "x": [0.1, 1 / 3], "s": ["p", "q,r"]}, index=[5, 9])
+    path = tmp_path / "t.csv"
+    engine.write_csv(df, path)
+    assert path.read_bytes() == b'a,x,s\n1,0.10000000000000001,p\n2,0.33333333333333331,"q,r"\n'
+    back = pd.read_csv(path)
+    assert back["x"].tolist() == [0.1, 1 / 3] and back["a"].tolist() == [1, 2]
+
+
+# ---------------------------------------------------------------------------------------------
+# Output folders
+# ---------------------------------------------------------------------------------------------
+
+
+def marked(folder: Path, text=None) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / MARKER).write_text(json.dumps({"tool": "rhao-bench", "format": 1}) if text is None else text)
+    return folder
+
+
+def test_is_output_folder_by_its_marker(tmp_path):
+    assert MARKER == ".rhao-bench-output"
+    assert engine.is_output_folder(marked(tmp_path / "a"))
+    assert engine.is_output_folder(marked(tmp_path / "a2", '{"tool": "rhao-bench"}'))
+    assert not engine.is_output_folder(marked(tmp_path / "b", '{"tool": "other"}'))
+    assert not engine.is_output_folder(marked(tmp_path / "c", "not json"))
+    assert not engine.is_output_folder(marked(tmp_path / "d", '["tool", "rhao-bench"]'))    # not an object
+    assert not engine.is_output_folder(marked(tmp_path / "e", ""))
+    (tmp_path / "f").mkdir()
+    assert not engine.is_output_folder(tmp_path / "f")                                     # empty: not ours
+    real = marked(tmp_path / "g")
+    (tmp_path / "h").mkdir()
+    (tmp_path / "h" / MARKER).symlink_to(real / MARKER)                                    # a link is no marker
+    assert not engine.is_output_folder(tmp_path / "h")
+    (tmp_path / "i" / MARKER).mkdir(parents=True)                                          # nor is a folder
+    assert not engine.is_output_folder(tmp_path / "i")
+
+
+def test_a_folder_of_only_legacy_outputs_is_ours(tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("runs.csv", "report.md", "gap.png", "sweep.toml", "gap_vs_fleet.n_muav.png"):
+        (old / name).write_text("x")
+    assert engine.is_output_folder(old)
+    assert engine.LEGACY_PATTERNS == ("gap_vs_*.png",)
+    assert {"scenario.toml", "trajectories.csv", "per_slot.csv", "summary.csv", "timing.csv", "rho.png",
+            "pos_bound.png", "battery.png", "paths.png", "gap_vs_window.png", "sweep.csv", "sweep_summary.csv",
+            "sweep_timing.csv"} <= engine.LEGACY_OUTPUTS
+    for extra, make in (("notes.txt", "file"), ("GAP_VS_x.png", "file"), ("summary.csv", "dir"),
+                        ("timing.csv", "link")):
+        f = tmp_path / f"with-{extra}-{make}"
+        f.mkdir()
+        (f / "runs.csv").write_text("x")
+        if make == "file":
+            (f / extra).write_text("x")
+        elif make == "dir":
+            (f / extra).mkdir()
+        else:
+            (f / extra).symlink_to(old / "runs.csv")
+        assert not engine.is_output_folder(f), extra
+
+
+def test_check_output_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    engine.check_output_folder(tmp_path / "new")
+    (tmp_path / "empty").mkdir()
+    engine.check_output_folder(tmp_path / "empty")
+    engine.check_output_folder(marked(tmp_path / "ours"))
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "link").symlink_to(tmp_path / "ours")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "thesis.tex").write_text("x")
+    cases = [
+        (tmp_path / "file", "--out", f"--out {tmp_path / 'file'}: is not a folder; allowed a new folder or an output "
+                                     "folder of rhao-bench"),
+        (tmp_path / "link", "--resume", f"--resume {tmp_path / 'link'}: is not a folder; allowed a new folder or an "
+                                        "output folder of rhao-bench"),
+        (Path("."), "--out", "--out .: is or contains the current folder, and the output folder is replaced as a "
+                             "whole; allowed a folder outside it"),
+        (tmp_path.parent, "--out", f"--out {tmp_path.parent}: is or contains the current folder, and the output folder "
+                                   "is replaced as a whole; allowed a folder outside it"),
+        (theirs, "--out", f"--out {theirs}: {theirs.resolve()} exists and is not an output folder of rhao-bench (no "
+                          f"{MARKER} file); nothing was changed: choose a new folder, or empty it yourself"),
+    ]
+    for out, option, message in cases:
+        with pytest.raises(UsageError) as info:
+            engine.check_output_folder(out, option)
+        assert str(info.value) == message
+    assert (theirs / "thesis.tex").read_text() == "x"
+
+
+def test_new_output_folder(tmp_path):
+    out = tmp_path / "res"
+    for mask, mode in ((0o022, 0o755), (0o077, 0o700), (0o002, 0o775)):
+        old = os.umask(mask)
+        try:
+            tmp = engine.new_output_folder(out)
+        finally:
+            os.umask(old)
+        assert tmp.parent == tmp_path and tmp.name.startswith(".res.tmp-") and tmp.is_dir()
+        assert stat.S_IMODE(tmp.stat().st_mode) == mode
+        assert (tmp / MARKER).read_text() == '{"tool": "rhao-bench", "format": 1}\n'
+        assert engine.is_output_folder(tmp) and [p.name for p in tmp.iterdir()] == [MARKER]
+    assert not out.exists()
+
+
+def test_replace_folder_moves_into_place_and_replaces_only_ours(tmp_path):
+    out = tmp_path / "res"
+    first = engine.new_output_folder(out)
+    (first / "a.csv").write_text("1")
+    engine.replace_folder(first, out)
+    assert not first.exists() and (out / "a.csv").read_text() == "1"
+    second = engine.new_output_folder(out)
+    (second / "b.csv").write_text("2")
+    engine.replace_folder(second, out)
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "b.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]          # no .res.old-* or .res.tmp-* left
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "data").write_text("keep")
+    third = engine.new_output_folder(theirs)
+    with pytest.raises(UsageError, match="is not an output folder of rhao-bench"):
+        engine.replace_folder(third, theirs)
+    assert (theirs / "data").read_text() == "keep" and third.is_dir()
+
+
+# ---------------------------------------------------------------------------------------------
+# The lock
+# ---------------------------------------------------------------------------------------------
+
+
+def test_folder_lock(tmp_path):
+    (tmp_path / "lock").write_text("stale 123456789")
+    lock = FolderLock(tmp_path).acquire()
+    assert lock.path == tmp_path / "lock" and FolderLock.NAME == "lock"
+    assert (tmp_path / "lock").read_text() == str(os.getpid())
+    assert engine.is_locked(tmp_path) == str(os.getpid())
+    with pytest.raises(FolderInUse) as info:
+        FolderLock(tmp_path).acquire()
+    assert info.value.pid == str(os.getpid()) and isinstance(info.value, UsageError)
+    assert str(info.value) == (f"{tmp_path} is in use by another compare process (PID {os.getpid()}); wait for it "
+                               "to finish, or stop it first")
+    lock.release()
+    assert lock.fd is None
+    lock.release()                                             # twice is fine
+    assert engine.is_locked(tmp_path) is None
+    again = FolderLock(tmp_path).acquire()                     # free again
+    assert again.fd is not None
+    again.release()
+
+
+def test_a_lock_held_without_a_pid_and_a_folder_that_cannot_be_locked(tmp_path):
+    import fcntl
+    fd = os.open(tmp_path / "lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        with pytest.raises(FolderInUse) as info:
+            FolderLock(tmp_path).acquire()
+        assert info.value.pid == "unknown" and "(PID unknown)" in str(info.value)
+        assert engine.is_locked(tmp_path) == "unknown"
+    finally:
+        os.close(fd)
+    with pytest.raises(UsageError) as info:
+        FolderLock(tmp_path / "missing").acquire()
+    assert str(info.value) == f"{tmp_path / 'missing' / 'lock'} cannot be opened to lock the folder (No such file or " \
+                              "directory)"
+
+
+# ---------------------------------------------------------------------------------------------
+# Executors
+# ---------------------------------------------------------------------------------------------
+
+
+def square(x):
+    return x * x
+
+
+def worker_state(_):
+    """What `worker_init` set in a pool worker."""
+    return (signal.getsignal(signal.SIGINT) == signal.SIG_IGN, signal.getsignal(signal.SIGTERM) == signal.SIG_DFL,
+            signal.getsignal(signal.SIGHUP) == signal.SIG_DFL, os.getpid())
+
+
+def test_backend_interface():
+    b = engine.Backend()
+    assert (b.submitted, b.done, b.workers, b.running()) == (0, 0, 1, 0)
+    assert b.record() == {"executor": "local", "executor_workers": 1}
+    with pytest.raises(NotImplementedError):
+        next(iter(b.results(square, [1])))
+
+
+def test_in_process_runs_in_order_and_counts():
+    b = InProcess()
+    seen = []
+
+    def fn(t):
+        seen.append((t, b.submitted, b.done, b.running()))
+        return -t
+
+    assert list(engine.execute(fn, iter([3, 1, 2]), b)) == [-3, -1, -2]
+    assert seen == [(3, 1, 0, 1), (1, 2, 1, 1), (2, 3, 2, 1)]
+    assert (b.submitted, b.done, b.running()) == (3, 3, 0)
+    assert b.record() == {"executor": "local", "executor_workers": 1}
+
+
+def test_a_local_pool_of_two_workers():
+    with engine.open_executor(2, 5) as b:
+        assert isinstance(b, LocalPool) and b.workers == 2
+        assert b.record() == {"executor": "local", "executor_workers": 2}
+        assert sorted(engine.execute(square, range(5), b)) == [0, 1, 4, 9, 16]
+        assert (b.submitted, b.done, b.running()) == (5, 5, 0)
+        states = list(b.results(worker_state, [0, 1, 2, 3]))
+    assert all(s[:3] == (True, True, True) for s in states)        # Ctrl-C ignored; SIGTERM, SIGHUP default
+    assert os.getpid() not in {s[3] for s in states}
+
+
+def test_open_executor_chooses_the_backend(monkeypatch):
+    for jobs, tasks in ((1, None), (1, 10), (2, 1), (8, 0)):
+        with engine.open_executor(jobs, tasks) as b:
+            assert type(b) is InProcess, (jobs, tasks)
+    pools = []
+    real = LocalPool.__init__
+
+    def spy(self, workers):
+        pools.append(workers)
+        real(self, workers)
+
+    monkeypatch.setattr(LocalPool, "__init__", spy)
+    for jobs, tasks in ((2, None), (4, 3), (3, 2), (2, 100)):
+        with engine.open_executor(jobs, tasks) as b:
+            assert type(b) is LocalPool
+    assert pools == [2, 3, 2, 2]
+
+
+def test_open_executor_terminates_the_workers_on_an_exception(monkeypatch):
+    stopped = []
+    monkeypatch.setattr(engine, "terminate", lambda pool: (stopped.append(pool), pool.shutdown(wait=True)))
+    with pytest.raises(KeyboardInterrupt):
+        with engine.open_executor(2, 2) as b:
+            raise KeyboardInterrupt
+    assert stopped == [b.pool]
+    with engine.open_executor(2, 2) as b:
+        list(b.results(square, [1, 2]))
+    assert len(stopped) == 1
+    with pytest.raises(RuntimeError):                       # shut down when the block ended
+        b.pool.submit(square, 1)
+
+
+def test_terminate_stops_every_worker():
+    with engine.open_executor(2, 2) as b:
+        list(b.results(square, [1, 2]))
+        procs = list(b.pool._processes.values())
+        assert len(procs) == 2
+        engine.terminate(b.pool)
+        for p in procs:
+            p.join(5)
+        assert all(not p.is_alive() for p in procs)
+
+
+def test_a_pool_that_offers_terminate_workers_is_asked_to():
+    calls = []
+
+    class Pool:
+        def terminate_workers(self):
+            calls.append("terminate_workers")
+
+        def shutdown(self, **kw):
+            calls.append("shutdown")
+
+    engine.terminate(Pool())
+    assert calls == ["terminate_workers"]
+
+
+def test_check_scheduler(monkeypatch):
+    engine.check_scheduler(None, 1)
+    engine.check_scheduler(None, 7)
+    engine.check_scheduler("tcp://h:1", 1)
+    with pytest.raises(UsageError) as info:
+        engine.check_scheduler("tcp://h:1", 2)
+    assert str(info.value) == "--jobs and --scheduler: allowed one of them (the cluster decides its own workers)"
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(UsageError) as info:
+        engine.check_scheduler("tcp://h:1", 1)
+    assert str(info.value) == "--scheduler needs Dask distributed: pip install 'rhao-bench[cluster]'"
+    engine.check_scheduler(None, 1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Progress
+# ---------------------------------------------------------------------------------------------
+
+
+class Scripted(engine.Backend):
+    def __init__(self, submitted=0, done=0, running=0, workers=1):
+        super().__init__()
+        self.submitted, self.done, self._running, self.workers = submitted, done, running, workers
+
+    def running(self):
+        if isinstance(self._running, Exception):
+            raise self._running
+        return self._running
+
+
+class Clock:
+    def __init__(self, t=100.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def test_progress_line(monkeypatch):
+    clock = Clock(100.0)
+    monkeypatch.setattr(engine.time, "perf_counter", clock)
+    p = Progress(10, 2, "run", lambda r: f"run {r}", stream=io.StringIO())
+    assert p.line() == "[######........................] runs 2/10"           # 30 * 2 / 10 = 6
+    b = Scripted(submitted=8, done=0, running=2)
+    p.begin(b)
+    clock.t = 112.4
+    assert p.line() == "[######........................] runs 2/10 | submitted 8, running 2 | 12 s, ETA ?"
+    b.done = 3                                                   # 5 of 10; 12.4 s / 3 x 5 left = 20.7 s
+    assert p.line() == "[###############...............] runs 5/10 | submitted 8, running 2 | 12 s, ETA 21 s"
+    p.finished(4)
+    assert p.line().endswith("| 12 s, ETA 21 s | run 4")
+    b._running = ConnectionError("gone")
+    assert " running ? " in p.line()
+    b.done = 8
+    assert p.line().startswith("[" + "#" * 30 + "] runs 10/10 |") and "ETA 0 s" in p.line()
+    empty = Progress(0, 0, "task", str, stream=io.StringIO())
+    assert empty.line() == "[" + "#" * 30 + "] tasks 0/0"
+    third = Progress(3, 1, "task", str, stream=io.StringIO())
+    assert third.line() == "[##########....................] tasks 1/3"              # int(30 / 3)
+    assert Progress(3, 2, "task", str).line().startswith("[" + "#" * 20 + "." * 10 + "]")
+
+
+def test_progress_draws_on_its_stream(monkeypatch):
+    clock = Clock(0.0)
+    monkeypatch.setattr(engine.time, "perf_counter", clock)
+    stream = io.StringIO()
+    p = Progress(2, 0, "run", lambda r: f"done {r}", stream=stream)
+    b = Scripted(submitted=2)
+    p.begin(b)
+    first = "\r[..............................] runs 0/2 | submitted 2, running 0 | 0 s, ETA ?"
+    assert stream.getvalue() == first
+    b.done = 1
+    p.finished("a")
+    second = "\r[###############...............] runs 1/2 | submitted 2, running 0 | 0 s, ETA 0 s | done a"
+    assert stream.getvalue() == first + second
+    p.stop()
+    assert stream.getvalue() == first + second + "\n" and p.backend is None
+    p.stop()                                                     # no second newline
+    assert stream.getvalue().count("\n") == 1
+
+
+def test_quiet_progress_draws_nothing():
+    stream = io.StringIO()
+    p = Progress(2, 0, "run", lambda r: f"done {r}", quiet=True, stream=stream)
+    p.begin(Scripted())
+    p.finished("a")
+    assert p.last == "done a"
+    p.stop()
+    assert stream.getvalue() == "" and p._thread is None
+
+
+def test_progress_on_a_terminal_redraws_from_a_thread():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Tty()
+    p = Progress(1, 0, "run", str, stream=stream, interval=0.01)
+    assert p.stream is stream and p.interval == 0.01
+    p.begin(Scripted(submitted=1))
+    assert p._thread is not None and p._thread.daemon and p._thread.name == "progress"
+    import time
+    deadline = time.monotonic() + 5
+    while stream.getvalue().count("\r") < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    thread = p._thread
+    p.stop()
+    assert not thread.is_alive() and p._thread is None
+    text = stream.getvalue()
+    assert text.count("\r") >= 3 and text.endswith("\033[K\n")
+    chunks = text[:-1].split("\r")[1:]
+    assert "\033[K" not in chunks[0]                             # drawn in `begin`, before the thread starts
+    assert all(chunk.endswith("\033[K") for chunk in chunks[1:])
+
+
+def test_progress_writes_to_stderr_by_default(capsys):
+    p = Progress(1, 0, "run", str)
+    p.begin(Scripted())
+    p.stop()
+    err = capsys.readouterr().err
+    assert err.startswith("\r[") and err.endswith("\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# Signals
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def timers(monkeypatch):
+    calls = []
+    monkeypatch.setattr(engine.signal, "setitimer", lambda which, *a: calls.append((which, *a)))
+    return calls
+
+
+def test_signals_install_and_restore_their_handlers(timers):
+    before = {s: signal.getsignal(s) for s in (*Signals.HANDLED, signal.SIGALRM)}
+    assert Signals.HANDLED == (signal.SIGINT, signal.SIGTERM, signal.SIGHUP) and Signals.NUDGE == 0.05
+    with Signals(in_process=False) as s:
+        for sig in Signals.HANDLED:
+            assert signal.getsignal(sig) == s._handle
+        assert signal.getsignal(signal.SIGALRM) == s._nudge
+        assert set(s.previous) == {*Signals.HANDLED, signal.SIGALRM}
+    assert {sig: signal.getsignal(sig) for sig in before} == before
+    assert timers == [(signal.ITIMER_REAL, 0)]                    # the timer is cleared on the way out
+
+
+def test_a_signal_raises_once_and_is_remembered(timers):
+    with Signals(in_process=False) as s:
+        assert s.word == "interrupted"
+        s.raise_if_signalled()                                    # nothing received: nothing raised
+        with pytest.raises(Terminated):
+            s._handle(signal.SIGTERM, None)
+        assert s.received == [signal.SIGTERM] and s.word == "terminated"
+        s._handle(signal.SIGINT, None)                            # already stopping: recorded, not raised
+        assert s.received == [signal.SIGTERM, signal.SIGINT] and s.word == "terminated"
+        with pytest.raises(Terminated):
+            s.raise_if_signalled()
+    assert timers == [(signal.ITIMER_REAL, 0)]                    # not in process: no nudging timer
+    with Signals(in_process=False) as s:
+        with pytest.raises(KeyboardInterrupt) as info:
+            s._handle(signal.SIGINT, None)
+        assert type(info.value) is KeyboardInterrupt and s.word == "interrupted"
+    with Signals(in_process=False) as s:
+        with pytest.raises(Terminated):
+            s._handle(signal.SIGHUP, None)
+        assert s.word == "terminated"
+    assert issubclass(Terminated, KeyboardInterrupt)
+
+
+def test_in_process_a_signal_starts_the_nudging_timer(timers):
+    with Signals(in_process=True) as s:
+        with pytest.raises(KeyboardInterrupt):
+            s._handle(signal.SIGINT, None)
+        assert timers == [(signal.ITIMER_REAL, 0.05, 0.05)]
+        s.stop_nudging()
+        assert timers[-1] == (signal.ITIMER_REAL, 0)
+    plain = Signals(in_process=True)                              # not entered: no handlers, no timer
+    with pytest.raises(KeyboardInterrupt):
+        plain._handle(signal.SIGINT, None)
+    plain.stop_nudging()
+    assert len(timers) == 3
+
+
+def test_the_nudge_raises_only_inside_execute(timers):
+    s = Signals(in_process=True)
+    s.received.append(signal.SIGINT)
+    s._nudge(signal.SIGALRM, sys._getframe())                    # outside execute: nothing
+    s._nudge(signal.SIGALRM, None)
+
+    class Nudging(engine.Backend):
+        def results(self, fn, tasks):
+            s._nudge(signal.SIGALRM, sys._getframe())
+            yield from ()
+
+    with pytest.raises(KeyboardInterrupt):
+        list(engine.execute(square, [1], Nudging()))
+
+
+def test_signals_off_the_main_thread_leave_the_handlers_alone():
+    import threading
+    before = signal.getsignal(signal.SIGINT)
+    seen = {}
+
+    def body():
+        with Signals(in_process=True) as s:
+            seen["previous"] = dict(s.previous)
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    assert seen["previous"] == {} and signal.getsignal(signal.SIGINT) == before
