@@ -1,0 +1,377 @@
+"""`compare.experiment`'s pieces: `Task` and `task_of` from parsed `compare` arguments (every field, and the
+fingerprint that covers them), `ocp_modes`, `_fault`, `_bound_columns`, `_best_feasible`, `_concat`,
+`run_tasks`' ordering (a module-level fake task function, in this process and in two worker processes), and
+`run_task` on one-slot scenarios: its rows recomputed from the public pieces (`rhao.run`, `ocp.evaluate`,
+`ocp.lower_bound`), which rows and timings a run shows, how a failing method, a failing evaluation and a
+failing reference become statuses, and what it passes to the reference."""
+
+import dataclasses
+import math
+import pickle
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare import experiment
+from compare.checkpoint import task_fingerprint
+from compare.cli import build_parser
+from compare.engine import InProcess
+from compare.experiment import (
+    BASELINES,
+    DEFAULT_GAP_TOL,
+    OCP_CHOICES,
+    RunResult,
+    Task,
+    _best_feasible,
+    _bound_columns,
+    _concat,
+    _fault,
+    ocp_modes,
+    run_task,
+    run_tasks,
+    task_of,
+)
+from compare.options import check
+from compare.tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
+from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
+from ocp.reference import DEFAULT_STARTS
+from ocp.transcription import OCPOptions
+from rhao import make_policy
+from rhao import run as run_policy
+
+SC1 = Scenario().replace(horizon=1, runs=2)
+
+
+def test_the_constants():
+    assert BASELINES == ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy",
+                         "b4-random")
+    assert OCP_CHOICES == ("both", "relaxed", "fixed", "none")
+    assert DEFAULT_GAP_TOL == 0.02
+
+
+def test_task_defaults_and_pickling():
+    t = Task(SC1, 3, 1, ("rhao",))
+    assert (t.ocp, t.information, t.ocp_time_limit, t.ocp_max_iter, t.bound, t.ocp_starts, t.ocp_gap_tol,
+            t.cache) == ("both", "clairvoyant", 60.0, 300, True, DEFAULT_STARTS, 0.02, True)
+    assert pickle.loads(pickle.dumps(t)) == t
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.run = 2
+
+
+def test_task_of_parsed_compare_arguments():
+    args = build_parser().parse_args(
+        ["--seed", "11", "--methods", "b1-static, rhao-mm", "--ocp", "relaxed", "--information", "nominal",
+         "--ocp-time-limit", "7.5", "--ocp-max-iter", "21", "--no-bound", "--ocp-starts", "3", "--ocp-gap-tol", "0.25",
+         "--no-cache", "--horizon", "1", "--runs", "2"])
+    sc = check(args)
+    t = task_of(args, sc, 1)
+    assert t == Task(SC1, 11, 1, ("b1-static", "rhao-mm"), "relaxed", "nominal", 7.5, 21, False, 3, 0.25, cache=False)
+    assert type(t.methods) is tuple
+    default = build_parser().parse_args([])
+    d = task_of(default, check(default), 0)
+    assert d == Task(Scenario(), 0, 0, BASELINES)
+    args.methods = ["rhao"]                                   # the API's list
+    assert task_of(args, sc, 0).methods == ("rhao",)
+
+
+def test_the_fingerprint_covers_every_field_but_the_cache():
+    base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1, cache=True)
+    changed = {"scenario": SC1.replace(horizon=2), "seed": 2, "run": 1, "methods": ("rhao", "b1-static"),
+               "ocp": "both", "information": "nominal", "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False,
+               "ocp_starts": 3, "ocp_gap_tol": 0.2}
+    assert set(changed) | {"cache"} == {f.name for f in dataclasses.fields(Task)}
+    prints = {task_fingerprint(dataclasses.replace(base, **{k: v})) for k, v in changed.items()}
+    assert len(prints) == len(changed) and task_fingerprint(base) not in prints
+    assert task_fingerprint(dataclasses.replace(base, cache=False)) == task_fingerprint(base)   # no effect on results
+
+
+def test_ocp_modes():
+    assert [ocp_modes(c) for c in OCP_CHOICES] == [("relaxed", "fixed"), ("relaxed",), ("fixed",), ()]
+    with pytest.raises(KeyError):
+        ocp_modes("all")
+
+
+def test_fault_is_one_line():
+    assert _fault(ValueError("bad value")) == "error: ValueError: bad value"
+    assert _fault(RuntimeError("two\n  lines\tand  tabs ")) == "error: RuntimeError: two lines and tabs"
+    assert _fault(KeyError()) == "error: KeyError"
+    assert _fault(ZeroDivisionError("  \n ")) == "error: ZeroDivisionError"
+    long = _fault(OSError("x" * 500))
+    assert long == "error: OSError: " + "x" * 200
+
+
+class FakeBound:
+    value, status, duality_gap, wall_time = 71.5, "Solved", 3e-6, 0.25
+
+
+def test_bound_columns(monkeypatch):
+    real = draw_realisation(SC1, 0, 0)
+    got = _bound_columns(SC1, real)
+    b = lower_bound(SC1, real)
+    assert set(got) == {"lower_bound", "bound_status", "bound_gap", "bound_time"}
+    assert (got["lower_bound"], got["bound_status"]) == (b.value, b.status) and got["bound_time"] > 0
+    assert got["bound_gap"] == pytest.approx(b.duality_gap, abs=1e-9)
+    seen = []
+    monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: seen.append((sc, r)) or FakeBound())
+    assert _bound_columns(SC1, real) == {"lower_bound": 71.5, "bound_status": "Solved", "bound_gap": 3e-6,
+                                         "bound_time": 0.25}
+    assert seen == [(SC1, real)]
+
+    def broken(sc, r):
+        raise ArithmeticError("clarabel\nfell over")
+
+    monkeypatch.setattr(experiment, "lower_bound", broken)
+    got = _bound_columns(SC1, real)
+    assert got["bound_status"] == "error: ArithmeticError: clarabel fell over"
+    assert math.isnan(got["lower_bound"]) and math.isnan(got["bound_gap"]) and 0 <= got["bound_time"] < 1
+
+
+class Scored:
+    def __init__(self, mean_rho, feasible):
+        self.mean_rho, self.feasible = mean_rho, feasible
+
+
+def test_best_feasible_is_the_lowest_feasible_mean_rho(monkeypatch):
+    scores = {"a": Scored(3.0, True), "b": Scored(1.0, False), "c": Scored(2.0, True), "d": Scored(2.5, True)}
+    calls = []
+
+    def fake_evaluate(plan, target, sc):
+        calls.append((plan, target, sc))
+        return scores[plan]
+
+    monkeypatch.setattr(experiment, "evaluate", fake_evaluate)
+
+    class Real:
+        target_positions = "path"
+
+    plans = {k: k for k in scores}
+    assert _best_feasible(plans, Real, SC1) == ["c"]
+    assert calls == [(k, "path", SC1) for k in scores]
+    scores["e"] = Scored(2.0, True)                               # a tie: the first name in order
+    assert _best_feasible({k: k for k in ("e", "c")}, Real, SC1) == ["c"]
+    assert _best_feasible({"b": "b"}, Real, SC1) == []
+    assert _best_feasible({}, Real, SC1) == []
+
+
+def test_best_feasible_on_real_plans():
+    real = draw_realisation(SC1, 0, 0)
+    plans = {m: run_policy(SC1, real, make_policy(m, SC1)) for m in ("b1-static", "rhao", "b3-greedy")}
+    scores = {m: evaluate(p, real.target_positions, SC1) for m, p in plans.items()}
+    best = min((s.mean_rho, m) for m, s in scores.items() if s.feasible)[1]
+    assert _best_feasible(plans, real, SC1) == [plans[best]]
+
+
+def test_concat():
+    empty = _concat([], ["a", "b"])
+    assert list(empty.columns) == ["a", "b"] and len(empty) == 0
+    df = _concat([pd.DataFrame({"a": [1, 2]}, index=[7, 8]), pd.DataFrame({"a": [3]}, index=[7])], ["a"])
+    assert df["a"].tolist() == [1, 2, 3] and df.index.tolist() == [0, 1, 2]
+
+
+# ---------------------------------------------------------------------------------------------
+# run_tasks
+# ---------------------------------------------------------------------------------------------
+
+
+def fake_run_task(task):
+    """Module level, so that a worker process can unpickle it."""
+    return RunResult(task.run, *(pd.DataFrame({"seed": [task.seed]}) for _ in range(5)))
+
+
+class Reversed(InProcess):
+    """Finishes the tasks last to first."""
+
+    def results(self, fn, tasks):
+        yield from super().results(fn, tasks[::-1])
+
+
+def test_run_tasks_returns_results_in_task_order(monkeypatch):
+    monkeypatch.setattr(experiment, "run_task", fake_run_task)
+    tasks = [Task(SC1, 5, r, ("rhao",)) for r in (2, 0, 1)]
+    finished = []
+    out = run_tasks(tasks, on_done=lambda res: finished.append(res.run))
+    assert [r.run for r in out] == [2, 0, 1] and finished == [2, 0, 1]
+    finished.clear()
+    out = run_tasks(tasks, on_done=lambda res: finished.append(res.run), executor=Reversed())
+    assert [r.run for r in out] == [2, 0, 1] and finished == [1, 0, 2]         # on_done in completion order
+    assert all(r.runs["seed"].tolist() == [5] for r in out)
+    assert run_tasks([]) == []
+    out = run_tasks(tasks, jobs=2)                                              # two worker processes
+    assert [r.run for r in out] == [2, 0, 1]
+
+
+# ---------------------------------------------------------------------------------------------
+# run_task on one slot
+# ---------------------------------------------------------------------------------------------
+
+
+def expected_rows(task, name):
+    real = draw_realisation(task.scenario, task.seed, task.run)
+    plan = run_policy(task.scenario, real, make_policy(name, task.scenario))
+    return plan, evaluate(plan, real.target_positions, task.scenario)
+
+
+def test_closed_loop_rows_recomputed_from_the_public_pieces():
+    sc = SC1
+    task = Task(sc, 4, 1, ("b3-greedy", "b1-static"), ocp="none", bound=False)
+    res = run_task(task)
+    assert res.run == 1
+    assert res.runs["method"].tolist() == ["b3-greedy", "b1-static"] and (res.runs["run"] == 1).all()
+    for name in task.methods:
+        plan, m = expected_rows(task, name)
+        row = res.runs.set_index("method").loc[name]
+        assert row["mean_rho"] == m.mean_rho and row["feasible"] == m.feasible and row["status"] == "ok"
+        assert row["min_muav_battery"] == m.min_muav_battery
+        slots = res.per_slot[res.per_slot["method"] == name]
+        assert slots["rho"].tolist()[1:] == m.rho[1:].tolist()
+        traj = res.trajectories[(res.trajectories["method"] == name) & (res.trajectories["kind"] == "muav")]
+        assert np.array_equal(traj.sort_values(["index", "slot"])[["x", "y", "z"]].to_numpy(),
+                              plan.muav.transpose(1, 0, 2).reshape(-1, 3))
+    n, k = sc.fleet.n_muav, sc.fleet.n_cuav
+    assert len(res.trajectories) == 2 * (sc.horizon + 1) * (1 + n + k)
+    assert list(res.trajectories.columns) == TRAJECTORY_COLUMNS and list(res.per_slot.columns) == PER_SLOT_COLUMNS
+    assert list(res.constraints.columns) == CONSTRAINT_COLUMNS
+    rows = len(expected_rows(task, "b1-static")[1].constraint_table())
+    assert res.constraints.groupby("method").size().to_dict() == {"b1-static": rows, "b3-greedy": rows}
+    assert res.runs["lower_bound"].isna().all() and res.runs["bound_gap"].isna().all()
+    assert (res.runs["bound_status"] == "not computed (--no-bound)").all()
+    assert res.timing["method"].tolist() == ["b3-greedy", "b1-static"] and (res.timing["run"] == 1).all()
+    assert (res.timing["wall_time"] > 0).all()
+
+
+def test_the_bound_is_on_every_row_and_timed_last():
+    task = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=True)
+    res = run_task(task)
+    b = lower_bound(SC1, draw_realisation(SC1, 0, 0))
+    assert res.runs["lower_bound"].tolist() == [b.value, b.value] and (res.runs["bound_status"] == b.status).all()
+    assert res.runs["bound_gap"].tolist() == pytest.approx([b.duality_gap] * 2, abs=1e-9)
+    assert res.timing["method"].tolist() == ["b1-static", "rhao", "lower-bound"]
+    assert "bound_time" not in res.runs.columns
+    assert res.runs["lower_bound"].iloc[0] <= res.runs["mean_rho"].min()
+
+
+def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
+    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0, cache=False)
+    res = run_task(task)
+    # the closed-loop rows, then the references in the order `solve_references` returns them
+    assert res.runs["method"].tolist() == ["b1-static", "ocp-fixed", "ocp-relaxed", "ocp-rounded"]
+    assert res.timing["method"].tolist() == ["b1-static", "ocp-fixed", "ocp-relaxed", "ocp-rounded"]
+    assert set(res.per_slot["method"]) == set(res.trajectories["method"]) == set(res.runs["method"])
+    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, cache=False)
+    assert run_task(fixed).runs["method"].tolist() == ["b1-static", "rhao", "ocp-fixed"]
+
+
+def test_what_the_reference_is_given(monkeypatch):
+    seen = {}
+
+    def fake_solve(sc, real, rhao_plan, modes, information, **kw):
+        seen.update(sc=sc, real=real, rhao=rhao_plan, modes=modes, information=information, **kw)
+        return {}
+
+    monkeypatch.setattr(experiment, "solve_references", fake_solve)
+    monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: FakeBound())
+    task = Task(SC1, 0, 1, ("b1-static",), ocp="relaxed", information="nominal", ocp_time_limit=3.5, ocp_max_iter=17,
+                bound=True, ocp_starts=2, ocp_gap_tol=0.5)
+    res = run_task(task)
+    real = draw_realisation(SC1, 0, 1)
+    rhao_plan, _ = expected_rows(task, "rhao")
+    assert seen["sc"] == SC1 and np.array_equal(seen["real"].target_positions, real.target_positions)
+    assert np.array_equal(seen["rhao"].muav, rhao_plan.muav)
+    assert (seen["modes"], seen["information"], seen["starts"]) == (("relaxed",), "nominal", 2)
+    assert seen["options"] == OCPOptions(max_wall_time=3.5, max_iter=17)
+    assert seen["good_enough"] == pytest.approx(71.5 * 1.5, rel=1e-15)
+    assert len(seen["schedule_starts"]) == 1 and res.runs["method"].tolist() == ["b1-static"]
+    monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: type("B", (FakeBound,), {"value": math.nan})())
+    run_task(task)
+    assert seen["good_enough"] == -math.inf                        # no certified bound: never good enough
+    run_task(dataclasses.replace(task, bound=False))
+    assert seen["good_enough"] == -math.inf
+
+
+class Boom(Exception):
+    pass
+
+
+def test_a_method_that_raises_is_a_status_and_the_reference_shares_rhaos(monkeypatch):
+    def failing(sc, real, policy):
+        if policy.name in ("rhao", "b3-greedy"):
+            raise Boom(f"{policy.name}\nbroke")
+        return run_policy(sc, real, policy)
+
+    monkeypatch.setattr(experiment, "run_policy", failing)
+    task = Task(SC1, 0, 0, ("b3-greedy", "b1-static", "rhao"), ocp="both", bound=False)
+    res = run_task(task)
+    runs = res.runs.set_index("method")
+    # the methods with plans, then the errors in the order they arose
+    assert runs.index.tolist() == ["b1-static", "b3-greedy", "rhao", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert runs.loc["b3-greedy", "status"] == "error: Boom: b3-greedy broke"
+    assert runs.loc["rhao", "status"] == "error: Boom: rhao broke"
+    for name in ("ocp-relaxed", "ocp-fixed", "ocp-rounded"):
+        assert runs.loc[name, "status"] == "error: no RHAO plan to start from (error: Boom: rhao broke)"
+    assert not runs.loc[["b3-greedy", "rhao", "ocp-fixed"], "feasible"].any()
+    assert runs.loc["b1-static", "status"] == "ok" and runs.loc["b1-static", "feasible"]
+    assert set(res.trajectories["method"]) == {"b1-static"}
+    assert res.timing["method"].tolist() == ["b1-static", "b3-greedy", "rhao", "ocp-relaxed", "ocp-fixed",
+                                             "ocp-rounded"]
+    t = res.timing.set_index("method")["wall_time"]
+    assert t[["b1-static", "b3-greedy", "rhao"]].notna().all() and t[["ocp-fixed", "ocp-rounded"]].isna().all()
+
+
+def test_a_reference_that_raises_is_a_status_of_each_of_its_rows(monkeypatch):
+    def broken(*a, **kw):
+        raise MemoryError("no room")
+
+    monkeypatch.setattr(experiment, "solve_references", broken)
+    res = run_task(Task(SC1, 0, 0, ("rhao",), ocp="both", bound=False))
+    runs = res.runs.set_index("method")
+    assert runs.index.tolist() == ["rhao", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert (runs.loc[["ocp-relaxed", "ocp-fixed", "ocp-rounded"], "status"] == "error: MemoryError: no room").all()
+    t = res.timing.set_index("method")["wall_time"]
+    assert ((t[["ocp-relaxed", "ocp-fixed", "ocp-rounded"]] >= 0) & (t[["ocp-relaxed", "ocp-fixed", "ocp-rounded"]]
+                                                                      < 1)).all()
+
+
+def test_an_evaluation_that_raises_is_a_status(monkeypatch):
+    real_evaluate = experiment.evaluate
+    calls = []
+
+    def once_broken(plan, target, sc):
+        calls.append(plan)
+        if len(calls) == 1:
+            raise FloatingPointError("bad plan")
+        return real_evaluate(plan, target, sc)
+
+    monkeypatch.setattr(experiment, "evaluate", once_broken)
+    res = run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False))
+    runs = res.runs.set_index("method")
+    assert runs.index.tolist() == ["b1-static", "rhao"]              # each in its place
+    assert runs.loc["b1-static", "status"] == "error: FloatingPointError: bad plan"
+    assert runs.loc["rhao", "status"] == "ok" and set(res.per_slot["method"]) == {"rhao"}
+
+
+def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
+    seen = []
+
+    def probe(sc, real, policy):
+        seen.append(solver_cache.is_enabled())
+        np.float64(1.0) / np.float64(0.0)                        # would warn
+        warnings.warn("runtime", RuntimeWarning, stacklevel=1)    # silenced too
+        return run_policy(sc, real, policy)
+
+    monkeypatch.setattr(experiment, "run_policy", probe)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False))
+        run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True))
+    assert seen == [False, True] and solver_cache.is_enabled()
+
+
+def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monkeypatch):
+    (tmp_path / "exp_policy_for_test.py").write_text(
+        "from rhao.baselines import B1Static\n\nclass Mine(B1Static):\n    name = 'mine-exp-test'\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    res = run_task(Task(SC1, 0, 0, ("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False))
+    assert res.runs["method"].tolist() == ["mine-exp-test", "b1-static"]
+    assert res.runs["mean_rho"].iloc[0] == res.runs["mean_rho"].iloc[1]       # the same rule as B1
