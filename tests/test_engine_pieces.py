@@ -696,3 +696,163 @@ def test_signals_off_the_main_thread_leave_the_handlers_alone():
     t.start()
     t.join()
     assert seen["previous"] == {} and signal.getsignal(signal.SIGINT) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# The worker initialiser, called in this process with the process-wide effects replaced by recorders
+# ---------------------------------------------------------------------------------------------
+
+
+class Exited(Exception):
+    pass
+
+
+@pytest.fixture
+def worker_world(monkeypatch):
+    """`worker_init`'s outside world: prctl, pidfd_open, the watchdog thread, getppid and _exit recorded."""
+    seen = {"prctl": [], "pidfd": [], "threads": [], "exit": []}
+
+    class Libc:
+        def prctl(self, option, sig):
+            seen["prctl"].append((option, sig))
+
+    class Thread:
+        def __init__(self, **kw):
+            seen["threads"].append(kw)
+
+        def start(self):
+            seen["threads"][-1]["started"] = True
+
+    def exit_(code):
+        seen["exit"].append(code)
+        raise Exited(code)
+
+    monkeypatch.setattr(engine.ctypes, "CDLL", lambda name, use_errno: seen.setdefault("cdll", (name, use_errno))
+                        and Libc())
+    monkeypatch.setattr(engine.os, "pidfd_open", lambda pid: seen["pidfd"].append(pid) or 99, raising=False)
+    monkeypatch.setattr(engine.threading, "Thread", Thread)
+    monkeypatch.setattr(engine.os, "getppid", lambda: 4242)
+    monkeypatch.setattr(engine.os, "_exit", exit_)
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    yield seen
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
+def test_worker_init_ignores_ctrl_c_and_watches_its_parent(worker_world):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    engine.worker_init(1234)
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL and signal.getsignal(signal.SIGHUP) == signal.SIG_DFL
+    assert worker_world["cdll"] == (None, True)
+    assert worker_world["prctl"] == [(engine.PR_SET_PDEATHSIG, signal.SIGKILL)] and engine.PR_SET_PDEATHSIG == 1
+    assert worker_world["pidfd"] == [1234]
+    assert worker_world["threads"] == [{"target": engine._watch_parent, "args": (99,), "daemon": True,
+                                        "name": "parent-watchdog", "started": True}]
+    assert worker_world["exit"] == []
+
+
+def test_worker_init_ends_a_worker_whose_parent_is_gone(worker_world, monkeypatch):
+    def gone(pid):
+        raise ProcessLookupError(pid)
+
+    monkeypatch.setattr(engine.os, "pidfd_open", gone)
+    with pytest.raises(Exited):
+        engine.worker_init(1234)
+    assert worker_world["exit"] == [1] and worker_world["threads"] == []
+
+
+def test_worker_init_without_a_pidfd_still_checks_for_orphaning(worker_world, monkeypatch):
+    def refused(pid):
+        raise PermissionError(pid)
+
+    monkeypatch.setattr(engine.os, "pidfd_open", refused)
+    engine.worker_init(1234)                                   # no watchdog, parent alive: goes on
+    assert worker_world["threads"] == [] and worker_world["exit"] == []
+    monkeypatch.setattr(engine.os, "getppid", lambda: 1)       # adopted by init: the parent died already
+    with pytest.raises(Exited):
+        engine.worker_init(1234)
+    assert worker_world["exit"] == [1]
+
+
+def test_worker_init_where_prctl_is_missing(worker_world, monkeypatch):
+    def no_libc(name, use_errno):
+        raise OSError("no libc")
+
+    monkeypatch.setattr(engine.ctypes, "CDLL", no_libc)
+    engine.worker_init(1234)
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN and worker_world["pidfd"] == [1234]
+
+
+def test_the_watchdog_kills_its_worker_once_the_parent_exits(monkeypatch):
+    calls = []
+    monkeypatch.setattr(engine.select, "select", lambda r, w, x: calls.append(("select", r, w, x)) or (r, [], []))
+    monkeypatch.setattr(engine.os, "kill", lambda pid, sig: calls.append(("kill", pid, sig)))
+    engine._watch_parent(7)
+    assert calls == [("select", [7], [], []), ("kill", os.getpid(), signal.SIGKILL)]
+
+
+# ---------------------------------------------------------------------------------------------
+# The pool's bookkeeping
+# ---------------------------------------------------------------------------------------------
+
+
+class Future:
+    def __init__(self, running):
+        self._running = running
+
+    def running(self):
+        return self._running
+
+
+def test_a_pool_counts_its_running_tasks_up_to_its_workers():
+    b = LocalPool(2)
+    try:
+        assert b.running() == 0 and (b.submitted, b.done) == (0, 0)
+        b._pending = {Future(True), Future(True), Future(True), Future(False)}
+        assert b.running() == 2
+        b.workers = 4
+        assert b.running() == 3
+        b._pending = {Future(False)}
+        assert b.running() == 0
+    finally:
+        b.pool.shutdown()
+
+
+def nap(x):
+    import time
+    time.sleep(0.15)
+    return x
+
+
+def test_a_pool_cancels_what_was_not_consumed():
+    b = LocalPool(1)
+    try:
+        gen = b.results(nap, list(range(8)))
+        first = next(gen)
+        assert first in range(8) and b.submitted == 8 and b.done == 1
+        pending = set(b._pending)
+        assert len(pending) == 7
+        gen.close()
+        # the pool hands at most workers + 1 calls to its queue ahead; the rest are cancelled, never run
+        assert sum(f.cancelled() for f in pending) >= 4
+    finally:
+        b.pool.shutdown(wait=True)
+
+
+def test_the_lock_file_has_the_ordinary_mode(tmp_path):
+    old = os.umask(0o022)
+    try:
+        lock = FolderLock(tmp_path).acquire()
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "lock").stat().st_mode) == 0o644
+    lock.release()
+
+
+def test_progress_defaults():
+    p = Progress(4, 1, "run", str)
+    assert (p.total, p.before, p.unit, p.quiet, p.interval, p.backend, p.last, p._thread) == (
+        4, 1, "run", False, 1.0, None, "", None)
+    assert p.stream is sys.stderr
