@@ -856,3 +856,48 @@ def test_progress_defaults():
     assert (p.total, p.before, p.unit, p.quiet, p.interval, p.backend, p.last, p._thread) == (
         4, 1, "run", False, 1.0, None, "", None)
     assert p.stream is sys.stderr
+
+
+def test_terminate_does_not_wait_for_the_workers():
+    calls = []
+
+    class Proc:
+        def __init__(self, name):
+            self.name = name
+
+        def terminate(self):
+            calls.append(("terminate", self.name))
+
+    class OldPool:                                     # Python < 3.14: no terminate_workers
+        _processes = {1: Proc("a"), 2: Proc("b")}
+
+        def shutdown(self, **kw):
+            calls.append(("shutdown", kw))
+
+    engine.terminate(OldPool())
+    assert calls == [("terminate", "a"), ("terminate", "b"), ("shutdown", {"wait": False, "cancel_futures": True})]
+    calls.clear()
+    OldPool._processes = None                          # already shut down
+    engine.terminate(OldPool())
+    assert calls == [("shutdown", {"wait": False, "cancel_futures": True})]
+
+
+def test_progress_closes_its_line_with_a_flush():
+    class Stream(io.StringIO):
+        def __init__(self):
+            super().__init__()
+            self.log = []
+
+        def write(self, s):
+            self.log.append(("write", s))
+            return super().write(s)
+
+        def flush(self):
+            self.log.append(("flush",))
+
+    stream = Stream()
+    p = Progress(1, 0, "run", str, stream=stream)
+    p.begin(Scripted())
+    assert stream.log[-1] == ("flush",)
+    p.stop()
+    assert stream.log[-2:] == [("write", "\n"), ("flush",)]

@@ -237,6 +237,8 @@ def test_closed_loop_rows_recomputed_from_the_public_pieces():
     assert res.constraints.groupby("method").size().to_dict() == {"b1-static": rows, "b3-greedy": rows}
     assert res.runs["lower_bound"].isna().all() and res.runs["bound_gap"].isna().all()
     assert (res.runs["bound_status"] == "not computed (--no-bound)").all()
+    for frame in (res.trajectories, res.per_slot, res.constraints):
+        assert (frame["run"] == 1).all()
     assert res.timing["method"].tolist() == ["b3-greedy", "b1-static"] and (res.timing["run"] == 1).all()
     assert (res.timing["wall_time"] > 0).all()
 
@@ -248,6 +250,7 @@ def test_the_bound_is_on_every_row_and_timed_last():
     assert res.runs["lower_bound"].tolist() == [b.value, b.value] and (res.runs["bound_status"] == b.status).all()
     assert res.runs["bound_gap"].tolist() == pytest.approx([b.duality_gap] * 2, abs=1e-9)
     assert res.timing["method"].tolist() == ["b1-static", "rhao", "lower-bound"]
+    assert (res.timing["wall_time"] > 0).all()                     # the bound's own time, not a NaN
     assert "bound_time" not in res.runs.columns
     assert res.runs["lower_bound"].iloc[0] <= res.runs["mean_rho"].min()
 
@@ -375,3 +378,15 @@ def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monke
     res = run_task(Task(SC1, 0, 0, ("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False))
     assert res.runs["method"].tolist() == ["mine-exp-test", "b1-static"]
     assert res.runs["mean_rho"].iloc[0] == res.runs["mean_rho"].iloc[1]       # the same rule as B1
+
+
+def test_a_run_where_every_method_fails_has_empty_tables_with_their_columns(monkeypatch):
+    def failing(sc, real, policy):
+        raise Boom("no")
+
+    monkeypatch.setattr(experiment, "run_policy", failing)
+    res = run_task(Task(SC1, 0, 3, ("b1-static", "rhao"), ocp="none", bound=False))
+    assert res.runs["status"].tolist() == ["error: Boom: no"] * 2 and res.runs["run"].tolist() == [3, 3]
+    for frame, columns in ((res.trajectories, TRAJECTORY_COLUMNS), (res.per_slot, PER_SLOT_COLUMNS),
+                           (res.constraints, CONSTRAINT_COLUMNS)):
+        assert len(frame) == 0 and list(frame.columns) == columns

@@ -300,3 +300,49 @@ def test_a_default_of_zero_is_shown():
         "experiment seed; run r uses SeedSequence([seed, r]) (default: 0)")
     assert fmt._get_help_string(argparse.Action(["--z"], "z", default=0.0, help="z")) == "z (default: %(default)s)"
     assert fmt._get_help_string(argparse.Action(["--f"], "f", default=False, help="f")) == "f"
+
+
+HELP = {   # what `compare --help` and `compare sweep --help` say of each common option: (metavar, text)
+    "--horizon": (None, "mission horizon T in slots (default: the scenario's, 60)"),
+    "--runs": (None, "Monte-Carlo realisations (per grid point in a sweep; default: the scenario's, 10)"),
+    "--seed": (None, "experiment seed; run r uses SeedSequence([seed, r])"),
+    "--methods": (None, f"comma list of closed-loop methods, of {METHOD_NAMES}: e.g. mpc-5, or mypkg.mymod:MyPolicy "
+                        "for any importable rhao.Policy subclass (docs/methods.md)"),
+    "--ocp": (None, "whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair); none: no gaps "
+                    "(a sweep plots the ratio to each run's best method instead)"),
+    "--information": (None, "what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path"),
+    "--ocp-time-limit": (None, "Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as "
+                               "such"),
+    "--ocp-max-iter": (None, "Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such"),
+    "--ocp-starts": ("K", "diverse formations in the reference's multi-start of fixed-mode solves, besides the "
+                          "pursuit plan and the best heuristic's schedule (ocp.reference.diverse_starts)"),
+    "--ocp-gap-tol": ("TOL", "stop the reference's multi-starts once a feasible plan is within this fraction above "
+                             "the run's certified lower bound (0: solve every start; without --bound every start is "
+                             "solved)"),
+    "--bound": (None, "compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a bracket "
+                      "(default: on)"),
+    "--cache": (None, "reuse built OCP solvers from the disk cache and store new ones there (ocp.solver_cache; "
+                      "$XDG_CACHE_HOME/rhao-bench; results are identical either way; default: on)"),
+    "--config": (None, "TOML file of scenario overrides"),
+    "--jobs": (None, "parallel worker processes (results identical to --jobs 1)"),
+    "--scheduler": ("ADDRESS", "run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
+                               "instead of local processes; needs pip install 'rhao-bench[cluster]'"),
+    "--worker-timeout": ("S", "with --scheduler: how long to wait for the first worker to connect, s"),
+    "--quiet": (None, "no progress bar and no summary table"),
+    "--yes": (None, "run even above 1,000,000 agent-slots, sum of (N + M) T over the runs (docs/scenario.md)"),
+}
+
+
+def test_the_help_of_every_common_option():
+    actions = common_parser()._actions
+    assert [a.option_strings[0] for a in actions] == list(HELP)
+    for a in actions:
+        assert (a.metavar, a.help) == HELP[a.option_strings[0]], a.option_strings[0]
+    assert [a.option_strings for a in actions if len(a.option_strings) > 1] == [["--bound", "--no-bound"],
+                                                                               ["--cache", "--no-cache"]]
+    usage = argparse.ArgumentParser(prog="p", parents=[common_parser()], add_help=False).format_usage()
+    for flag, meta in (("--ocp-starts", "K"), ("--ocp-gap-tol", "TOL"), ("--scheduler", "ADDRESS"),
+                       ("--worker-timeout", "S"), ("--horizon", "HORIZON"), ("--ocp", "{both,relaxed,fixed,none}"),
+                       ("--information", "{clairvoyant,nominal}")):
+        assert f"[{flag} {meta}]" in usage
+    assert "[--quiet]" in usage and "[--bound | --no-bound]" in usage and "[--yes]" in usage
