@@ -459,15 +459,26 @@ def test_open_executor_terminates_the_workers_on_an_exception(monkeypatch):
         b.pool.submit(square, 1)
 
 
+def ended(pid: int) -> bool:
+    """The process is gone or a zombie (the pool's own thread may reap it first, so `is_alive` is no witness)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+    return state in ("Z", "X")
+
+
 def test_terminate_stops_every_worker():
+    import time
     with engine.open_executor(2, 2) as b:
         list(b.results(square, [1, 2]))
-        procs = list(b.pool._processes.values())
-        assert len(procs) == 2
+        pids = list(b.pool._processes)
+        assert len(pids) == 2 and not any(ended(p) for p in pids)
         engine.terminate(b.pool)
-        for p in procs:
-            p.join(5)
-        assert all(not p.is_alive() for p in procs)
+        deadline = time.monotonic() + 5
+        while not all(ended(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert all(ended(p) for p in pids)
 
 
 def test_a_pool_that_offers_terminate_workers_is_asked_to():
