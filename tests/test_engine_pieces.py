@@ -108,15 +108,16 @@ class Git:
         return subprocess.CompletedProcess(cmd, self.code if cmd[1] == "rev-parse" else 0, out, "")
 
 
-@pytest.mark.parametrize("git, expected", [
-    (Git(), "0123abc"),
-    (Git(status=" M compare/engine.py\n"), "0123abc-dirty"),
-    (Git(status="\n  \n"), "0123abc"),
-    (Git(code=128), "unknown"),
-    (Git(raises=FileNotFoundError("git")), "unknown"),
-    (Git(raises=subprocess.TimeoutExpired("git", 5)), "unknown"),
+@pytest.mark.parametrize("answers, expected", [          # the fake is built in the test: no state kept across runs
+    ({}, "0123abc"),
+    ({"status": " M compare/engine.py\n"}, "0123abc-dirty"),
+    ({"status": "\n  \n"}, "0123abc"),
+    ({"code": 128}, "unknown"),
+    ({"raises": FileNotFoundError("git")}, "unknown"),
+    ({"raises": subprocess.TimeoutExpired("git", 5)}, "unknown"),
 ])
-def test_git_commit(monkeypatch, git, expected):
+def test_git_commit(monkeypatch, answers, expected):
+    git = Git(**answers)
     monkeypatch.setattr(engine.subprocess, "run", git)
     assert engine.git_commit() == expected
     here = Path(engine.__file__).resolve().parent
