@@ -913,3 +913,56 @@ def test_progress_closes_its_line_with_a_flush():
     assert stream.log[-1] == ("flush",)
     p.stop()
     assert stream.log[-2:] == [("write", "\n"), ("flush",)]
+
+
+@pytest.fixture
+def stuck(monkeypatch):
+    """A file named ``stuck.csv`` cannot be deleted (as if its folder were read-only to a non-root user)."""
+    real = os.unlink
+
+    def unlink(path, *a, **kw):
+        if os.path.basename(path) == "stuck.csv":
+            raise PermissionError(13, "Permission denied", path)
+        return real(path, *a, **kw)
+
+    monkeypatch.setattr(os, "unlink", unlink)
+
+
+def test_an_old_output_that_cannot_be_fully_removed_does_not_fail_the_replacement(tmp_path, stuck):
+    out = tmp_path / "res"
+    first = engine.new_output_folder(out)
+    (first / "stuck.csv").write_text("old")
+    engine.replace_folder(first, out)
+    second = engine.new_output_folder(out)
+    (second / "new.csv").write_text("new")
+    engine.replace_folder(second, out)
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "new.csv"]
+    left = [p for p in tmp_path.iterdir() if p.name != "res"]
+    assert len(left) == 1 and left[0].name.startswith(".res.old-")                # beside it, not elsewhere
+    assert (left[0] / "res" / "stuck.csv").read_text() == "old"
+
+
+def test_replacing_does_not_use_the_system_temporary_folder(tmp_path, monkeypatch):
+    """The old output is moved aside within its own parent (a rename never crosses filesystems), so an
+    unusable $TMPDIR does not matter."""
+    monkeypatch.setattr(engine.tempfile, "tempdir", str(tmp_path / "no-such-tmpdir"))
+    out = tmp_path / "res"
+    engine.replace_folder(engine.new_output_folder(out), out)
+    tmp = engine.new_output_folder(out)
+    (tmp / "b.csv").write_text("2")
+    engine.replace_folder(tmp, out)
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "b.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+def test_a_lock_owner_that_is_not_text(tmp_path):
+    import fcntl
+    (tmp_path / "lock").write_bytes(b"12\xff\n")
+    fd = os.open(tmp_path / "lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        with pytest.raises(FolderInUse) as info:
+            FolderLock(tmp_path).acquire()
+        assert info.value.pid == "12\ufffd"
+    finally:
+        os.close(fd)

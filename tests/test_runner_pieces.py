@@ -351,3 +351,27 @@ def test_the_executor_comes_from_the_job(tmp_path, monkeypatch):
 def test_job_defaults():
     job = Job("compare", "run", Path("x"), [], id, id, id, id, id, id, id, id)
     assert (job.jobs, job.scheduler, job.worker_timeout, job.quiet) == (1, None, 120.0, False)
+
+
+def test_a_temporary_folder_that_cannot_be_removed_does_not_hide_the_error(tmp_path, capsys, monkeypatch):
+    import os
+    real = os.unlink
+
+    def unlink(path, *a, **kw):
+        if os.path.basename(path) == "stuck.csv":
+            raise PermissionError(13, "Permission denied", path)
+        return real(path, *a, **kw)
+
+    monkeypatch.setattr(os, "unlink", unlink)
+    rec = Recorder(tmp_path, tasks=1)
+
+    def write(folder, results, wall, executor):
+        (folder / "stuck.csv").write_text("x")
+        raise OSError(28, "No space left on device")
+
+    rec.write = write
+    rec.job.write = write
+    assert run_job(rec.job, None, signals()) == (1, None)
+    assert capsys.readouterr().err.startswith(
+        "cmd: error: cannot write the results: [Errno 28] No space left on device")
+    assert not rec.out.exists()
