@@ -643,56 +643,64 @@ def test_signals_install_and_restore_their_handlers(timers):
     assert timers == [(signal.ITIMER_REAL, 0)]                    # the timer is cleared on the way out
 
 
+def raised(call, *args):
+    """The type of what `call(*args)` raised (None if nothing): a KeyboardInterrupt never escapes a test here,
+    since pytest (and mutmut) would take it for the user's Ctrl-C."""
+    try:
+        call(*args)
+    except BaseException as exc:  # noqa: BLE001
+        return type(exc)
+    return None
+
+
 def test_a_signal_raises_once_and_is_remembered(timers):
     with Signals(in_process=False) as s:
         assert s.word == "interrupted"
-        s.raise_if_signalled()                                    # nothing received: nothing raised
-        with pytest.raises(Terminated):
-            s._handle(signal.SIGTERM, None)
+        assert raised(s.raise_if_signalled) is None               # nothing received: nothing raised
+        assert raised(s._handle, signal.SIGTERM, None) is Terminated
         assert s.received == [signal.SIGTERM] and s.word == "terminated"
-        s._handle(signal.SIGINT, None)                            # already stopping: recorded, not raised
-        assert s.received == [signal.SIGTERM, signal.SIGINT] and s.word == "terminated"
-        with pytest.raises(Terminated):
-            s.raise_if_signalled()
+        assert raised(s._handle, signal.SIGINT, None) is None     # already stopping: recorded, not raised
+        assert raised(s._handle, signal.SIGHUP, None) is None
+        assert s.received == [signal.SIGTERM, signal.SIGINT, signal.SIGHUP] and s.word == "terminated"
+        assert raised(s.raise_if_signalled) is Terminated         # the first signal decides
     assert timers == [(signal.ITIMER_REAL, 0)]                    # not in process: no nudging timer
     with Signals(in_process=False) as s:
-        with pytest.raises(KeyboardInterrupt) as info:
-            s._handle(signal.SIGINT, None)
-        assert type(info.value) is KeyboardInterrupt and s.word == "interrupted"
+        assert raised(s._handle, signal.SIGINT, None) is KeyboardInterrupt and s.word == "interrupted"
+        assert raised(s._handle, signal.SIGTERM, None) is None
+        assert raised(s.raise_if_signalled) is KeyboardInterrupt and s.word == "interrupted"
     with Signals(in_process=False) as s:
-        with pytest.raises(Terminated):
-            s._handle(signal.SIGHUP, None)
-        assert s.word == "terminated"
+        assert raised(s._handle, signal.SIGHUP, None) is Terminated and s.word == "terminated"
     assert issubclass(Terminated, KeyboardInterrupt)
 
 
 def test_in_process_a_signal_starts_the_nudging_timer(timers):
     with Signals(in_process=True) as s:
-        with pytest.raises(KeyboardInterrupt):
-            s._handle(signal.SIGINT, None)
+        assert raised(s._handle, signal.SIGINT, None) is KeyboardInterrupt
         assert timers == [(signal.ITIMER_REAL, 0.05, 0.05)]
+        assert raised(s._handle, signal.SIGINT, None) is None     # a second signal starts no second timer
+        assert len(timers) == 1
         s.stop_nudging()
         assert timers[-1] == (signal.ITIMER_REAL, 0)
     plain = Signals(in_process=True)                              # not entered: no handlers, no timer
-    with pytest.raises(KeyboardInterrupt):
-        plain._handle(signal.SIGINT, None)
+    assert raised(plain._handle, signal.SIGINT, None) is KeyboardInterrupt
     plain.stop_nudging()
     assert len(timers) == 3
 
 
 def test_the_nudge_raises_only_inside_execute(timers):
     s = Signals(in_process=True)
-    s.received.append(signal.SIGINT)
-    s._nudge(signal.SIGALRM, sys._getframe())                    # outside execute: nothing
-    s._nudge(signal.SIGALRM, None)
+    s.received.append(signal.SIGTERM)
+    assert raised(s._nudge, signal.SIGALRM, sys._getframe()) is None      # outside execute: nothing
+    assert raised(s._nudge, signal.SIGALRM, None) is None
 
     class Nudging(engine.Backend):
         def results(self, fn, tasks):
             s._nudge(signal.SIGALRM, sys._getframe())
-            yield from ()
+            yield 1
 
-    with pytest.raises(KeyboardInterrupt):
-        list(engine.execute(square, [1], Nudging()))
+    assert raised(lambda: list(engine.execute(square, [1], Nudging()))) is Terminated
+    nothing = Signals(in_process=True)                                      # no signal: the nudge is silent
+    assert raised(nothing._nudge, signal.SIGALRM, sys._getframe()) is None
 
 
 def test_signals_off_the_main_thread_leave_the_handlers_alone():
@@ -793,6 +801,15 @@ def test_worker_init_where_prctl_is_missing(worker_world, monkeypatch):
         raise OSError("no libc")
 
     monkeypatch.setattr(engine.ctypes, "CDLL", no_libc)
+    engine.worker_init(1234)
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN and worker_world["pidfd"] == [1234]
+
+
+def test_worker_init_where_the_c_library_has_no_prctl(worker_world, monkeypatch):
+    class Bare:                                            # a C library without prctl (not Linux's)
+        pass
+
+    monkeypatch.setattr(engine.ctypes, "CDLL", lambda name, use_errno: Bare())
     engine.worker_init(1234)
     assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN and worker_world["pidfd"] == [1234]
 

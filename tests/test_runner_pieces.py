@@ -14,7 +14,17 @@ import pytest
 
 from compare import checkpoint, cluster, engine, runner
 from compare.engine import MARKER, InProcess, UsageError
-from compare.runner import Job, _kept, run_job
+from compare.runner import Job, _kept
+from compare.runner import run_job as _run_job
+
+
+def run_job(job, store, signals):
+    """`compare.runner.run_job`, with a KeyboardInterrupt that escapes it turned into a failure (pytest, and
+    mutmut, would take it for the user's Ctrl-C)."""
+    try:
+        return _run_job(job, store, signals)
+    except KeyboardInterrupt as exc:
+        raise AssertionError(f"run_job let {type(exc).__name__} escape") from None
 
 
 @dataclass(frozen=True)
@@ -35,12 +45,11 @@ def square(t: T) -> R:
 class Recorder:
     """The command's side of a job: a store of JSON-free CSV checkpoints and a writer, each call recorded."""
 
-    def __init__(self, tmp: Path, fn=square, tasks=3, loaded=None, rejected=None, write_error=None, quiet=True,
-                 **job):
+    def __init__(self, tmp: Path, fn=square, tasks=3, write_error=None, quiet=True, **job):
         self.out = (tmp / "res").resolve()
         self.partial = checkpoint.partial_folder(self.out)
         self.calls, self.saved, self.written = [], [], []
-        self.fn, self.loaded, self.rejected, self.write_error = fn, loaded or {}, rejected or {}, write_error
+        self.fn, self.write_error = fn, write_error
         self.job = Job(prog="cmd", unit="item", out=self.out, tasks=[T(k) for k in range(tasks)], key=lambda x: x.k,
                        function=lambda: self.run, create=self.create, save=self.save, load=self.load,
                        write=self.write, describe=lambda r: f"item {r.k}", name=lambda k: f"item {k}", quiet=quiet,
@@ -59,7 +68,17 @@ class Recorder:
         store.save(f"k{res.k}", "fp", {"v": pd.DataFrame({"v": [res.v]})}, elapsed)
 
     def load(self, store, tasks):
-        return dict(self.loaded), 4.0, dict(self.rejected)
+        """The finished tasks among `tasks` that `store` holds (as `checkpoint.load_runs` does for `compare`)."""
+        done, elapsed, rejected = {}, 0.0, {}
+        for t in tasks:
+            got, why = store.load(f"k{t.k}", "fp")
+            if got is None:
+                if why:
+                    rejected[t.k] = why
+                continue
+            done[t.k] = R(t.k, int(got.frames["v"]["v"].iloc[0]))
+            elapsed = max(elapsed, got.elapsed)
+        return done, elapsed, rejected
 
     def write(self, folder, results, wall, executor):
         if self.write_error is not None:
@@ -82,10 +101,11 @@ def test_a_fresh_run_writes_the_outputs_and_removes_the_partial(tmp_path, capsys
     sig = signals()
     assert run_job(rec.job, None, sig) == (0, "summary")
     assert rec.calls == [0, 1, 2] and [k for k, _ in rec.saved] == [0, 1, 2]
-    assert all(0 <= e < 5 for _, e in rec.saved) and [e for _, e in rec.saved] == sorted(e for _, e in rec.saved)
+    # the wall time from 0: three trivial tasks take milliseconds
+    assert all(0 <= e < 0.5 for _, e in rec.saved) and [e for _, e in rec.saved] == sorted(e for _, e in rec.saved)
     (folder, results, wall, executor), = rec.written
     assert results == [R(0, 0), R(1, 1), R(2, 4)] and executor == {"executor": "local", "executor_workers": 1}
-    assert wall >= rec.saved[-1][1] and folder.parent == tmp_path and folder.name.startswith(".res.tmp-")
+    assert rec.saved[-1][1] <= wall < 0.5 and folder.parent == tmp_path and folder.name.startswith(".res.tmp-")
     assert sorted(p.name for p in rec.out.iterdir()) == [MARKER, "out.txt"]
     assert (rec.out / "out.txt").read_text() == "0 1 4"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]           # no partial, no temporary folder
@@ -108,24 +128,24 @@ def test_the_output_folder_is_made_inside_missing_parents(tmp_path):
     assert (tmp_path / "a" / "b" / "res" / "out.txt").read_text() == "0"
 
 
-def stored(rec: Recorder, keys=(0,)):
-    """An interrupted run's store holding the finished tasks `keys`."""
+def stored(rec: Recorder, keys=(0,), elapsed=4.0):
+    """An interrupted run's store holding the finished tasks `keys`, `elapsed` s spent on them."""
     rec.out.parent.mkdir(parents=True, exist_ok=True)
     store = rec.create()
     for k in keys:
-        rec.save(store, T(k), square(T(k)), 4.0)
+        rec.save(store, T(k), square(T(k)), elapsed)
     rec.saved.clear()
     return store
 
 
 def test_a_resumed_run_computes_only_what_is_left(tmp_path, capsys):
-    rec = Recorder(tmp_path, tasks=3, loaded={1: R(1, 1)}, quiet=False)
+    rec = Recorder(tmp_path, tasks=3, quiet=False)
     store = stored(rec, keys=(1,))
     assert run_job(rec.job, store, signals()) == (0, "summary")
     assert rec.calls == [0, 2] and [k for k, _ in rec.saved] == [0, 2]
-    assert all(e >= 4.0 for _, e in rec.saved)                               # after the 4 s spent before
+    assert all(4.0 <= e < 4.5 for _, e in rec.saved)                        # after the 4 s spent before
     (_, results, wall, _), = rec.written
-    assert results == [R(0, 0), R(1, 1), R(2, 4)] and wall >= 4.0
+    assert results == [R(0, 0), R(1, 1), R(2, 4)] and 4.0 <= wall < 4.5
     assert not rec.partial.exists() and (rec.out / "out.txt").read_text() == "0 1 4"
     err = capsys.readouterr().err
     assert err.startswith(f"cmd: resuming {rec.out}: 1 of 3 items already finished\n")
@@ -133,13 +153,16 @@ def test_a_resumed_run_computes_only_what_is_left(tmp_path, capsys):
 
 
 def test_a_rejected_checkpoint_is_named_and_recomputed(tmp_path, capsys):
-    rec = Recorder(tmp_path, tasks=2, rejected={1: "damaged", 0: "of another task"})
-    store = stored(rec, keys=())
+    rec = Recorder(tmp_path, tasks=3)
+    store = stored(rec, keys=(0, 1, 2))
+    store.save("k0", "another fingerprint", {"v": pd.DataFrame({"v": [0]})}, 1.0)
+    (rec.partial / "runs" / "k1" / "manifest.json").write_text("{")
     assert run_job(rec.job, store, signals())[0] == 0
     err = capsys.readouterr().err
-    assert err == (f"cmd: warning: the checkpoint of item 1 in {rec.partial} is damaged; recomputing it\n"
-                   f"cmd: warning: the checkpoint of item 0 in {rec.partial} is of another task; recomputing it\n")
-    assert rec.calls == [0, 1]
+    assert err == (f"cmd: warning: the checkpoint of item 0 in {rec.partial} is of another task (its scenario or "
+                   f"settings differ); recomputing it\n"
+                   f"cmd: warning: the checkpoint of item 1 in {rec.partial} is damaged; recomputing it\n")
+    assert rec.calls == [0, 1] and (rec.out / "out.txt").read_text() == "0 1 4"
 
 
 def interrupting(at, exc=KeyboardInterrupt):
@@ -339,7 +362,7 @@ def test_the_executor_comes_from_the_job(tmp_path, monkeypatch):
     assert run_job(rec.job, None, sig)[0] == 0
     assert opened == [("cluster", "tcp://h:9", 33.0, "cmd")] and sig.in_process is True
     assert rec.written[0][3] == {"executor": "fake", "executor_workers": 7}     # the backend's record
-    rec = Recorder(tmp_path / "b", tasks=3, jobs=4, loaded={0: R(0, 0)})
+    rec = Recorder(tmp_path / "b", tasks=3, jobs=4)
     store = stored(rec, keys=(0,))
     sig = signals()
     assert run_job(rec.job, store, sig)[0] == 0
