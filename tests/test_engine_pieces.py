@@ -909,6 +909,10 @@ def test_terminate_does_not_wait_for_the_workers():
     OldPool._processes = None                          # already shut down
     engine.terminate(OldPool())
     assert calls == [("shutdown", {"wait": False, "cancel_futures": True})]
+    calls.clear()
+    del OldPool._processes                             # an executor without the attribute at all
+    engine.terminate(OldPool())
+    assert calls == [("shutdown", {"wait": False, "cancel_futures": True})]
 
 
 def test_progress_closes_its_line_with_a_flush():
@@ -983,3 +987,22 @@ def test_a_lock_owner_that_is_not_text(tmp_path):
         assert info.value.pid == "12\ufffd"
     finally:
         os.close(fd)
+
+
+def test_progress_on_a_stream_without_isatty():
+    class Bare:
+        def __init__(self):
+            self.text = ""
+
+        def write(self, s):
+            self.text += s
+
+        def flush(self):
+            pass
+
+    stream = Bare()
+    p = Progress(1, 0, "run", str, stream=stream)
+    p.begin(Scripted())
+    assert p._thread is None and stream.text.startswith("\r[")
+    p.stop()
+    assert stream.text.endswith("\n")

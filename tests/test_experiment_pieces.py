@@ -7,6 +7,7 @@ failing reference become statuses, and what it passes to the reference."""
 
 import dataclasses
 import math
+import os
 import pickle
 import warnings
 
@@ -176,8 +177,8 @@ def test_concat():
 
 
 def fake_run_task(task):
-    """Module level, so that a worker process can unpickle it."""
-    return RunResult(task.run, *(pd.DataFrame({"seed": [task.seed]}) for _ in range(5)))
+    """Module level, so that a worker process can unpickle it; the result says which process computed it."""
+    return RunResult(task.run, *(pd.DataFrame({"seed": [task.seed], "pid": [os.getpid()]}) for _ in range(5)))
 
 
 class Reversed(InProcess):
@@ -198,8 +199,9 @@ def test_run_tasks_returns_results_in_task_order(monkeypatch):
     assert [r.run for r in out] == [2, 0, 1] and finished == [1, 0, 2]         # on_done in completion order
     assert all(r.runs["seed"].tolist() == [5] for r in out)
     assert run_tasks([]) == []
+    assert {r.runs["pid"].iloc[0] for r in out} == {os.getpid()}                # by default, in this process
     out = run_tasks(tasks, jobs=2)                                              # two worker processes
-    assert [r.run for r in out] == [2, 0, 1]
+    assert [r.run for r in out] == [2, 0, 1] and os.getpid() not in {r.runs["pid"].iloc[0] for r in out}
 
 
 # ---------------------------------------------------------------------------------------------
