@@ -212,12 +212,15 @@ def test_experiment_record(monkeypatch):
 
 
 def test_write_csv_reads_back_exactly(tmp_path):
-    df = pd.DataFrame({"a": [1, 2], "x": [0.1, 1 / 3], "s": ["p", "q,r"]}, index=[5, 9])
+    df = pd.DataFrame({"a": [1, 2, 3], "x": [0.1, 1 / 3, 1e-300], "y": [2.5e20, -0.0, float("inf")],
+                       "s": ["p", "q,r", ""]}, index=[5, 9, 1])
     path = tmp_path / "t.csv"
     engine.write_csv(df, path)
-    assert path.read_bytes() == b'a,x,s\n1,0.10000000000000001,p\n2,0.33333333333333331,"q,r"\n'
+    assert path.read_bytes() == (b'a,x,y,s\n1,0.10000000000000001,2.5e+20,p\n2,0.33333333333333331,-0,"q,r"\n'
+                                 b'3,1e-300,inf,\n')
     back = pd.read_csv(path)
-    assert back["x"].tolist() == [0.1, 1 / 3] and back["a"].tolist() == [1, 2]
+    assert back["x"].tolist() == [0.1, 1 / 3, 1e-300] and back["a"].tolist() == [1, 2, 3]
+    assert back["y"].tolist() == [2.5e20, 0.0, float("inf")]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -341,6 +344,13 @@ def test_replace_folder_moves_into_place_and_replaces_only_ours(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # The lock
 # ---------------------------------------------------------------------------------------------
+
+
+def test_a_lock_never_acquired_releases_quietly(tmp_path):
+    lock = FolderLock(tmp_path)
+    assert lock.fd is None and not (tmp_path / "lock").exists()
+    lock.release()
+    assert lock.fd is None
 
 
 def test_folder_lock(tmp_path):

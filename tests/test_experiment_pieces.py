@@ -202,6 +202,8 @@ def test_run_tasks_returns_results_in_task_order(monkeypatch):
     assert {r.runs["pid"].iloc[0] for r in out} == {os.getpid()}                # by default, in this process
     out = run_tasks(tasks, jobs=2)                                              # two worker processes
     assert [r.run for r in out] == [2, 0, 1] and os.getpid() not in {r.runs["pid"].iloc[0] for r in out}
+    one = run_tasks(tasks[:1], jobs=2)                                          # one task: no pool for it
+    assert one[0].run == 2 and one[0].runs["pid"].iloc[0] == os.getpid()
 
 
 # ---------------------------------------------------------------------------------------------
