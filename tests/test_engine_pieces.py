@@ -60,6 +60,8 @@ def test_parser_errors_are_usage_errors_of_one_line():
     assert error_of(p, ["--horizon", "x"]) == "argument --horizon: invalid int value: 'x'"
     assert error_of(p, ["--worker"]) == "unrecognized arguments: --worker (did you mean --worker-timeout?)"
     assert error_of(p, ["--jo=3"]) == "unrecognized arguments: --jo (did you mean --jobs?)"
+    assert error_of(p, ["--jobs=1=2"]) == "argument --jobs: invalid int value: '1=2'"   # the name ends at the first =
+    assert Parser("positional-prog").prog == "positional-prog"
     assert error_of(p, ["a", "--wrk", "1"]) == "unrecognized arguments: --wrk"      # nothing close enough
     # an abbreviation is an unknown option, not the option it abbreviates
     assert error_of(p, ["--hor", "3"]).startswith("unrecognized arguments: --hor")
@@ -415,6 +417,7 @@ def test_backend_interface():
 
 def test_in_process_runs_in_order_and_counts():
     b = InProcess()
+    assert (b.running(), b.submitted, b.done) == (0, 0, 0)
     seen = []
 
     def fn(t):
@@ -434,6 +437,7 @@ def test_a_local_pool_of_two_workers():
         assert sorted(engine.execute(square, range(5), b)) == [0, 1, 4, 9, 16]
         assert (b.submitted, b.done, b.running()) == (5, 5, 0)
         states = list(b.results(worker_state, [0, 1, 2, 3]))
+        assert (b.submitted, b.done) == (9, 9)                  # counted over both batches
     assert all(s[:3] == (True, True, True) for s in states)        # Ctrl-C ignored; SIGTERM, SIGHUP default
     assert os.getpid() not in {s[3] for s in states}
 

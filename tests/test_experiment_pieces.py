@@ -9,6 +9,7 @@ import dataclasses
 import math
 import os
 import pickle
+import time
 import warnings
 
 import numpy as np
@@ -220,7 +221,9 @@ def expected_rows(task, name):
 def test_closed_loop_rows_recomputed_from_the_public_pieces():
     sc = SC1
     task = Task(sc, 4, 1, ("b3-greedy", "b1-static"), ocp="none", bound=False)
+    t0 = time.perf_counter()
     res = run_task(task)
+    elapsed = time.perf_counter() - t0
     assert res.run == 1
     assert res.runs["method"].tolist() == ["b3-greedy", "b1-static"] and (res.runs["run"] == 1).all()
     for name in task.methods:
@@ -244,7 +247,7 @@ def test_closed_loop_rows_recomputed_from_the_public_pieces():
     for frame in (res.trajectories, res.per_slot, res.constraints):
         assert (frame["run"] == 1).all()
     assert res.timing["method"].tolist() == ["b3-greedy", "b1-static"] and (res.timing["run"] == 1).all()
-    assert (res.timing["wall_time"] > 0).all()
+    assert ((res.timing["wall_time"] > 0) & (res.timing["wall_time"] <= elapsed)).all()
 
 
 def test_the_bound_is_on_every_row_and_timed_last():
@@ -261,11 +264,15 @@ def test_the_bound_is_on_every_row_and_timed_last():
 
 def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
     task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0, cache=False)
+    t0 = time.perf_counter()
     res = run_task(task)
+    elapsed = time.perf_counter() - t0
     # the closed-loop rows, then the references in the order `solve_references` returns them
     assert res.runs["method"].tolist() == ["b1-static", "ocp-fixed", "ocp-relaxed", "ocp-rounded"]
     assert res.timing["method"].tolist() == ["b1-static", "ocp-fixed", "ocp-relaxed", "ocp-rounded"]
     assert set(res.per_slot["method"]) == set(res.trajectories["method"]) == set(res.runs["method"])
+    # each its own wall time: the method's, each reference's solve time (`plan.info.wall_time`)
+    assert ((res.timing["wall_time"] > 0) & (res.timing["wall_time"] <= elapsed)).all()
     fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, cache=False)
     assert run_task(fixed).runs["method"].tolist() == ["b1-static", "rhao", "ocp-fixed"]
 
@@ -368,11 +375,35 @@ def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
         return run_policy(sc, real, policy)
 
     monkeypatch.setattr(experiment, "run_policy", probe)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), np.errstate(all="raise"):        # whatever the caller's settings
         warnings.simplefilter("error")
-        run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False))
-        run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True))
+        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False))
+        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True))
     assert seen == [False, True] and solver_cache.is_enabled()
+    assert a.runs["status"].tolist() == b.runs["status"].tolist() == ["ok"]
+
+
+def test_run_task_silences_only_runtime_warnings(monkeypatch):
+    def probe(sc, real, policy):
+        warnings.warn("numpy said so", RuntimeWarning, stacklevel=1)
+        warnings.warn("a policy's own warning", UserWarning, stacklevel=1)
+        return run_policy(sc, real, policy)
+
+    monkeypatch.setattr(experiment, "run_policy", probe)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False))
+    assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "a policy's own warning")]
+    assert res.runs["status"].tolist() == ["ok"]
+
+
+def test_run_rows_are_scored_against_the_scenario(monkeypatch):
+    """`run_row` gets the scenario, so a charge below zero counts as depletion only beyond C2's tolerance."""
+    seen = []
+    real = experiment.run_row
+    monkeypatch.setattr(experiment, "run_row", lambda *a: seen.append(a[4]) or real(*a))
+    run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False))
+    assert seen == [SC1, SC1]
 
 
 def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monkeypatch):
