@@ -195,12 +195,12 @@ def test_run_tasks_returns_results_in_task_order(monkeypatch):
     finished = []
     out = run_tasks(tasks, on_done=lambda res: finished.append(res.run))
     assert [r.run for r in out] == [2, 0, 1] and finished == [2, 0, 1]
+    assert {r.runs["pid"].iloc[0] for r in out} == {os.getpid()}                # by default, in this process
     finished.clear()
     out = run_tasks(tasks, on_done=lambda res: finished.append(res.run), executor=Reversed())
     assert [r.run for r in out] == [2, 0, 1] and finished == [1, 0, 2]         # on_done in completion order
     assert all(r.runs["seed"].tolist() == [5] for r in out)
     assert run_tasks([]) == []
-    assert {r.runs["pid"].iloc[0] for r in out} == {os.getpid()}                # by default, in this process
     out = run_tasks(tasks, jobs=2)                                              # two worker processes
     assert [r.run for r in out] == [2, 0, 1] and os.getpid() not in {r.runs["pid"].iloc[0] for r in out}
     one = run_tasks(tasks[:1], jobs=2)                                          # one task: no pool for it
