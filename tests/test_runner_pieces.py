@@ -398,3 +398,15 @@ def test_a_temporary_folder_that_cannot_be_removed_does_not_hide_the_error(tmp_p
     assert capsys.readouterr().err.startswith(
         "cmd: error: cannot write the results: [Errno 28] No space left on device")
     assert not rec.out.exists()
+
+
+def test_an_interrupt_while_the_executor_starts_keeps_nothing(tmp_path, capsys, monkeypatch):
+    def interrupted(*a):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner.engine, "open_executor", interrupted)
+    rec = Recorder(tmp_path, tasks=2)
+    assert run_job(rec.job, None, signals()) == (130, None)                 # no store was made yet
+    assert capsys.readouterr().err == (f"\ncmd: interrupted before any item finished; {rec.out} was left as it was "
+                                       "and nothing was kept\n")
+    assert list(tmp_path.iterdir()) == []
