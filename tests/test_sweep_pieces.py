@@ -1,0 +1,654 @@
+"""`compare.sweep` piece by piece, without running a comparison: the field names and their aliases, the values'
+parsing per type, the grid's one-line refusals, the grid points enumerated by hand, the checkpoint keys,
+fingerprints and task file, the save/load round trip, the tables and the terminal summary on hand-built results,
+and `prepare`'s argument handling (nothing is run or written)."""
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare import checkpoint, engine, sweep, tables
+from compare.engine import UsageError
+from compare.experiment import Task
+from compare.report import format_number
+from ocp import Scenario, ScenarioError
+from ocp.scenario import scenario_to_dict
+
+HINT = ("; allowed: the dotted names of the scenario table in docs/model.md (e.g. fleet.n_muav, energy.d_wpt) or "
+        "N, M, T, R_th, d_wpt, B_trig")
+
+
+def _usage(fn, *args) -> str:
+    with pytest.raises(UsageError) as info:
+        fn(*args)
+    return str(info.value)
+
+
+# ---------------------------------------------------------------------------------------------
+# Field names and values
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name, dotted", [
+    ("N", "fleet.n_muav"), ("M", "fleet.n_cuav"), ("T", "horizon"), ("R_th", "radio.rate_min"),
+    ("d_wpt", "energy.d_wpt"), ("B_trig", "energy.b_trig"),
+    ("horizon", "horizon"), ("tau", "tau"), ("fleet.d_safe", "fleet.d_safe"), ("energy.depleted", "energy.depleted"),
+    ("target.vertical_noise", "target.vertical_noise"), ("propulsion.rotor_area", "propulsion.rotor_area"),
+])
+def test_aliases_and_dotted_names_resolve(name, dotted):
+    assert sweep.resolve_field(name) == dotted
+
+
+def test_every_scalar_field_of_every_section_resolves_and_the_lists_do_not():
+    sc = Scenario()
+    scalars, lists = [], []
+    for f in dataclasses.fields(sc):
+        value = getattr(sc, f.name)
+        sections = [(f.name, g.name, getattr(value, g.name)) for g in dataclasses.fields(value)] \
+            if dataclasses.is_dataclass(value) else [(None, f.name, value)]
+        for section, name, v in sections:
+            dotted = name if section is None else f"{section}.{name}"
+            (lists if isinstance(v, tuple) else scalars).append(dotted)
+    assert "fleet.n_muav" in scalars and "area" in lists and "fleet.cuav_initial_xy" in lists
+    for dotted in scalars:
+        if dotted != "runs":
+            assert sweep.resolve_field(dotted) == dotted
+    for dotted in lists:
+        assert _usage(sweep.resolve_field, dotted) == \
+            f"sweep field '{dotted}' is a list; allowed: fields holding one number, boolean or choice"
+
+
+@pytest.mark.parametrize("name, hint", [
+    ("fleet.n", " (did you mean 'fleet.n_muav'?)"),
+    ("n_muav", " (did you mean 'fleet.n_muav'?)"),
+    ("d_wp", " (did you mean 'd_wpt'?)"),              # an alias is suggested as an alias
+    ("beta", " (did you mean 'tau'?)"),                # similarity 4/7: above the cutoff 0.5
+    ("Mxx", " (did you mean 'M'?)"),                   # similarity exactly 0.5
+    ("tx", ""),                                        # similarity 0.4: no suggestion
+    ("zzzz", ""),
+])
+def test_an_unknown_field_is_refused_with_the_closest_name(name, hint):
+    assert _usage(sweep.resolve_field, name) == f"sweep field '{name}' is not a scenario field{hint}{HINT}"
+
+
+def test_runs_cannot_be_swept():
+    assert _usage(sweep.resolve_field, "runs") == \
+        "sweep field 'runs' cannot be swept: the number of realisations is --runs, the same at every point"
+
+
+def test_type_name_reads_a_class_or_a_string_annotation():
+    @dataclasses.dataclass
+    class Plain:                      # this module has no `from __future__ import annotations`: real classes
+        n: int
+        x: float
+        s: str
+    assert [sweep._type_name(f) for f in dataclasses.fields(Plain)] == ["int", "float", "str"]
+    known = sweep._scenario_fields()
+    assert sweep._type_name(known["fleet.n_muav"]) == "int"
+    assert sweep._type_name(known["energy.d_wpt"]) == "float"
+    assert sweep._type_name(known["energy.depleted"]) == "str"
+    assert sweep._type_name(known["target.vertical_noise"]) == "bool"
+    assert sweep._type_name(known["area"]).startswith("tuple")
+    assert "runs" in known and "horizon" in known and "tau" in known
+    assert not any(k in known for k in ("fleet", "energy", "radio", "target", "propulsion"))   # sections themselves
+
+
+@pytest.mark.parametrize("text, kind, value", [
+    (" 3 ", "int", 3), ("-2", "int", -2), ("2.5", "int", 2.5), ("1e3", "int", 1000.0), ("abc", "int", "abc"),
+    ("40", "float", 40.0), (" 4.5 ", "float", 4.5), ("1e-3", "float", 0.001), ("abc", "float", "abc"),
+    ("true", "bool", True), (" FALSE ", "bool", False), ("True", "bool", True), ("maybe", "bool", "maybe"),
+    ("1", "bool", "1"),
+    (" sense ", "str", "sense"), ("3", "str", "3"),
+])
+def test_values_parse_in_the_fields_type_or_pass_through(text, kind, value):
+    out = sweep._parse_value(text, kind)
+    assert out == value and type(out) is type(value)
+
+
+def test_nan_parses_as_a_float():
+    out = sweep._parse_value("nan", "float")
+    assert isinstance(out, float) and math.isnan(out)
+    out = sweep._parse_value(" nan", "int")
+    assert isinstance(out, float) and math.isnan(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# The grid
+# ---------------------------------------------------------------------------------------------
+
+def test_parse_grid_keeps_the_order_and_the_types():
+    grid = sweep.parse_grid([" N = 3, 2", "energy.d_wpt=50,40", "energy.depleted=stop,sense",
+                             "target.vertical_noise=true,false"])
+    assert list(grid) == ["fleet.n_muav", "energy.d_wpt", "energy.depleted", "target.vertical_noise"]
+    assert grid == {"fleet.n_muav": [3, 2], "energy.d_wpt": [50.0, 40.0], "energy.depleted": ["stop", "sense"],
+                    "target.vertical_noise": [True, False]}
+    assert [type(v) for vs in grid.values() for v in vs] == [int, int, float, float, str, str, bool, bool]
+    assert sweep.parse_grid(["T=5"]) == {"horizon": [5]}
+    # 2 and 2.0 are different values (the second is refused by the scenario as not an integer)
+    assert sweep.parse_grid(["N=2,2.0"]) == {"fleet.n_muav": [2, 2.0]}
+    assert sweep.parse_grid(["energy.depleted=a=b"]) == {"energy.depleted": ["a=b"]}
+
+
+@pytest.mark.parametrize("specs, message", [
+    ([], "no sweep field given: allowed one or more FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)"),
+    (["fleet.n_muav"], "sweep 'fleet.n_muav': expected FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)"),
+    (["=2,3"], "sweep '=2,3': expected FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)"),
+    ([" =2"], "sweep ' =2': expected FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)"),
+    (["N=2", "fleet.n_muav=3"], "sweep field 'fleet.n_muav' is given twice: allowed once, with all its values"),
+    (["N=2,,3"], "sweep field 'fleet.n_muav': empty value in '2,,3'; allowed a comma list of values"),
+    (["N=2, "], "sweep field 'fleet.n_muav': empty value in '2, '; allowed a comma list of values"),
+    (["N="], "sweep field 'fleet.n_muav': empty value in ''; allowed a comma list of values"),
+    (["N=2,2"], "sweep field 'fleet.n_muav': a value is given twice in '2,2'; allowed distinct values"),
+    (["d_wpt=40,40.0"], "sweep field 'energy.d_wpt': a value is given twice in '40,40.0'; allowed distinct values"),
+    (["d_wpt=nan,nan"], "sweep field 'energy.d_wpt': a value is given twice in 'nan,nan'; allowed distinct values"),
+    (["runs=2,3"], "sweep field 'runs' cannot be swept: the number of realisations is --runs, the same at every "
+                   "point"),
+    (["area=1,2"], "sweep field 'area' is a list; allowed: fields holding one number, boolean or choice"),
+])
+def test_bad_grids_are_one_line_naming_the_field(specs, message):
+    text = _usage(sweep.parse_grid, specs)
+    assert text == message and "\n" not in text
+
+
+def test_grid_points_are_the_full_product_in_field_order():
+    base = Scenario().replace(horizon=2, runs=3)
+    grid = {"fleet.n_muav": [3, 1], "energy.d_wpt": [40.0, 55.0, 60.0]}
+    pts = sweep.grid_points(base, grid)
+    combos = [(3, 40.0), (3, 55.0), (3, 60.0), (1, 40.0), (1, 55.0), (1, 60.0)]
+    assert [c for c, _ in pts] == combos
+    for (n, d), (_, sc) in zip(combos, pts, strict=True):
+        assert sc.fleet.n_muav == n and sc.energy.d_wpt == d and sc.muav_initial.shape == (n, 3)
+        assert sc.horizon == 2 and sc.runs == 3 and sc.fleet.d_safe == base.fleet.d_safe
+        assert sc == base.replace(**{"fleet.n_muav": n, "energy.d_wpt": d})
+    assert [c for c, _ in sweep.grid_points(base, {"horizon": [4]})] == [(4,)]
+    assert sweep.grid_points(base, {"horizon": [4]})[0][1].horizon == 4
+
+
+def test_a_bad_value_is_named_alone_before_any_combination():
+    base = Scenario().replace(horizon=2)
+    with pytest.raises(ScenarioError) as info:
+        sweep.grid_points(base, {"energy.d_wpt": [40.0, 50.0], "fleet.n_muav": [2, 0]})
+    assert str(info.value) == "fleet.n_muav = 0: out of range, allowed 1 <= value <= 1000"
+
+
+def test_a_combination_that_breaks_a_cross_field_rule_names_its_point():
+    # alone, each value is fine around a one-MUAV base; three MUAVs on a 5 m circle are 2 * 5 sin 60 deg apart
+    base = Scenario().replace(horizon=2, **{"fleet.n_muav": 1})
+    with pytest.raises(ScenarioError) as info:
+        sweep.grid_points(base, {"fleet.n_muav": [1, 3], "fleet.formation_radius": [150.0, 5.0]})
+    assert str(info.value) == (
+        "grid point fleet.n_muav=3, fleet.formation_radius=5.0: fleet: initial MUAVs 0 and 1 are 8.66 m apart: "
+        "allowed >= fleet.d_safe (20 m) and > 0; widen fleet.formation_radius or set fleet.muav_initial_xy")
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+
+
+# ---------------------------------------------------------------------------------------------
+# Tasks, keys and fingerprints
+# ---------------------------------------------------------------------------------------------
+
+SC = Scenario().replace(horizon=2, runs=2)
+
+
+def _task(run=0, sc=SC, **kw) -> Task:
+    return Task(sc, 0, run, ("rhao", "b1-static"), "none", bound=False, **kw)
+
+
+def test_keys():
+    st = sweep.SweepTask(3, (2, 40.0), _task(run=5))
+    assert st.key == (3, 5)
+    res = sweep.SweepResult(4, 7, pd.DataFrame(), pd.DataFrame())
+    assert res.key == (4, 7)
+    assert sweep.sweep_key(3, 12) == "point0003-run0012"
+    assert sweep.sweep_key(0, 0) == "point0000-run0000"
+    assert sweep.sweep_key(12345, 7) == "point12345-run0007"
+    assert sweep.partial_dir(Path("/a/b/out")) == Path("/a/b/out.partial")
+
+
+def test_the_fingerprint_is_the_task_point_and_values_hashed():
+    t = _task(run=1)
+    st = sweep.SweepTask(2, (3, 40.0), t)
+    doc = {"scenario": scenario_to_dict(SC), "seed": 0, "run": 1, "methods": ["rhao", "b1-static"], "ocp": "none",
+           "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
+           "ocp_starts": t.ocp_starts, "ocp_gap_tol": 0.02, "point": 2, "values": ["3", "40.0"]}
+    expected = hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
+    assert sweep.sweep_fingerprint(st) == expected
+    others = [sweep.SweepTask(1, (3, 40.0), t), sweep.SweepTask(2, (3, 40), t), sweep.SweepTask(2, (3, 41.0), t),
+              sweep.SweepTask(2, (3, 40.0), _task(run=0)), sweep.SweepTask(2, (3, 40.0), _task(run=1, cache=False))]
+    prints = [sweep.sweep_fingerprint(o) for o in others]
+    assert prints[:4] == [p for p in prints[:4] if p != expected] and len(set(prints[:4])) == 4
+    assert prints[4] == expected                      # the disk cache does not change results
+
+
+# ---------------------------------------------------------------------------------------------
+# The task file and the store
+# ---------------------------------------------------------------------------------------------
+
+SETTINGS = {"base": {"horizon": 2}, "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 0, "methods": ["rhao"]}
+
+
+def test_the_task_json_holds_settings_argv_commit_and_code():
+    data = sweep.task_json(SETTINGS, ["N=2,3", "--seed", "0"])
+    doc = json.loads(data)
+    assert list(doc) == ["settings", "argv", "git_commit", "code_version"]
+    assert doc == {"settings": SETTINGS, "argv": ["N=2,3", "--seed", "0"], "git_commit": engine.git_commit(),
+                   "code_version": engine.code_version()}
+    assert data.startswith(b'{\n "settings": {\n  "base"')           # indent 1
+
+
+def _store(partial: Path, task: bytes, command="sweep") -> checkpoint.Store:
+    return checkpoint.Store.create(partial, command, "task.json", task)
+
+
+def test_read_task_and_argv_round_trip(tmp_path):
+    partial = tmp_path / "out.partial"
+    with _store(partial, sweep.task_json(SETTINGS, ["N=2,3", 7])):
+        doc = sweep.read_task(partial)
+        assert doc["settings"] == SETTINGS and doc["argv"] == ["N=2,3", 7]
+        assert doc["code_version"] == engine.code_version()
+        assert sweep.read_checkpoint_argv(partial) == ["N=2,3", "7"]
+
+
+def test_read_task_refuses_a_missing_folder(tmp_path):
+    partial = tmp_path / "out.partial"
+    assert _usage(sweep.read_task, partial) == (f"--resume: no sweep to resume in {partial}; give the sweep's "
+                                                "FIELD=V1,V2,... to start one")
+    partial.write_text("a file")
+    assert "no sweep to resume" in _usage(sweep.read_task, partial)
+
+
+@pytest.mark.parametrize("task", [b"not json", b'{"argv": "N=2", "settings": {}}', b'{"argv": [], "settings": []}',
+                                  b'{"settings": {}}', b'{"argv": []}', b"[1, 2]", b"\xff\xfe"])
+def test_read_task_refuses_a_task_file_that_is_not_a_sweeps(task, tmp_path):
+    partial = tmp_path / "out.partial"
+    with _store(partial, task), pytest.raises(checkpoint.CheckpointError) as info:
+        sweep.read_task(partial)
+    assert str(info.value) == f"{partial / 'task.json'} cannot be read; delete {partial} and start afresh"
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+
+
+def test_read_task_refuses_a_comparisons_partial_folder(tmp_path):
+    partial = tmp_path / "out.partial"
+    with _store(partial, sweep.task_json(SETTINGS, []), command="compare"):
+        text = _usage(sweep.read_task, partial)
+    assert text == f"{partial} holds a comparison: resume it with 'compare --resume'"
+
+
+def test_open_checkpoint_without_resume_refuses_an_existing_partial(tmp_path):
+    partial = tmp_path / "out.partial"
+    assert sweep.open_checkpoint(partial, SETTINGS, False) is None
+    assert sweep.open_checkpoint(partial, SETTINGS, True) is None
+    with _store(partial, sweep.task_json(SETTINGS, [])):          # held by this process: "in use"
+        assert _usage(sweep.open_checkpoint, partial, SETTINGS, False) == (
+            f"{partial} is in use by another compare process (PID {os.getpid()}); wait for it to finish, or stop "
+            "it first")
+    assert _usage(sweep.open_checkpoint, partial, SETTINGS, False) == (
+        f"{partial} holds an interrupted sweep: add --resume to continue it, or delete it")
+    other = tmp_path / "file.partial"
+    other.write_text("x")
+    assert _usage(sweep.open_checkpoint, other, SETTINGS, False) == (
+        f"{other} holds an interrupted sweep: add --resume to continue it, or delete it")
+
+
+def test_open_checkpoint_resumes_only_the_same_settings_and_code(tmp_path):
+    partial = tmp_path / "out.partial"
+    _store(partial, sweep.task_json(SETTINGS, ["N=2,3"])).close()
+    store = sweep.open_checkpoint(partial, dict(SETTINGS), True)
+    assert isinstance(store, checkpoint.Store) and store.folder == partial and store.task_name == "task.json"
+    assert engine.is_locked(partial) == str(os.getpid())            # opened means locked
+    store.close()
+    assert engine.is_locked(partial) is None
+    mine = SETTINGS | {"seed": 1}
+    assert _usage(sweep.open_checkpoint, partial, mine, True) == (
+        f"--resume: {partial} is another sweep (seed = 1, the interrupted run's 0); use the same arguments, or "
+        "delete it to start over")
+    assert engine.is_locked(partial) is None                         # a refusal releases the lock
+
+    old = tmp_path / "old.partial"
+    doc = json.loads(sweep.task_json(SETTINGS, []))
+    doc["code_version"] = "0.0.1 sha256:0123456789abcdef"
+    _store(old, json.dumps(doc).encode()).close()
+    assert _usage(sweep.open_checkpoint, old, SETTINGS, True) == (
+        f"--resume: the code changed since the interrupted run (code 0.0.1 sha256:0123456789abcdef, now "
+        f"{engine.code_version()}); its finished runs would mix two versions: delete {old} and start afresh")
+    assert engine.is_locked(old) is None
+    del doc["code_version"]
+    none = tmp_path / "none.partial"
+    _store(none, json.dumps(doc).encode()).close()
+    assert "(code unknown, now" in _usage(sweep.open_checkpoint, none, SETTINGS, True)
+
+
+def _result(point, run, rho=(2.0, 3.0)) -> sweep.SweepResult:
+    rows = pd.DataFrame({"point": point, "method": ["rhao", "b1-static"], "run": run, "mean_rho": list(rho),
+                         "feasible": [True, False], "status": ["ok", "error: x, y"], "reference": ["", "ocp-fixed"],
+                         "gap": [np.nan, 0.25]})
+    timing = pd.DataFrame({"point": point, "method": ["rhao", "b1-static"], "run": run, "wall_time": [0.5, 0.25]})
+    return sweep.SweepResult(point, run, rows, timing)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    partial = tmp_path / "out.partial"
+    tasks = [sweep.SweepTask(p, (v,), _task(run=r)) for p, v in enumerate((2, 3)) for r in range(2)]
+    with _store(partial, sweep.task_json(SETTINGS, [])) as store:
+        assert sweep.load_results(store, tasks) == ({}, 0.0, {})
+        sweep.save_result(store, tasks[1], _result(0, 1), 5.0)
+        sweep.save_result(store, tasks[2], _result(1, 0, (4.0, 1.5)), 3.0)
+        assert sorted(p.name for p in (partial / "runs").iterdir()) == ["point0000-run0001", "point0001-run0000"]
+        done, elapsed, rejected = sweep.load_results(store, tasks)
+        assert sorted(done) == [(0, 1), (1, 0)] and elapsed == 5.0 and rejected == {}
+        for key, res in done.items():
+            assert res.key == key and (res.point, res.run) == key
+            want = _result(*key) if key == (0, 1) else _result(1, 0, (4.0, 1.5))
+            pd.testing.assert_frame_equal(res.rows, want.rows)
+            pd.testing.assert_frame_equal(res.timing, want.timing)
+        # the same keys for other grid values, or another scenario: not reused, and said why
+        moved = [sweep.SweepTask(0, (5,), _task(run=1)), sweep.SweepTask(1, (3,), _task(run=0, sc=SC.replace(tau=2.0)))]
+        done, elapsed, rejected = sweep.load_results(store, moved + [tasks[3]])
+        assert done == {} and elapsed == 0.0
+        assert rejected == {(0, 1): "of another task (its scenario or settings differ)",
+                            (1, 0): "of another task (its scenario or settings differ)"}
+        # a saved file edited afterwards: damaged
+        csv = partial / "runs" / "point0001-run0000" / "rows.csv"
+        csv.write_text(csv.read_text().replace("4", "5"))
+        done, elapsed, rejected = sweep.load_results(store, tasks)
+        assert sorted(done) == [(0, 1)] and elapsed == 5.0 and rejected == {(1, 0): "damaged"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables and the terminal summary
+# ---------------------------------------------------------------------------------------------
+
+def test_method_order_and_the_figures_methods():
+    assert sweep.method_order(["rhao", "b1-static", "mpc-5"]) == [
+        "rhao", "b1-static", "mpc-5", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert sweep.method_order(()) == ["ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert sweep.figure_methods(["rhao", "ocp-fixed", "b1-static", "ocpx", "ocp-rounded", "mpc-5"]) == [
+        "rhao", "b1-static", "ocpx", "mpc-5"]
+
+
+# point -> run -> method -> (mean_rho, feasible); point 1 has no b1-static, and run 1 of point 1 has no feasible
+# reference
+RHO = {0: {0: {"rhao": (12.0, True), "b1-static": (30.0, True), "ocp-fixed": (10.0, True)},
+           1: {"rhao": (11.0, False), "b1-static": (33.0, True), "ocp-fixed": (10.0, True)}},
+       1: {0: {"rhao": (9.0, True), "ocp-fixed": (8.0, True)},
+           1: {"rhao": (7.0, True), "ocp-fixed": (6.0, False)}}}
+POINTS = [(2, 40.0), (3, 40.0)]
+GRID = {"fleet.n_muav": [2, 3], "energy.d_wpt": [40.0]}
+
+
+def _results() -> list[sweep.SweepResult]:
+    out = []
+    for p in (1, 0):                                   # in any order: the tables sort
+        for r in (1, 0):
+            runs = pd.DataFrame([{"method": m, "run": r, "mean_rho": rho, "mean_pos_bound": math.sqrt(rho),
+                                  "feasible": feas, "lower_bound": 5.0, "min_muav_battery": 100.0 * rho,
+                                  "iterations": 2 * r} for m, (rho, feas) in reversed(RHO[p][r].items())])
+            rows = tables.add_gaps(runs)
+            rows["ratio_to_best"] = rows["mean_rho"] / rows["mean_rho"].min()
+            rows.insert(0, "point", p)
+            timing = pd.DataFrame({"point": p, "method": list(RHO[p][r]), "run": r,
+                                   "wall_time": [float(10 * p + r + i) for i in range(len(RHO[p][r]))]})
+            out.append(sweep.SweepResult(p, r, rows, timing))
+    return out
+
+
+def test_sweep_tables_sort_label_and_summarise_by_hand():
+    rows, summary, timing = sweep.sweep_tables(_results(), GRID, POINTS, ["rhao", "b1-static"])
+    order = ["rhao", "b1-static", "ocp-fixed"]
+    keys = [(p, m, r) for p in (0, 1) for m in order for r in (0, 1) if m in RHO[p][r]]
+    assert list(zip(rows["point"], rows["method"], rows["run"], strict=True)) == keys
+    assert list(rows.columns[:4]) == ["point", "fleet.n_muav", "energy.d_wpt", "method"]
+    assert list(rows.index) == list(range(len(keys)))
+    assert list(rows["fleet.n_muav"]) == [POINTS[p][0] for p, _, _ in keys]
+    assert list(rows["energy.d_wpt"]) == [40.0] * len(keys)
+    assert list(rows["mean_rho"]) == [RHO[p][r][m][0] for p, m, r in keys]
+    assert list(zip(timing["point"], timing["method"], timing["run"], strict=True)) == keys
+    assert list(timing.columns) == ["point", "fleet.n_muav", "energy.d_wpt", "method", "run", "wall_time"]
+    assert list(timing["fleet.n_muav"]) == [POINTS[p][0] for p, _, _ in keys]
+    assert list(timing["wall_time"]) == [float(10 * p + r + list(RHO[p][r]).index(m)) for p, m, r in keys]
+
+    assert list(summary.columns[:4]) == ["point", "fleet.n_muav", "energy.d_wpt", "method"]
+    assert list(zip(summary["point"], summary["method"], strict=True)) == [
+        (0, "rhao"), (0, "b1-static"), (0, "ocp-fixed"), (1, "rhao"), (1, "ocp-fixed")]
+    assert list(summary["fleet.n_muav"]) == [2, 2, 2, 3, 3] and list(summary["energy.d_wpt"]) == [40.0] * 5
+    s = summary.set_index(["point", "method"])
+    # ratio to the run's best method, and the gap over the runs with a feasible reference (point 1 run 1 has none)
+    ratios = {(0, "rhao"): [12 / 10, 11 / 10], (0, "b1-static"): [3.0, 3.3], (0, "ocp-fixed"): [1.0, 1.0],
+              (1, "rhao"): [9 / 8, 7 / 6], (1, "ocp-fixed"): [1.0, 1.0]}
+    gaps = {(0, "rhao"): [0.2, 0.1], (0, "b1-static"): [2.0, 2.3], (0, "ocp-fixed"): [0.0, 0.0],
+            (1, "rhao"): [9 / 8 - 1], (1, "ocp-fixed"): [0.0]}
+    for key, values in ratios.items():
+        row = s.loc[key]
+        m, lo, hi = tables.mean_ci(pd.Series(values))
+        assert row["ratio_to_best"] == pytest.approx(np.mean(values), rel=1e-14)
+        assert (row["ratio_to_best_ci_low"], row["ratio_to_best_ci_high"]) == pytest.approx((lo, hi), nan_ok=True)
+        assert row["runs"] == 2
+        assert row["runs_with_reference"] == len(gaps[key])
+        assert row["gap"] == pytest.approx(np.mean(gaps[key]), abs=1e-14)
+    assert s.loc[(0, "rhao"), "feasible_runs"] == 1 and s.loc[(1, "ocp-fixed"), "feasible_runs"] == 1
+    assert s.loc[(0, "b1-static"), "ratio_to_best_ci_low"] < 3.15 < s.loc[(0, "b1-static"), "ratio_to_best_ci_high"]
+
+
+def test_sweep_tables_with_two_swept_fields_label_each_point():
+    grid = {"energy.d_wpt": [40.0, 50.0]}
+    res = _results()
+    rows, summary, timing = sweep.sweep_tables(res, grid, [(40.0,), (50.0,)], ["rhao", "b1-static"])
+    assert list(rows.columns[:3]) == ["point", "energy.d_wpt", "method"]
+    assert list(summary["energy.d_wpt"]) == [40.0, 40.0, 40.0, 50.0, 50.0]
+    assert list(timing["energy.d_wpt"]) == [40.0 if p == 0 else 50.0 for p in timing["point"]]
+
+
+def _summary(gap, ratio) -> pd.DataFrame:
+    return pd.DataFrame({"fleet.n_muav": [2, 3], "energy.d_wpt": [40.0, 40.0], "method": ["rhao", "b1-static"],
+                         "gap": gap, "gap_ci_low": [0.05, np.nan], "gap_ci_high": [0.25, np.nan],
+                         "ratio_to_best": ratio, "ratio_to_best_ci_low": [1.05, 1.5], "ratio_to_best_ci_high":
+                         [1.25, 3.5], "feasible_runs": [1, 2], "runs": [2, 2], "runs_with_reference": [2, 0]})
+
+
+def test_summary_text_prints_the_gap_in_percent():
+    text = sweep.summary_text(_summary([0.125, np.nan], [1.125, 2.5]), GRID)
+    head = "  ".join(["  fleet.n_muav", "  energy.d_wpt", "         method", " " * 21 + "gap [%]", "feasible",
+                      "with reference"])
+    row0 = "  ".join(["2".rjust(14), "40.0".rjust(14), "rhao".rjust(15), "12.5 [5, 25]".rjust(28), "1/2", "2/2"])
+    row1 = "  ".join(["3".rjust(14), "40.0".rjust(14), "b1-static".rjust(15), "no reference".rjust(28), "2/2",
+                      "0/2"])
+    assert text.splitlines() == [head, row0, row1]
+
+
+def test_summary_text_without_a_reference_prints_the_ratio_over_the_best():
+    text = sweep.summary_text(_summary([np.nan, np.nan], [1.125, 2.5]), {"fleet.n_muav": [2, 3]})
+    head = "  ".join(["  fleet.n_muav", "         method", " " * 15 + "over best [%]", "feasible", "with reference"])
+    row0 = "  ".join(["2".rjust(14), "rhao".rjust(15), "12.5 [5, 25]".rjust(28), "1/2", "2/2"])
+    row1 = "  ".join(["3".rjust(14), "b1-static".rjust(15), "150 [50, 250]".rjust(28), "2/2", "0/2"])
+    assert text.splitlines() == [head, row0, row1]
+    assert format_number(100 * (2.5 - 1)) == "150"
+
+
+# ---------------------------------------------------------------------------------------------
+# The command line: parsing and preparing (nothing runs)
+# ---------------------------------------------------------------------------------------------
+
+def test_the_parser_and_its_defaults():
+    p = sweep.build_parser()
+    assert p.prog == "compare sweep"
+    args = p.parse_args([])
+    assert args.grid == [] and args.out is None and args.resume is None and args.horizon is None
+    args = p.parse_args(["N=2", "T=3,4", "--out", "a/b", "--resume", "c"])
+    assert args.grid == ["N=2", "T=3,4"] and args.out == Path("a/b") and args.resume == Path("c")
+    import argparse
+    q = argparse.ArgumentParser()
+    assert sweep.configure_parser(q) is q
+    assert [a.dest for a in q._actions][-3:] == ["grid", "out", "resume"]
+    assert "fleet.n_muav" in p.format_help() and "N=fleet.n_muav" in p.format_help()
+
+
+ARGS = ["N=2,3", "--horizon", "2", "--runs", "2", "--ocp", "none", "--methods", "rhao,b1-static", "--no-bound"]
+
+
+def test_prepare_builds_every_task_and_the_settings(tmp_path):
+    out = tmp_path / "o"
+    prep = sweep.prepare([*ARGS, "--quiet", "--seed", "4", "--out", str(out)])
+    assert prep.args.out == out and prep.args.quiet and prep.args.methods == ("rhao", "b1-static")
+    assert prep.grid == {"fleet.n_muav": [2, 3]} and prep.points == [(2,), (3,)]
+    base = Scenario().replace(horizon=2, runs=2)
+    assert prep.base == base
+    assert [st.key for st in prep.tasks] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert [st.values for st in prep.tasks] == [(2,), (2,), (3,), (3,)]
+    for st in prep.tasks:
+        assert st.task == Task(base.replace(**{"fleet.n_muav": st.values[0]}), 4, st.task.run,
+                               ("rhao", "b1-static"), "none", bound=False)
+    assert prep.settings == {"base": scenario_to_dict(base), "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 4,
+                             "methods": ["rhao", "b1-static"], "ocp": "none", "information": "clairvoyant",
+                             "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
+                             "ocp_starts": prep.args.ocp_starts, "ocp_gap_tol": 0.02}
+    assert prep.argv == [*ARGS, "--seed", "4", "--out", str(out)]       # --quiet is not the sweep's
+    assert prep.work == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_prepare_defaults_to_results_sweep(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    prep = sweep.prepare(ARGS)
+    assert prep.args.out == Path("results/sweep") and list(tmp_path.iterdir()) == []
+
+
+def test_prepare_prints_the_work_of_a_large_sweep_and_refuses_a_huge_one(tmp_path):
+    # (N + M) T summed over the tasks: (400 + 300 + 500 + 300) * 60 * 20 runs, above the 1,000,000 that needs --yes
+    big = ["N=400,500", "M=300", "--horizon", "60", "--runs", "20", "--ocp", "none", "--out", str(tmp_path / "o")]
+    assert _usage(sweep.prepare, big) == ("work: 40 tasks x 8 methods, 2,400 slots, 1,800,000 agent-slots (N + M) T, "
+                                          "above 1,000,000 agent-slots (docs/scenario.md): add --yes to run it")
+    # (3 + 2 + 4 + 2) * 60 * 40 = 26,400 agent-slots: above the 20,000 that are announced; the OCP of N = 4, M = 2
+    # has 60 (4 N + 3 M + 2 N M + 21) variables
+    prep = sweep.prepare(["N=3,4", "--horizon", "60", "--runs", "40", "--out", str(tmp_path / "o")])
+    assert prep.work == ("compare sweep: work: 80 tasks x 8 methods, 4,800 slots, 26,400 agent-slots (N + M) T; "
+                         "about 3,540 variables per OCP solve")
+    assert len(prep.tasks) == 80
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["T=3,4", "--horizon", "5"], "--horizon and the sweep field 'horizon': allowed one of them"),
+    (["horizon=3", "--horizon", "5"], "--horizon and the sweep field 'horizon': allowed one of them"),
+    (["N=2", "--horzon", "3"], "unrecognized arguments: --horzon (did you mean --horizon?)"),
+    (["N=2", "--runs", "0"], "--runs = 0: allowed an integer >= 1"),
+    ([], "no sweep field given: allowed one or more FIELD=V1,V2,... (e.g. fleet.n_muav=2,3,4,6)"),
+    (["N=0"], "fleet.n_muav = 0: out of range, allowed 1 <= value <= 1000"),
+])
+def test_prepare_refuses_bad_arguments_in_one_line(argv, message, tmp_path):
+    with pytest.raises((UsageError, ScenarioError)) as info:
+        sweep.prepare([*argv, "--out", str(tmp_path / "o")])
+    assert str(info.value) == message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_prepare_refuses_an_out_that_is_not_ours(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep")
+    text = _usage(sweep.prepare, [*ARGS, "--out", str(out)])
+    assert text.startswith(f"--out {out}: ") and "is not an output folder of rhao-bench" in text
+    assert (out / "notes.txt").read_text() == "keep"
+
+
+def test_resume_reuses_the_stored_arguments_with_a_new_executor(tmp_path):
+    out = tmp_path / "o"
+    stored = [*ARGS, "--seed", "3", "--out", str(out)]
+    _store(checkpoint.partial_folder(out), sweep.task_json({}, stored)).close()
+    for name in (out, checkpoint.partial_folder(out)):                # DIR or DIR.partial
+        prep = sweep.prepare(["--resume", str(name), "--jobs", "2", "--quiet", "--yes", "--worker-timeout", "9"])
+        a = prep.args
+        assert a.jobs == 2 and a.quiet and a.yes and a.worker_timeout == 9.0 and a.scheduler is None
+        assert a.resume == out and a.out == out and a.seed == 3 and a.methods == ("rhao", "b1-static")
+        assert prep.grid == {"fleet.n_muav": [2, 3]} and prep.argv == stored
+    prep = sweep.prepare(["--resume", str(out)])
+    assert prep.args.jobs == 1 and not prep.args.quiet and not prep.args.yes and prep.args.worker_timeout == 120.0
+    # with the grid given again, the arguments are these ones
+    prep = sweep.prepare([*ARGS, "--resume", str(out), "--out", str(out)])
+    assert prep.args.out == out and prep.args.resume == out and prep.args.seed == 0
+
+
+def test_resume_refuses_another_out_and_a_missing_sweep(tmp_path):
+    out, other = tmp_path / "o", tmp_path / "p"
+    assert _usage(sweep.prepare, [*ARGS, "--resume", str(out), "--out", str(other)]) == \
+        f"--out {other} and --resume {out}: allowed the same folder or only one"
+    assert _usage(sweep.prepare, ["--resume", str(out)]) == (
+        f"--resume: no sweep to resume in {checkpoint.partial_folder(out.resolve())}; give the sweep's "
+        "FIELD=V1,V2,... to start one")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_main_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert sweep.main(["fleet.n=2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"compare sweep: error: sweep field 'fleet.n' is not a scenario field (did you mean " \
+                  f"'fleet.n_muav'?){HINT}\n"
+    assert sweep.main(["N=0", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == "compare sweep: error: fleet.n_muav = 0: out of range, allowed 1 <= value " \
+                                      "<= 1000\n"
+    assert list(tmp_path.iterdir()) == []
+    partial = checkpoint.partial_folder(out)
+    _store(partial, sweep.task_json({}, [])).close()
+    assert sweep.main([*ARGS, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"compare sweep: error: {partial.resolve()} holds an interrupted sweep: add "
+                                       "--resume to continue it, or delete it\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The smallest whole sweep: one slot's worth of work per task (no OCP, no bound)
+# ---------------------------------------------------------------------------------------------
+
+def test_one_task_gives_its_rows_with_the_point_and_the_ratio_to_the_best():
+    st = sweep.SweepTask(5, (1,), Task(SC.replace(**{"fleet.n_muav": 1}), 0, 1, ("b1-static", "rhao"), "none",
+                                       bound=False))
+    res = sweep.run_sweep_task(st)
+    assert res.key == (5, 1) and res.point == 5 and res.run == 1
+    assert list(res.rows.columns[:3]) == ["point", "method", "run"] and list(res.rows["point"]) == [5, 5]
+    assert list(res.rows["method"]) == ["b1-static", "rhao"]
+    rho = res.rows["mean_rho"].to_numpy(float)
+    np.testing.assert_array_equal(res.rows["ratio_to_best"], rho / rho.min())
+    assert res.rows["gap"].isna().all() and (res.rows["reference"] == "").all()
+    assert list(res.timing.columns) == ["point", "method", "run", "wall_time"] and list(res.timing["point"]) == [5, 5]
+
+
+def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
+    out = tmp_path / "s"
+    argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static,rhao",
+            "--seed", "3", "--out", str(out)]
+    assert sweep.main(argv) == 0
+    captured = capsys.readouterr()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]              # the partial folder is gone
+    assert sorted(p.name for p in out.iterdir()) == [".rhao-bench-output", "gap_vs_fleet.n_muav.png", "sweep.csv",
+                                                     "sweep.toml", "sweep_summary.csv", "sweep_timing.csv"]
+    rows = pd.read_csv(out / "sweep.csv")
+    assert list(zip(rows["point"], rows["fleet.n_muav"], rows["method"], rows["run"], strict=True)) == [
+        (0, 1, "b1-static", 0), (0, 1, "rhao", 0), (1, 2, "b1-static", 0), (1, 2, "rhao", 0)]
+    for p in (0, 1):
+        g = rows[rows["point"] == p]
+        np.testing.assert_allclose(g["ratio_to_best"], g["mean_rho"] / g["mean_rho"].min(), rtol=1e-15)
+    summary = pd.read_csv(out / "sweep_summary.csv")
+    assert list(summary.columns[:3]) == ["point", "fleet.n_muav", "method"] and len(summary) == 4
+    import tomllib
+    doc = tomllib.loads((out / "sweep.toml").read_text())
+    assert doc["grid"] == {"fleet": {"n_muav": [1, 2]}} and doc["horizon"] == 2 and doc["fleet"]["n_muav"] == 3
+    exp = doc["experiment"]
+    assert exp["swept_fields"] == ["fleet.n_muav"] and exp["points"] == 2 and exp["seed"] == 3 and exp["runs"] == 1
+    assert exp["methods"] == ["b1-static", "rhao"] and exp["ocp"] == "none" and exp["bound"] is False
+    assert exp["executor"] == "local" and exp["code_version"] == engine.code_version()
+    lines = captured.out.splitlines()
+    assert lines[0].split() == ["fleet.n_muav", "method", "over", "best", "[%]", "feasible", "with", "reference"]
+    ratio = {(n, m): r for n, m, r in zip(rows["fleet.n_muav"], rows["method"], rows["ratio_to_best"], strict=True)}
+    for line, (n, m) in zip(lines[1:5], [(1, "b1-static"), (1, "rhao"), (2, "b1-static"), (2, "rhao")], strict=True):
+        assert line.split() == [str(n), m, format_number(100 * (ratio[(n, m)] - 1)), "[,", "]", "1/1", "0/1"]
+    assert lines[5] == "" and lines[6].startswith("2 tasks (2 points x 1 runs) in ")
+    assert lines[6].endswith(f" s; results in {out.resolve()}")
+    # the same sweep again replaces its own folder; --quiet prints nothing on stdout
+    assert sweep.main([*argv, "--quiet"]) == 0
+    assert capsys.readouterr().out == ""
+    pd.testing.assert_frame_equal(pd.read_csv(out / "sweep.csv"), rows)
