@@ -1,0 +1,333 @@
+"""`compare.api` piece by piece: the options and their defaults, the recorded settings, the reproducing command
+line, `run_comparison`'s refusals (the command line's messages), `Comparison.from_results` on hand-edited run
+results (order, gaps and means recomputed here), the tables' copies, `_as_read`'s dtypes, and `write` /
+`write_files` read back; the only comparisons run are one-slot ones without the OCP and the bound."""
+
+import argparse
+import json
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare import api, cli, engine, experiment, schema, tables
+from compare.api import Comparison, run_comparison
+from compare.engine import UsageError
+from compare.experiment import RunResult, Task, run_task
+from ocp import Scenario, ScenarioError, model
+
+BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
+DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
+            "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4,
+            "ocp_gap_tol": 0.02, "bound": True, "cache": True, "config": None, "jobs": 1, "scheduler": None,
+            "worker_timeout": 120.0, "quiet": False, "yes": False}
+ALLOWED = ("bound, cache, horizon, information, methods, ocp, ocp_gap_tol, ocp_max_iter, ocp_starts, "
+           "ocp_time_limit, runs, seed")
+
+
+def test_the_options_and_their_defaults():
+    assert api._options() == DEFAULTS
+    assert list(api._options())[:4] == ["horizon", "runs", "seed", "methods"]
+
+
+def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own():
+    values = {k: f"value of {k}" for k in DEFAULTS}
+    settings = api.settings_of(argparse.Namespace(**values))
+    kept = ["seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "ocp_starts", "ocp_gap_tol",
+            "bound", "cache", "jobs"]
+    assert list(settings) == kept and settings == {k: f"value of {k}" for k in kept}
+
+
+SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
+            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02, "bound": True,
+            "cache": True, "jobs": 1}
+
+
+@pytest.mark.parametrize("changes, sc, command", [
+    ({}, Scenario(), "compare --horizon 60 --runs 10"),
+    ({}, Scenario().replace(horizon=2, runs=1), "compare --horizon 2 --runs 1"),
+    ({}, Scenario().replace(tau=2.0), "compare --config scenario.toml --horizon 60 --runs 10"),
+    ({}, Scenario().replace(horizon=3, **{"fleet.n_muav": 2}), "compare --config scenario.toml --horizon 3 --runs 10"),
+    ({"seed": 3, "methods": ("rhao", "b1-static")}, Scenario(), "compare --horizon 60 --runs 10 --seed 3 "
+                                                                "--methods rhao,b1-static"),
+    ({"bound": False, "cache": False}, Scenario(), "compare --horizon 60 --runs 10 --no-bound --no-cache"),
+    ({"ocp": "none", "information": "nominal", "jobs": 2}, Scenario(),
+     "compare --horizon 60 --runs 10 --ocp none --information nominal --jobs 2"),
+    ({"ocp_time_limit": 5.5, "ocp_max_iter": 7, "ocp_starts": 0, "ocp_gap_tol": 0.0}, Scenario(),
+     "compare --horizon 60 --runs 10 --ocp-time-limit 5.5 --ocp-max-iter 7 --ocp-starts 0 --ocp-gap-tol 0.0"),
+    ({"quiet": True}, Scenario(), "compare --horizon 60 --runs 10 --quiet"),
+])
+def test_the_command_line_that_reproduces_the_settings(changes, sc, command):
+    assert api._command(SETTINGS | changes, sc) == command
+
+
+def test_the_command_follows_the_settings_order():
+    settings = {"jobs": 2, "seed": 5, "methods": ("rhao",)}
+    assert api._command(settings, Scenario()) == "compare --horizon 60 --runs 10 --jobs 2 --seed 5 --methods rhao"
+
+
+# ---------------------------------------------------------------------------------------------
+# run_comparison's option checks: the command line's messages
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("options, name", [
+    ({"horizn": 5}, "horizn"), ({"zz": 1, "aa": 2}, "aa"), ({"quiet": True}, "quiet"), ({"yes": True}, "yes"),
+    ({"config": "x.toml"}, "config"), ({"scheduler": "tcp://h:1"}, "scheduler"), ({"worker_timeout": 3.0},
+                                                                                  "worker_timeout"),
+    ({"seed": 1, "help": True}, "help"),
+])
+def test_an_unknown_or_command_line_only_keyword_is_a_type_error(options, name):
+    with pytest.raises(TypeError) as info:
+        run_comparison(**options)
+    assert str(info.value) == f"run_comparison() got an unexpected keyword '{name}'; allowed: {ALLOWED}"
+
+
+def _cli_error(argv, tmp_path, capsys) -> str:
+    assert cli.main([*argv, "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("compare: error: ") and err.count("\n") == 1
+    return err.removeprefix("compare: error: ").strip()
+
+
+@pytest.mark.parametrize("options, argv", [
+    ({"runs": 0}, ["--runs", "0"]),
+    ({"horizon": 0}, ["--horizon", "0"]),
+    ({"seed": -1}, ["--seed", "-1"]),
+    ({"ocp_time_limit": 0.0}, ["--ocp-time-limit", "0"]),
+    ({"ocp_max_iter": 0}, ["--ocp-max-iter", "0"]),
+    ({"ocp_starts": 1001}, ["--ocp-starts", "1001"]),
+    ({"ocp_gap_tol": -0.5}, ["--ocp-gap-tol", "-0.5"]),
+    ({"methods": ""}, ["--methods", ""]),
+    ({"methods": "rhao,b9"}, ["--methods", "rhao,b9"]),
+    ({"methods": ["rhao", "b9"]}, ["--methods", "rhao,b9"]),
+    ({"methods": ("b9",)}, ["--methods", "b9"]),
+    ({"jobs": 0}, ["--jobs", "0"]),
+])
+def test_a_bad_value_is_refused_with_the_command_lines_message(options, argv, tmp_path, capsys):
+    with pytest.raises(UsageError) as info:
+        run_comparison(**options)
+    assert str(info.value) == _cli_error(argv, tmp_path, capsys)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_missing_config_file_is_a_scenario_error(tmp_path):
+    with pytest.raises(ScenarioError) as info:
+        run_comparison(tmp_path / "none.toml", horizon=2)
+    assert str(info.value) == f"config file '{tmp_path / 'none.toml'}' does not exist"
+
+
+TINY = {"methods": "b1-static", "ocp": "none", "bound": False}
+
+
+def test_a_one_slot_comparison_records_its_scenario_settings_and_command():
+    c = run_comparison(horizon=1, runs=1, **TINY)
+    assert c.scenario == Scenario().replace(horizon=1, runs=1)
+    assert c.settings == SETTINGS | {"methods": ("b1-static",), "ocp": "none", "bound": False}
+    assert c.command == "compare --horizon 1 --runs 1 --methods b1-static --ocp none --no-bound"
+    assert c.methods == ["b1-static"] and c.executor is None and c.wall_time > 0
+    assert list(c.runs()["run"]) == [0] and list(c.per_slot()["slot"]) == [0, 1]
+
+
+def test_the_scenario_may_be_an_object_or_a_file_and_horizon_and_runs_override_it(tmp_path):
+    sc = Scenario().replace(tau=2.0, horizon=5, runs=4)
+    c = run_comparison(sc, horizon=1, jobs=1, methods=["b1-static"], ocp="none", bound=False, seed=7)
+    assert c.scenario == sc.replace(horizon=1) and c.scenario.runs == 4 and c.scenario.tau == 2.0
+    assert sorted(set(c.runs()["run"])) == [0, 1, 2, 3]
+    assert c.command == "compare --config scenario.toml --horizon 1 --runs 4 --seed 7 --methods b1-static " \
+                        "--ocp none --no-bound"
+    path = tmp_path / "mine.toml"
+    path.write_text("horizon = 1\nruns = 1\n[fleet]\nn_muav = 2\n")
+    for given in (path, str(path)):
+        c = run_comparison(given, **TINY)
+        assert c.scenario == Scenario().replace(horizon=1, runs=1, **{"fleet.n_muav": 2})
+        assert c.settings["seed"] == 0 and c.command.startswith("compare --config scenario.toml --horizon 1 --runs 1")
+    c = run_comparison(None, horizon=1, runs=2, **TINY)
+    assert c.scenario == Scenario().replace(horizon=1, runs=2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Comparison.from_results on hand-edited run results
+# ---------------------------------------------------------------------------------------------
+
+SC = Scenario().replace(horizon=2, runs=2)
+# the OCP rows are RHAO's, renamed, with mean_rho scaled: relaxed is lowest but infeasible, so the reference is
+# ocp-fixed (0.9 of RHAO's)
+OCP = {"ocp-rounded": (0.95, True), "ocp-relaxed": (0.8, False), "ocp-fixed": (0.9, True)}
+
+
+def _results() -> list[RunResult]:
+    out = []
+    for run in (1, 0):
+        res = run_task(Task(SC, 0, run, ("b1-static", "rhao"), "none", bound=False))
+        frames = {}
+        for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
+            df = getattr(res, name)
+            rhao = df[df["method"] == "rhao"]
+            parts = [df]
+            for m, (k, feasible) in OCP.items():
+                copy = rhao.copy()
+                copy["method"] = m
+                if name == "runs":
+                    copy["mean_rho"] *= k
+                    copy["feasible"] = feasible
+                parts.append(copy)
+            frames[name] = pd.concat(parts, ignore_index=True)
+        frames["runs"]["lower_bound"] = 0.5 * frames["runs"].loc[frames["runs"]["method"] == "rhao",
+                                                                 "mean_rho"].iloc[0]
+        out.append(RunResult(run, **frames))
+    return out
+
+
+def test_from_results_orders_gaps_and_summarises_by_hand():
+    results = _results()
+    settings = dict(SETTINGS, methods=("rhao", "b1-static"))
+    c = Comparison.from_results(SC, settings, results, "compare x", 1.5, {"executor": "test"})
+    order = ["rhao", "b1-static", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert c.methods == order
+    assert (c.scenario, c.command, c.wall_time, c.executor) == (SC, "compare x", 1.5, {"executor": "test"})
+    settings["seed"] = 9
+    assert c.settings["seed"] == 0                    # a copy
+    for name in schema.FILES:
+        assert list(c.tables[name].columns) == [f.name for f in schema.TABLES[name][1]], name
+    runs = c.runs()
+    assert list(zip(runs["method"], runs["run"], strict=True)) == [(m, r) for m in order for r in (0, 1)]
+    by_run = {r.run: r.runs.set_index("method") for r in results}
+    for _, row in runs.iterrows():
+        own = by_run[row["run"]]
+        rho = own.loc[row["method"], "mean_rho"]
+        ref = own.loc["ocp-fixed", "mean_rho"]
+        assert row["mean_rho"] == rho and row["reference"] == "ocp-fixed"
+        assert row["gap"] == pytest.approx(rho / ref - 1, rel=1e-12, abs=1e-15)
+        assert row["gap_to_bound"] == pytest.approx(rho / own.loc["rhao", "lower_bound"] - 1, rel=1e-12)
+    np.testing.assert_allclose(runs.loc[runs["method"] == "rhao", "gap"], 1 / 0.9 - 1, rtol=1e-12)
+    s = c.summary().set_index("method")
+    assert list(s.index) == order
+    for m in order:
+        values = [by_run[r].loc[m, "mean_rho"] for r in (0, 1)]
+        assert s.loc[m, "mean_rho"] == pytest.approx(sum(values) / 2, rel=1e-14) and s.loc[m, "runs"] == 2
+    assert s.loc["ocp-relaxed", "feasible_runs"] == 0 and s.loc["ocp-fixed", "feasible_runs"] == 2
+    for name in ("per_slot", "timing", "constraints"):
+        t = c.table(name)
+        keys = list(dict.fromkeys(zip(t["method"], t["run"], strict=True)))
+        assert keys == [(m, r) for m in order for r in (0, 1)], name
+    per_slot = c.per_slot()
+    assert list(per_slot["slot"][:3]) == [0, 1, 2] and len(per_slot) == 5 * 2 * 3
+    assert list(c.table("target")["run"]) == [0, 0, 0, 1, 1, 1]
+    muavs = c.table("muavs")
+    assert set(muavs["method"]) == set(order) and len(muavs) == 5 * 2 * 3 * SC.n
+    assert len(c.table("cuavs")) == 5 * 2 * 3 * SC.m
+
+
+def test_methods_not_run_are_left_out_of_the_order():
+    results = _results()
+    for r in results:
+        for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
+            df = getattr(r, name)
+            setattr(r, name, df[~df["method"].isin(["ocp-relaxed", "ocp-rounded"])].reset_index(drop=True))
+    c = Comparison.from_results(SC, dict(SETTINGS, methods=("b1-static", "rhao", "b3-greedy")), results, "c", 0.0)
+    assert c.methods == ["b1-static", "rhao", "ocp-fixed"] and c.executor is None
+    assert list(c.runs()["method"]) == ["b1-static"] * 2 + ["rhao"] * 2 + ["ocp-fixed"] * 2
+
+
+def test_the_tables_are_copies():
+    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static")), _results(), "c", 0.0)
+    for get, name in ((c.summary, "summary"), (c.runs, "runs"), (c.per_slot, "per_slot"),
+                      (lambda: c.table("timing"), "timing")):
+        t = get()
+        pd.testing.assert_frame_equal(t, c.tables[name])
+        t.iloc[0, 0] = None
+        assert c.tables[name].iloc[0, 0] is not None and not pd.isna(c.tables[name].iloc[0, 0])
+
+
+def test_as_read_gives_the_dtypes_read_csv_gives():
+    df = pd.DataFrame({"s": pd.array(["a", None], dtype="string"), "t": pd.array(["a", "b"], dtype="string"),
+                       "b": pd.array([True, None], dtype="boolean"), "c": pd.array([True, False], dtype="boolean"),
+                       "i": pd.array([1, None], dtype="Int64"), "j": pd.array([1, 2], dtype="Int64"),
+                       "f": [0.5, np.nan]})
+    out = api._as_read(df)
+    assert out["s"].dtype == object and out["s"][0] == "a" and isinstance(out["s"][1], float) and np.isnan(out["s"][1])
+    assert out["t"].dtype == object and list(out["t"]) == ["a", "b"]
+    assert out["b"].dtype == np.float64 and out["b"][0] == 1.0 and np.isnan(out["b"][1])
+    assert out["c"].dtype == np.bool_ and list(out["c"]) == [True, False]
+    assert out["i"].dtype == np.float64 and out["i"][0] == 1.0 and np.isnan(out["i"][1])
+    assert out["j"].dtype == np.int64 and list(out["j"]) == [1, 2]
+    assert out["f"].dtype == np.float64 and out["f"][0] == 0.5
+    assert isinstance(df["s"].dtype, pd.StringDtype) and isinstance(df["i"].dtype, pd.Int64Dtype)   # untouched
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------------
+
+def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
+    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static"), seed=4), _results(),
+                                "compare --seed 4", 2.0, {"executor": "local", "executor_workers": 1})
+    c.write_files(tmp_path)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted([*(f"{n}.csv" for n in schema.FILES), "scenario.toml", "datapackage.json", "report.md",
+                            "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png"])
+    doc = tomllib.loads((tmp_path / "scenario.toml").read_text())
+    F, Q, J0 = model.dynamics(SC)
+    assert doc["derived"]["state_order"] == "x, y, z, vx, vy, vz"
+    np.testing.assert_array_equal(doc["derived"]["F"], F)
+    np.testing.assert_array_equal(doc["derived"]["F"], np.block([[np.eye(3), SC.tau * np.eye(3)],
+                                                                 [np.zeros((3, 3)), np.eye(3)]]))
+    np.testing.assert_array_equal(doc["derived"]["Q"], Q)
+    np.testing.assert_array_equal(doc["derived"]["J0"], J0)
+    exp = doc["experiment"]
+    assert (exp["seed"], exp["runs"], exp["horizon"]) == (4, 2, 2)
+    assert exp["methods"] == ["rhao", "b1-static"] and exp["executor"] == "local" and exp["executor_workers"] == 1
+    assert exp["code_version"] == engine.code_version()
+    assert doc["horizon"] == 2 and doc["fleet"]["n_muav"] == SC.n
+    for name in schema.FILES:
+        back = pd.read_csv(tmp_path / f"{name}.csv")
+        assert list(back.columns) == list(c.tables[name].columns) and len(back) == len(c.tables[name]), name
+    runs = pd.read_csv(tmp_path / "runs.csv")
+    np.testing.assert_array_equal(runs["mean_rho"], c.runs()["mean_rho"])
+    assert json.loads((tmp_path / "datapackage.json").read_text()) == schema.datapackage()
+    assert (tmp_path / "datapackage.json").read_text().endswith("}\n")
+    report = (tmp_path / "report.md").read_text()
+    assert report == c.report() and "compare --seed 4" in report
+
+
+def test_write_replaces_only_its_own_folder_and_cleans_up_a_failure(tmp_path, monkeypatch):
+    c = run_comparison(horizon=1, runs=1, **TINY)
+    out = tmp_path / "deep" / "out"
+    assert c.write(out) == out.resolve()
+    assert (out / engine.MARKER).is_file() and (out / "runs.csv").is_file()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["out"]
+    (out / "runs.csv").write_text("old")
+    assert c.write(str(out)) == out.resolve()                        # ours: replaced as a whole
+    assert (out / "runs.csv").read_text() != "old" and sorted(p.name for p in out.parent.iterdir()) == ["out"]
+
+    def boom(self, folder):
+        (folder / "half.csv").write_text("x")
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(Comparison, "write_files", boom)
+    before = (out / "runs.csv").read_text()
+    with pytest.raises(RuntimeError, match="disk full"):
+        c.write(out)
+    assert sorted(p.name for p in out.parent.iterdir()) == ["out"] and (out / "runs.csv").read_text() == before
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    with pytest.raises(UsageError) as info:
+        c.write(mine)
+    assert str(info.value).startswith(f"folder {mine}: ") and "not an output folder of rhao-bench" in str(info.value)
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+def test_run_comparison_runs_every_task_in_run_order(monkeypatch):
+    seen = {}
+
+    def fake(tasks, jobs=1, **kw):
+        seen["tasks"], seen["jobs"] = tasks, jobs
+        return [run_task(t) for t in tasks]
+    monkeypatch.setattr(experiment, "run_tasks", fake)
+    c = run_comparison(Scenario().replace(horizon=1, runs=3), seed=2, **TINY)
+    assert [t.run for t in seen["tasks"]] == [0, 1, 2] and seen["jobs"] == 1
+    assert all(t == Task(c.scenario, 2, t.run, ("b1-static",), "none", bound=False) for t in seen["tasks"])
+    assert list(c.runs()["run"]) == [0, 1, 2] and isinstance(c.tables["summary"], pd.DataFrame)
+    assert tables.summary(c.runs(), ["b1-static"])["mean_rho"].iloc[0] == pytest.approx(c.runs()["mean_rho"].mean())
