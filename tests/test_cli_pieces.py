@@ -1,0 +1,328 @@
+"""`compare.cli` piece by piece: the parser, the options given explicitly, the output-folder checks, the recorded
+settings, ``--resume``'s checks on hand-made partial folders, the refusal of a fresh run over a partial one, and
+`main`'s exit status 2 (one line on stderr, nothing written) for bad input; the only comparisons run are
+one-slot ones without the OCP and the bound."""
+
+import os
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from compare import checkpoint, cli, engine
+from compare.engine import UsageError
+from ocp import Scenario
+
+SC = Scenario().replace(horizon=1, runs=2)
+STORED = {"seed": 0, "methods": ("b1-static",), "ocp": "none", "information": "clairvoyant", "ocp_time_limit": 60.0,
+          "ocp_max_iter": 300, "bound": False, "ocp_starts": 4, "ocp_gap_tol": 0.02}
+COMMAND = "compare --horizon 1 --runs 2 --methods b1-static --ocp none --no-bound"
+
+
+def _usage(fn, *args) -> str:
+    with pytest.raises(UsageError) as info:
+        fn(*args)
+    return str(info.value)
+
+
+def _partial(out: Path, sc=SC, settings=STORED, code=None) -> Path:
+    """The partial folder of an interrupted comparison into `out`, with no finished run."""
+    partial = checkpoint.partial_folder(out)
+    task = checkpoint.task_toml(sc, settings, COMMAND, engine.git_commit(), code or engine.code_version())
+    checkpoint.Store.create(partial, "compare", "task.toml", task).close()
+    return partial
+
+
+# ---------------------------------------------------------------------------------------------
+# Parsing
+# ---------------------------------------------------------------------------------------------
+
+def test_the_parser_defaults_and_the_sweep_command():
+    p = cli.build_parser()
+    assert p.prog == "compare"
+    args = p.parse_args([])
+    assert args.out == Path("results/compare") and args.resume is None and args.command is None
+    args = p.parse_args(["sweep", "N=2,3", "--out", "x"])
+    assert args.command == "sweep" and args.grid == ["N=2,3"] and args.out == Path("x")
+    assert "compare sweep FIELD=V1,V2,..." in p.format_help()
+
+
+def test_version_prints_the_package_version(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.build_parser().parse_args(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"compare (rhao-bench) {engine.package_versions()['rhao-bench']}\n"
+
+
+@pytest.mark.parametrize("argv, given", [
+    ([], set()),
+    (["--seed", "0"], {"seed"}),                                   # given, although equal to the default
+    (["--horizon", "3", "--no-bound", "--quiet"], {"horizon", "bound", "quiet"}),
+    (["--out", "o", "--resume", "o", "--jobs", "2", "--methods", "rhao"], {"out", "resume", "jobs", "methods"}),
+    (["--bound"], {"bound"}),
+])
+def test_parse_reports_the_options_given(argv, given):
+    ns, found = cli._parse(argv)
+    assert found == given
+    assert ns.command is None and ns.out == (Path("o") if "out" in given else Path("results/compare"))
+    assert ns.horizon == (3 if "horizon" in given else None) and ns.runs is None
+    assert ns.seed == 0 and ns.ocp == "both" and ns.cache is True and ns.config is None
+    assert ns.bound is ("--no-bound" not in argv)
+    assert ns.jobs == (2 if "jobs" in given else 1) and ns.worker_timeout == 120.0
+    assert ns.quiet is ("--quiet" in argv) and ns.yes is False
+
+
+def test_sweep_after_an_option_is_refused():
+    assert _usage(cli._parse, ["--seed", "1", "sweep", "N=2"]) == "'sweep' must come first: compare sweep [options]"
+
+
+def test_settings_are_the_checkpointed_ones():
+    ns, _ = cli._parse(["--seed", "3", "--ocp", "fixed", "--no-bound", "--jobs", "2"])
+    assert cli._settings(ns) == {"seed": 3, "methods": ns.methods, "ocp": "fixed", "information": "clairvoyant",
+                                 "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False, "ocp_starts": 4,
+                                 "ocp_gap_tol": 0.02}
+    assert list(cli._settings(ns)) == list(checkpoint.SETTINGS)
+
+
+# ---------------------------------------------------------------------------------------------
+# The output folder
+# ---------------------------------------------------------------------------------------------
+
+def test_check_out_refuses_a_config_inside_the_folder_it_replaces(tmp_path):
+    ours = tmp_path / "x"
+    engine.new_output_folder(ours).rename(ours)             # an output folder of ours: its marker inside
+    cfg = ours / "scenario.toml"
+    cfg.write_text("horizon = 2\n")
+    ns, _ = cli._parse(["--out", str(ours), "--config", str(cfg)])
+    assert _usage(cli._check_out, ns) == (f"--config {cfg} is inside --out {ours}, which is replaced when complete; "
+                                          "move the config or choose another --out")
+    deeper = ours / "a" / "b.toml"
+    deeper.parent.mkdir()
+    deeper.write_text("")
+    ns, _ = cli._parse(["--out", str(ours), "--config", str(deeper)])
+    assert "is inside --out" in _usage(cli._check_out, ns)
+    for argv in (["--out", str(ours)], ["--out", str(tmp_path / "new"), "--config", str(cfg)],
+                 ["--out", str(ours), "--config", str(tmp_path / "c.toml")]):
+        ns, _ = cli._parse(argv)
+        cli._check_out(ns)                                   # no error
+    ns, _ = cli._parse(["--out", str(tmp_path / "new" / "sub"), "--config", str(tmp_path / "new" / "c.toml")])
+    cli._check_out(ns)                                       # not a folder yet: nothing to replace
+
+
+def test_check_out_refuses_a_folder_that_is_not_ours(tmp_path):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    ns, _ = cli._parse(["--out", str(mine)])
+    text = _usage(cli._check_out, ns)
+    assert text.startswith(f"--out {mine}: ") and "not an output folder of rhao-bench" in text
+
+
+def test_refuse_partial(tmp_path):
+    out = tmp_path / "out"
+    partial = checkpoint.partial_folder(out)
+    cli._refuse_partial(partial, out)                        # none: fine
+    partial.write_text("a file")
+    assert _usage(cli._refuse_partial, partial, out) == (
+        f"--out {out}: {partial} holds an interrupted comparison; complete it with 'compare --resume {out}', or "
+        "delete it to start afresh")
+    partial.unlink()
+    _partial(out)
+    assert _usage(cli._refuse_partial, partial, out) == (
+        f"--out {out}: {partial} holds an interrupted comparison; complete it with 'compare --resume {out}', or "
+        "delete it to start afresh")
+    with checkpoint.Store.open(partial, "compare"):
+        assert _usage(cli._refuse_partial, partial, out) == (
+            f"--out {out}: another compare process (PID {os.getpid()}) is writing to it; wait for it to finish, "
+            "or stop it first")
+
+
+# ---------------------------------------------------------------------------------------------
+# --resume
+# ---------------------------------------------------------------------------------------------
+
+def _resume(argv):
+    args, given = cli._parse(argv)
+    return args, cli._resume_args(args, given)
+
+
+def test_resume_restores_the_stored_settings(tmp_path):
+    out = tmp_path / "out"
+    _partial(out)
+    for name in (out, checkpoint.partial_folder(out)):
+        args, (sc, command, store) = _resume(["--resume", str(name), "--jobs", "2", "--quiet", "--yes",
+                                              "--worker-timeout", "5"])
+        try:
+            assert sc == SC and command == COMMAND and store.folder == checkpoint.partial_folder(out)
+            assert engine.is_locked(store.folder) == str(os.getpid())
+        finally:
+            store.close()
+        assert {k: getattr(args, k) for k in STORED} == STORED
+        assert args.out == out and args.jobs == 2 and args.quiet and args.yes and args.worker_timeout == 5.0
+
+
+@pytest.mark.parametrize("argv", [
+    ["--seed", "0"], ["--methods", "b1-static"], ["--methods", " b1-static,b1-static "], ["--ocp", "none"],
+    ["--no-bound"], ["--horizon", "1"], ["--runs", "2"], ["--horizon", "1", "--runs", "2"]
+])
+def test_resume_accepts_the_stored_values_given_again(argv, tmp_path):
+    out = tmp_path / "out"
+    _partial(out)
+    args, (sc, _, store) = _resume(["--resume", str(out), *argv])
+    store.close()
+    assert sc == SC and args.methods == ("b1-static",)
+
+
+def test_resume_accepts_the_same_scenario_from_a_config_file(tmp_path):
+    out = tmp_path / "out"
+    _partial(out, sc=SC.replace(**{"fleet.n_muav": 2}))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[fleet]\nn_muav = 2\n")
+    args, (sc, _, store) = _resume(["--resume", str(out), "--config", str(cfg), "--horizon", "1", "--runs", "2"])
+    store.close()
+    assert sc.fleet.n_muav == 2
+    cfg.write_text("[fleet]\nn_muav = 3\n")
+    text = _usage(_resume, ["--resume", str(out), "--config", str(cfg), "--horizon", "1", "--runs", "2"])
+    partial = checkpoint.partial_folder(out)
+    assert text == (f"fleet.n_muav = 3, the interrupted run's 2 ({partial / 'task.toml'}): conflicting settings; "
+                    "drop them to resume, or start afresh")
+    assert engine.is_locked(partial) is None
+
+
+@pytest.mark.parametrize("argv, key, mine, theirs", [
+    (["--seed", "5"], "seed", "5", "0"),
+    (["--methods", "rhao"], "methods", "('rhao',)", "('b1-static',)"),
+    (["--ocp", "fixed"], "ocp", "'fixed'", "'none'"),
+    (["--bound"], "bound", "True", "False"),
+    (["--ocp-gap-tol", "0.5"], "ocp-gap-tol", "0.5", "0.02"),
+    (["--information", "nominal"], "information", "'nominal'", "'clairvoyant'"),
+])
+def test_resume_refuses_another_setting(argv, key, mine, theirs, tmp_path):
+    out = tmp_path / "out"
+    partial = _partial(out)
+    assert _usage(_resume, ["--resume", str(out), *argv]) == (
+        f"--{key} = {mine} conflicts with the interrupted run's {theirs} ({partial / 'task.toml'}); drop it to "
+        "resume, or start afresh")
+    assert engine.is_locked(partial) is None                         # the refusal released the lock
+
+
+@pytest.mark.parametrize("argv, diff", [
+    (["--horizon", "3"], "horizon = 3, the interrupted run's 1"),
+    (["--runs", "5"], "runs = 5, the interrupted run's 2"),
+])
+def test_resume_refuses_another_horizon_or_number_of_runs(argv, diff, tmp_path):
+    out = tmp_path / "out"
+    partial = _partial(out)
+    assert _usage(_resume, ["--resume", str(out), *argv]) == (
+        f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, or start afresh")
+
+
+def test_resume_refuses_another_out_another_code_and_nothing_to_resume(tmp_path):
+    out = tmp_path / "out"
+    assert _usage(_resume, ["--resume", str(out)]) == (
+        f"--resume {out}: no interrupted comparison to resume ({checkpoint.partial_folder(out)} does not exist)")
+    out.mkdir()
+    assert _usage(_resume, ["--resume", str(out)]) == (
+        f"--resume {out}: no interrupted comparison to resume ({out} is complete)")
+    _partial(out)
+    assert _usage(_resume, ["--resume", str(out), "--out", str(tmp_path / "else")]) == (
+        f"--out {tmp_path / 'else'} conflicts with --resume {out}: the results go to {out}")
+    args, (_, _, store) = _resume(["--resume", str(out), "--out", str(out)])
+    store.close()
+    assert args.out == out
+    assert _usage(_resume, ["--resume", str(out), "--jobs", "0"]).startswith("--jobs = 0: ")
+    old = tmp_path / "old"
+    old_partial = _partial(old, code="0.0.1 sha256:0123456789abcdef")
+    assert _usage(_resume, ["--resume", str(old)]) == (
+        f"--resume {old}: the code changed since the interrupted run (code 0.0.1 sha256:0123456789abcdef, now "
+        f"{engine.code_version()}); its finished runs would mix two versions: delete {old_partial} and start afresh")
+    assert engine.is_locked(old_partial) is None
+
+
+# ---------------------------------------------------------------------------------------------
+# main: exit 2 in one line for bad input, and the smallest comparisons
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, message", [
+    (["--runs", "0"], "--runs = 0: allowed an integer >= 1"),
+    (["--horizn", "3"], "unrecognized arguments: --horizn (did you mean --horizon?)"),
+    (["--seed", "1", "sweep"], "'sweep' must come first: compare sweep [options]"),
+    (["--horizon", "100000", "--runs", "10"], "work: 10 tasks x 8 methods, 1,000,000 slots, 5,000,000 agent-slots "
+     "(N + M) T; about 5,100,000 variables per OCP solve, above 1,000,000 agent-slots (docs/scenario.md): add --yes "
+     "to run it"),
+])
+def test_main_refuses_bad_input_with_exit_2_and_one_line(argv, message, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == f"compare: error: {message}\n" and captured.out == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_main_refuses_a_bad_choice_in_one_line(tmp_path, capsys):
+    assert cli.main(["--ocp", "maybe", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("compare: error: argument --ocp: invalid choice: 'maybe' (choose from ") and \
+        err.count("\n") == 1 and "relaxed" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_main_refuses_a_missing_config_and_a_partial_folder(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert cli.main(["--config", str(tmp_path / "none.toml"), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"compare: error: config file '{tmp_path / 'none.toml'}' does not exist\n"
+    partial = _partial(out)
+    assert cli.main(["--horizon", "1", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        f"compare: error: --out {out}: {partial} holds an interrupted comparison; complete it with 'compare --resume "
+        f"{out}', or delete it to start afresh\n")
+    assert cli.main(["--resume", str(out), "--seed", "4"]) == 2
+    assert capsys.readouterr().err.startswith("compare: error: --seed = 4 conflicts with the interrupted run's 0 ")
+    assert engine.is_locked(partial) is None                         # closed on the way out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+
+
+def test_main_routes_sweep_to_the_sweep_command(tmp_path, capsys):
+    assert cli.main(["sweep", "runs=2", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == ("compare sweep: error: sweep field 'runs' cannot be swept: the number of "
+                                       "realisations is --runs, the same at every point\n")
+
+
+def test_main_runs_a_one_slot_comparison_and_records_its_command(tmp_path, capsys):
+    out = tmp_path / "o"
+    argv = ["--horizon", "1", "--runs", "2", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--out",
+            str(out)]
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+    assert f"compare {' '.join(argv)}" in (out / "report.md").read_text()
+    lines = captured.out.splitlines()
+    assert lines[-1].startswith("2 runs in ") and lines[-1].endswith(f" s; results in {out.resolve()}")
+    assert "b1-static" in captured.out and "warning" not in captured.err
+    runs = pd.read_csv(out / "runs.csv")
+    assert list(runs["method"]) == ["b1-static"] * 2 and list(runs["run"]) == [0, 1]
+    assert cli.main([*argv, "--quiet"]) == 0
+    assert capsys.readouterr().out == ""
+
+
+def test_main_warns_when_the_rate_is_unreachable(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[radio]\nrate_min = 1e9\n")
+    out = tmp_path / "o"
+    assert cli.main(["--config", str(cfg), "--horizon", "1", "--runs", "1", "--methods", "b1-static", "--ocp", "none",
+                     "--no-bound", "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("compare: warning: radio.rate_min = 1e+09 bit/s exceeds the largest uplink capacity")
+    assert err.endswith("; running anyway\n") and err.count("\n") == 1
+
+
+def test_main_resumes_an_interrupted_comparison(tmp_path, capsys):
+    whole, out = tmp_path / "whole", tmp_path / "cut"
+    argv = ["--horizon", "1", "--runs", "2", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet"]
+    assert cli.main([*argv, "--out", str(whole)]) == 0
+    partial = _partial(out)
+    assert cli.main(["--resume", str(out), "--quiet"]) == 0
+    assert not partial.exists() and (out / "runs.csv").is_file()
+    for name in ("runs.csv", "per_slot.csv", "summary.csv", "target.csv", "muavs.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+    assert COMMAND in (out / "report.md").read_text()
