@@ -40,8 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "complete; any other existing folder is refused")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="complete the interrupted comparison whose output folder is DIR, from the finished runs "
-                        "kept in DIR.partial/ (its settings are reused; only --jobs, --scheduler and --quiet may "
-                        "differ)")
+                        "kept in DIR.partial/ (its settings are reused; only --jobs, --scheduler, --worker-timeout, "
+                        "--cache, --quiet and --yes may differ)")
     p.add_argument("--version", action="version", version=f"%(prog)s (rhao-bench) {package_versions()['rhao-bench']}")
     commands = p.add_subparsers(dest="command", title="commands", metavar="COMMAND", parser_class=Parser)
     sweep.configure_parser(commands.add_parser(
@@ -52,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-# options that may differ between a run and its resumption
-RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes")
+# options that may differ between a run and its resumption (none of them changes a result)
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:

@@ -163,7 +163,8 @@ def test_resume_restores_the_stored_settings(tmp_path):
 
 @pytest.mark.parametrize("argv", [
     ["--seed", "0"], ["--methods", "b1-static"], ["--methods", " b1-static,b1-static "], ["--ocp", "none"],
-    ["--no-bound"], ["--horizon", "1"], ["--runs", "2"], ["--horizon", "1", "--runs", "2"]
+    ["--no-bound"], ["--horizon", "1"], ["--runs", "2"], ["--horizon", "1", "--runs", "2"], ["--cache"],
+    ["--no-cache"],
 ])
 def test_resume_accepts_the_stored_values_given_again(argv, tmp_path):
     out = tmp_path / "out"
@@ -321,7 +322,7 @@ def test_main_resumes_an_interrupted_comparison(tmp_path, capsys):
     argv = ["--horizon", "1", "--runs", "2", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet"]
     assert cli.main([*argv, "--out", str(whole)]) == 0
     partial = _partial(out)
-    assert cli.main(["--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["--resume", str(out), "--quiet", "--no-cache"]) == 0
     assert not partial.exists() and (out / "runs.csv").is_file()
     for name in ("runs.csv", "per_slot.csv", "summary.csv", "target.csv", "muavs.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
