@@ -5,7 +5,9 @@ results (order, gaps and means recomputed here), the tables' copies, `_as_read`'
 
 import argparse
 import json
+import struct
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -260,13 +262,32 @@ def test_as_read_gives_the_dtypes_read_csv_gives():
 # Files
 # ---------------------------------------------------------------------------------------------
 
+def _dpi(png: Path) -> float:
+    """The resolution a PNG file records (its pHYs chunk, pixels per metre), in dots per inch."""
+    data = png.read_bytes()
+    i = 8
+    while i < len(data):
+        (n,), kind = struct.unpack(">I", data[i:i + 4]), data[i + 4:i + 8]
+        if kind == b"pHYs":
+            return struct.unpack(">I", data[i + 8:i + 12])[0] * 0.0254           # rounded to whole pixels/m
+        i += 12 + n
+    raise AssertionError(f"{png.name}: no pHYs chunk")
+
+
 def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
-    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static"), seed=4), _results(),
+    results = _results()
+    for r in results:                       # b1-static's rows stand for an mpc-2's: the window figure is drawn
+        for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
+            getattr(r, name)["method"] = getattr(r, name)["method"].replace("b1-static", "mpc-2")
+    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "mpc-2"), seed=4), results,
                                 "compare --seed 4", 2.0, {"executor": "local", "executor_workers": 1})
     c.write_files(tmp_path)
     names = sorted(p.name for p in tmp_path.iterdir())
+    figures = ["rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png"]
     assert names == sorted([*(f"{n}.csv" for n in schema.FILES), "scenario.toml", "datapackage.json", "report.md",
-                            "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png"])
+                            *figures])
+    for name in figures:
+        assert _dpi(tmp_path / name) == pytest.approx(110 if name == "paths.png" else 120, abs=0.05), name
     doc = tomllib.loads((tmp_path / "scenario.toml").read_text())
     F, Q, J0 = model.dynamics(SC)
     assert doc["derived"]["state_order"] == "x, y, z, vx, vy, vz"
@@ -277,7 +298,7 @@ def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
     np.testing.assert_array_equal(doc["derived"]["J0"], J0)
     exp = doc["experiment"]
     assert (exp["seed"], exp["runs"], exp["horizon"]) == (4, 2, 2)
-    assert exp["methods"] == ["rhao", "b1-static"] and exp["executor"] == "local" and exp["executor_workers"] == 1
+    assert exp["methods"] == ["rhao", "mpc-2"] and exp["executor"] == "local" and exp["executor_workers"] == 1
     assert exp["code_version"] == engine.code_version()
     assert doc["horizon"] == 2 and doc["fleet"]["n_muav"] == SC.n
     for name in schema.FILES:

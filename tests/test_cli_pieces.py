@@ -4,6 +4,7 @@ settings, ``--resume``'s checks on hand-made partial folders, the refusal of a f
 one-slot ones without the OCP and the bound."""
 
 import os
+import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -300,6 +301,7 @@ def test_main_runs_a_one_slot_comparison_and_records_its_command(tmp_path, capsy
     lines = captured.out.splitlines()
     assert lines[-1].startswith("2 runs in ") and lines[-1].endswith(f" s; results in {out.resolve()}")
     assert "b1-static" in captured.out and "warning" not in captured.err
+    assert "run 0: b1-static" in captured.err and "run 1: b1-static" in captured.err       # the progress line
     runs = pd.read_csv(out / "runs.csv")
     assert list(runs["method"]) == ["b1-static"] * 2 and list(runs["run"]) == [0, 1]
     assert cli.main([*argv, "--quiet"]) == 0
@@ -327,3 +329,71 @@ def test_main_resumes_an_interrupted_comparison(tmp_path, capsys):
     for name in ("runs.csv", "per_slot.csv", "summary.csv", "target.csv", "muavs.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
     assert COMMAND in (out / "report.md").read_text()
+
+
+class _Signals:
+    seen: list = []
+
+    def __init__(self, in_process):
+        self.seen.append(in_process)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_main_records_the_command_runs_in_process_or_not_and_prints_the_work(tmp_path, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr(_Signals, "seen", [])
+    monkeypatch.setattr(engine, "Signals", _Signals)
+    monkeypatch.setattr(cli, "_run", lambda args, sc, command, store, start, signals: calls.append(
+        (command, sc, store)) or 5)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main([]) == 5
+    assert calls[-1] == ("compare", Scenario(), None) and capsys.readouterr().err == ""
+    assert cli.main(["--seed", "1", "--jobs", "2"]) == 5 and calls[-1][0] == "compare --seed 1 --jobs 2"
+    # (3 + 2) * 1000 * 10 agent-slots, above the 20,000 that are announced; 1000 (4 N + 3 M + 2 N M + 21) variables
+    assert cli.main(["--horizon", "1000"]) == 5
+    assert capsys.readouterr().err == ("compare: work: 10 tasks x 8 methods, 10,000 slots, 50,000 agent-slots "
+                                       "(N + M) T; about 51,000 variables per OCP solve\n")
+    assert calls[-1][1] == Scenario().replace(horizon=1000)
+    assert _Signals.seen == [True, False, True]
+    out = tmp_path / "o"
+    _partial(out)
+    assert cli.main(["--resume", str(out), "--jobs", "2"]) == 5
+    command, sc, store = calls[-1]
+    assert command == COMMAND and sc == SC and store.folder == checkpoint.partial_folder(out)
+    store.close()
+    assert _Signals.seen[-1] is False
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+
+
+def test_a_comparison_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
+    """Another compare creates the partial folder after this one checked for it: `create` refuses, exit 2."""
+    out = tmp_path / "o"
+    partial = checkpoint.partial_folder(out.resolve())
+    real = cli.validate.confirm_work
+    stores = []
+
+    def and_another_starts(*args):
+        _partial(out.resolve())
+        stores.append(checkpoint.Store.open(partial, "compare"))
+        return real(*args)
+    monkeypatch.setattr(cli.validate, "confirm_work", and_another_starts)
+    argv = ["--horizon", "1", "--runs", "1", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet"]
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"compare: error: --out {out}: another compare process (PID {os.getpid()}) is "
+                                       "writing to it; wait for it to finish, or stop it first\n")
+    stores.pop().close()
+    shutil.rmtree(partial)
+
+    def and_another_stopped(*args):
+        _partial(out.resolve())
+        return real(*args)
+    monkeypatch.setattr(cli.validate, "confirm_work", and_another_stopped)
+    assert cli.main([*argv, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"compare: error: --out {out}: {partial} holds an interrupted comparison; "
+                                       f"complete it with 'compare --resume {out}', or delete it to start afresh\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]

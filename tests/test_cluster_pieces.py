@@ -152,6 +152,7 @@ class Client:
 
     def close(self, timeout=None):
         self.closed = True
+        self.close_timeout = timeout
 
 
 class AsCompleted:
@@ -383,7 +384,7 @@ def test_open_cluster_checks_the_workers_and_yields_the_backend(monkeypatch, cap
         assert isinstance(b, cluster.DaskBackend) and b.client is client and b.address == "tcp://s:8786"
         assert b.mine == MINE and sorted(b.identities) == ["tcp://w1:1", "tcp://w2:1"] and b.workers == 2
         assert ("as_current",) in client.calls and not client.closed
-    assert client.closed and capsys.readouterr().err == ""
+    assert client.closed and client.close_timeout == 2 and capsys.readouterr().err == ""
     bad = Client(probe={"tcp://w1:1": _theirs(numpy="0")})
     _connect(monkeypatch, bad)
     with pytest.raises(cluster.WorkerMismatch), cluster.open_cluster("tcp://s:8786", 5.0):

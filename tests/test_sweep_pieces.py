@@ -652,3 +652,64 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     assert sweep.main([*argv, "--quiet"]) == 0
     assert capsys.readouterr().out == ""
     pd.testing.assert_frame_equal(pd.read_csv(out / "sweep.csv"), rows)
+
+
+def test_resume_reuses_an_intact_checkpoint_and_recomputes_a_damaged_one(tmp_path, capsys):
+    argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static"]
+    whole, out = tmp_path / "whole", tmp_path / "cut"
+    assert sweep.main([*argv, "--out", str(whole), "--quiet"]) == 0
+    prep = sweep.prepare([*argv, "--out", str(out)])
+    partial = checkpoint.partial_folder(out.resolve())
+    with checkpoint.Store.create(partial, "sweep", "task.json", sweep.task_json(prep.settings, prep.argv)) as store:
+        sweep.save_result(store, prep.tasks[1], sweep.run_sweep_task(prep.tasks[1]), 1.0)
+    (partial / "runs" / "point0000-run0000").mkdir()
+    (partial / "runs" / "point0000-run0000" / "manifest.json").write_text("{}")
+    capsys.readouterr()
+    assert sweep.main(["--resume", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert (f"compare sweep: warning: the checkpoint of point 0, run 0 in {partial} is damaged; recomputing it\n"
+            f"compare sweep: resuming {out.resolve()}: 1 of 2 tasks already finished\n") in err
+    assert "point 0, run 0" in err.split("already finished")[1]             # the progress line names the task
+    assert not partial.exists()
+    for name in ("sweep.csv", "sweep_summary.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_main_runs_in_process_or_not_and_prints_the_work_line(tmp_path, monkeypatch, capsys):
+    seen = []
+
+    class Signals:
+        def __init__(self, in_process):
+            seen.append(in_process)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+    monkeypatch.setattr(engine, "Signals", Signals)
+    monkeypatch.setattr(sweep, "_run", lambda prep, store, start, signals: 7)
+    out = str(tmp_path / "o")
+    assert sweep.main(["N=3,4", "--horizon", "60", "--runs", "40", "--out", out]) == 7
+    assert capsys.readouterr().err == ("compare sweep: work: 80 tasks x 8 methods, 4,800 slots, 26,400 agent-slots "
+                                       "(N + M) T; about 3,540 variables per OCP solve\n")
+    assert sweep.main([*ARGS, "--out", out]) == 7 and capsys.readouterr().err == ""
+    assert sweep.main([*ARGS, "--jobs", "2", "--out", out]) == 7
+    assert seen == [True, True, False]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_sweep_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
+    """Another sweep creates the partial folder after this one checked for it: `create` refuses, exit 2."""
+    out = tmp_path / "o"
+    partial = checkpoint.partial_folder(out.resolve())
+    real = sweep.validate.confirm_work
+
+    def and_another_starts(*args):
+        _store(partial, sweep.task_json({}, [])).close()
+        return real(*args)
+    monkeypatch.setattr(sweep.validate, "confirm_work", and_another_starts)
+    assert sweep.main([*ARGS, "--out", str(out), "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"compare sweep: error: {partial} holds an interrupted sweep: add --resume to "
+                                       "continue it, or delete it\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
