@@ -403,6 +403,7 @@ def prepare(argv: list[str]) -> Prepared:
         args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
         args.worker_timeout = new.worker_timeout
         args.yes = new.yes                        # as --jobs: may differ from the interrupted sweep's
+        args.cache = new.cache                    # the disk cache of built NLPs: no effect on results
         argv = stored
     if args.resume is not None:
         args.resume = checkpoint.output_folder(args.resume)

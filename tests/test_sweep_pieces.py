@@ -713,3 +713,14 @@ def test_a_sweep_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err == (f"compare sweep: error: {partial} holds an interrupted sweep: add --resume to "
                                        "continue it, or delete it\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+
+
+def test_resume_takes_the_disk_cache_setting_given_now(tmp_path):
+    """--cache, like --jobs, does not change a result: a resumed sweep uses the one given now (default on)."""
+    out = tmp_path / "o"
+    _store(checkpoint.partial_folder(out), sweep.task_json({}, [*ARGS, "--no-cache", "--out", str(out)])).close()
+    prep = sweep.prepare(["--resume", str(out)])
+    assert prep.args.cache is True and all(st.task.cache for st in prep.tasks)
+    prep = sweep.prepare(["--resume", str(out), "--no-cache"])
+    assert prep.args.cache is False and not any(st.task.cache for st in prep.tasks)
+    assert prep.argv == [*ARGS, "--no-cache", "--out", str(out)]
