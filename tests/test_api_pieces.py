@@ -306,8 +306,7 @@ def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
         assert list(back.columns) == list(c.tables[name].columns) and len(back) == len(c.tables[name]), name
     runs = pd.read_csv(tmp_path / "runs.csv")
     np.testing.assert_array_equal(runs["mean_rho"], c.runs()["mean_rho"])
-    assert json.loads((tmp_path / "datapackage.json").read_text()) == schema.datapackage()
-    assert (tmp_path / "datapackage.json").read_text().endswith("}\n")
+    assert (tmp_path / "datapackage.json").read_text() == json.dumps(schema.datapackage(), indent=2) + "\n"
     report = (tmp_path / "report.md").read_text()
     assert report == c.report() and "compare --seed 4" in report
 
@@ -352,3 +351,16 @@ def test_run_comparison_runs_every_task_in_run_order(monkeypatch):
     assert all(t == Task(c.scenario, 2, t.run, ("b1-static",), "none", bound=False) for t in seen["tasks"])
     assert list(c.runs()["run"]) == [0, 1, 2] and isinstance(c.tables["summary"], pd.DataFrame)
     assert tables.summary(c.runs(), ["b1-static"])["mean_rho"].iloc[0] == pytest.approx(c.runs()["mean_rho"].mean())
+    c = run_comparison(Scenario().replace(horizon=1, runs=1), jobs=2, **TINY)
+    assert seen["jobs"] == 2 and c.settings["jobs"] == 2 and c.command.endswith(" --jobs 2")
+
+
+def test_the_figures_follow_the_methods_order():
+    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static")), _results(), "c", 0.0)
+    c.tables["summary"] = c.tables["summary"].iloc[::-1].reset_index(drop=True)
+    order = ["ocp-rounded", "ocp-fixed", "ocp-relaxed", "b1-static", "rhao"]
+    assert c.methods == order
+    figs = c.figures()
+    assert sorted(figs) == ["battery", "gap", "paths", "pos_bound", "rho"]
+    assert [ax.get_title() for ax in figs["paths"].axes][:5] == order          # one panel per method
+    assert [ax.get_title().split(":")[0] for ax in figs["battery"].axes][:5] == order

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from compare import checkpoint, cli, engine
+from compare import checkpoint, cli, cluster, engine
 from compare.engine import UsageError
 from ocp import Scenario
 
@@ -45,7 +45,9 @@ def test_the_parser_defaults_and_the_sweep_command():
     assert args.out == Path("results/compare") and args.resume is None and args.command is None
     args = p.parse_args(["sweep", "N=2,3", "--out", "x"])
     assert args.command == "sweep" and args.grid == ["N=2,3"] and args.out == Path("x")
-    assert "compare sweep FIELD=V1,V2,..." in p.format_help()
+    text = p.format_help()
+    assert "compare sweep FIELD=V1,V2,..." in text
+    assert "\ncommands:\n  COMMAND\n    sweep " in text                 # its own section, as docs/faults.md says
 
 
 def test_version_prints_the_package_version(capsys):
@@ -107,7 +109,9 @@ def test_check_out_refuses_a_config_inside_the_folder_it_replaces(tmp_path):
         ns, _ = cli._parse(argv)
         cli._check_out(ns)                                   # no error
     ns, _ = cli._parse(["--out", str(tmp_path / "new" / "sub"), "--config", str(tmp_path / "new" / "c.toml")])
-    cli._check_out(ns)                                       # not a folder yet: nothing to replace
+    cli._check_out(ns)
+    ns, _ = cli._parse(["--out", str(tmp_path / "new"), "--config", str(tmp_path / "new" / "c.toml")])
+    cli._check_out(ns)                                       # not a folder yet: nothing is replaced
 
 
 def test_check_out_refuses_a_folder_that_is_not_ours(tmp_path):
@@ -173,6 +177,21 @@ def test_resume_accepts_the_stored_values_given_again(argv, tmp_path):
     args, (sc, _, store) = _resume(["--resume", str(out), *argv])
     store.close()
     assert sc == SC and args.methods == ("b1-static",)
+
+
+def test_resume_with_only_the_horizon_compares_it_with_the_stored_scenario(tmp_path):
+    out = tmp_path / "out"
+    stored = SC.replace(tau=2.0, **{"fleet.n_muav": 2})                # not the defaults
+    _partial(out, sc=stored)
+    args, (sc, _, store) = _resume(["--resume", str(out), "--horizon", "1", "--runs", "2"])
+    store.close()
+    assert sc == stored
+    assert _usage(_resume, ["--resume", str(out), "--horizon", "2"]).startswith("horizon = 2, the interrupted run's 1 ")
+
+
+def test_a_bad_resume_name_is_refused_naming_the_option(tmp_path):
+    text = _usage(_resume, ["--resume", str(tmp_path / ("x" * 250))])
+    assert text.startswith(f"--resume: the name '{'x' * 40}...' is 250 bytes; allowed at most ")
 
 
 def test_resume_accepts_the_same_scenario_from_a_config_file(tmp_path):
@@ -305,7 +324,7 @@ def test_main_runs_a_one_slot_comparison_and_records_its_command(tmp_path, capsy
     runs = pd.read_csv(out / "runs.csv")
     assert list(runs["method"]) == ["b1-static"] * 2 and list(runs["run"]) == [0, 1]
     assert cli.main([*argv, "--quiet"]) == 0
-    assert capsys.readouterr().out == ""
+    assert capsys.readouterr() == ("", "")                             # no progress, no summary
 
 
 def test_main_warns_when_the_rate_is_unreachable(tmp_path, capsys):
@@ -324,7 +343,10 @@ def test_main_resumes_an_interrupted_comparison(tmp_path, capsys):
     argv = ["--horizon", "1", "--runs", "2", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet"]
     assert cli.main([*argv, "--out", str(whole)]) == 0
     partial = _partial(out)
-    assert cli.main(["--resume", str(out), "--quiet", "--no-cache"]) == 0
+    capsys.readouterr()
+    assert cli.main(["--resume", str(out), "--no-cache"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"compare: resuming {out.resolve()}: 0 of 2 runs already finished\n"), err
     assert not partial.exists() and (out / "runs.csv").is_file()
     for name in ("runs.csv", "per_slot.csv", "summary.csv", "target.csv", "muavs.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
@@ -397,3 +419,20 @@ def test_a_comparison_started_in_between_is_refused(tmp_path, monkeypatch, capsy
     assert capsys.readouterr().err == (f"compare: error: --out {out}: {partial} holds an interrupted comparison; "
                                        f"complete it with 'compare --resume {out}', or delete it to start afresh\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+
+
+def test_the_scheduler_and_the_worker_timeout_reach_the_cluster(tmp_path, monkeypatch, capsys):
+    seen = []
+
+    def open_cluster(address, worker_timeout, prog):
+        seen.append((address, worker_timeout, prog))
+        raise UsageError(f"--scheduler {address}: not here")
+    monkeypatch.setattr(cluster, "open_cluster", open_cluster)
+    argv = ["--horizon", "1", "--runs", "1", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet",
+            "--scheduler", "tcp://127.0.0.1:8786", "--worker-timeout", "7"]
+    assert cli.main([*argv, "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == "compare: error: --scheduler tcp://127.0.0.1:8786: not here\n"
+    assert cli.main(["sweep", "N=1", *argv, "--out", str(tmp_path / "s")]) == 2
+    assert capsys.readouterr().err == "compare sweep: error: --scheduler tcp://127.0.0.1:8786: not here\n"
+    assert seen == [("tcp://127.0.0.1:8786", 7.0, "compare"), ("tcp://127.0.0.1:8786", 7.0, "compare sweep")]
+    assert list(tmp_path.iterdir()) == []

@@ -314,6 +314,8 @@ def test_the_record_names_the_cluster_and_the_first_workers_versions():
                    "version_dask": package_versions(("dask",))["dask"],
                    "version_distributed": package_versions(("distributed",))["distributed"]}
     assert "executor_version_rhao_bench" in rec
+    anonymous = {"tcp://w1:1": {k: v for k, v in _theirs().items() if k != "host"}}
+    assert _backend(client, anonymous).record()["executor_hosts"] == [""]
     empty = cluster.DaskBackend(client, "tcp://s:8786", {}, MINE).record()
     assert empty["executor_workers"] == 0 and empty["executor_hosts"] == [] and empty["executor_python"] == ""
     assert empty["executor_code_version"] == "" and not any(k.startswith("executor_version_") for k in empty)

@@ -572,6 +572,11 @@ def test_resume_reuses_the_stored_arguments_with_a_new_executor(tmp_path):
     assert prep.args.out == out and prep.args.resume == out and prep.args.seed == 0
 
 
+def test_a_bad_resume_name_is_refused_naming_the_option(tmp_path):
+    text = _usage(sweep.prepare, ["--resume", str(tmp_path / ("x" * 250))])
+    assert text.startswith(f"--resume: the name '{'x' * 40}...' is 250 bytes; allowed at most ")
+
+
 def test_resume_refuses_another_out_and_a_missing_sweep(tmp_path):
     out, other = tmp_path / "o", tmp_path / "p"
     assert _usage(sweep.prepare, [*ARGS, "--resume", str(out), "--out", str(other)]) == \
@@ -650,7 +655,7 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     assert lines[6].endswith(f" s; results in {out.resolve()}")
     # the same sweep again replaces its own folder; --quiet prints nothing on stdout
     assert sweep.main([*argv, "--quiet"]) == 0
-    assert capsys.readouterr().out == ""
+    assert capsys.readouterr() == ("", "")                             # no progress, no summary
     pd.testing.assert_frame_equal(pd.read_csv(out / "sweep.csv"), rows)
 
 
