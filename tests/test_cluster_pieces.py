@@ -411,3 +411,10 @@ def test_a_worker_with_several_threads_is_a_warning(nthreads, warning, monkeypat
 
 def test_the_lock_is_a_lock():
     assert isinstance(cluster._TASK_LOCK, type(threading.Lock()))
+
+
+def test_the_counts_add_up_over_several_batches(fake_dask):
+    b = _backend(Client())
+    assert list(b.results(lambda t: t, [1, 2, 3])) == [2, 1, 3]
+    assert list(b.results(lambda t: t, [4, 5])) == [5, 4]
+    assert (b.submitted, b.done) == (5, 5)

@@ -413,6 +413,7 @@ def test_sweep_tables_sort_label_and_summarise_by_hand():
     assert list(timing["wall_time"]) == [float(10 * p + r + list(RHO[p][r]).index(m)) for p, m, r in keys]
 
     assert list(summary.columns[:4]) == ["point", "fleet.n_muav", "energy.d_wpt", "method"]
+    assert list(summary.index) == list(range(5)) and list(timing.index) == list(range(len(keys)))
     assert list(zip(summary["point"], summary["method"], strict=True)) == [
         (0, "rhao"), (0, "b1-static"), (0, "ocp-fixed"), (1, "rhao"), (1, "ocp-fixed")]
     assert list(summary["fleet.n_muav"]) == [2, 2, 2, 3, 3] and list(summary["energy.d_wpt"]) == [40.0] * 5
@@ -708,12 +709,12 @@ def test_a_sweep_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
     """Another sweep creates the partial folder after this one checked for it: `create` refuses, exit 2."""
     out = tmp_path / "o"
     partial = checkpoint.partial_folder(out.resolve())
-    real = sweep.validate.confirm_work
+    real = engine.open_executor
 
-    def and_another_starts(*args):
+    def and_another_starts(*args):                    # after `main`'s own check, before `create`
         _store(partial, sweep.task_json({}, [])).close()
         return real(*args)
-    monkeypatch.setattr(sweep.validate, "confirm_work", and_another_starts)
+    monkeypatch.setattr(engine, "open_executor", and_another_starts)
     assert sweep.main([*ARGS, "--out", str(out), "--quiet"]) == 2
     assert capsys.readouterr().err == (f"compare sweep: error: {partial} holds an interrupted sweep: add --resume to "
                                        "continue it, or delete it\n")
@@ -729,3 +730,29 @@ def test_resume_takes_the_disk_cache_setting_given_now(tmp_path):
     prep = sweep.prepare(["--resume", str(out), "--no-cache"])
     assert prep.args.cache is False and not any(st.task.cache for st in prep.tasks)
     assert prep.argv == [*ARGS, "--no-cache", "--out", str(out)]
+
+
+def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch, capsys):
+    argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static",
+            "--quiet"]
+    out = tmp_path / "o"
+    real = sweep.run_sweep_task
+
+    def second_fails(st):
+        if st.point == 1:
+            raise RuntimeError("boom\n  in the solver")
+        return real(st)
+    monkeypatch.setattr(sweep, "run_sweep_task", second_fails)
+    assert sweep.main([*argv, "--out", str(out)]) == 1
+    partial = checkpoint.partial_folder(out.resolve())
+    assert capsys.readouterr().err == (
+        f"\ncompare sweep: error: a task failed (RuntimeError: boom in the solver) after 1 of 2 tasks. The finished "
+        f"tasks are kept in {partial}: complete them with 'compare sweep --resume {out.resolve()}'\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
+    assert sorted(p.name for p in partial.iterdir()) == ["checkpoint.json", "lock", "runs", "task.json"]
+    assert [p.name for p in (partial / "runs").iterdir()] == ["point0000-run0000"]
+    assert json.loads((partial / "task.json").read_text())["argv"] == [a for a in argv if a != "--quiet"] + [
+        "--out", str(out)]
+    monkeypatch.setattr(sweep, "run_sweep_task", real)
+    assert sweep.main(["--resume", str(out), "--quiet"]) == 0
+    assert not partial.exists() and len(pd.read_csv(out / "sweep.csv")) == 2
