@@ -368,7 +368,8 @@ def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "replaced when complete; any other existing folder is refused")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the interrupted sweep of output folder DIR from DIR.partial; without "
-                        "FIELD=... the sweep's own arguments are reused")
+                        "FIELD=... the sweep's own arguments are reused (only --jobs, --scheduler, "
+                        "--worker-timeout, --cache, --quiet and --yes may differ)")
     return p
 
 

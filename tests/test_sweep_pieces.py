@@ -756,3 +756,18 @@ def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch
     monkeypatch.setattr(sweep, "run_sweep_task", real)
     assert sweep.main(["--resume", str(out), "--quiet"]) == 0
     assert not partial.exists() and len(pd.read_csv(out / "sweep.csv")) == 2
+
+
+def test_resume_help_lists_exactly_the_options_a_resume_may_change():
+    """Both `--resume` help texts name the options that may differ from the interrupted run's: the
+    command line's RESUMABLE set (without --resume itself), which `sweep.prepare` also takes from the new
+    arguments."""
+    import re
+
+    from compare import cli
+
+    expected = {"--" + name.replace("_", "-") for name in cli.RESUMABLE} - {"--resume"}
+    for parser in (cli.build_parser(), sweep.build_parser()):
+        action = next(a for a in parser._actions if "--resume" in a.option_strings)
+        listed = re.search(r"only (.*) may differ", action.help).group(1)
+        assert set(re.findall(r"--[a-z-]+", listed)) == expected, parser.prog
