@@ -113,12 +113,19 @@ def package_versions(names=VERSIONED) -> dict[str, str]:
     return out
 
 
+# what a result depends on: the packages' code and the project file (`:/` = from the top of the checkout)
+_CODE_PATHS = [":/ocp", ":/rhao", ":/compare", ":/pyproject.toml"]
+
+
 def git_commit() -> str:
-    """The commit of this checkout, ``-dirty`` if it has changes, or ``unknown``."""
+    """The commit of this checkout, ``-dirty`` if its code (ocp, rhao, compare, pyproject.toml) has uncommitted
+    changes or new files, or ``unknown``.  Outputs, docs and tests do not count: a comparison writing into a
+    checkout's ``results/`` (its partial folder, its temporary output) does not make its own record dirty."""
     try:
         here = Path(__file__).resolve().parent
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", *_CODE_PATHS], cwd=here, capture_output=True,
+                               text=True, timeout=5)
         return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if rev.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"

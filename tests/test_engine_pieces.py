@@ -127,7 +127,41 @@ def test_git_commit(monkeypatch, answers, expected):
     assert cmd == ["git", "rev-parse", "HEAD"]
     assert kw == {"cwd": here, "capture_output": True, "text": True, "timeout": 5}
     if git.raises is None:
-        assert git.calls[1] == (["git", "status", "--porcelain"], kw)
+        assert git.calls[1] == (["git", "status", "--porcelain", "--", ":/ocp", ":/rhao", ":/compare",
+                                 ":/pyproject.toml"], kw)
+
+
+def test_git_commit_is_dirty_only_for_changes_to_the_code(tmp_path, monkeypatch):
+    """In a real repository: an output under results/, a doc or a test changed leave the record clean; a
+    changed or new file of a code package, or a changed pyproject.toml, make it dirty."""
+    def git(*args):
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path,
+                              capture_output=True, text=True, check=True).stdout.strip()
+
+    for rel in ("ocp/a.py", "rhao/b.py", "compare/engine.py", "pyproject.toml", "docs/d.md", "tests/t.py"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x = 1\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-q", "-m", "c")
+    head = git("rev-parse", "HEAD")
+    monkeypatch.setattr(engine, "__file__", str(tmp_path / "compare" / "engine.py"))
+    assert engine.git_commit() == head
+    (tmp_path / "results" / "out.partial").mkdir(parents=True)
+    (tmp_path / "results" / "out.partial" / "run.csv").write_text("a\n")
+    (tmp_path / "docs" / "d.md").write_text("changed\n")
+    (tmp_path / "tests" / "t.py").write_text("changed\n")
+    assert engine.git_commit() == head
+    for rel, change in (("ocp/a.py", "x = 2\n"), ("rhao/new.py", "y = 1\n"), ("pyproject.toml", "[p]\n"),
+                        ("compare/engine.py", "z = 0\n")):
+        before = (tmp_path / rel).read_text() if (tmp_path / rel).exists() else None
+        (tmp_path / rel).write_text(change)
+        assert engine.git_commit() == head + "-dirty", rel
+        if before is None:
+            (tmp_path / rel).unlink()
+        else:
+            (tmp_path / rel).write_text(before)
+        assert engine.git_commit() == head, rel
 
 
 def test_git_commit_of_this_checkout():
