@@ -14,8 +14,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
@@ -25,7 +27,10 @@ from .tables import mean_ci
 
 STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
          "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"),
-         "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-.")}
+         "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-."), "rhao-prox": ("C6", "-"),
+         "b2-deflect": ("C8", "--")}
+# the other methods' colours (user methods, mpc-W): matplotlib's Dark2, apart from the built-ins' tab10 colours
+USER_COLOURS = tuple(to_hex(c) for c in matplotlib.colormaps["Dark2"].colors)
 
 NEAR_GAP = 0.02     # mean gap to the reference at most 2 %: the near-optimal panel
 FAR_GAP = 1.0       # mean gap above 100 % (more than twice the reference): the far panel, log axis
@@ -35,14 +40,14 @@ ZERO_GID = "c2_zero"
 
 
 def _style(method: str, methods=()) -> tuple[str, str]:
-    """`method`'s colour and line style: its own in `STYLE`; else, solid, the next of C6, C7, ... in the order
-    of the methods without one among `methods` (the comparison's order), so that a method has the same colour
-    in every figure of a comparison."""
+    """`method`'s colour and line style: its own in `STYLE`; else, solid, the next of `USER_COLOURS` (cycled) in
+    the order of the methods without one among `methods` (the comparison's order), so that a method has the
+    same colour in every figure of a comparison."""
     if method in STYLE:
         return STYLE[method]
     user = [m for m in dict.fromkeys(methods) if m not in STYLE]
     i = user.index(method) if method in user else len(user)
-    return f"C{(i + 6) % 10}", "-"
+    return USER_COLOURS[i % len(USER_COLOURS)], "-"
 
 
 def _num(x: float) -> str:

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from matplotlib.collections import LineCollection, PolyCollection
-from matplotlib.colors import to_rgba
+from matplotlib.colors import to_hex, to_rgba
 from matplotlib.patches import Rectangle
 
 from compare import plots, tables
@@ -22,10 +22,12 @@ RUNS = 2
 # rho of a method = K * a common per-slot base: its gap to the reference (ocp-fixed, K = 1) is K - 1
 K = {"rhao": 1.10, "rhao-mm": 1.01, "b1-static": 5.0, "mine": 1.3, "theirs": 1.005, "ocp-fixed": 1.0}
 ORDER = list(K)
-# each method's colour and line style in every figure drawn in ORDER: the built-in ones, then C6, C7, ... for the
-# methods without a style of their own, in ORDER's order
-STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "mine": ("C6", "-"),
-         "theirs": ("C7", "-"), "ocp-fixed": ("0.35", "-")}
+# matplotlib's Dark2 palette, written out: the colours of the methods without a style of their own
+DARK2 = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666"]
+# each method's colour and line style in every figure drawn in ORDER: the built-in ones, then Dark2's in turn for
+# the methods without a style of their own, in ORDER's order
+STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "mine": (DARK2[0], "-"),
+         "theirs": (DARK2[1], "-"), "ocp-fixed": ("0.35", "-")}
 NEAR = ["rhao-mm", "theirs", "ocp-fixed"]
 MID = ["rhao", "mine"]
 FAR = ["b1-static"]
@@ -104,10 +106,22 @@ def test_a_method_keeps_its_colour_and_line_style_and_user_methods_get_colours_o
     assert [plots._style(m, ORDER) for m in ORDER] == [STYLE[m] for m in ORDER]
     names = ["rhao", "u0", "b1-static", "u1", "u2", "u1", "u3"]
     user = [plots._style(f"u{i}", names) for i in range(4)]
-    assert [c for c, _ in user] == ["C6", "C7", "C8", "C9"] and all(ls == "-" for _, ls in user)
+    assert [c for c, _ in user] == DARK2[:4] and all(ls == "-" for _, ls in user)
     assert not builtin & {c for c, _ in user}
-    assert plots._style("u4", names)[0] == "C0"        # a fifth one cycles (matplotlib's ten colours)
-    assert plots._style("u0") == ("C6", "-")
+    assert plots._style("u8", [f"u{i}" for i in range(9)])[0] == DARK2[0]     # a ninth one cycles
+    assert plots._style("u0") == (DARK2[0], "-")
+
+
+def test_the_default_methods_and_the_references_each_have_a_colour_of_their_own():
+    """Every method of a default comparison (compare's --methods default and the three OCP modes) has its own
+    entry in STYLE, and no two share a colour."""
+    from compare.options import common_parser
+
+    default = common_parser().get_default("methods").split(",") + ["ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    assert len(default) == 11 and set(default) <= set(plots.STYLE)
+    colours = [to_hex(plots.STYLE[m][0]) for m in default]
+    assert len(set(colours)) == len(colours)
+    assert not set(colours) & set(DARK2)
 
 
 def test_a_method_has_the_same_colour_in_every_figure():
