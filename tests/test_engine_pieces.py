@@ -984,19 +984,6 @@ def test_progress_closes_its_line_with_a_flush():
     assert stream.log[-2:] == [("write", "\n"), ("flush",)]
 
 
-@pytest.fixture
-def stuck(monkeypatch):
-    """A file named ``stuck.csv`` cannot be deleted (as if its folder were read-only to a non-root user)."""
-    real = os.unlink
-
-    def unlink(path, *a, **kw):
-        if os.path.basename(path) == "stuck.csv":
-            raise PermissionError(13, "Permission denied", path)
-        return real(path, *a, **kw)
-
-    monkeypatch.setattr(os, "unlink", unlink)
-
-
 def test_an_old_output_that_cannot_be_fully_removed_does_not_fail_the_replacement(tmp_path, stuck):
     out = tmp_path / "res"
     first = engine.new_output_folder(out)

@@ -376,16 +376,7 @@ def test_job_defaults():
     assert (job.jobs, job.scheduler, job.worker_timeout, job.quiet) == (1, None, 120.0, False)
 
 
-def test_a_temporary_folder_that_cannot_be_removed_does_not_hide_the_error(tmp_path, capsys, monkeypatch):
-    import os
-    real = os.unlink
-
-    def unlink(path, *a, **kw):
-        if os.path.basename(path) == "stuck.csv":
-            raise PermissionError(13, "Permission denied", path)
-        return real(path, *a, **kw)
-
-    monkeypatch.setattr(os, "unlink", unlink)
+def test_a_temporary_folder_that_cannot_be_removed_does_not_hide_the_error(tmp_path, capsys, stuck):
     rec = Recorder(tmp_path, tasks=1)
 
     def write(folder, results, wall, executor):
