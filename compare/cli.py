@@ -24,7 +24,7 @@ from . import checkpoint, engine, experiment, report, runner, sweep, validate
 from .api import Comparison, settings_of
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions
 from .experiment import RunResult, ocp_modes, task_of
-from .options import HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
+from .options import RESUMABLE, HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
 
@@ -52,8 +52,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 _UNSET = object()
-# options that may differ between a run and its resumption (none of them changes a result)
-RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
 
 
 def _parse(argv: list[str]) -> tuple[argparse.Namespace, set[str]]:

@@ -26,6 +26,11 @@ MAX_WORKER_TIMEOUT = 7 * 86400.0                 # s: a batch queue may take day
 MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
 
 
+# options that may differ between a comparison or sweep and its resumption (none of them changes a result):
+# `compare --resume` and `compare sweep --resume` take these from the new command line
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Prints an option's default once: not where the help text already states it, nor for None or a flag's
     False (a default of 0 is shown)."""

@@ -36,7 +36,7 @@ from rhao import method_name
 from . import checkpoint, engine, plots, runner, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
 from .experiment import Task, ocp_modes, run_task, task_of
-from .options import HelpFormatter, check, common_parser, first_difference
+from .options import RESUMABLE, HelpFormatter, check, common_parser, first_difference
 from .report import format_number
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
@@ -401,10 +401,8 @@ def prepare(argv: list[str]) -> Prepared:
         stored = read_checkpoint_argv(partial_dir(checkpoint.output_folder(args.resume).resolve()))
         new = args
         args = parser.parse_args(stored)
-        args.jobs, args.scheduler, args.quiet, args.resume = new.jobs, new.scheduler, new.quiet, new.resume
-        args.worker_timeout = new.worker_timeout
-        args.yes = new.yes                        # as --jobs: may differ from the interrupted sweep's
-        args.cache = new.cache                    # the disk cache of built NLPs: no effect on results
+        for name in RESUMABLE:                    # the executor, the cache, the prompts: no effect on results
+            setattr(args, name, getattr(new, name))
         argv = stored
     if args.resume is not None:
         args.resume = checkpoint.output_folder(args.resume)

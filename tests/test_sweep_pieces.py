@@ -759,14 +759,14 @@ def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch
 
 
 def test_resume_help_lists_exactly_the_options_a_resume_may_change():
-    """Both `--resume` help texts name the options that may differ from the interrupted run's: the
-    command line's RESUMABLE set (without --resume itself), which `sweep.prepare` also takes from the new
-    arguments."""
+    """Both `--resume` help texts name the options that may differ from the interrupted run's:
+    `options.RESUMABLE` (without --resume itself), which both resumptions take from the new arguments."""
     import re
 
     from compare import cli
+    from compare.options import RESUMABLE
 
-    expected = {"--" + name.replace("_", "-") for name in cli.RESUMABLE} - {"--resume"}
+    expected = {"--" + name.replace("_", "-") for name in RESUMABLE} - {"--resume"}
     for parser in (cli.build_parser(), sweep.build_parser()):
         action = next(a for a in parser._actions if "--resume" in a.option_strings)
         listed = re.search(r"only (.*) may differ", action.help).group(1)
