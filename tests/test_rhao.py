@@ -4,6 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
+from gradient_check import assert_sensing_gradient_matches_fd
 
 from ocp import Scenario, draw_realisation, evaluate, model
 from ocp.evaluate import pcrb_trajectory
@@ -13,8 +14,6 @@ from rhao.blocks import (
     assign_chargers,
     delta_star,
     rendezvous,
-    sensing_gradient,
-    slot_rho,
     wpt_power,
 )
 
@@ -33,16 +32,7 @@ def _geometry(rng, n=3):
 def test_sensing_gradient_matches_finite_differences(seed):
     rng = np.random.default_rng(seed)
     xi, q, jp = _geometry(rng)
-    delta = delta_star(q, SC)
-    w = sensing_gradient(jp, q, xi, delta, SC)
-    h = 1e-3
-    for n in range(3):
-        for k in range(3):
-            up, dn = q.copy(), q.copy()
-            up[n, k] += h
-            dn[n, k] -= h
-            fd = -(slot_rho(jp, up, xi, delta, SC) - slot_rho(jp, dn, xi, delta, SC)) / (2 * h)
-            assert w[n, k] == pytest.approx(fd, rel=1e-5, abs=1e-9 * np.abs(w).max())
+    assert_sensing_gradient_matches_fd(jp, q, xi, delta_star(q, SC), SC, axes=3)
 
 
 @pytest.mark.parametrize("seed", range(30))

@@ -5,6 +5,7 @@ and stopping rules recomputed, the Armijo step replayed, and the safe action whe
 import cvxpy as cp
 import numpy as np
 import pytest
+from gradient_check import assert_sensing_gradient_matches_fd
 
 from ocp import Scenario, model
 from rhao.blocks import (
@@ -439,16 +440,8 @@ def test_the_gradient_with_another_transmit_power():
     P_tx / kappa_s, not delta_n / (P_tx kappa_s))."""
     sc = SC.replace(**{"radio.p_tx": 2.0, "radio.kappa_s": 1e-8})
     jp, xi, q = _closed_loop_state(near=True)
-    delta = delta_star(q, sc)
-    w = sensing_gradient(jp, q, xi, delta, sc)
-    h = 1e-3
-    for n in range(3):
-        for k in range(2):
-            up, dn = q.copy(), q.copy()
-            up[n, k] += h
-            dn[n, k] -= h
-            fd = -(slot_rho(jp, up, xi, delta, sc) - slot_rho(jp, dn, xi, delta, sc)) / (2 * h)
-            assert w[n, k] == pytest.approx(fd, rel=1e-5, abs=1e-9 * np.abs(w).max())
+    assert q.shape[0] == 3
+    assert_sensing_gradient_matches_fd(jp, q, xi, delta_star(q, sc), sc, axes=2)
 
 
 def test_a_large_swarm_takes_the_gather_path():
