@@ -386,7 +386,12 @@ class InProcess(Backend):
 
 
 class LocalPool(Backend):
-    """A local process pool of `workers` processes (`worker_init`), all tasks submitted at once."""
+    """A local process pool of `workers` processes (`worker_init`), all tasks submitted at once.
+
+    The tasks a consumer did not wait for are cancelled by `open_executor` as it closes the pool, by the
+    pool's own thread: on Python 3.11 a future cancelled with Future.cancel stays among the pool's work
+    items, and if a worker then dies (Ctrl-C terminates them) that thread fails on it with
+    InvalidStateError and prints a traceback."""
 
     def __init__(self, workers: int):
         super().__init__()
@@ -397,16 +402,12 @@ class LocalPool(Backend):
     def results(self, fn, tasks):
         self._pending = {self.pool.submit(fn, t) for t in tasks}
         self.submitted += len(self._pending)
-        try:
-            for f in as_completed(set(self._pending)):
-                self._pending.discard(f)
-                res = f.result()
-                self.done += 1
-                del f
-                yield res
-        finally:
-            for f in self._pending:
-                f.cancel()
+        for f in as_completed(set(self._pending)):
+            self._pending.discard(f)
+            res = f.result()
+            self.done += 1
+            del f
+            yield res
 
     def running(self) -> int:
         return min(self.workers, sum(1 for f in list(self._pending) if f.running()))
@@ -439,7 +440,7 @@ def open_executor(jobs: int, tasks: int | None = None) -> Iterator[Backend]:
             terminate(backend.pool)
             raise
         else:
-            backend.pool.shutdown(wait=True)
+            backend.pool.shutdown(wait=True, cancel_futures=True)
     else:
         yield InProcess()
 

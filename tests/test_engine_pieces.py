@@ -13,6 +13,7 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
 from importlib import metadata
 from pathlib import Path
 
@@ -903,19 +904,33 @@ def nap(x):
     return x
 
 
-def test_a_pool_cancels_what_was_not_consumed():
-    b = LocalPool(1)
-    try:
-        gen = b.results(nap, list(range(8)))
+def test_closing_a_pool_cancels_what_was_not_consumed():
+    with engine.open_executor(2, 16) as b:
+        gen = b.results(nap, list(range(16)))
         first = next(gen)
-        assert first in range(8) and b.submitted == 8 and b.done == 1
+        assert first in range(16) and b.submitted == 16 and b.done == 1
         pending = set(b._pending)
-        assert len(pending) == 7
+        assert len(pending) == 15
         gen.close()
-        # the pool hands at most workers + 1 calls to its queue ahead; the rest are cancelled, never run
-        assert sum(f.cancelled() for f in pending) >= 4
-    finally:
-        b.pool.shutdown(wait=True)
+    # two running and workers + 1 in the pool's queue run to the end; the rest are cancelled, never run
+    assert all(f.done() for f in pending) and sum(f.cancelled() for f in pending) >= 8
+
+
+def test_workers_dying_after_the_consumer_stopped_print_no_traceback(monkeypatch):
+    """The race behind a SIGTERM'd sweep that printed "InvalidStateError: CANCELLED" from the pool's thread:
+    the consumer stops (a signal inside `results`), then the workers die before the pool is shut down."""
+    errors = []
+    monkeypatch.setattr(threading, "excepthook", lambda a: errors.append(a.exc_value))
+    b = LocalPool(2)
+    gen = b.results(nap, list(range(12)))
+    next(gen)
+    gen.close()
+    thread = b.pool._executor_manager_thread
+    for proc in list(b.pool._processes.values()):
+        proc.terminate()
+    thread.join(20)
+    b.pool.shutdown(wait=True)
+    assert not thread.is_alive() and errors == []
 
 
 def test_the_lock_file_has_the_ordinary_mode(tmp_path):
