@@ -15,8 +15,9 @@ options both commands share are `compare.options`.  What is guaranteed is in doc
   every checkpoint; ``--resume`` refuses one written by other code (`check_code_version`).
 * **Workers** ignore Ctrl-C (the parent terminates them), die quietly on SIGTERM, and end when their
   parent dies, even by SIGKILL (a watchdog on the parent's pidfd, and ``PR_SET_PDEATHSIG`` on Linux).
-* **Signals.** `Signals` turns SIGINT, SIGTERM and SIGHUP into `KeyboardInterrupt` once, and re-raises
-  it inside `execute` where CasADi swallowed it during an Ipopt solve.
+* **Signals.** `Signals` turns SIGINT, SIGTERM and SIGHUP into `KeyboardInterrupt` once (unless the
+  command was started with them ignored, as by nohup), and re-raises it inside `execute` where CasADi
+  swallowed it during an Ipopt solve.
 * **Locks.** `FolderLock` holds an ``fcntl`` lock on the partial folder of a running command; a second
   command on the same folder is refused, naming the process that holds it.
 """
@@ -300,10 +301,12 @@ PR_SET_PDEATHSIG = 1
 
 def worker_init(parent: int) -> None:
     """Worker initialiser: Ctrl-C is the parent's to handle (it terminates the workers); SIGTERM, which
-    terminating sends, ends the worker quietly; and the worker ends when its parent process dies."""
+    terminating sends, ends the worker quietly, and so does SIGHUP unless the parent ignores it (nohup);
+    and the worker ends when its parent process dies."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:     # under nohup the workers ignore it too
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
@@ -548,6 +551,9 @@ class Signals:
     Outside `execute` (clean-up, messages) the timer does nothing, and a second signal only adds to
     the record, so clean-up is never cut short by a traceback.  An interrupted task must not be
     checkpointed as finished: `raise_if_signalled` is called before each checkpoint.
+
+    A signal the command was started with ignored stays ignored: ``nohup compare ...`` survives a
+    hang-up, and a background job of a script keeps running when the script gets Ctrl-C.
     """
 
     NUDGE = 0.05                                   # s
@@ -561,7 +567,8 @@ class Signals:
     def __enter__(self):
         try:
             for sig in self.HANDLED:
-                self.previous[sig] = signal.signal(sig, self._handle)
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.previous[sig] = signal.signal(sig, self._handle)
             self.previous[signal.SIGALRM] = signal.signal(signal.SIGALRM, self._nudge)
         except ValueError:                         # not the main thread: leave the signals alone
             pass

@@ -692,6 +692,21 @@ def test_signals_install_and_restore_their_handlers(timers):
     assert timers == [(signal.ITIMER_REAL, 0)]                    # the timer is cleared on the way out
 
 
+def test_signals_leave_an_ignored_signal_ignored(timers):
+    """nohup, or a background job of a script: what the command was started ignoring stays ignored."""
+    before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with Signals(in_process=False) as s:
+            assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+            assert signal.getsignal(signal.SIGINT) == s._handle and signal.getsignal(signal.SIGTERM) == s._handle
+            assert set(s.previous) == {signal.SIGINT, signal.SIGTERM, signal.SIGALRM}
+            signal.raise_signal(signal.SIGHUP)
+            assert s.received == []
+        assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, before)
+
+
 def raised(call, *args):
     """The type of what `call(*args)` raised (None if nothing): a KeyboardInterrupt never escapes a test here,
     since pytest (and mutmut) would take it for the user's Ctrl-C."""
@@ -810,7 +825,7 @@ def worker_world(monkeypatch):
 
 def test_worker_init_ignores_ctrl_c_and_watches_its_parent(worker_world):
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, lambda *a: None)      # the parent's handler, inherited by the fork
     engine.worker_init(1234)
     assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL and signal.getsignal(signal.SIGHUP) == signal.SIG_DFL
@@ -820,6 +835,14 @@ def test_worker_init_ignores_ctrl_c_and_watches_its_parent(worker_world):
     assert worker_world["threads"] == [{"target": engine._watch_parent, "args": (99,), "daemon": True,
                                         "name": "parent-watchdog", "started": True}]
     assert worker_world["exit"] == []
+
+
+def test_worker_init_under_nohup_keeps_ignoring_a_hang_up_but_not_sigterm(worker_world):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    engine.worker_init(1234)
+    assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL      # the parent's terminate still ends it
 
 
 def test_worker_init_ends_a_worker_whose_parent_is_gone(worker_world, monkeypatch):

@@ -358,10 +358,10 @@ def _children(pid: int) -> set[int]:
     return out
 
 
-def _start_with_workers(args: list[str]) -> tuple[subprocess.Popen, set[int]]:
+def _start_with_workers(args: list[str], preexec_fn=None) -> tuple[subprocess.Popen, set[int]]:
     """A parent running `args` with two workers (it sleeps in each task so that they stay busy), and their PIDs."""
     proc = subprocess.Popen([sys.executable, "-c", SLEEPING_PARENT, *args], cwd=ROOT, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True, preexec_fn=preexec_fn)
     workers: set[int] = set()
     deadline = time.monotonic() + 60
     while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
@@ -534,3 +534,32 @@ def test_an_unlockable_partial_is_refused_in_one_line(tmp_path, monkeypatch, cap
     (partial / "lock").mkdir()
     assert main(["--resume", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "lock")
+
+
+def _nohup():
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_under_nohup_a_hang_up_stops_neither_the_sweep_nor_its_workers(tmp_path):
+    """Started with SIGHUP ignored (nohup), a sweep with --jobs 2 and its workers survive a hang-up sent to the
+    whole process group; SIGTERM still stops them all."""
+    proc, workers = _start_with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")], _nohup)
+    try:
+        assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
+        os.killpg(proc.pid, signal.SIGHUP)
+        time.sleep(1.0)
+        assert proc.poll() is None and all(map(_alive, workers))
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=20)[1]
+        assert proc.returncode == 130 and "compare sweep: terminated" in err and "Traceback" not in err, err
+        deadline = time.monotonic() + 10
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(map(_alive, workers))
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in workers:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
