@@ -3,6 +3,7 @@ execute a checkpoint, recover or refuse a damaged resume, one lock per folder, s
 for `compare` and `compare sweep`."""
 
 import ast
+import contextlib
 import json
 import os
 import pickle
@@ -10,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -358,16 +360,34 @@ def _children(pid: int) -> set[int]:
     return out
 
 
-def _start_with_workers(args: list[str], preexec_fn=None) -> tuple[subprocess.Popen, set[int]]:
-    """A parent running `args` with two workers (it sleeps in each task so that they stay busy), and their PIDs."""
+@contextlib.contextmanager
+def _with_workers(args: list[str], preexec_fn=None) -> Iterator[tuple[subprocess.Popen, set[int]]]:
+    """A parent running `args` with two workers (it sleeps in each task so that they stay busy), and their
+    PIDs; whatever is still running at the end is killed, so a failed test leaves no orphans behind."""
     proc = subprocess.Popen([sys.executable, "-c", SLEEPING_PARENT, *args], cwd=ROOT, stderr=subprocess.PIPE,
                             text=True, start_new_session=True, preexec_fn=preexec_fn)
     workers: set[int] = set()
-    deadline = time.monotonic() + 60
-    while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)
-        workers = _children(proc.pid)
-    return proc, workers
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            workers = _children(proc.pid)
+        assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
+        yield proc, workers
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in workers:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _still_running(workers: set[int], within: float = 10.0) -> list[int]:
+    """The workers alive after waiting up to `within` seconds for all of them to end."""
+    deadline = time.monotonic() + within
+    while any(map(_alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [p for p in workers if _alive(p)]
 
 
 def _alive(pid: int) -> bool:
@@ -381,21 +401,10 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("command", [[], ["sweep", "N=2"]])
 def test_workers_end_when_their_parent_is_killed(command, tmp_path):
-    proc, workers = _start_with_workers([*command, *TINY, "--jobs", "2", "--out", str(tmp_path / "results")])
-    try:
-        assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
+    with _with_workers([*command, *TINY, "--jobs", "2", "--out", str(tmp_path / "results")]) as (proc, workers):
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-        deadline = time.monotonic() + 10
-        while any(map(_alive, workers)) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not any(map(_alive, workers)), [p for p in workers if _alive(p)]
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        for pid in workers:                        # a failed test leaves no orphans behind either
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        assert _still_running(workers) == []
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,24 +478,31 @@ def test_cli_and_sweep_share_no_private_names():
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_stops_a_sweep_and_its_workers(tmp_path):
     """A sweep with --jobs 2 on SIGTERM: the message, exit 130, and no worker left running."""
-    proc, workers = _start_with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")])
-    try:
-        assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
+    with _with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")]) as (proc, workers):
         proc.send_signal(signal.SIGTERM)
         err = proc.communicate(timeout=20)[1]
         assert proc.returncode == 130, err
         assert "compare sweep: terminated before any task finished" in err and "Traceback" not in err, err
-        deadline = time.monotonic() + 10
-        while any(map(_alive, workers)) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not any(map(_alive, workers))
+        assert _still_running(workers) == []
         assert list(tmp_path.iterdir()) == []
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        for pid in workers:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+
+
+def _nohup():
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_under_nohup_a_hang_up_stops_neither_the_sweep_nor_its_workers(tmp_path):
+    """Started with SIGHUP ignored (nohup), a sweep with --jobs 2 and its workers survive a hang-up sent to the
+    whole process group; SIGTERM still stops them all."""
+    with _with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")], _nohup) as (proc, workers):
+        os.killpg(proc.pid, signal.SIGHUP)
+        time.sleep(1.0)
+        assert proc.poll() is None and all(map(_alive, workers))
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=20)[1]
+        assert proc.returncode == 130 and "compare sweep: terminated" in err and "Traceback" not in err, err
+        assert _still_running(workers) == []
 
 
 @pytest.mark.parametrize("command", [[], ["sweep", "N=2"]])
@@ -534,32 +550,3 @@ def test_an_unlockable_partial_is_refused_in_one_line(tmp_path, monkeypatch, cap
     (partial / "lock").mkdir()
     assert main(["--resume", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "lock")
-
-
-def _nohup():
-    signal.signal(signal.SIGHUP, signal.SIG_IGN)
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_under_nohup_a_hang_up_stops_neither_the_sweep_nor_its_workers(tmp_path):
-    """Started with SIGHUP ignored (nohup), a sweep with --jobs 2 and its workers survive a hang-up sent to the
-    whole process group; SIGTERM still stops them all."""
-    proc, workers = _start_with_workers([*SWEEP, "--jobs", "2", "--out", str(tmp_path / "grid")], _nohup)
-    try:
-        assert len(workers) >= 2, proc.stderr.read() if proc.poll() is not None else "no workers"
-        os.killpg(proc.pid, signal.SIGHUP)
-        time.sleep(1.0)
-        assert proc.poll() is None and all(map(_alive, workers))
-        proc.send_signal(signal.SIGTERM)
-        err = proc.communicate(timeout=20)[1]
-        assert proc.returncode == 130 and "compare sweep: terminated" in err and "Traceback" not in err, err
-        deadline = time.monotonic() + 10
-        while any(map(_alive, workers)) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not any(map(_alive, workers))
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        for pid in workers:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
