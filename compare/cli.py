@@ -24,7 +24,16 @@ from . import checkpoint, engine, experiment, report, runner, sweep, validate
 from .api import Comparison, settings_of
 from .engine import Parser, UsageError, experiment_record, git_commit, package_versions
 from .experiment import RunResult, ocp_modes, task_of
-from .options import RESUMABLE, HelpFormatter, check, check_executor, common_parser, first_difference, parse_methods
+from .options import (
+    RESUMABLE,
+    HelpFormatter,
+    check,
+    check_executor,
+    common_parser,
+    first_difference,
+    parse_methods,
+    resumable_flags,
+)
 
 __all__ = ["UsageError", "build_parser", "experiment_record", "main", "package_versions", "write_outputs"]
 
@@ -40,8 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "complete; any other existing folder is refused")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="complete the interrupted comparison whose output folder is DIR, from the finished runs "
-                        "kept in DIR.partial/ (its settings are reused; only --jobs, --scheduler, --worker-timeout, "
-                        "--cache, --quiet and --yes may differ)")
+                        f"kept in DIR.partial/ (its settings are reused; only {resumable_flags()} may differ)")
     p.add_argument("--version", action="version", version=f"%(prog)s (rhao-bench) {package_versions()['rhao-bench']}")
     commands = p.add_subparsers(dest="command", title="commands", metavar="COMMAND", parser_class=Parser)
     sweep.configure_parser(commands.add_parser(

@@ -31,6 +31,12 @@ MAX_STARTS = 1000                                  # a typo guard: each start is
 RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
 
 
+def resumable_flags() -> str:
+    """The options of `RESUMABLE` as the ``--resume`` help texts name them: ``--jobs, ... and --cache``."""
+    flags = ["--" + name.replace("_", "-") for name in RESUMABLE if name != "resume"]
+    return ", ".join(flags[:-1]) + " and " + flags[-1]
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Prints an option's default once: not where the help text already states it, nor for None or a flag's
     False (a default of 0 is shown)."""

@@ -36,7 +36,7 @@ from rhao import method_name
 from . import checkpoint, engine, plots, runner, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
 from .experiment import Task, ocp_modes, run_task, task_of
-from .options import RESUMABLE, HelpFormatter, check, common_parser, first_difference
+from .options import RESUMABLE, HelpFormatter, check, common_parser, first_difference, resumable_flags
 from .report import format_number
 
 # Short names a researcher types; the CSV and the figures always use the dotted scenario name.
@@ -368,8 +368,7 @@ def configure_parser(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "replaced when complete; any other existing folder is refused")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the interrupted sweep of output folder DIR from DIR.partial; without "
-                        "FIELD=... the sweep's own arguments are reused (only --jobs, --scheduler, "
-                        "--worker-timeout, --cache, --quiet and --yes may differ)")
+                        f"FIELD=... the sweep's own arguments are reused (only {resumable_flags()} may differ)")
     return p
 
 

@@ -21,6 +21,7 @@ from compare.options import (
     common_parser,
     first_difference,
     parse_methods,
+    resumable_flags,
 )
 from ocp import Scenario
 from ocp.reference import DEFAULT_STARTS
@@ -346,3 +347,7 @@ def test_the_help_of_every_common_option():
                        ("--information", "{clairvoyant,nominal}")):
         assert f"[{flag} {meta}]" in usage
     assert "[--quiet]" in usage and "[--bound | --no-bound]" in usage and "[--yes]" in usage
+
+
+def test_the_resumable_options_as_the_help_names_them():
+    assert resumable_flags() == "--jobs, --scheduler, --worker-timeout, --quiet, --yes and --cache"
