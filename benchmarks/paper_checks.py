@@ -138,7 +138,7 @@ def bound_slack(sc: Scenario, plan, real, slots, samples: int = 300) -> list[tup
     from rhao.prox import lipschitz_bound
 
     F, Q, J0 = model.dynamics(sc)
-    ekf = RangeEKF(real.target[0] + real.prior_error, np.linalg.inv(J0))
+    ekf = RangeEKF(real.initial_estimate(), np.linalg.inv(J0))
     rng = np.random.default_rng(0)
     reach = sc.fleet.v_max_muav * sc.tau
     out = []

@@ -40,7 +40,7 @@ def instances(n: int, count: int):
     out = []
     for r in range(count):
         real = draw_realisation(sc, 1, r)
-        xi = (F @ (real.target[0] + real.prior_error))[:3]
+        xi = (F @ (real.initial_estimate()))[:3]
         jp = model.predict_fim(J0, F, Q)
         q = sc.muav_initial
         w = sensing_gradient(jp, q, xi, delta_star(q, sc), sc)[:, :2]

@@ -7,9 +7,16 @@ randomness has its own stream, spawned from ``SeedSequence([seed, run])``:
 * ``prior``   – the estimator's initial error (the EKF starts at zeta[0] + e0, e0 ~ N(0, J0^{-1}));
 * ``range/n`` – standard-normal range-measurement draws of MUAV n, one stream per MUAV, so MUAV n
   sees the same draws whatever N is;
-* ``policy``  – a method's own randomness (B4), never shared with the truth.
+* ``policy``  – a method's own randomness (B4), never shared with the truth;
+* ``replica`` – the perturbations of the initial estimate that make replicas (`Realisation.initial_estimate`).
 
 The draws are made slot by slot, so a longer horizon extends a shorter one's realisation.
+
+Replicas.  Some closed loops are chaotic: a change in the last bit of one number (another CPU's BLAS kernel, a
+reordered sum) grows to metres within a horizon.  Replica k of a realisation is the same realisation with the
+estimator's initial mean perturbed by a relative `REPLICA_PERTURBATION` (replica 0 is unperturbed).  The
+perturbation is far below anything physical, so the spread across replicas measures how much of a method's
+trajectory is chance, the part another CPU would draw differently.
 """
 
 from __future__ import annotations
@@ -21,7 +28,9 @@ import numpy as np
 from . import model
 from .scenario import Scenario
 
-STREAMS = ("target", "prior", "range", "policy")
+STREAMS = ("target", "prior", "range", "policy", "replica")
+# replica k >= 1 multiplies each entry of the initial estimate by (1 + REPLICA_PERTURBATION g), g ~ N(0, 1)
+REPLICA_PERTURBATION = 1e-12
 
 
 def psd_sqrt(a: np.ndarray) -> np.ndarray:
@@ -60,6 +69,22 @@ class Realisation:
     def target_positions(self) -> np.ndarray:
         """True target positions xi[t], shape (T + 1, 3), m."""
         return self.target[:, :3]
+
+    def initial_estimate(self, replica: int = 0) -> np.ndarray:
+        """The EKF's initial mean zeta[0] + e0 of replica `replica` (shape (6,)).
+
+        Replica 0 is unperturbed; replica k >= 1 multiplies each entry by (1 + REPLICA_PERTURBATION g_i), g drawn
+        from the k-th child of the realisation's ``replica`` stream (the same for every method, so replicas are
+        common random numbers too).
+        """
+        mean = self.target[0] + self.prior_error
+        if replica == 0:
+            return mean
+        if not (isinstance(replica, int | np.integer) and replica > 0):
+            raise ValueError(f"replica = {replica!r}: allowed a whole number >= 0")
+        parent = _streams(self.seed, self.run)["replica"]
+        child = np.random.SeedSequence(parent.entropy, spawn_key=(*parent.spawn_key, int(replica)))
+        return mean * (1 + REPLICA_PERTURBATION * np.random.default_rng(child).standard_normal(6))
 
     def policy_rng(self) -> np.random.Generator:
         """A generator for a method's own randomness, independent of every truth stream."""

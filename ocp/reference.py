@@ -99,7 +99,7 @@ def diverse_starts(sc: Scenario, path: np.ndarray, horizon: int, count: int) -> 
     each at rotations 0, 1/2, 1/4 and 3/4 of the spacing from the initial bearing of MUAV 0 (beyond 12
     starts the sequence repeats at offsets of 1/24 of the spacing).  MUAVs are matched to bearings by
     `linear_sum_assignment` on the angular distance from their initial bearings (so their paths do not
-    cross); each plan's ring radius minimises its own mean rho on `path`.  Deterministic: the same
+    cross), in whole nanoradians so that tied assignments are broken alike on every CPU; each plan's ring radius minimises its own mean rho on `path`.  Deterministic: the same
     (scenario, path, count) give the same plans.
 
     Parameters
@@ -125,7 +125,10 @@ def _diverse(sc: Scenario, path: np.ndarray, horizon: int) -> Iterator[Plan]:
         step = spread / sc.n
         angles = own[0] + (rot + k // len(patterns) / (2 * len(patterns))) * step + step * np.arange(sc.n)
         cost = np.abs(np.angle(np.exp(1j * (own[:, None] - angles[None, :]))))
-        rows, cols = linear_sum_assignment(cost)
+        # ties (e.g. N = 3 with a pattern symmetric about the own bearings) are exact in real arithmetic but
+        # split by the last bit of arctan2 and exp, which differ between CPUs: on costs in whole nanoradians
+        # they are exact ties, and linear_sum_assignment breaks them the same way on every machine
+        rows, cols = linear_sum_assignment(np.round(cost * 1e9))
         bearing = np.column_stack([np.cos(angles[cols]), np.sin(angles[cols])])[np.argsort(rows)]
         yield _pursuit_with_bearings(sc, path, horizon, bearing, f"start-{k}")
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import os
 import re
 import time
 from dataclasses import dataclass
@@ -120,14 +121,33 @@ class Trace:
     ranges: np.ndarray
 
 
-def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horizon: int | None = None) -> Trace:
-    """Run `policy` in closed loop on `realisation` for `horizon` slots (default: the scenario's)."""
+REPLICA_OFFSET = "RHAO_BENCH_REPLICA_OFFSET"
+
+
+def replica_offset() -> int:
+    """K from the environment variable RHAO_BENCH_REPLICA_OFFSET (default 0): every closed loop then runs
+    replica r + K where it is asked for replica r, so that a whole comparison, or the test suite
+    (``pytest --replica-offset K``, docs/testing.md), runs on perturbed replicas.  Raises ValueError with a
+    one-line reason for anything but a whole number >= 0."""
+    text = os.environ.get(REPLICA_OFFSET, "0").strip() or "0"
+    if not text.isdigit():
+        raise ValueError(f"{REPLICA_OFFSET}={text!r}: allowed a whole number >= 0")
+    return int(text)
+
+
+def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horizon: int | None = None,
+             replica: int = 0) -> Trace:
+    """Run `policy` in closed loop on `realisation` for `horizon` slots (default: the scenario's).
+
+    `replica` k starts the EKF at `Realisation.initial_estimate(k)` (0: unperturbed; k >= 1: perturbed by a
+    relative 1e-12), shifted by `replica_offset`.
+    """
     policy = make_policy(policy, sc) if isinstance(policy, str) else policy
     T = sc.horizon if horizon is None else int(horizon)
     if realisation.horizon < T:
         raise ValueError(f"realisation covers {realisation.horizon} slots, {T} requested")
     F, Q, J0 = model.dynamics(sc)
-    ekf = RangeEKF(realisation.target[0] + realisation.prior_error, np.linalg.inv(J0))
+    ekf = RangeEKF(realisation.initial_estimate(replica + replica_offset()), np.linalg.inv(J0))
     policy.reset(realisation.policy_rng())
     plan = Plan.empty(policy.name, sc, T)
     est = np.empty((T + 1, 6))
@@ -166,6 +186,7 @@ def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horiz
     return Trace(plan, est, cov, ranges)
 
 
-def run(sc: Scenario, realisation: Realisation, method: Policy | str, horizon: int | None = None) -> Plan:
-    """The plan of `method` in closed loop on `realisation` (see `simulate`)."""
-    return simulate(sc, realisation, method, horizon).plan
+def run(sc: Scenario, realisation: Realisation, method: Policy | str, horizon: int | None = None,
+        replica: int = 0) -> Plan:
+    """The plan of `method` in closed loop on `realisation`, replica `replica` (see `simulate`)."""
+    return simulate(sc, realisation, method, horizon, replica).plan

@@ -1,11 +1,33 @@
 """Every test runs with its own NLP cache folder (`ocp.solver_cache`), never the user's, and with the
 signals of a terminal; `stuck` is a file that cannot be deleted, for the tests of what is kept when a
-removal fails."""
+removal fails.  ``pytest --replica-offset K`` runs every closed loop as its replica r + K (docs/testing.md): a
+test that passes only on the unperturbed trajectories depends on the last bit."""
 
 import os
 import signal
 
 import pytest
+
+from rhao.simulate import REPLICA_OFFSET
+
+
+def pytest_addoption(parser):
+    parser.addoption("--replica-offset", type=int, default=0, metavar="K",
+                     help="run every closed loop as its replica r + K, perturbed by a relative 1e-12 for K >= 1 "
+                          "(docs/testing.md); also in the subprocesses and workers a test starts")
+
+
+def pytest_configure(config):
+    offset = config.getoption("--replica-offset")
+    if offset < 0:
+        raise pytest.UsageError("--replica-offset: allowed a whole number >= 0")
+    if offset:
+        os.environ[REPLICA_OFFSET] = str(offset)        # inherited by subprocesses and worker processes
+
+
+def pytest_report_header(config):
+    offset = os.environ.get(REPLICA_OFFSET, "0")
+    return f"closed loops run as replica r + {offset} ({REPLICA_OFFSET})" if offset != "0" else None
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -249,11 +249,24 @@ def test_the_default_run_that_stalled_at_a_residual_tolerance_of_1e_7_certifies(
 
 
 def test_an_almost_solved_bound_keeps_its_objectives_but_certifies_nothing(monkeypatch):
-    """The same run at tol_feas = 1e-7 ends AlmostSolved: no value, but both objectives and the residuals of
-    the iterate are recorded."""
-    monkeypatch.setitem(bound_module.SOLVER_OPTIONS, "tol_feas", 1e-7)
-    sc = Scenario()
-    b = lower_bound(sc, draw_realisation(sc, 0, 8))
+    """Clarabel's answer with its status injected as AlmostSolved (which status a solve reaches depends on its
+    last iterations, and so on the CPU): no value, but both objectives and the residuals of the iterate are
+    recorded."""
+    solve = bound_module._solve
+
+    class Almost:
+        def __init__(self, raw):
+            self._raw = raw
+            self.status = "AlmostSolved"
+
+        def __getattr__(self, name):
+            return getattr(self._raw, name)
+
+    answers = []
+    monkeypatch.setattr(bound_module, "_solve", lambda conic: answers.append(Almost(solve(conic))) or answers[-1])
+    b = lower_bound(SC, draw_realisation(SC, 0, 0))
+    raw = answers[0]._raw
     assert b.status == "AlmostSolved" and not b.certified and np.isnan(b.value)
-    assert np.isfinite(b.primal) and b.primal - b.duality_gap == pytest.approx(b.primal, rel=1e-6)
-    assert b.dual_residual > 1e-7 and np.isnan(b.slot_rho[1:]).all()
+    assert b.primal == raw.obj_val and b.duality_gap == raw.obj_val - raw.obj_val_dual
+    assert b.dual_residual == raw.r_dual and b.primal_residual == raw.r_prim
+    assert np.isnan(b.slot_rho[1:]).all() and np.isfinite(b.slot_rho[0])

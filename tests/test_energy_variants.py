@@ -39,20 +39,26 @@ def test_the_criticality_cost_keeps_the_most_critical_muavs():
         sorted(make_policy("rhao-crit", SC).admission(_obs(b2, muav, cuav)))
 
 
+TRAJECTORIES = [(run, replica) for run in range(6) for replica in range(2)]
+
+
 @pytest.fixture(scope="module")
 def loops():
+    """Each method's plans on runs 0-5, replicas 0 and 1 (whether faithful RHAO runs a MUAV dry on one trajectory
+    is chance: its closed loop is chaotic, so dry runs are counted as a rate over trajectories)."""
     out = {}
     for name in ("rhao", "rhao-follow", "rhao-energy"):
         policy = make_policy(name, SC)
-        out[name] = [simulate(SC, draw_realisation(SC, 0, run), policy).plan for run in range(3)]
+        out[name] = [simulate(SC, draw_realisation(SC, 0, run), policy, replica=replica).plan
+                     for run, replica in TRAJECTORIES]
     return out
 
 
 def test_variants_fly_the_muavs_as_rhao_does_and_keep_the_cuav_constraints(loops):
-    """Blocks 1 and 3 do not feed Block 2, so the MUAV paths are RHAO's bit for bit; the followers keep C6b
-    and C7b."""
+    """Blocks 1 and 3 do not feed Block 2, so on the same realisation and replica the MUAV paths are RHAO's bit for
+    bit (the same inputs to the same arithmetic); the followers keep C6b and C7b."""
     for name in ("rhao-follow", "rhao-energy"):
-        for run, (ours, base) in enumerate(zip(loops[name], loops["rhao"], strict=True)):
+        for (run, _), ours, base in zip(TRAJECTORIES, loops[name], loops["rhao"], strict=True):
             np.testing.assert_array_equal(ours.muav, base.muav)
             m = evaluate(ours, draw_realisation(SC, 0, run).target_positions, SC)
             table = m.constraint_table().set_index("constraint")
@@ -60,9 +66,11 @@ def test_variants_fly_the_muavs_as_rhao_does_and_keep_the_cuav_constraints(loops
                 assert table.loc[c, "violated_slots"] == 0, (name, run, c)
 
 
-def test_following_removes_rhaos_dry_runs_here(loops):
-    """On the first three runs RHAO runs a MUAV dry on every run; CUAVs that follow the formation (rhao-follow,
-    and rhao-energy, which adds the earlier trigger and the criticality cost) remove some of those dry runs."""
+def test_following_removes_rhaos_dry_runs(loops):
+    """RHAO runs a MUAV dry on most trajectories (measured: 18 of 24 over runs 0-5 and 4 replicas, every replica of
+    runs 0, 4 and 5); CUAVs that follow the formation (rhao-follow, and rhao-energy, which adds the earlier
+    trigger and the criticality cost) remove nearly all of them (measured: 0 of 24).  As rates with a margin."""
     dry = {name: sum(bool((battery_trajectories(SC, plan)[0] < 0).any()) for plan in plans)
            for name, plans in loops.items()}
-    assert dry["rhao"] == 3 and dry["rhao-follow"] < 3 and dry["rhao-energy"] < 3, dry
+    n = len(TRAJECTORIES)
+    assert dry["rhao"] >= n / 2 and dry["rhao-follow"] <= 1 and dry["rhao-energy"] <= 1, dry

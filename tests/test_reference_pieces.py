@@ -103,7 +103,7 @@ def _angle(a):
 def test_diverse_starts_lay_bearings_out_in_the_documented_sequence(monkeypatch, n_muav):
     """Start k: bearings spread over 360, 180, 120 deg, rotated by 0, 1/2, 1/4, 3/4 of the spacing from MUAV 0's
     bearing, then again at 1/24 of the spacing; each MUAV on the bearing an assignment of least total angular
-    distance gives it (brute force over the permutations)."""
+    distance gives it (brute force over the permutations; any of tied ones)."""
     sc = Scenario().replace(horizon=3, **{"fleet.n_muav": n_muav})
     path = _still_target(sc, sc.target.initial_position[:2] + np.array([15.0, -5.0]), 3)
     calls = []
@@ -128,9 +128,28 @@ def test_diverse_starts_lay_bearings_out_in_the_documented_sequence(monkeypatch,
         def cost(perm, pattern=pattern):
             return sum(abs(_angle(own[n] - pattern[perm[n]])) for n in range(n_muav))
 
-        best = min(itertools.permutations(range(n_muav)), key=cost)
-        np.testing.assert_allclose(_angle(got - pattern[list(best)]), 0.0, atol=1e-12)
+        # the assignment is one of least total angular distance (ties, equal to 1e-9 rad, are all accepted)
+        chosen = [int(np.argmin(np.abs(_angle(g - pattern)))) for g in got]
+        assert sorted(chosen) == list(range(n_muav))
+        np.testing.assert_allclose(_angle(got - pattern[chosen]), 0.0, atol=1e-12)
+        best = min(cost(perm) for perm in itertools.permutations(range(n_muav)))
+        assert cost(chosen) <= best + 1e-9
     assert ref.diverse_starts(sc, path, 3, 0) == []
+
+
+@pytest.mark.parametrize("n_muav", [2, 3, 4])
+def test_tied_assignments_of_the_diverse_starts_do_not_depend_on_the_last_bit(monkeypatch, n_muav):
+    """The target path moved by one ulp (as another CPU's arithmetic would move it) gives the same bearings:
+    the N = 3 patterns hold exact ties, which are broken on costs in whole nanoradians."""
+    sc = Scenario().replace(horizon=3, **{"fleet.n_muav": n_muav})
+    path = _still_target(sc, sc.target.initial_position[:2] + np.array([15.0, -5.0]), 3)
+    monkeypatch.setattr(ref, "_pursuit_with_bearings",
+                        lambda sc_, path_, T, bearing, method, radius=None: bearing)
+    base = ref.diverse_starts(sc, path, 3, 14)
+    for direction in (np.inf, -np.inf):
+        moved = ref.diverse_starts(sc, np.nextafter(path, direction), 3, 14)
+        for a, b in zip(base, moved, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------

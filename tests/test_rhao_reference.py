@@ -1,15 +1,23 @@
-"""RHAO's vectorised Block 2 against a straightforward reference kept here: the same plans, to 1e-12.
+"""RHAO's vectorised Block 2 against a straightforward reference kept here, on identical inputs.
 
-Faithful RHAO's closed loop is chaotic: a relative change of 1e-15 in one sensing gradient moves the MUAVs
-by metres within about 15 slots (docs/benchmarks.md).  "The same plans to 1e-12" therefore means that every
-number the SCA computes is the same, and this test demands it.  The reference evaluates the physics one MUAV
-at a time (`model.delta_opt` and `model.fim_single` on single vectors, the gradient formula per MUAV),
-assembles each SOCP pair by pair into a freshly built Clarabel solver (no re-use of the one built per
-scenario), and runs Algorithm 1's loop as written, with and without the line search.  It replaces Block 2
-of the policy; Blocks 1, 3 and 4 and the closed loop are shared.
+The reference evaluates the physics one MUAV at a time (`model.delta_opt` and `model.fim_single` on single
+vectors, the gradient formula per MUAV), assembles each SOCP pair by pair into a freshly built Clarabel solver
+(no re-use of the one built per scenario), and runs Algorithm 1's loop as written, with and without the line
+search.
+
+Faithful RHAO's closed loop is chaotic (one ulp grows to about 100 m within a horizon, docs/testing.md), and so
+is its SCA within one slot (a fixed-point iteration with no step control: one slot on identical inputs moves by
+up to centimetres between two BLAS kernel sets).  So nothing here compares two closed loops.  One closed loop of
+the fast implementation records the observations it visits and every SCA iterate of every slot; both
+implementations are then fed those same inputs:
+
+* every SCA iteration: delta*, Psi = J^-1 and the sensing gradient to a few ulps of their scale, and the two
+  SOCPs to Clarabel's accuracy (the same optimal value, both solutions feasible);
+* every slot: the whole Block 2 from the recorded observation, to the tolerance its iteration supports
+  (rhao-mm's line search contracts, faithful RHAO's step does not).
 """
 
-import sys
+import functools
 
 import clarabel
 import numpy as np
@@ -18,8 +26,7 @@ from scipy import sparse
 
 from ocp import Scenario, draw_realisation, model
 from rhao import make_policy, run
-from rhao import policy as policy_module
-from rhao.blocks import SCAResult
+from rhao.blocks import ClarabelTrajectorySOCP, SCAResult, delta_star, sensing_gradient
 
 
 def _delta(q, sc):
@@ -68,7 +75,7 @@ def _socp(w, start, iterate, sc):
         vals += [-unit[0], -unit[1], unit[0], unit[1]]
         b.append(-rhs / (2 * r * np.sqrt(dd)))
     if shortcut:
-        return start + x
+        return start + x, False
     K = len(pairs)
     for n in range(N):                                      # s = (1, x_n) in a second-order cone
         rows += [K + 3 * n + 1, K + 3 * n + 2]
@@ -86,7 +93,7 @@ def _socp(w, start, iterate, sc):
                                     settings)
     sol = solver.solve()
     assert str(sol.status) in ("Solved", "AlmostSolved"), sol.status
-    return start + r * np.array(sol.x).reshape(N, 2)
+    return start + r * np.array(sol.x).reshape(N, 2), True
 
 
 def _reference_sca(socp, j_pred, xi, start, sc, eps, max_iter, line_search=None):
@@ -103,7 +110,7 @@ def _reference_sca(socp, j_pred, xi, start, sc, eps, max_iter, line_search=None)
     rho_path, surrogate, steps, it, stop = [rho], [rho], [], 0, "tolerance"
     while it < max_iter:
         w = _gradient(psi, q, xi, delta, sc)
-        new = np.column_stack([_socp(w[:, :2], start[:, :2], q[:, :2], sc), np.full(len(q), H)])
+        new = np.column_stack([_socp(w[:, :2], start[:, :2], q[:, :2], sc)[0], np.full(len(q), H)])
         it += 1
         if line_search is None:
             surrogate.append(rho_path[-1] - float(np.sum(w * (new - q))))
@@ -150,42 +157,129 @@ def _swarm(n):
     return sc.replace(**{"fleet.n_muav": n, "fleet.n_cuav": -(-n // 2), "fleet.formation_radius": radius})
 
 
-@pytest.mark.parametrize("method", ["rhao", "rhao-mm"])
-@pytest.mark.parametrize(("n", "horizon", "runs"), [(3, 60, (0, 1)), (6, 25, (0,))])
-def test_block2_reproduces_the_per_muav_reference(method, n, horizon, runs, monkeypatch):
+CASES = [("rhao", 3, 60), ("rhao-mm", 3, 60), ("rhao", 6, 25), ("rhao-mm", 6, 25)]
+
+
+@functools.lru_cache(maxsize=None)
+def _recorded(method, n, horizon):
+    """One closed loop of the fast `method` (run 0): the observations it visited, and per slot the inputs
+    (w, start, iterate) of every SOCP its SCA solved."""
     sc = _swarm(n).replace(horizon=horizon)
-    fast = make_policy(method, sc)
-    plans = [run(sc, draw_realisation(sc, 0, r), fast) for r in runs]
-    built = []
-    with monkeypatch.context() as m:
-        m.setattr(policy_module, "sca_trajectory", _reference_sca)
-        m.setattr(clarabel, "DefaultSolver", lambda *a: built.append(1) or _DefaultSolver(*a))
-        slow = make_policy(method, sc)
-        refs = [run(sc, draw_realisation(sc, 0, r), slow) for r in runs]
-    assert len(built) > 10                       # the reference solved SOCPs, not only the shortcut
-    for plan, ref in zip(plans, refs, strict=True):
-        for field in ("muav", "cuav", "delta", "admission", "wpt_power"):
-            np.testing.assert_allclose(getattr(plan, field), getattr(ref, field), rtol=0, atol=1e-12, err_msg=field)
-        assert [s["sca_iterations"] for s in plan.info.slots] == [s["sca_iterations"] for s in ref.info.slots]
-        np.testing.assert_allclose(np.concatenate([s["rho_path"] for s in plan.info.slots]),
-                                   np.concatenate([s["rho_path"] for s in ref.info.slots]), rtol=1e-12, atol=0)
+    policy = make_policy(method, sc)
+    observations, iterations = [], []
+    step, solve = policy.step, policy.socp.solve
+
+    def recording_step(obs):
+        observations.append(obs)
+        iterations.append([])
+        return step(obs)
+
+    def recording_solve(w, start, iterate):
+        iterations[-1].append((w.copy(), start.copy(), iterate.copy()))
+        return solve(w, start, iterate)
+
+    policy.step, policy.socp.solve = recording_step, recording_solve
+    plan = run(sc, draw_realisation(sc, 0, 0), policy)
+    return sc, plan, observations, iterations
+
+
+def _iteration_discrepancies(sc, observations, iterations, gradient=None):
+    """The largest relative differences of the fast physics and SOCP from the reference on the recorded SCA
+    iterates, and how many of the reference's SOCPs reached Clarabel (not the closed-form shortcut)."""
+    gradient = gradient or sensing_gradient
+    socp = ClarabelTrajectorySOCP(sc)
+    r = sc.fleet.v_max_muav * sc.tau
+    worst = dict(delta=0.0, psi=0.0, gradient=0.0, socp_value=0.0, socp_feasibility=0.0)
+    interior = 0
+    for obs, its in zip(observations, iterations, strict=True):
+        for w_xy, start, iterate in its:
+            q = np.column_stack([iterate, np.full(len(iterate), sc.fleet.altitude)])
+            delta = delta_star(q, sc)
+            ref_delta = _delta(q, sc)
+            worst["delta"] = max(worst["delta"], np.abs(delta - ref_delta).max())
+            psi = np.linalg.inv(obs.j_pred + model.measurement_fim(q, obs.xi_pred, delta, sc.radio))
+            ref_psi = _psi(obs.j_pred, q, obs.xi_pred, ref_delta, sc)
+            worst["psi"] = max(worst["psi"], np.abs(psi - ref_psi).max() / np.abs(ref_psi).max())
+            w = gradient(obs.j_pred, q, obs.xi_pred, delta, sc, psi)
+            ref_w = _gradient(ref_psi, q, obs.xi_pred, ref_delta, sc)
+            worst["gradient"] = max(worst["gradient"], np.abs(w - ref_w).max() / np.abs(ref_w).max())
+            # the same SOCP (the recorded gradient) solved by both: the same optimal value of the linear
+            # objective -w.x, in units of its largest possible value, and both solutions feasible
+            fast_xy, _ = socp.solve(w_xy, start, iterate)
+            ref_xy, solved = _socp(w_xy, start, iterate, sc)
+            interior += solved
+            scale = np.abs(w_xy).sum() * r
+            worst["socp_value"] = max(worst["socp_value"],
+                                      abs(np.sum(w_xy * (fast_xy - ref_xy))) / scale)
+            worst["socp_feasibility"] = max(worst["socp_feasibility"],
+                                            _infeasibility(fast_xy, start, iterate, sc),
+                                            _infeasibility(ref_xy, start, iterate, sc))
+    return worst, interior
+
+
+def _infeasibility(xy, start, iterate, sc):
+    """The worst violation of the SOCP's constraints at `xy`, relative to the speed-ball radius (C6a) and to
+    d_safe^2 (the linearised collision rows)."""
+    r = sc.fleet.v_max_muav * sc.tau
+    ball = np.linalg.norm(xy - start, axis=1).max() / r - 1
+    rows = []
+    for i in range(len(xy)):
+        for j in range(i + 1, len(xy)):
+            d = iterate[i] - iterate[j]                  # 2 d.(q_i - q_j) >= d_safe^2 + |d|^2 (eq. coll_lin)
+            rows.append(sc.fleet.d_safe ** 2 + d @ d - 2 * d @ (xy[i] - xy[j]))
+    collision = max(rows, default=-np.inf) / sc.fleet.d_safe ** 2
+    return max(ball, collision, 0.0)
+
+
+# Tolerances.  delta*, Psi and the gradient are the same formulas in another order of operations: a few ulps,
+# amplified by the conditioning of the 6x6 inverse.  Both SOCPs stop at Clarabel's default tolerances (1e-8,
+# relative): their optimal values agree to about that, in units of sum |w| r.
+ITERATION_TOL = dict(delta=1e-14, psi=1e-12, gradient=1e-12, socp_value=1e-7, socp_feasibility=1e-7)
+
+
+@pytest.mark.parametrize(("method", "n", "horizon"), CASES)
+def test_every_sca_iteration_matches_the_per_muav_reference_on_the_same_inputs(method, n, horizon):
+    sc, plan, observations, iterations = _recorded(method, n, horizon)
+    worst, interior = _iteration_discrepancies(sc, observations, iterations)
+    assert interior > 10                         # the reference solved SOCPs, not only the shortcut
+    for key, tol in ITERATION_TOL.items():
+        assert worst[key] <= tol, (key, worst[key])
     if horizon >= 60:
-        assert any(p.wpt_power.any() for p in plans)      # Blocks 3 and 4 took part
+        assert plan.wpt_power.any()              # Blocks 3 and 4 took part
 
 
-_DefaultSolver = clarabel.DefaultSolver
+def test_the_iteration_check_catches_a_gradient_wrong_in_the_sixth_digit():
+    """The comparison can fail: a sensing gradient off by a relative 1e-6 in one MUAV's x component."""
+    sc, _, observations, iterations = _recorded("rhao", 3, 60)
+
+    def wrong(*args):
+        w = sensing_gradient(*args)
+        w[0, 0] *= 1 + 1e-6
+        return w
+
+    worst, _ = _iteration_discrepancies(sc, observations[:10], iterations[:10], gradient=wrong)
+    assert worst["gradient"] > ITERATION_TOL["gradient"]
 
 
-def test_the_comparison_detects_one_rounding_step(monkeypatch):
-    """The comparison can fail: one ulp in the prediction FIM the reference sees changes RHAO's plan."""
-    sc = Scenario().replace(horizon=30)
-    plan = run(sc, draw_realisation(sc, 0, 0), make_policy("rhao", sc))
+# Whole slots from the recorded observations.  rhao-mm's Armijo steps contract: its slots agree to well under a
+# millimetre (measured: 3e-8 m at N = 3, 1.5e-5 m at N = 6).  Faithful RHAO's full steps do not: two solves of the
+# same SOCP to Clarabel's accuracy move its final iterate by up to 6e-5 m at N = 3 and 4 cm at N = 6, and its rho
+# by up to 3e-4 relative.
+SLOT_TOL = {"rhao-mm": dict(position=1e-3, rho=1e-7), "rhao": dict(position=0.5, rho=1e-2)}
 
-    def nudged(j_pred, q, xi, delta, sc_, psi=_psi):
-        return psi(np.nextafter(j_pred, np.inf), q, xi, delta, sc_)
 
-    with monkeypatch.context() as m:
-        m.setattr(sys.modules[__name__], "_psi", nudged)
-        m.setattr(policy_module, "sca_trajectory", _reference_sca)
-        ref = run(sc, draw_realisation(sc, 0, 0), make_policy("rhao", sc))
-    assert np.abs(plan.muav - ref.muav).max() > 1e-12
+@pytest.mark.parametrize(("method", "n", "horizon"), CASES)
+def test_every_slot_of_block2_matches_the_reference_from_the_same_observation(method, n, horizon):
+    sc, _, observations, _ = _recorded(method, n, horizon)
+    policy = make_policy(method, sc)
+    s = policy.settings
+    tol = SLOT_TOL[method]
+    for obs in observations:
+        fast, _ = policy.trajectory(obs)
+        ref = _reference_sca(None, obs.j_pred, obs.xi_pred, obs.muav, sc, s.eps, s.max_iter,
+                             s.armijo if s.line_search else None)
+        assert np.abs(fast.positions - ref.positions).max() <= tol["position"], obs.t
+        assert fast.rho_path[-1] == pytest.approx(ref.rho_path[-1], rel=tol["rho"]), obs.t
+        np.testing.assert_allclose(fast.delta, delta_star(fast.positions, sc), rtol=0, atol=0)
+        if s.line_search:
+            assert fast.monotone and ref.monotone, obs.t
