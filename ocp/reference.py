@@ -99,7 +99,8 @@ def diverse_starts(sc: Scenario, path: np.ndarray, horizon: int, count: int) -> 
     each at rotations 0, 1/2, 1/4 and 3/4 of the spacing from the initial bearing of MUAV 0 (beyond 12
     starts the sequence repeats at offsets of 1/24 of the spacing).  MUAVs are matched to bearings by
     `linear_sum_assignment` on the angular distance from their initial bearings (so their paths do not
-    cross), in whole nanoradians so that tied assignments are broken alike on every CPU; each plan's ring radius minimises its own mean rho on `path`.  Deterministic: the same
+    cross), in whole nanoradians so that tied assignments are broken alike on every CPU; each plan's ring
+    radius minimises its own mean rho on `path`.  Deterministic: the same
     (scenario, path, count) give the same plans.
 
     Parameters

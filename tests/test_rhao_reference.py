@@ -160,7 +160,7 @@ def _swarm(n):
 CASES = [("rhao", 3, 60), ("rhao-mm", 3, 60), ("rhao", 6, 25), ("rhao-mm", 6, 25)]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _recorded(method, n, horizon):
     """One closed loop of the fast `method` (run 0): the observations it visited, and per slot the inputs
     (w, start, iterate) of every SOCP its SCA solved."""
