@@ -4,16 +4,21 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: test test-all compare lint mutate clean
+.PHONY: test test-perturbed test-all compare lint mutate clean
 
-$(BIN)/.installed: pyproject.toml
+# constraints.txt pins every package to the versions that wrote results/ (docs/testing.md)
+$(BIN)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[test]'
 	touch $@
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest
+
+# the suite with every closed loop run as replica r + 1 (perturbed by 1e-12): what CI runs after `make test`
+test-perturbed: $(BIN)/.installed
+	$(BIN)/python -m pytest --replica-offset 1
 
 test-all: $(BIN)/.installed
 	$(BIN)/python -m pytest -m ''
@@ -26,7 +31,7 @@ lint: $(BIN)/.installed
 # restricts it to the mutants of one module (any mutmut name glob); `mutmut results` lists the survivors.
 MODULES ?=
 mutate: $(BIN)/.installed
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
 	nice -n 10 $(BIN)/mutmut run --max-children 1 $(MODULES)
 	$(BIN)/mutmut export-cicd-stats
 
