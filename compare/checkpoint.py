@@ -37,6 +37,7 @@ import pandas as pd
 
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_from_dict, scenario_to_dict
+from rhao.simulate import replica_offset
 
 from . import tomlio
 from .engine import FolderLock, UsageError, write_csv
@@ -46,7 +47,7 @@ SUFFIX = ".partial"
 FORMAT = 4
 MANIFEST = "checkpoint.json"
 SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
-            "ocp_starts", "ocp_gap_tol")
+            "ocp_starts", "ocp_gap_tol", "replicas")
 RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing", "constraints")
 # pandas >= 3 parses floats exactly by default (and deprecates the option); before, round_trip is needed
 _EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
@@ -75,7 +76,8 @@ def task_fingerprint(task: Task, **extra) -> str:
     doc = {"scenario": scenario_to_dict(task.scenario), "seed": task.seed, "run": task.run,
            "methods": list(task.methods), "ocp": task.ocp, "information": task.information,
            "ocp_time_limit": task.ocp_time_limit, "ocp_max_iter": task.ocp_max_iter, "bound": task.bound,
-           "ocp_starts": task.ocp_starts, "ocp_gap_tol": task.ocp_gap_tol, **extra}
+           "ocp_starts": task.ocp_starts, "ocp_gap_tol": task.ocp_gap_tol, "replicas": task.replicas,
+           "replica_offset": replica_offset(), **extra}
     return sha256(json.dumps(doc, sort_keys=True, default=repr).encode())
 
 

@@ -201,7 +201,7 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
         prog="compare", unit="run", out=out, tasks=tasks, key=lambda t: t.run,
         function=lambda: experiment.run_task, create=create, save=checkpoint.save_run, load=checkpoint.load_runs,
         write=lambda folder, results, wall, executor: write_outputs(folder, sc, args, results, command, wall, executor),
-        describe=lambda res: f"run {res.run}: {', '.join(res.runs['method'])}", name=lambda r: f"run {r}",
+        describe=lambda res: f"run {res.run}", name=lambda r: f"run {r}",
         jobs=args.jobs, scheduler=args.scheduler, worker_timeout=args.worker_timeout, quiet=args.quiet)
     code, written = runner.run_job(job, store, signals)
     if code == 0 and not args.quiet:

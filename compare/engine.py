@@ -114,6 +114,29 @@ def package_versions(names=VERSIONED) -> dict[str, str]:
     return out
 
 
+def numerics_record() -> dict[str, str]:
+    """The arithmetic this process computes with, which decides the last bits of every number: numpy's SIMD
+    extensions in use (its baseline and the dispatch targets this CPU enables, less any switched off with
+    NPY_DISABLE_CPU_FEATURES), each loaded BLAS with its kernel set (OpenBLAS picks one per CPU, or
+    OPENBLAS_CORETYPE), the machine, and the replica offset of every closed loop (`rhao.simulate.replica_offset`)."""
+    import platform
+
+    import threadpoolctl
+
+    try:
+        from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __cpu_features__
+        simd = ", ".join(f for f in [*__cpu_baseline__, *__cpu_dispatch__] if __cpu_features__.get(f)) or "none"
+    except ImportError:                          # another numpy layout: say so rather than guess
+        simd = "unknown"
+    blas = "; ".join(f"{Path(i['filepath']).parent.name.removesuffix('.libs')}: {i['internal_api']} {i['version']} "
+                     f"{i.get('architecture') or ''}".strip()
+                     for i in threadpoolctl.threadpool_info() if i.get("user_api") == "blas") or "none found"
+    from rhao.simulate import replica_offset
+
+    return {"numpy_simd": simd, "blas": blas, "machine": f"{platform.machine()} {platform.system()}",
+            "replica_offset": replica_offset()}
+
+
 # what a result depends on: the packages' code and the project file (`:/` = from the top of the checkout)
 _CODE_PATHS = [":/ocp", ":/rhao", ":/compare", ":/pyproject.toml"]
 
@@ -175,9 +198,10 @@ def experiment_record(args, executor: dict | None = None) -> dict:
     sweep's outputs, and the executor that ran them (`Backend.record`), if given."""
     return {"methods": list(args.methods), "ocp": args.ocp, "information": args.information,
             "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
-            "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol, "code_version": code_version(),
+            "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol, "replicas": args.replicas,
+            "code_version": code_version(),
             "git_commit": git_commit(),
-            **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()},
+            **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}, **numerics_record(),
             **(executor or {})}
 
 

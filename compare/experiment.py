@@ -41,6 +41,9 @@ OCP_CHOICES = ("both", "relaxed", "fixed", "none")
 # --ocp-gap-tol: a multi-start stops once a feasible plan is within this fraction above the run's certified
 # lower bound (`ocp.reference.solve_references`); then any start left could lower it by at most that fraction
 DEFAULT_GAP_TOL = 0.02
+# --replicas: closed-loop trajectories per realisation (`Realisation.initial_estimate`); 4 keeps `make compare`
+# near a minute on 2 cores and gives 40 trajectories per method for the rates' intervals (docs/outputs.md)
+DEFAULT_REPLICAS = 4
 
 
 @dataclass(frozen=True)
@@ -57,13 +60,14 @@ class Task:
     bound: bool = True
     ocp_starts: int = DEFAULT_STARTS
     ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound
+    replicas: int = DEFAULT_REPLICAS              # closed-loop trajectories per realisation (replica 0: unperturbed)
     cache: bool = True                            # disk cache of built NLPs (`ocp.solver_cache`); no effect on results
 
 
 def task_of(args, sc: Scenario, run: int) -> Task:
     """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
     return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
-                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, cache=args.cache)
+                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas, cache=args.cache)
 
 
 @dataclass
@@ -95,6 +99,12 @@ def _fault(exc: Exception) -> str:
 def run_task(task: Task) -> RunResult:
     """Run every method of `task` on its realisation and score each plan with the one evaluator.
 
+    Each closed-loop method flies ``task.replicas`` trajectories, replica k starting its estimator at
+    `Realisation.initial_estimate(k)`; ``runs`` and ``constraints`` hold a row per replica, the trajectory and
+    per-slot tables replica 0's.  The reference and the bound are the realisation's, shared by every replica: the
+    reference starts from replica 0's RHAO plan (and the best feasible replica-0 plan's schedule), and its rows
+    carry replica 0.
+
     A method that raises (a bug, a solver crash, a plan the evaluator rejects) does not stop the run:
     its row in ``runs.csv`` has status ``error: <type>: <message>``, no scores and ``feasible = False``,
     and the other methods are scored as usual.  The OCP needs RHAO's plan, so it shares RHAO's error.
@@ -114,6 +124,7 @@ def _run_task(task: Task) -> RunResult:
     real = draw_realisation(sc, task.seed, task.run)
     plans, times, errors = {}, {}, {}
     needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
+    shown = set(needed)
     modes = ocp_modes(task.ocp)
     # the bound first: it tells the reference's multi-starts when a plan is good enough to stop
     bound = _bound_columns(sc, real) if task.bound else \
@@ -123,13 +134,19 @@ def _run_task(task: Task) -> RunResult:
     good_enough = bound["lower_bound"] * (1 + task.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
     if modes and "rhao" not in needed:
         needed["rhao"] = "rhao"                   # the OCP's warm start and fixed admission come from RHAO
+    replicas = {}                                 # (name, replica >= 1) -> plan or error
     for name, method in needed.items():
         t0 = time.perf_counter()
         try:
             plans[name] = run_policy(sc, real, _policy(method, sc))
         except Exception as exc:
             errors[name] = _fault(exc)
-        times[name] = time.perf_counter() - t0
+        for k in range(1, task.replicas if name in shown else 1):
+            try:
+                replicas[name, k] = run_policy(sc, real, _policy(method, sc), replica=k)
+            except Exception as exc:
+                replicas[name, k] = _fault(exc)
+        times[name] = (time.perf_counter() - t0) / (task.replicas if name in shown else 1)
     if modes:
         names = [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes)
         if "rhao" in errors:
@@ -149,22 +166,26 @@ def _run_task(task: Task) -> RunResult:
                     plans[name] = plan
                     times[name] = plan.info.wall_time
     traj, slots, rows, checks = [], [], [], []
-    shown = {method_name(m) for m in task.methods}
     wanted = [n for n in [*plans, *errors] if n in shown or n.startswith("ocp-")]
     for name in dict.fromkeys(wanted):
-        if name in plans:
-            try:
-                m = evaluate(plans[name], real.target_positions, sc)
-            except Exception as exc:
-                errors[name] = _fault(exc)
-            else:
-                traj.append(trajectory_rows(name, task.run, plans[name], m, real.target_positions))
-                slots.append(per_slot_rows(name, task.run, m))
-                rows.append(run_row(name, task.run, plans[name], m, sc))
-                checks.append(constraint_rows(name, task.run, m))
-                continue
-        rows.append(error_row(name, task.run, errors[name]))
+        trajectories = [(0, plans.get(name, errors.get(name)))]
+        trajectories += [(k, replicas[name, k]) for k in range(1, task.replicas) if (name, k) in replicas]
+        for k, plan in trajectories:
+            if isinstance(plan, Plan):
+                try:
+                    m = evaluate(plan, real.target_positions, sc)
+                except Exception as exc:
+                    plan = _fault(exc)
+                else:
+                    if k == 0:
+                        traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
+                        slots.append(per_slot_rows(name, task.run, m))
+                    rows.append(run_row(name, task.run, plan, m, sc) | {"replica": k})
+                    checks.append(constraint_rows(name, task.run, m, k))
+                    continue
+            rows.append(error_row(name, task.run, plan) | {"replica": k})
     runs = pd.DataFrame(rows)
+    runs.insert(2, "replica", runs.pop("replica"))
     for col, value in bound.items():
         runs[col] = value
     timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}

@@ -15,15 +15,16 @@ from pathlib import Path
 from ocp import Scenario, load_scenario
 from ocp.reference import DEFAULT_STARTS
 from rhao import method_name
-from rhao.simulate import METHOD_NAMES
+from rhao.simulate import METHOD_NAMES, replica_offset
 
 from . import validate
 from .engine import CLUSTER_HINT, UsageError, check_scheduler
-from .experiment import BASELINES, DEFAULT_GAP_TOL, OCP_CHOICES
+from .experiment import BASELINES, DEFAULT_GAP_TOL, DEFAULT_REPLICAS, OCP_CHOICES
 
 INFORMATION = ("clairvoyant", "nominal")
 MAX_WORKER_TIMEOUT = 7 * 86400.0                 # s: a batch queue may take days; beyond, a typo
 MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
+MAX_REPLICAS = 1000                                # a typo guard: each replica is one closed loop per method and run
 
 
 # options that may differ between a comparison or sweep and its resumption (none of them changes a result):
@@ -75,6 +76,10 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--ocp-gap-tol", type=float, default=DEFAULT_GAP_TOL, metavar="TOL",
                    help="stop the reference's multi-starts once a feasible plan is within this fraction above the "
                         "run's certified lower bound (0: solve every start; without --bound every start is solved)")
+    p.add_argument("--replicas", type=int, default=DEFAULT_REPLICAS, metavar="R",
+                   help="closed-loop trajectories per run and method: replica k >= 1 starts the estimator perturbed "
+                        "by a relative 1e-12, so the spread says how much of a trajectory is chance; the reference "
+                        "and the bound are shared")
     p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
                    help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
                         "bracket (default: on)")
@@ -115,6 +120,12 @@ def check(args) -> Scenario:
     check_executor(args)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
+    if not 1 <= args.replicas <= MAX_REPLICAS:
+        raise UsageError(f"--replicas = {args.replicas}: allowed an integer from 1 to {MAX_REPLICAS}")
+    try:
+        replica_offset()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if not 0 <= args.ocp_gap_tol < math.inf:
         raise UsageError(f"--ocp-gap-tol = {args.ocp_gap_tol}: allowed a finite number >= 0 (a fraction of the bound)")
     methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)

@@ -23,7 +23,7 @@ from matplotlib.lines import Line2D
 
 from ocp import Scenario
 
-from .tables import mean_ci
+from .statistics import mean_ci
 
 STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
          "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"),
@@ -92,13 +92,13 @@ def references(runs: pd.DataFrame) -> tuple[pd.Series, bool]:
 
 
 def _gaps(runs: pd.DataFrame) -> pd.Series:
-    """Per row of runs: mean_rho over its run's reference (or best method) - 1."""
+    """Per row of runs: mean_rho over its run's reference (or, without one, its best trajectory) - 1."""
     ref, is_ocp = references(runs)
     if is_ocp and "gap" in runs:
         return runs["gap"].astype(float)
-    best = runs[["run", "method", "mean_rho"]].merge(ref.rename("ref").reset_index(), on="run")
-    best = best[best["method"] == best["ref"]].set_index("run")["mean_rho"]
-    return runs["mean_rho"] / runs["run"].map(best) - 1
+    rho = runs["mean_rho"].astype(float)
+    best = rho.where(np.isfinite(rho)).groupby(runs["run"]).transform("min")
+    return rho / best.where(runs["run"].isin(ref.index)) - 1
 
 
 def tiers(runs: pd.DataFrame, order: list[str] | None = None) -> list[tuple[str, list[str]]]:
@@ -204,10 +204,12 @@ def pos_bound_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str
 # ---------------------------------------------------------------------------------------------
 
 def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
-    """``gap.png``: per method and run, the bracket of the true gap to the optimum of (P): from the gap to
-    the reference (dot; the optimum is at most the reference) up to the gap to the certified lower bound
-    (triangle; the optimum is at least the bound), in %.  One panel per `tiers` group, each with its own
-    axis; the tick labels give the mean bracket.  Without a bound only the dots are drawn."""
+    """``gap.png``: per method and trajectory (run, replica), the bracket of the true gap to the optimum of (P):
+    from the gap to the reference (dot; the optimum is at most the reference) up to the gap to the certified
+    lower bound (triangle; the optimum is at least the bound), in %.  A gap to the optimum exists only for a
+    feasible plan: an infeasible trajectory is a hollow grey circle at its mean rho over the reference, without
+    a bracket, and left out of the mean bracket of the tick label, which counts it.  One panel per `tiers`
+    group, each with its own axis.  Without a bound only the dots are drawn."""
     ref, is_ocp = references(runs)
     panels = tiers(runs, order) if is_ocp else []
     fig = Figure(figsize=(max(6.0, 1.25 * sum(len(m) for _, m in panels) + 2.5), 4.8))
@@ -224,18 +226,24 @@ def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
         ticks = []
         for i, m in enumerate(methods):
             g = runs[runs["method"] == m]
+            ok = g["feasible"].astype(bool).to_numpy()
             lo = 100 * g["gap"].to_numpy(float)
             hi = 100 * g["gap_to_bound"].to_numpy(float) if has_bound else np.full(len(g), np.nan)
+            lo, hi = _finite(lo), _finite(hi)
             x = i + rng.uniform(-0.18, 0.18, len(g))
             colour = _style(m, palette)[0]
-            ax.vlines(x, lo, hi, color=colour, lw=1.3, alpha=0.75, gid=f"{m}:bracket")
-            ax.plot(x, lo, "o", ms=4, color=colour, ls="none", gid=f"{m}:gap", zorder=3)
+            ax.vlines(x[ok], lo[ok], hi[ok], color=colour, lw=1.3, alpha=0.75, gid=f"{m}:bracket")
+            ax.plot(x[ok], lo[ok], "o", ms=4, color=colour, ls="none", gid=f"{m}:gap", zorder=3)
             if has_bound:
-                ax.plot(x, hi, "v", ms=5, mfc="none", mec=colour, ls="none", gid=f"{m}:gap_to_bound", zorder=3)
-            bracket = _pct(np.nanmean(g["gap"]))
-            if has_bound:
-                bracket = f"[{_num(100 * np.nanmean(g['gap']))}, {_pct(np.nanmean(g['gap_to_bound']))}]"
-            ticks.append(f"{m}\n{bracket}")
+                ax.plot(x[ok], hi[ok], "v", ms=5, mfc="none", mec=colour, ls="none", gid=f"{m}:gap_to_bound",
+                        zorder=3)
+            if (~ok).any():
+                ax.plot(x[~ok], lo[~ok], "o", ms=4, mfc="none", mec="0.55", ls="none", gid=f"{m}:infeasible",
+                        zorder=2)
+            bracket = _pct(np.nanmean(lo[ok]) / 100) if ok.any() else "no feasible plan"
+            if has_bound and ok.any():
+                bracket = f"[{_num(np.nanmean(lo[ok]))}, {_pct(np.nanmean(hi[ok]) / 100)}]"
+            ticks.append(f"{m}\n{bracket}" + (f"\n{int((~ok).sum())}/{len(ok)} infeasible" if (~ok).any() else ""))
         ax.set_xticks(range(len(methods)), ticks, fontsize=8)
         ax.set_xlim(-0.6, len(methods) - 0.4)
         if tier == "far":
@@ -250,10 +258,72 @@ def gap_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
     if has_bound:
         handles.append(Line2D([], [], marker="v", mfc="none", mec="0.3", ls="none",
                               label="gap to the certified lower bound (the true gap is at most this)"))
-    fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=8, frameon=False)
-    fig.suptitle("Each run's true gap lies on its bar: [gap to reference, gap to bound]; "
-                 "tick labels: mean over runs", fontsize=10)
+    if not runs["feasible"].astype(bool).all():
+        handles.append(Line2D([], [], marker="o", mfc="none", mec="0.55", ls="none",
+                              label="infeasible plan: mean rho / reference - 1, no gap to the optimum"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.suptitle("Each feasible trajectory's true gap lies on its bar: [gap to reference, gap to bound]; "
+                 "tick labels: mean over feasible trajectories", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def _finite(values: np.ndarray, limit: float = 1e12) -> np.ndarray:
+    """`values` with non-finite entries as NaN (not drawn) and the rest clipped to +-`limit` (a plan with a
+    huge score must not make an axis unrepresentable)."""
+    v = np.asarray(values, dtype=float)
+    return np.where(np.isfinite(v), np.clip(v, -limit, limit), np.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# replicas.png
+# ---------------------------------------------------------------------------------------------
+
+SPREAD_FLOOR = 1e-17      # a spread of exactly 0 is drawn here on the log axis (below one ulp of a relative change)
+
+
+def replica_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
+    """``replicas.png``: how much of each closed-loop method's trajectory is chance.  Per method and run, the
+    spread (max - min) / mean of mean rho across the run's replicas, whose estimators start a relative 1e-12
+    apart, on a log axis: a method at about 1e-12 or below forgets the perturbation, one far above it is chaotic
+    (another CPU's last bits draw another trajectory).  Tick labels: the median spread and the runs whose
+    replicas disagree on feasibility."""
+    from ocp.realisation import REPLICA_PERTURBATION
+
+    from .statistics import replica_spread
+
+    closed = [m for m in _methods(runs, order) if not m.startswith("ocp-")]
+    fig = Figure(figsize=(max(6.0, 0.95 * len(closed) + 2.0), 4.4))
+    ax = fig.add_subplot()
+    replicas = int(runs.groupby(["method", "run"]).size().max()) if len(runs) else 0
+    if replicas < 2 or not closed:
+        ax.text(0.5, 0.5, "one replica per run (--replicas 1): no spread to draw", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    palette = _palette(runs, order)
+    ticks = []
+    for i, m in enumerate(closed):
+        g = runs[runs["method"] == m]
+        spread = replica_spread(g["mean_rho"].to_numpy(float), g["run"].to_numpy())
+        shown = np.where(spread > 0, spread, SPREAD_FLOOR)
+        x = i + np.linspace(-0.2, 0.2, len(shown)) if len(shown) > 1 else np.array([float(i)])
+        ax.plot(x, shown, "o", ms=4, color=_style(m, palette)[0], ls="none", gid=f"{m}:spread")
+        flips = int(g.groupby("run")["feasible"].agg(lambda f: f.astype(bool).nunique() > 1).sum())
+        median = np.nanmedian(spread) if np.isfinite(spread).any() else np.nan
+        ticks.append(f"{m}\n{_pct(median)}" + (f"\n{flips} flip" + "s" * (flips != 1) if flips else ""))
+    ax.set_yscale("log")
+    ax.axhline(REPLICA_PERTURBATION, color="0.4", lw=0.8, ls="--")
+    ax.text(len(closed) - 0.45, REPLICA_PERTURBATION, " the perturbation", va="bottom", ha="right", fontsize=8,
+            color="0.3")
+    ax.axhline(SPREAD_FLOOR, color="0.75", lw=0.6)
+    ax.set_xticks(range(len(closed)), ticks, fontsize=8)
+    ax.set_xlim(-0.6, len(closed) - 0.4)
+    ax.set_ylabel("spread of mean rho across replicas [relative]")
+    ax.grid(True, axis="y", which="major", alpha=0.3)
+    ax.set_title(f"How much of each trajectory is chance: {replicas} replicas per run, their estimators started a "
+                 f"relative {REPLICA_PERTURBATION:g} apart\n(bottom line: no spread at all; tick labels: median "
+                 "spread over runs, runs whose feasibility flips)", fontsize=9)
+    fig.tight_layout()
     return fig
 
 
@@ -506,12 +576,14 @@ DPI = {"paths.png": 110}
 
 def figures(per_slot: pd.DataFrame, runs: pd.DataFrame, trajectories: pd.DataFrame, sc: Scenario,
             order: list[str] | None = None, windows: dict[str, int] | None = None) -> dict[str, Figure]:
-    """The figures of one comparison by file name: rho.png, pos_bound.png, battery.png, gap.png, paths.png
+    """The figures of one comparison by file name: rho.png, pos_bound.png, battery.png, gap.png, replicas.png,
+    paths.png
     (run: the lowest run number) and, with `windows` (mpc-W method -> W), gap_vs_window.png."""
     out = {"rho.png": rho_figure(per_slot, runs, order),
            "pos_bound.png": pos_bound_figure(per_slot, runs, order),
            "battery.png": battery_figure(per_slot, sc, order),
            "gap.png": gap_figure(runs, order),
+           "replicas.png": replica_figure(runs, order),
            "paths.png": paths_figure(trajectories, sc, int(runs["run"].min()), order)}
     if windows:
         out["gap_vs_window.png"] = window_figure(runs, windows)

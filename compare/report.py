@@ -40,19 +40,34 @@ def _ci(row, col, scale=1.0, spec=".3g"):
     return f"{_fmt(scale * m, spec)} [{_fmt(scale * lo, spec)}, {_fmt(scale * hi, spec)}]"
 
 
+def rate_text(row, name: str) -> str:
+    """``k/n [lo, hi] %``: a rate over trajectories with its exact interval, in per cent."""
+    k, n = int(row[f"{name}_trajectories"]), int(row["trajectories"])
+    lo, hi = row[f"{name}_rate_ci_low"], row[f"{name}_rate_ci_high"]
+    return f"{k}/{n}" + (f" [{100 * lo:.3g}, {100 * hi:.3g}] %" if np.isfinite(lo) and np.isfinite(hi) else "")
+
+
 def summary_markdown(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
     wall = timing.groupby("method")["wall_time"].mean()
     lines = ["| method | mean rho [m^2] (95 % CI) | gap to reference [%] (95 % CI) | gap to bound [%] (95 % CI) | "
              "excess over reference [m^2] | excess over bound [m^2] | position bound [m] | "
-             "ratio to RHAO | lowest MUAV battery [kJ] | feasible runs | wall time / run [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ratio to RHAO | lowest MUAV battery [kJ] | feasible trajectories (95 % CI) | "
+             "ran dry (95 % CI) | replica spread [%] | wall time / trajectory [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in summary.iterrows():
         lines.append(f"| {r['method']} | {_ci(r, 'mean_rho')} | {_ci(r, 'gap', 100, '.3g')} | "
                      f"{_ci(r, 'gap_to_bound', 100, '.3g')} | {_ci(r, 'excess')} | {_ci(r, 'excess_to_bound')} | "
                      f"{_ci(r, 'mean_pos_bound')} | {_fmt(r['ratio_to_rhao'])} | "
-                     f"{_fmt(r['min_muav_battery'] / 1e3, '.2f')} | {r['feasible_runs']}/{r['runs']} | "
-                     f"{_fmt(wall.get(r['method'], np.nan), '.3g')} |")
+                     f"{_fmt(r['min_muav_battery'] / 1e3, '.2f')} | {rate_text(r, 'feasible')} | "
+                     f"{rate_text(r, 'dry')} | {spread_text(r)} | {_fmt(wall.get(r['method'], np.nan), '.3g')} |")
     return "\n".join(lines)
+
+
+def spread_text(row) -> str:
+    """The replica spread of a method's mean rho in per cent: median and largest over runs."""
+    if not np.isfinite(row["replica_spread"]):
+        return ""
+    return f"{_fmt(100 * row['replica_spread'], '.2g')} (max {_fmt(100 * row['replica_spread_max'], '.2g')})"
 
 
 def paper_markdown(summary: pd.DataFrame) -> str:
@@ -102,6 +117,12 @@ def _runs_text(runs) -> str:
     return ", ".join(map(str, runs))
 
 
+def _trajectory(r) -> str:
+    """``run 3`` or, for a replica k >= 1, ``run 3/2``."""
+    k = getattr(r, "replica", 0)
+    return f"run {r.run}" + (f"/{int(k)}" if not pd.isna(k) and int(k) else "")
+
+
 def _violated(constraints: pd.DataFrame, method: str, run: int) -> list[str]:
     g = constraints[(constraints["method"] == method) & (constraints["run"] == run)
                     & (constraints["violated_slots"] > 0)]
@@ -109,8 +130,9 @@ def _violated(constraints: pd.DataFrame, method: str, run: int) -> list[str]:
 
 
 def feasibility_markdown(runs: pd.DataFrame, constraints: pd.DataFrame, order: list[str]) -> str:
-    """Per method: infeasible runs and why, who ran dry when, SOCP fallbacks, unusual solver statuses."""
-    lines = ["| method | infeasible runs | violated constraints: runs | first MUAV to run dry | "
+    """Per method: infeasible trajectories and why, who ran dry when, SOCP fallbacks, unusual solver statuses
+    (a trajectory is ``run r`` for replica 0 and ``run r/k`` for replica k)."""
+    lines = ["| method | infeasible trajectories | violated constraints: runs | first MUAV to run dry | "
              "SOCP failures (safe action) | solver status: runs |", "|---|---|---|---|---|---|"]
     for method in order:
         g = runs[runs["method"] == method]
@@ -121,7 +143,7 @@ def feasibility_markdown(runs: pd.DataFrame, constraints: pd.DataFrame, order: l
                              & constraints["run"].isin(bad["run"])]
         reasons = {c: list(v) for c, v in broken.groupby("constraint", sort=False)["run"]}
         reason = "; ".join(f"{c} ({CONSTRAINT_NAMES.get(c, c)}): {_runs_text(v)}" for c, v in reasons.items())
-        dry = "; ".join(f"run {r.run}: muav {r.depleted_muav} slot {r.depletion_slot}" for r in g.itertuples()
+        dry = "; ".join(f"{_trajectory(r)}: muav {r.depleted_muav} slot {r.depletion_slot}" for r in g.itertuples()
                         if not pd.isna(r.depleted_muav))
         socp = int(g["socp_failures"].sum()) if "socp_failures" in g else 0
         statuses: dict[str, list[int]] = {}
@@ -132,6 +154,11 @@ def feasibility_markdown(runs: pd.DataFrame, constraints: pd.DataFrame, order: l
         status = "; ".join(f"{k}: {_runs_text(v)}" for k, v in statuses.items())
         lines.append(f"| {method} | {len(bad)}/{len(g)} | {reason} | {dry} | {socp or ''} | {status} |")
     return "\n".join(lines)
+
+
+def _replicas(runs: pd.DataFrame) -> str:
+    k = int(runs["replica"].max()) + 1 if "replica" in runs and len(runs) else 1
+    return f"{k} replica" + "s" * (k != 1)
 
 
 def report_markdown(sc: Scenario, tables: dict[str, pd.DataFrame], command: str, wall: float,
@@ -147,7 +174,7 @@ def report_markdown(sc: Scenario, tables: dict[str, pd.DataFrame], command: str,
         notes.append(f"**Scenario infeasible (C1, uplink rate):** {unreachable}.")
     if len(flagged):
         notes.append("**Reference beaten:** " + ", ".join(
-            f"{r.method} on run {r.run} (gap {100 * r.gap:.3g} %, "
+            f"{r.method} on {_trajectory(r)} (gap {100 * r.gap:.3g} %, "
             + ("feasible" if r.feasible else "infeasible: " + ", ".join(_violated(tables["constraints"], r.method,
                                                                                   r.run)))
             + f"; reference {r.reference})"
@@ -192,10 +219,17 @@ of (P) on each run:
   dual objective (status `Solved`, residuals 1e-6, gap 1e-7), so the optimum is at least the bound.
 
 A method's true gap to the optimum therefore lies in the bracket [gap to reference, gap to bound], with
-gap = mean_rho / reference - 1 and gap to bound = mean_rho / lower_bound - 1.  The excesses are the same
-brackets in absolute terms (mean_rho - reference, mean_rho - lower bound, m^2): slot 1, about half of the
-reference's mean rho at T = 60 and nearly the same for every method, inflates the denominator of a relative
-gap but not an excess.
+gap = mean_rho / reference - 1 and gap to bound = mean_rho / lower_bound - 1.  A gap to the optimum exists only
+for a feasible plan: the gaps are means over feasible trajectories, the infeasible ones counted beside them.
+The excesses are the same brackets in absolute terms (mean_rho - reference, mean_rho - lower bound, m^2): slot 1,
+about half of the reference's mean rho at T = 60 and nearly the same for every method, inflates the denominator
+of a relative gap but not an excess.
+
+Each closed-loop method flies {_replicas(runs)} per run, its estimator started a relative 1e-12 apart (replica 0
+unperturbed); the reference and the bound are the run's.  Where a method's closed loop is chaotic, the replicas
+differ as two CPUs' last bits would make them differ (replica spread; replicas.png), so every mean and rate
+below is over trajectories, with a 95 % interval that resamples runs and, nested, their replicas (rates: exact
+Clopper-Pearson intervals over trajectories).
 
 {summary_markdown(summary, timing)}
 
@@ -207,8 +241,9 @@ Per run, the bracket of the optimum itself (reference slack = reference / lower 
 
 ## Feasibility, faults and solver statuses
 
-A plan is feasible when every residual of C1-C8 is at most 1e-6 (`ocp.evaluate`).  Each infeasible run is
-listed under every constraint it breaks; "run dry" is the first (slot, MUAV) with a negative charge.
+A plan is feasible when every residual of C1-C8 is at most 1e-6 (`ocp.evaluate`).  Each run with an infeasible
+trajectory is listed under every constraint it breaks; "run dry" is the first (slot, MUAV) with a negative
+charge, per trajectory (run r/k is replica k of run r).
 
 {feasibility_markdown(runs, tables["constraints"], order)}
 
@@ -226,6 +261,8 @@ listed under every constraint it breaks; "run dry" is the first (slot, MUAV) wit
 
 ![gap per method](gap.png)
 
+![spread across replicas](replicas.png)
+
 ![paths in run 0](paths.png)
 
 ## Files
@@ -240,11 +277,14 @@ type, unit and meaning (SI units; gaps as fractions).
 def terminal_summary(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
     wall = timing.groupby("method")["wall_time"].mean()
     head = f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'to bound %':>10s} {'pos [m]':>8s} " \
-           f"{'min B [kJ]':>10s} {'feasible':>8s} {'s/run':>7s}"
+           f"{'min B [kJ]':>10s} {'feasible':>9s} {'dry':>7s} {'spread %':>9s} {'s/traj':>7s}"
     lines = [head, "-" * len(head)]
     for _, r in summary.iterrows():
         lines.append(f"{r['method']:16s} {_fmt(r['mean_rho']):>10s} {_fmt(100 * r['gap']):>10s} "
                      f"{_fmt(100 * r['gap_to_bound']):>10s} "
                      f"{_fmt(r['mean_pos_bound']):>8s} {_fmt(r['min_muav_battery'] / 1e3, '.2f'):>10s} "
-                     f"{str(r['feasible_runs']) + '/' + str(r['runs']):>8s} {_fmt(wall.get(r['method'], np.nan)):>7s}")
+                     f"{str(r['feasible_trajectories']) + '/' + str(r['trajectories']):>9s} "
+                     f"{str(r['dry_trajectories']) + '/' + str(r['trajectories']):>7s} "
+                     f"{_fmt(100 * r['replica_spread'], '.2g'):>9s} {_fmt(wall.get(r['method'], np.nan)):>7s}")
+    lines.append("gaps over feasible trajectories only; spread: median over runs of the replicas' (max - min) / mean")
     return "\n".join(lines)

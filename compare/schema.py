@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from .tables import SUMMARY_MEANS
+from .tables import FEASIBLE_ONLY, SUMMARY_MEANS
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,8 @@ RHO_UNIT = "m^2 + (m/s)^2"           # tr(J^-1) sums position (m^2) and velocity
 METHOD = _f("method", "string", "", "the method: a closed-loop method, or ocp-relaxed / ocp-fixed / ocp-rounded "
             "(the whole-horizon reference's candidates)")
 RUN = _f("run", "integer", "", "the Monte-Carlo realisation r (common to every method; seeded by [seed, r])")
+REPLICA = _f("replica", "integer", "", "replica k of the run: its estimator starts perturbed by a relative 1e-12 "
+             "(k >= 1; 0 is unperturbed, and the reference's and the bound's rows carry 0)")
 SLOT = _f("slot", "integer", "", "slot t; 0 is the initial state, 1..T the decided slots")
 XYZ = [_f(c, "number", "m", f"{c} position") for c in "xyz"]
 FRACTION = "1"
@@ -54,8 +56,9 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("pos_bound", "number", "m", "sqrt of the position block's trace of J[t]^-1: the PCRB position bound"),
         _f("min_muav_battery", "number", "J", "lowest MUAV charge after the slot"),
         _f("min_cuav_battery", "number", "J", "lowest CUAV charge after the slot (empty with no CUAV)")]),
-    "runs": ("One row per (method, run): scores from the one evaluator, the bracket, feasibility, solver status.", [
-        METHOD, RUN,
+    "runs": ("One row per (method, run, replica): scores from the one evaluator, the bracket, feasibility, solver "
+             "status.", [
+        METHOD, RUN, REPLICA,
         _f("mean_rho", "number", RHO_UNIT, "(1/T) sum_t rho_t, the objective of (P)"),
         _f("mean_pos_bound", "number", "m", "mean PCRB position bound over slots 1..T"),
         _f("min_muav_battery", "number", "J", "lowest MUAV charge over the horizon"),
@@ -88,8 +91,8 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("pos_gap", "number", FRACTION, "mean_pos_bound / the reference's - 1"),
         _f("ratio_to_rhao", "number", FRACTION, "mean_rho / RHAO's on the same run"),
         _f("beats_reference", "boolean", "", "gap below -1e-9: the method beat the best plan found")]),
-    "constraints": ("One row per (method, run, constraint C1-C8): how often and how badly it is violated.", [
-        METHOD, RUN, _f("constraint", "string", "", "the constraint's label in the paper (C1 ... C8)"),
+    "constraints": ("One row per (method, run, replica, constraint C1-C8): how often and how badly it is violated.", [
+        METHOD, RUN, REPLICA, _f("constraint", "string", "", "the constraint's label in the paper (C1 ... C8)"),
         _f("violated_slots", "integer", "", "slots whose residual is above 1e-6"),
         _f("worst_residual", "number", FRACTION, "the largest residual over slots 1..T (scaled, ocp.evaluate); "
            "empty where the constraint does not apply"),
@@ -101,21 +104,34 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
 
 def _summary_fields() -> list[Field]:
     runs = {f.name: f for f in TABLES["runs"][1]}
-    out = [METHOD, _f("runs", "integer", "", "runs of the method")]
+    out = [METHOD, _f("runs", "integer", "", "realisations of the method"),
+           _f("trajectories", "integer", "", "its trajectories: runs x replicas")]
     for col in SUMMARY_MEANS:
         f = runs[col]
-        out += [_f(col, "number", f.unit, f"mean over runs of {col}: {f.description}"),
-                _f(f"{col}_ci_low", "number", f.unit, f"low end of the 95 % paired bootstrap interval of {col}'s mean"),
+        over = "feasible trajectories" if col in FEASIBLE_ONLY else "trajectories"
+        out += [_f(col, "number", f.unit, f"mean over {over} of {col}: {f.description}"),
+                _f(f"{col}_ci_low", "number", f.unit, f"low end of the 95 % bootstrap interval of {col}'s mean "
+                   "(runs resampled, their replicas nested; compare.statistics)"),
                 _f(f"{col}_ci_high", "number", f.unit, "high end of that interval")]
-    out += [_f("runs_with_bound", "integer", "", "runs with a certified lower bound"),
-            _f("min_muav_battery", "number", "J", "lowest MUAV charge over every run"),
-            _f("feasible_runs", "integer", "", "runs whose plan is feasible"),
-            _f("runs_beating_reference", "integer", "", "runs where the method beat the reference"),
-            _f("iterations", "number", "", "mean solver iterations per run")]
+    for name, what in (("feasible", "whose plan is feasible"), ("dry", "that run a MUAV's battery below zero")):
+        out += [_f(f"{name}_trajectories", "integer", "", f"trajectories {what}"),
+                _f(f"{name}_rate", "number", FRACTION, f"{name}_trajectories / trajectories"),
+                _f(f"{name}_rate_ci_low", "number", FRACTION, "low end of its exact (Clopper-Pearson) 95 % interval"),
+                _f(f"{name}_rate_ci_high", "number", FRACTION, "high end of that interval")]
+    out += [_f("infeasible_trajectories", "integer", "", "trajectories left out of the gaps' means (not feasible)"),
+            _f("replica_spread", "number", FRACTION, "median over runs of (max - min) / mean of mean_rho across the "
+               "run's replicas: how much of a trajectory is chance (0: none)"),
+            _f("replica_spread_max", "number", FRACTION, "the largest such spread over runs"),
+            _f("runs_flipping", "integer", "", "runs whose replicas disagree on feasibility"),
+            _f("runs_with_bound", "integer", "", "runs with a certified lower bound"),
+            _f("min_muav_battery", "number", "J", "lowest MUAV charge over every trajectory"),
+            _f("trajectories_beating_reference", "integer", "", "trajectories where the method beat the reference"),
+            _f("iterations", "number", "", "mean solver iterations per trajectory")]
     return out
 
 
-TABLES["summary"] = ("One row per method over runs: means with 95 % paired bootstrap intervals.", _summary_fields())
+TABLES["summary"] = ("One row per method over its trajectories: means and rates with 95 % intervals, the spread "
+                     "across replicas.", _summary_fields())
 FILES = ("target", "muavs", "cuavs", "per_slot", "runs", "constraints", "summary", "timing")   # written in this order
 
 _PANDAS = {"string": "string", "integer": "Int64", "number": "float64", "boolean": "boolean"}

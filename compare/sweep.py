@@ -33,7 +33,7 @@ from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, scenario_to_dict
 from rhao import method_name
 
-from . import checkpoint, engine, plots, runner, tables, tomlio, validate
+from . import checkpoint, engine, plots, runner, statistics, tables, tomlio, validate
 from .engine import Parser, UsageError, experiment_record, git_commit, write_csv
 from .experiment import Task, ocp_modes, run_task, task_of
 from .options import RESUMABLE, HelpFormatter, check, common_parser, first_difference, resumable_flags
@@ -287,7 +287,8 @@ def sweep_tables(results: list[SweepResult], grid: dict[str, list], points: list
     rank = {m: i for i, m in enumerate(order)}
     rows = pd.concat([r.rows for r in results], ignore_index=True)
     timing = pd.concat([r.timing for r in results], ignore_index=True)
-    rows = rows.sort_values(["point", "method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
+    rows = rows.sort_values(["point", "method", "run", *(["replica"] if "replica" in rows else [])],
+                            key=lambda c: c.map(rank) if c.name == "method" else c,
                             kind="stable").reset_index(drop=True)
     timing = timing.sort_values(["point", "method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
                                 kind="stable").reset_index(drop=True)
@@ -299,11 +300,12 @@ def sweep_tables(results: list[SweepResult], grid: dict[str, list], points: list
     for p, values in enumerate(points):
         g = rows[rows["point"] == p]
         s = tables.summary(g, [m for m in order if m in set(g["method"])])
-        ratio = [tables.mean_ci(g.loc[g["method"] == m, "ratio_to_best"]) for m in s["method"]]
+        ratio = [statistics.mean_ci(g.loc[g["method"] == m, "ratio_to_best"], g.loc[g["method"] == m, "run"])
+                 for m in s["method"]]
         s["ratio_to_best"], s["ratio_to_best_ci_low"], s["ratio_to_best_ci_high"] = (
             [r[k] for r in ratio] for k in range(3))
         # the gap's mean and interval are over the runs with a feasible reference only
-        s["runs_with_reference"] = [int(np.isfinite(g.loc[g["method"] == m, "gap"].to_numpy(float)).sum())
+        s["runs_with_reference"] = [int(g.loc[(g["method"] == m) & (g["reference"] != ""), "run"].nunique())
                                     for m in s["method"]]
         for i, field in enumerate(reversed(list(grid))):
             s.insert(0, field, values[len(grid) - 1 - i])
@@ -345,7 +347,8 @@ def summary_text(summary: pd.DataFrame, grid: dict[str, list]) -> str:
         fmt = format_number
         text = f"{fmt(ci[0])} [{fmt(ci[1])}, {fmt(ci[2])}]" if np.isfinite(ci[0]) else "no reference"
         lines.append("  ".join([*(f"{r[f]!s:>14}" for f in grid), f"{r['method']:>15}", f"{text:>28}",
-                                f"{r['feasible_runs']}/{r['runs']}", f"{r['runs_with_reference']}/{r['runs']}"]))
+                                f"{r['feasible_trajectories']}/{r['trajectories']}",
+                                f"{r['runs_with_reference']}/{r['runs']}"]))
     return "\n".join(lines)
 
 
@@ -424,7 +427,7 @@ def prepare(argv: list[str]) -> Prepared:
     settings = {"base": scenario_to_dict(base), "grid": {k: [repr(v) for v in vs] for k, vs in grid.items()},
                 "seed": args.seed, "methods": list(args.methods), "ocp": args.ocp, "information": args.information,
                 "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
-                "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol}
+                "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol, "replicas": args.replicas}
     resume_argv = [a for a in argv if a != "--quiet"]
     return Prepared(args, base, grid, points, tasks, settings, resume_argv, work)
 

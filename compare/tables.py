@@ -6,14 +6,13 @@ nothing recomputes physics.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from ocp import Metrics, Plan, Scenario
 from ocp.transcription import admission_fractionality
+
+from . import statistics
 
 OCP_PREFIX = "ocp-"
 TRAJECTORY_COLUMNS = ["method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
@@ -123,14 +122,15 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     }
 
 
-CONSTRAINT_COLUMNS = ["method", "run", "constraint", "violated_slots", "worst_residual", "worst_slot"]
+CONSTRAINT_COLUMNS = ["method", "run", "replica", "constraint", "violated_slots", "worst_residual", "worst_slot"]
 
 
-def constraint_rows(method: str, run: int, metrics: Metrics) -> pd.DataFrame:
+def constraint_rows(method: str, run: int, metrics: Metrics, replica: int = 0) -> pd.DataFrame:
     """One row per constraint C1-C8: slots violating it (residual above the evaluator's tolerance), its worst
     residual (dimensionless, `ocp.evaluate`) and that residual's slot (empty where it does not apply)."""
     table = metrics.constraint_table().rename(columns={"worst": "worst_residual"})
     table["worst_slot"] = pd.array(table["worst_slot"].where(table["worst_slot"] >= 1), dtype="Int64")
+    table.insert(0, "replica", replica)
     table.insert(0, "run", run)
     table.insert(0, "method", method)
     return table.reindex(columns=CONSTRAINT_COLUMNS)
@@ -157,11 +157,13 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
       which slot 1 (about half of the reference's mean rho at T = 60, and nearly the same for every
       method) does not shrink the way it shrinks a relative gap;
     * reference_slack = reference / lower_bound - 1: how far the reference itself can be from the optimum;
-    * ratio_to_rhao = mean_rho / RHAO's.
+    * ratio_to_rhao = mean_rho / RHAO's on the same run and replica (the reference's rows: replica 0).
     """
     out = runs.copy()
     if "lower_bound" not in out:
         out["lower_bound"] = np.nan
+    if "replica" not in out:
+        out["replica"] = 0
     ocp = out[out["method"].str.startswith(OCP_PREFIX) & out["feasible"]]
     best = ocp.loc[ocp.groupby("run")["mean_rho"].idxmin()] if len(ocp) else ocp
     ref = best.set_index("run")
@@ -175,64 +177,55 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     out["excess_to_bound"] = out["mean_rho"] - out["lower_bound"]
     out["reference_slack"] = ref_rho / out["lower_bound"] - 1
     out["pos_gap"] = out["mean_pos_bound"] / ref_pos - 1
-    rhao = out[out["method"] == "rhao"].set_index("run")["mean_rho"]
-    out["ratio_to_rhao"] = out["mean_rho"] / out["run"].map(rhao) if len(rhao) else np.nan
+    rhao = out[out["method"] == "rhao"].set_index(["run", "replica"])["mean_rho"]
+    key = pd.MultiIndex.from_frame(out[["run", "replica"]])
+    out["ratio_to_rhao"] = out["mean_rho"].to_numpy() / rhao.reindex(key).to_numpy() if len(rhao) else np.nan
     # a method that beats the reference on a run is flagged, not hidden
     out["beats_reference"] = out["gap"] < -1e-9
     return out
 
 
-BOOTSTRAP_RESAMPLES = 4999
-BOOTSTRAP_SEED = 20261216        # fixed: the intervals, like every other CSV value, are byte-reproducible
-
-
-def mean_ci(values: pd.Series, level: float = 0.95) -> tuple[float, float, float]:
-    """Mean over runs and its bootstrap confidence interval (BCa; percentile where BCa is undefined).
-
-    The values are per-run quantities, and every method runs on the same realisations, so a per-run
-    comparison (a gap, a ratio to RHAO) is already paired: resampling runs is a paired bootstrap.  The
-    interval lies inside [min, max] of the values, so a positive quantity never gets a negative bound.
-    With 4-10 runs a bootstrap interval is too narrow rather than too wide (docs/outputs.md).  NaN bounds
-    with fewer than two finite values; a point interval when they are all equal.
-    """
-    v = values.to_numpy(float)
-    v = v[np.isfinite(v)]
-    if len(v) == 0:
-        return np.nan, np.nan, np.nan
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, np.nan, np.nan
-    if np.all(v == v[0]):
-        return m, m, m
-    for method in ("BCa", "percentile"):
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            ci = stats.bootstrap((v,), np.mean, confidence_level=level, n_resamples=BOOTSTRAP_RESAMPLES,
-                                 method=method, rng=np.random.default_rng(BOOTSTRAP_SEED)).confidence_interval
-        if np.isfinite(ci.low) and np.isfinite(ci.high):
-            return m, float(min(ci.low, m)), float(max(ci.high, m))
-    return m, np.nan, np.nan
-
-
 SUMMARY_MEANS = ("mean_rho", "mean_pos_bound", "gap", "gap_to_bound", "excess", "excess_to_bound", "pos_gap",
                  "ratio_to_rhao", "reference_slack")
+# a gap to (P)'s optimum exists only for a feasible plan: these means are over the feasible trajectories
+FEASIBLE_ONLY = ("gap", "gap_to_bound", "excess", "excess_to_bound", "pos_gap")
 
 
 def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
-    """One row per method over runs: means with 95 % CIs, worst battery, feasibility count."""
+    """One row per method over its trajectories (runs x replicas; `compare.statistics`).
+
+    Means with 95 % intervals that resample runs and, nested, replicas (the gaps over feasible trajectories
+    only, the infeasible ones counted beside them); feasible and dry rates over trajectories with exact
+    intervals; the spread across replicas (how much of a trajectory is chance); worst battery.
+    """
     rows = []
     for method in order:
         g = runs[runs["method"] == method]
         if g.empty:
             continue
-        row = {"method": method, "runs": len(g)}
+        run = g["run"].to_numpy()
+        feasible = g["feasible"].astype(bool).to_numpy()
+        dry = g["depleted_muav"].notna().to_numpy() if "depleted_muav" in g else np.zeros(len(g), dtype=bool)
+        row = {"method": method, "runs": int(g["run"].nunique()), "trajectories": len(g)}
         for col in SUMMARY_MEANS:
-            m, lo, hi = mean_ci(g[col])
+            values = g[col].to_numpy(float)
+            if col in FEASIBLE_ONLY:
+                values = np.where(feasible, values, np.nan)
+            m, lo, hi = statistics.mean_ci(values, run)
             row.update({col: m, f"{col}_ci_low": lo, f"{col}_ci_high": hi})
-        row.update({"runs_with_bound": int(np.isfinite(g["lower_bound"]).sum()),
+        for name, hit in (("feasible", feasible), ("dry", dry)):
+            rate, lo, hi = statistics.rate_ci(int(hit.sum()), len(hit))
+            row.update({f"{name}_trajectories": int(hit.sum()), f"{name}_rate": rate,
+                        f"{name}_rate_ci_low": lo, f"{name}_rate_ci_high": hi})
+        spread = statistics.replica_spread(g["mean_rho"].to_numpy(float), run)
+        flips = g.groupby("run")["feasible"].agg(lambda f: f.astype(bool).nunique() > 1)
+        row.update({"infeasible_trajectories": int((~feasible).sum()),
+                    "replica_spread": float(np.nanmedian(spread)) if np.isfinite(spread).any() else np.nan,
+                    "replica_spread_max": float(np.nanmax(spread)) if np.isfinite(spread).any() else np.nan,
+                    "runs_flipping": int(flips.sum()),
+                    "runs_with_bound": int(g.loc[np.isfinite(g["lower_bound"].to_numpy(float)), "run"].nunique()),
                     "min_muav_battery": float(g["min_muav_battery"].min()),
-                    "feasible_runs": int(g["feasible"].sum()),
-                    "runs_beating_reference": int(g["beats_reference"].sum()),
+                    "trajectories_beating_reference": int(g["beats_reference"].sum()),
                     "iterations": float(g["iterations"].mean())})
         rows.append(row)
     return pd.DataFrame(rows)
@@ -240,7 +233,8 @@ def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
 
 def sort_runs(df: pd.DataFrame, order: list[str]) -> pd.DataFrame:
     rank = {m: i for i, m in enumerate(order)}
-    return df.sort_values(["method", "run"], key=lambda c: c.map(rank) if c.name == "method" else c,
+    keys = ["method", "run"] + ["replica"] * ("replica" in df)
+    return df.sort_values(keys, key=lambda c: c.map(rank) if c.name == "method" else c,
                           kind="stable").reset_index(drop=True)
 
 

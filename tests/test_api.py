@@ -15,7 +15,7 @@ from compare import Comparison, UsageError, run_comparison
 from compare.cli import main
 from compare.schema import FILES, TABLES
 from compare.schema import markdown as schema_markdown
-from compare.tables import mean_ci
+from compare.statistics import mean_ci
 from ocp import Scenario, load_scenario
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -44,7 +44,7 @@ def test_the_tables_are_dataframes_with_the_schema_columns(comparison):
     for name in FILES:
         assert list(comparison.table(name).columns) == [f.name for f in TABLES[name][1]], name
     runs = comparison.runs()
-    assert set(runs["method"]) == {"rhao", "b1-static", "ring", "ocp-fixed"} and len(runs) == 4 * 3
+    assert set(runs["method"]) == {"rhao", "b1-static", "ring", "ocp-fixed"} and len(runs) == (3 * 4 + 1) * 3
     assert runs["lower_bound"].notna().all()
     ring = runs[runs["method"] == "ring"]
     assert (ring["mean_rho"] >= ring["lower_bound"]).all() and (ring["gap_to_bound"] >= ring["gap"]).all()
@@ -69,11 +69,13 @@ def test_the_custom_policy_flies_its_ring(comparison):
 def test_the_summary_intervals_recompute_from_the_runs(comparison):
     runs, summary = comparison.runs(), comparison.summary().set_index("method")
     for method, g in runs.groupby("method"):
+        feasible = g["feasible"].astype(bool)
         for col in ("mean_rho", "gap", "gap_to_bound", "excess_to_bound"):
-            m, lo, hi = mean_ci(g[col])
+            values = g[col].where(feasible) if col != "mean_rho" else g[col]      # gaps: feasible plans only
+            m, lo, hi = mean_ci(values, g["run"])
             row = summary.loc[method]
             assert (row[col], row[f"{col}_ci_low"], row[f"{col}_ci_high"]) == pytest.approx((m, lo, hi), nan_ok=True)
-            assert m == pytest.approx(g[col].mean())
+            assert m == pytest.approx(values.mean())
 
 
 def test_write_gives_the_files_of_the_command_line_and_a_valid_data_package(comparison, tmp_path):
@@ -117,7 +119,7 @@ def test_a_custom_policy_runs_through_the_command_line(ring_module, tmp_path):
                            "--methods", "rhao,ring:Ring", "--ocp", "none", "--no-bound", "--out", str(out),
                            "--quiet"], cwd=ring_module, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert list(pd.read_csv(out / "runs.csv")["method"]) == ["rhao", "rhao", "ring", "ring"]
+    assert list(pd.read_csv(out / "runs.csv")["method"]) == ["rhao"] * 8 + ["ring"] * 8
 
 
 @pytest.mark.parametrize("spec, why", [

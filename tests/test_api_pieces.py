@@ -22,10 +22,10 @@ from ocp import Scenario, ScenarioError, model
 BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
 DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
             "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4,
-            "ocp_gap_tol": 0.02, "bound": True, "cache": True, "config": None, "jobs": 1, "scheduler": None,
-            "worker_timeout": 120.0, "quiet": False, "yes": False}
+            "ocp_gap_tol": 0.02, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
+            "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
 ALLOWED = ("bound, cache, horizon, information, methods, ocp, ocp_gap_tol, ocp_max_iter, ocp_starts, "
-           "ocp_time_limit, runs, seed")
+           "ocp_time_limit, replicas, runs, seed")
 
 
 def test_the_options_and_their_defaults():
@@ -37,13 +37,13 @@ def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own
     values = {k: f"value of {k}" for k in DEFAULTS}
     settings = api.settings_of(argparse.Namespace(**values))
     kept = ["seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "ocp_starts", "ocp_gap_tol",
-            "bound", "cache", "jobs"]
+            "replicas", "bound", "cache", "jobs"]
     assert list(settings) == kept and settings == {k: f"value of {k}" for k in kept}
 
 
 SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
-            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02, "bound": True,
-            "cache": True, "jobs": 1}
+            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02, "replicas": 4,
+            "bound": True, "cache": True, "jobs": 1}
 
 
 @pytest.mark.parametrize("changes, sc, command", [
@@ -59,6 +59,7 @@ SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "i
     ({"ocp_time_limit": 5.5, "ocp_max_iter": 7, "ocp_starts": 0, "ocp_gap_tol": 0.0}, Scenario(),
      "compare --horizon 60 --runs 10 --ocp-time-limit 5.5 --ocp-max-iter 7 --ocp-starts 0 --ocp-gap-tol 0.0"),
     ({"quiet": True}, Scenario(), "compare --horizon 60 --runs 10 --quiet"),
+    ({"replicas": 1}, Scenario(), "compare --horizon 60 --runs 10 --replicas 1"),
 ])
 def test_the_command_line_that_reproduces_the_settings(changes, sc, command):
     assert api._command(SETTINGS | changes, sc) == command
@@ -100,6 +101,8 @@ def _cli_error(argv, tmp_path, capsys) -> str:
     ({"ocp_max_iter": 0}, ["--ocp-max-iter", "0"]),
     ({"ocp_starts": 1001}, ["--ocp-starts", "1001"]),
     ({"ocp_gap_tol": -0.5}, ["--ocp-gap-tol", "-0.5"]),
+    ({"replicas": 0}, ["--replicas", "0"]),
+    ({"replicas": 1001}, ["--replicas", "1001"]),
     ({"methods": ""}, ["--methods", ""]),
     ({"methods": "rhao,b9"}, ["--methods", "rhao,b9"]),
     ({"methods": ["rhao", "b9"]}, ["--methods", "rhao,b9"]),
@@ -128,7 +131,8 @@ def test_a_one_slot_comparison_records_its_scenario_settings_and_command():
     assert c.settings == SETTINGS | {"methods": ("b1-static",), "ocp": "none", "bound": False}
     assert c.command == "compare --horizon 1 --runs 1 --methods b1-static --ocp none --no-bound"
     assert c.methods == ["b1-static"] and c.executor is None and c.wall_time > 0
-    assert list(c.runs()["run"]) == [0] and list(c.per_slot()["slot"]) == [0, 1]
+    assert list(c.runs()["run"]) == [0] * 4 and list(c.runs()["replica"]) == [0, 1, 2, 3]
+    assert list(c.per_slot()["slot"]) == [0, 1]
 
 
 def test_the_scenario_may_be_an_object_or_a_file_and_horizon_and_runs_override_it(tmp_path):
@@ -161,7 +165,7 @@ OCP = {"ocp-rounded": (0.95, True), "ocp-relaxed": (0.8, False), "ocp-fixed": (0
 def _results() -> list[RunResult]:
     out = []
     for run in (1, 0):
-        res = run_task(Task(SC, 0, run, ("b1-static", "rhao"), "none", bound=False))
+        res = run_task(Task(SC, 0, run, ("b1-static", "rhao"), "none", bound=False, replicas=1))
         frames = {}
         for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
             df = getattr(res, name)
@@ -208,7 +212,7 @@ def test_from_results_orders_gaps_and_summarises_by_hand():
     for m in order:
         values = [by_run[r].loc[m, "mean_rho"] for r in (0, 1)]
         assert s.loc[m, "mean_rho"] == pytest.approx(sum(values) / 2, rel=1e-14) and s.loc[m, "runs"] == 2
-    assert s.loc["ocp-relaxed", "feasible_runs"] == 0 and s.loc["ocp-fixed", "feasible_runs"] == 2
+    assert s.loc["ocp-relaxed", "feasible_trajectories"] == 0 and s.loc["ocp-fixed", "feasible_trajectories"] == 2
     for name in ("per_slot", "timing", "constraints"):
         t = c.table(name)
         keys = list(dict.fromkeys(zip(t["method"], t["run"], strict=True)))
@@ -283,7 +287,7 @@ def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
                                 "compare --seed 4", 2.0, {"executor": "local", "executor_workers": 1})
     c.write_files(tmp_path)
     names = sorted(p.name for p in tmp_path.iterdir())
-    figures = ["rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png"]
+    figures = ["rho.png", "pos_bound.png", "battery.png", "gap.png", "replicas.png", "paths.png", "gap_vs_window.png"]
     assert names == sorted([*(f"{n}.csv" for n in schema.FILES), "scenario.toml", "datapackage.json", "report.md",
                             *figures])
     for name in figures:
@@ -349,7 +353,7 @@ def test_run_comparison_runs_every_task_in_run_order(monkeypatch):
     c = run_comparison(Scenario().replace(horizon=1, runs=3), seed=2, **TINY)
     assert [t.run for t in seen["tasks"]] == [0, 1, 2] and seen["jobs"] == 1
     assert all(t == Task(c.scenario, 2, t.run, ("b1-static",), "none", bound=False) for t in seen["tasks"])
-    assert list(c.runs()["run"]) == [0, 1, 2] and isinstance(c.tables["summary"], pd.DataFrame)
+    assert list(c.runs()["run"]) == [0] * 4 + [1] * 4 + [2] * 4 and isinstance(c.tables["summary"], pd.DataFrame)
     assert tables.summary(c.runs(), ["b1-static"])["mean_rho"].iloc[0] == pytest.approx(c.runs()["mean_rho"].mean())
     c = run_comparison(Scenario().replace(horizon=1, runs=1), jobs=2, **TINY)
     assert seen["jobs"] == 2 and c.settings["jobs"] == 2 and c.command.endswith(" --jobs 2")
@@ -361,6 +365,6 @@ def test_the_figures_follow_the_methods_order():
     order = ["ocp-rounded", "ocp-fixed", "ocp-relaxed", "b1-static", "rhao"]
     assert c.methods == order
     figs = c.figures()
-    assert sorted(figs) == ["battery", "gap", "paths", "pos_bound", "rho"]
+    assert sorted(figs) == ["battery", "gap", "paths", "pos_bound", "replicas", "rho"]
     assert [ax.get_title() for ax in figs["paths"].axes][:5] == order          # one panel per method
     assert [ax.get_title().split(":")[0] for ax in figs["battery"].axes][:5] == order

@@ -16,7 +16,7 @@ from ocp import Scenario
 
 SC = Scenario().replace(horizon=1, runs=2)
 STORED = {"seed": 0, "methods": ("b1-static",), "ocp": "none", "information": "clairvoyant", "ocp_time_limit": 60.0,
-          "ocp_max_iter": 300, "bound": False, "ocp_starts": 4, "ocp_gap_tol": 0.02}
+          "ocp_max_iter": 300, "bound": False, "ocp_starts": 4, "ocp_gap_tol": 0.02, "replicas": 4}
 COMMAND = "compare --horizon 1 --runs 2 --methods b1-static --ocp none --no-bound"
 
 
@@ -83,7 +83,7 @@ def test_settings_are_the_checkpointed_ones():
     ns, _ = cli._parse(["--seed", "3", "--ocp", "fixed", "--no-bound", "--jobs", "2"])
     assert cli._settings(ns) == {"seed": 3, "methods": ns.methods, "ocp": "fixed", "information": "clairvoyant",
                                  "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False, "ocp_starts": 4,
-                                 "ocp_gap_tol": 0.02}
+                                 "ocp_gap_tol": 0.02, "replicas": 4}
     assert list(cli._settings(ns)) == list(checkpoint.SETTINGS)
 
 
@@ -320,9 +320,9 @@ def test_main_runs_a_one_slot_comparison_and_records_its_command(tmp_path, capsy
     lines = captured.out.splitlines()
     assert lines[-1].startswith("2 runs in ") and lines[-1].endswith(f" s; results in {out.resolve()}")
     assert "b1-static" in captured.out and "warning" not in captured.err
-    assert "run 0: b1-static" in captured.err and "run 1: b1-static" in captured.err       # the progress line
+    assert "| run 0" in captured.err and "| run 1" in captured.err       # the progress line names each run
     runs = pd.read_csv(out / "runs.csv")
-    assert list(runs["method"]) == ["b1-static"] * 2 and list(runs["run"]) == [0, 1]
+    assert list(runs["method"]) == ["b1-static"] * 8 and list(runs["run"]) == [0] * 4 + [1] * 4
     assert cli.main([*argv, "--quiet"]) == 0
     assert capsys.readouterr() == ("", "")                             # no progress, no summary
 

@@ -81,7 +81,8 @@ def test_gaps_recompute_from_per_slot(short_run):
     runs = pd.read_csv(short_run / "runs.csv")
     mean = per_slot[per_slot["slot"] >= 1].groupby(["method", "run"])["rho"].mean()
     for r in runs.itertuples():
-        assert mean[(r.method, r.run)] == pytest.approx(r.mean_rho, rel=1e-12)
+        if r.replica == 0:                       # per_slot.csv holds replica 0's trajectories
+            assert mean[(r.method, r.run)] == pytest.approx(r.mean_rho, rel=1e-12)
         ref = runs[(runs["run"] == r.run) & runs["method"].str.startswith("ocp-") & runs["feasible"]]
         if len(ref):
             assert r.gap == pytest.approx(r.mean_rho / ref["mean_rho"].min() - 1, rel=1e-9, abs=1e-12)

@@ -7,7 +7,7 @@ import pytest
 from compare.cli import main
 from compare.experiment import BASELINES
 
-RUN = ["--horizon", "4", "--runs", "1", "--quiet"]
+RUN = ["--horizon", "4", "--runs", "1", "--replicas", "1", "--quiet"]
 
 
 def _compare(tmp_path, toml, *extra):

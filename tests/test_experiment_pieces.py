@@ -82,7 +82,7 @@ def test_the_fingerprint_covers_every_field_but_the_cache():
     base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1, cache=True)
     changed = {"scenario": SC1.replace(horizon=2), "seed": 2, "run": 1, "methods": ("rhao", "b1-static"),
                "ocp": "both", "information": "nominal", "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False,
-               "ocp_starts": 3, "ocp_gap_tol": 0.2}
+               "ocp_starts": 3, "ocp_gap_tol": 0.2, "replicas": 2}
     assert set(changed) | {"cache"} == {f.name for f in dataclasses.fields(Task)}
     prints = {task_fingerprint(dataclasses.replace(base, **{k: v})) for k, v in changed.items()}
     assert len(prints) == len(changed) and task_fingerprint(base) not in prints
@@ -220,7 +220,7 @@ def expected_rows(task, name):
 
 def test_closed_loop_rows_recomputed_from_the_public_pieces():
     sc = SC1
-    task = Task(sc, 4, 1, ("b3-greedy", "b1-static"), ocp="none", bound=False)
+    task = Task(sc, 4, 1, ("b3-greedy", "b1-static"), ocp="none", bound=False, replicas=1)
     t0 = time.perf_counter()
     res = run_task(task)
     elapsed = time.perf_counter() - t0
@@ -251,7 +251,7 @@ def test_closed_loop_rows_recomputed_from_the_public_pieces():
 
 
 def test_the_bound_is_on_every_row_and_timed_last():
-    task = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=True)
+    task = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=True, replicas=1)
     res = run_task(task)
     b = lower_bound(SC1, draw_realisation(SC1, 0, 0))
     assert res.runs["lower_bound"].tolist() == [b.value, b.value] and (res.runs["bound_status"] == b.status).all()
@@ -263,7 +263,8 @@ def test_the_bound_is_on_every_row_and_timed_last():
 
 
 def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
-    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0, cache=False)
+    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0, cache=False,
+                replicas=1)
     t0 = time.perf_counter()
     res = run_task(task)
     elapsed = time.perf_counter() - t0
@@ -273,7 +274,7 @@ def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
     assert set(res.per_slot["method"]) == set(res.trajectories["method"]) == set(res.runs["method"])
     # each its own wall time: the method's, each reference's solve time (`plan.info.wall_time`)
     assert ((res.timing["wall_time"] > 0) & (res.timing["wall_time"] <= elapsed)).all()
-    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, cache=False)
+    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, cache=False, replicas=1)
     assert run_task(fixed).runs["method"].tolist() == ["b1-static", "rhao", "ocp-fixed"]
 
 
@@ -287,7 +288,7 @@ def test_what_the_reference_is_given(monkeypatch):
     monkeypatch.setattr(experiment, "solve_references", fake_solve)
     monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: FakeBound())
     task = Task(SC1, 0, 1, ("b1-static",), ocp="relaxed", information="nominal", ocp_time_limit=3.5, ocp_max_iter=17,
-                bound=True, ocp_starts=2, ocp_gap_tol=0.5)
+                bound=True, ocp_starts=2, ocp_gap_tol=0.5, replicas=1)
     res = run_task(task)
     real = draw_realisation(SC1, 0, 1)
     rhao_plan, _ = expected_rows(task, "rhao")
@@ -309,13 +310,13 @@ class Boom(Exception):
 
 
 def test_a_method_that_raises_is_a_status_and_the_reference_shares_rhaos(monkeypatch):
-    def failing(sc, real, policy):
+    def failing(sc, real, policy, replica=0):
         if policy.name in ("rhao", "b3-greedy"):
             raise Boom(f"{policy.name}\nbroke")
         return run_policy(sc, real, policy)
 
     monkeypatch.setattr(experiment, "run_policy", failing)
-    task = Task(SC1, 0, 0, ("b3-greedy", "b1-static", "rhao"), ocp="both", bound=False)
+    task = Task(SC1, 0, 0, ("b3-greedy", "b1-static", "rhao"), ocp="both", bound=False, replicas=1)
     res = run_task(task)
     runs = res.runs.set_index("method")
     # the methods with plans, then the errors in the order they arose
@@ -338,7 +339,7 @@ def test_a_reference_that_raises_is_a_status_of_each_of_its_rows(monkeypatch):
         raise MemoryError("no room")
 
     monkeypatch.setattr(experiment, "solve_references", broken)
-    res = run_task(Task(SC1, 0, 0, ("rhao",), ocp="both", bound=False))
+    res = run_task(Task(SC1, 0, 0, ("rhao",), ocp="both", bound=False, replicas=1))
     runs = res.runs.set_index("method")
     assert runs.index.tolist() == ["rhao", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
     assert (runs.loc[["ocp-relaxed", "ocp-fixed", "ocp-rounded"], "status"] == "error: MemoryError: no room").all()
@@ -358,7 +359,7 @@ def test_an_evaluation_that_raises_is_a_status(monkeypatch):
         return real_evaluate(plan, target, sc)
 
     monkeypatch.setattr(experiment, "evaluate", once_broken)
-    res = run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False))
+    res = run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
     runs = res.runs.set_index("method")
     assert runs.index.tolist() == ["b1-static", "rhao"]              # each in its place
     assert runs.loc["b1-static", "status"] == "error: FloatingPointError: bad plan"
@@ -368,7 +369,7 @@ def test_an_evaluation_that_raises_is_a_status(monkeypatch):
 def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
     seen = []
 
-    def probe(sc, real, policy):
+    def probe(sc, real, policy, replica=0):
         seen.append(solver_cache.is_enabled())
         np.float64(1.0) / np.float64(0.0)                        # would warn
         warnings.warn("runtime", RuntimeWarning, stacklevel=1)    # silenced too
@@ -377,14 +378,14 @@ def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
     monkeypatch.setattr(experiment, "run_policy", probe)
     with warnings.catch_warnings(), np.errstate(all="raise"):        # whatever the caller's settings
         warnings.simplefilter("error")
-        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False))
-        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True))
+        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False, replicas=1))
+        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True, replicas=1))
     assert seen == [False, True] and solver_cache.is_enabled()
     assert a.runs["status"].tolist() == b.runs["status"].tolist() == ["ok"]
 
 
 def test_run_task_silences_only_runtime_warnings(monkeypatch):
-    def probe(sc, real, policy):
+    def probe(sc, real, policy, replica=0):
         warnings.warn("numpy said so", RuntimeWarning, stacklevel=1)
         warnings.warn("a policy's own warning", UserWarning, stacklevel=1)
         return run_policy(sc, real, policy)
@@ -392,7 +393,7 @@ def test_run_task_silences_only_runtime_warnings(monkeypatch):
     monkeypatch.setattr(experiment, "run_policy", probe)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False))
+        res = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
     assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "a policy's own warning")]
     assert res.runs["status"].tolist() == ["ok"]
 
@@ -402,7 +403,7 @@ def test_run_rows_are_scored_against_the_scenario(monkeypatch):
     seen = []
     real = experiment.run_row
     monkeypatch.setattr(experiment, "run_row", lambda *a: seen.append(a[4]) or real(*a))
-    run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False))
+    run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
     assert seen == [SC1, SC1]
 
 
@@ -410,17 +411,17 @@ def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monke
     (tmp_path / "exp_policy_for_test.py").write_text(
         "from rhao.baselines import B1Static\n\nclass Mine(B1Static):\n    name = 'mine-exp-test'\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    res = run_task(Task(SC1, 0, 0, ("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False))
+    res = run_task(Task(SC1, 0, 0, ("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False, replicas=1))
     assert res.runs["method"].tolist() == ["mine-exp-test", "b1-static"]
     assert res.runs["mean_rho"].iloc[0] == res.runs["mean_rho"].iloc[1]       # the same rule as B1
 
 
 def test_a_run_where_every_method_fails_has_empty_tables_with_their_columns(monkeypatch):
-    def failing(sc, real, policy):
+    def failing(sc, real, policy, replica=0):
         raise Boom("no")
 
     monkeypatch.setattr(experiment, "run_policy", failing)
-    res = run_task(Task(SC1, 0, 3, ("b1-static", "rhao"), ocp="none", bound=False))
+    res = run_task(Task(SC1, 0, 3, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
     assert res.runs["status"].tolist() == ["error: Boom: no"] * 2 and res.runs["run"].tolist() == [3, 3]
     for frame, columns in ((res.trajectories, TRAJECTORY_COLUMNS), (res.per_slot, PER_SLOT_COLUMNS),
                            (res.constraints, CONSTRAINT_COLUMNS)):

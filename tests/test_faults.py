@@ -64,8 +64,8 @@ def test_a_failed_status_mid_sca_keeps_the_last_solution(monkeypatch):
 def test_socp_failures_are_counted_in_runs_csv_and_the_report(monkeypatch, tmp_path):
     monkeypatch.setattr(ClarabelTrajectorySOCP, "solve", _raise)
     out = tmp_path / "r"
-    assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--methods", "rhao,b1-static", "--out", str(out),
-                 "--quiet"]) == 0
+    assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--replicas", "1", "--methods", "rhao,b1-static",
+                 "--out", str(out), "--quiet"]) == 0
     runs = pd.read_csv(out / "runs.csv").set_index(["method", "run"])
     assert list(runs.loc["rhao", "socp_failures"]) == [4, 4]
     assert list(runs.loc["b1-static", "socp_failures"]) == [0, 0]
@@ -79,7 +79,8 @@ def test_socp_failures_are_counted_in_runs_csv_and_the_report(monkeypatch, tmp_p
 
 def _compare(tmp_path, *extra):
     out = tmp_path / "r"
-    assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao", "--out", str(out), "--quiet", *extra]) == 0
+    assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao", "--replicas", "1", "--out", str(out), "--quiet",
+                 *extra]) == 0
     runs = pd.read_csv(out / "runs.csv", keep_default_na=False).set_index("method")
     return runs, (out / "report.md").read_text()
 
@@ -125,7 +126,8 @@ def test_a_reference_solver_that_raises_leaves_the_comparison_standing(monkeypat
 def test_a_method_that_raises_leaves_the_others_standing(monkeypatch, tmp_path):
     monkeypatch.setattr(B4Random, "step", _raise)
     out = tmp_path / "r"
-    assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--out", str(out), "--quiet"]) == 0
+    assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--replicas", "1", "--out", str(out),
+                 "--quiet"]) == 0
     runs = pd.read_csv(out / "runs.csv").set_index("method")
     assert list(runs.loc["b4-random", "status"]) == ["error: RuntimeError: injected solver fault"] * 2
     assert runs.drop(index="b4-random")["mean_rho"].notna().all()
@@ -143,4 +145,4 @@ def test_a_reference_worse_than_a_method_is_flagged(monkeypatch, tmp_path):
     assert str(runs.loc["rhao", "beats_reference"]) == "True" and float(runs.loc["rhao", "gap"]) < 0
     assert "**Reference beaten:** rhao on run 0 (gap -" in report
     summary = pd.read_csv(tmp_path / "r" / "summary.csv").set_index("method")
-    assert summary.loc["rhao", "runs_beating_reference"] == 1
+    assert summary.loc["rhao", "trajectories_beating_reference"] == 1

@@ -29,7 +29,7 @@ def test_a_healthy_plan_has_no_fault():
 
 def test_the_run_row_of_a_numerical_failure(capsys):
     sc = Scenario().replace(**COLLISION)
-    res = run_task(Task(sc, 0, 0, ("b1-static", "b3-greedy"), ocp="none", bound=False))
+    res = run_task(Task(sc, 0, 0, ("b1-static", "b3-greedy"), ocp="none", bound=False, replicas=1))
     rows = res.runs.set_index("method")
     assert rows.loc["b1-static", "status"] == "error: numerical: rho not finite from slot 1"
     assert not rows.loc["b1-static", "feasible"]
@@ -42,7 +42,7 @@ def test_every_row_with_a_non_finite_score_has_a_failure_status(tmp_path, capsys
     cfg.write_text("[target]\nsigma_q = 0.0\ninitial_velocity = [0.0, 150.0, 50.0]\n")
     out = tmp_path / "results"
     assert main(["--config", str(cfg), "--out", str(out), "--horizon", "3", "--runs", "1", "--ocp", "none",
-                 "--quiet"]) == 0
+                 "--replicas", "1", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
     runs = pd.read_csv(out / "runs.csv")
     broken = ~np.isfinite(runs["mean_rho"])

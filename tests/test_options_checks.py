@@ -51,7 +51,7 @@ def test_the_defaults_of_every_common_option():
     assert vars(a) == {
         "horizon": None, "runs": None, "seed": 0, "methods": ",".join(BASELINES), "ocp": "both",
         "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": DEFAULT_STARTS,
-        "ocp_gap_tol": DEFAULT_GAP_TOL, "bound": True, "cache": True, "config": None, "jobs": 1,
+        "ocp_gap_tol": DEFAULT_GAP_TOL, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
         "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
     assert DEFAULT_GAP_TOL == 0.02 and DEFAULT_STARTS == 4
 
@@ -320,6 +320,9 @@ HELP = {   # what `compare --help` and `compare sweep --help` say of each common
     "--ocp-gap-tol": ("TOL", "stop the reference's multi-starts once a feasible plan is within this fraction above "
                              "the run's certified lower bound (0: solve every start; without --bound every start is "
                              "solved)"),
+    "--replicas": ("R", "closed-loop trajectories per run and method: replica k >= 1 starts the estimator perturbed "
+                        "by a relative 1e-12, so the spread says how much of a trajectory is chance; the reference "
+                        "and the bound are shared"),
     "--bound": (None, "compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a bracket "
                       "(default: on)"),
     "--cache": (None, "reuse built OCP solvers from the disk cache and store new ones there (ocp.solver_cache; "

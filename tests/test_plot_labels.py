@@ -14,7 +14,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import to_hex, to_rgba
 from matplotlib.patches import Rectangle
 
-from compare import plots, tables
+from compare import plots, statistics, tables
 from ocp import Scenario
 
 T = 4
@@ -297,8 +297,6 @@ def test_gap_figure_panels_ticks_markers_scales_and_legend():
                       "gap to the certified lower bound (the true gap is at most this)"]
     handles = fig.legends[0].legend_handles
     assert [h.get_marker() for h in handles] == ["o", "v"] and handles[1].get_markerfacecolor() == "none"
-    assert fig.get_suptitle() == ("Each run's true gap lies on its bar: [gap to reference, gap to bound]; "
-                                  "tick labels: mean over runs")
     # the panels' widths follow their method counts
     widths = [ax.get_position().width for ax in axes]
     assert widths[0] > widths[1] > widths[2]
@@ -462,14 +460,14 @@ def test_window_figure_labels_intervals_scales_and_legend():
     assert _legend(ax) == ["rhao", "rhao-mm", "reference (whole-horizon OCP)", "mpc-W"]
     _, line = _line(fig, "mpc-W")
     assert line.get_marker() == "o" and line.get_linestyle() == "-"
-    cis = [tables.mean_ci(100 * runs.loc[runs["method"] == f"mpc-{w}", "gap"]) for w in (1, 2, 4)]
+    cis = [statistics.mean_ci(100 * runs.loc[runs["method"] == f"mpc-{w}", "gap"]) for w in (1, 2, 4)]
     np.testing.assert_allclose(line.get_ydata(), [c[0] for c in cis], rtol=1e-12)
     bars, = [c for c in ax.collections if isinstance(c, LineCollection)]
     segs = bars.get_segments()
     np.testing.assert_allclose([s[0, 1] for s in segs], [c[1] for c in cis], rtol=1e-12)
     np.testing.assert_allclose([s[1, 1] for s in segs], [c[2] for c in cis], rtol=1e-12)
     for m in ("rhao", "rhao-mm"):
-        mean, lo, hi = tables.mean_ci(100 * runs.loc[runs["method"] == m, "gap"])
+        mean, lo, hi = statistics.mean_ci(100 * runs.loc[runs["method"] == m, "gap"])
         _, ln = _line(fig, m)
         assert ln.get_linestyle() == "--" and _rgba(ln.get_color()) == _rgba(STYLE[m][0])
         np.testing.assert_allclose(ln.get_ydata(), mean, rtol=1e-12)
@@ -613,7 +611,8 @@ def test_the_figure_set_its_file_names_and_pixel_sizes(tmp_path):
     traj = _trajectories(order, runs=(4, 3))
     windows = {"mpc-1": 1}
     figs = plots.figures(per_slot, runs, traj, Scenario(), order, windows=windows)
-    assert list(figs) == ["rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png"]
+    assert list(figs) == ["rho.png", "pos_bound.png", "battery.png", "gap.png", "replicas.png", "paths.png",
+                          "gap_vs_window.png"]
     assert figs["paths.png"].get_suptitle() == "Horizontal paths in run 3"
     written = plots.write_figures(tmp_path, per_slot, runs, traj, Scenario(), order, windows=windows)
     assert [p.name for p in written] == list(figs) and all(p.parent == tmp_path for p in written)

@@ -139,6 +139,12 @@ def test_gap_brackets_run_from_the_gap_to_reference_to_the_gap_to_bound(tabs):
         to_bound = 100 * (np.array(rho) / g["lower_bound"].to_numpy(float) - 1)
         np.testing.assert_allclose(gap, 100 * g["gap"].to_numpy(float), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(to_bound, 100 * g["gap_to_bound"].to_numpy(float), rtol=1e-12)
+        ok = g["feasible"].astype(bool).to_numpy()                # an infeasible plan has no gap to the optimum
+        if (~ok).any():
+            (_, hollow), = _lines(fig, f"{m}:infeasible")
+            np.testing.assert_allclose(hollow.get_ydata(), gap[~ok], rtol=1e-12, atol=1e-12)
+            assert hollow.get_markerfacecolor() == "none"
+        gap, to_bound = gap[ok], to_bound[ok]
         (_, dots), = _lines(fig, f"{m}:gap")
         (_, tris), = _lines(fig, f"{m}:gap_to_bound")
         np.testing.assert_allclose(dots.get_ydata(), gap, rtol=1e-12, atol=1e-12)
@@ -233,7 +239,7 @@ def test_without_an_ocp_reference_the_excess_is_over_each_runs_best_method(tabs)
 def test_figures_are_returned_unwritten_and_write_figures_saves_them(tabs, tmp_path):
     per_slot, runs, traj = tabs
     figs = plots.figures(per_slot, runs, traj, Scenario(), ORDER)
-    assert set(figs) == {"rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png"}
+    assert set(figs) == {"rho.png", "pos_bound.png", "battery.png", "gap.png", "replicas.png", "paths.png"}
     assert all(isinstance(f, Figure) for f in figs.values()) and not list(tmp_path.iterdir())
     written = plots.write_figures(tmp_path, per_slot, runs, traj, Scenario(), ORDER, windows={})
     assert sorted(p.name for p in written) == sorted(figs)

@@ -10,7 +10,7 @@ import pytest
 from ocp import Scenario, draw_realisation
 from rhao import POLICIES, Policy, make_policy, method_name, simulate
 from rhao.mpc import MPC
-from rhao.simulate import METHOD_NAMES, policy_class
+from rhao.simulate import METHOD_NAMES, policy_class, replica_offset
 
 SC = Scenario().replace(horizon=3)
 
@@ -179,7 +179,7 @@ def test_the_trace_records_the_estimator_and_the_slots():
     sc = SC.replace(horizon=4)
     r = draw_realisation(sc, 2, 1)
     trace = simulate(sc, r, "rhao")
-    np.testing.assert_array_equal(trace.estimates[0], r.target[0] + r.prior_error)
+    np.testing.assert_array_equal(trace.estimates[0], r.initial_estimate(replica_offset()))
     assert np.isnan(trace.ranges[0]).all() and np.isfinite(trace.ranges[1:]).all()
     assert trace.estimates.shape == (5, 6) and trace.covariances.shape == (5, 6, 6) and trace.ranges.shape == (5, 3)
     slots = trace.plan.info.slots

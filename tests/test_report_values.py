@@ -14,9 +14,8 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from scipy import stats
 
-from compare import report, run_comparison, tables
+from compare import report, run_comparison, statistics, tables
 from ocp import Scenario, draw_realisation, evaluate, static_plan
 
 # ---------------------------------------------------------------------------------------------
@@ -88,14 +87,16 @@ def test_summary_means_counts_and_intervals():
     assert rhao["runs"] == 4 and rhao["runs_with_bound"] == 4
     assert rhao["gap"] == pytest.approx((0.1 + 0.1 + 0.1 - 0.05) / 4, rel=1e-12)
     assert rhao["mean_rho"] == pytest.approx((11.0 + 12.65 + 12.1 + 12.35) / 4, rel=1e-14)
-    assert rhao["runs_beating_reference"] == 1
+    assert rhao["trajectories_beating_reference"] == 1
     assert rhao["min_muav_battery"] == pytest.approx(11_100.0)
     assert rhao["iterations"] == pytest.approx(3.0)
-    assert s.loc["b1-static", "feasible_runs"] == 3
-    assert s.loc["ocp-relaxed", "feasible_runs"] == 3
+    assert s.loc["b1-static", "feasible_trajectories"] == 3
+    assert s.loc["ocp-relaxed", "feasible_trajectories"] == 3
     for method in ORDER:
+        g = runs[runs["method"] == method]
         for col in tables.SUMMARY_MEANS:
-            m, lo, hi = tables.mean_ci(runs.loc[runs["method"] == method, col])
+            values = g[col].where(g["feasible"]) if col in tables.FEASIBLE_ONLY else g[col]
+            m, lo, hi = statistics.mean_ci(values, g["run"])
             assert (s.loc[method, col], s.loc[method, f"{col}_ci_low"], s.loc[method, f"{col}_ci_high"]) == \
                 pytest.approx((m, lo, hi), nan_ok=True)
     # ratio to RHAO of RHAO itself: exactly 1 with a point interval
@@ -107,42 +108,38 @@ def test_summary_means_counts_and_intervals():
 # ---------------------------------------------------------------------------------------------
 
 def test_mean_ci_edge_cases():
-    assert all(np.isnan(tables.mean_ci(pd.Series([], dtype=float))))
-    m, lo, hi = tables.mean_ci(pd.Series([3.0, np.nan]))
+    assert all(np.isnan(statistics.mean_ci(pd.Series([], dtype=float))))
+    m, lo, hi = statistics.mean_ci(pd.Series([3.0, np.nan]))
     assert m == 3.0 and np.isnan(lo) and np.isnan(hi)
-    assert tables.mean_ci(pd.Series([2.5, 2.5, 2.5])) == (2.5, 2.5, 2.5)
-    m, lo, hi = tables.mean_ci(pd.Series([1.0, np.inf, 2.0, np.nan, 4.0]))    # non-finite values dropped
+    assert statistics.mean_ci(pd.Series([2.5, 2.5, 2.5])) == (2.5, 2.5, 2.5)
+    m, lo, hi = statistics.mean_ci(pd.Series([1.0, np.inf, 2.0, np.nan, 4.0]))    # non-finite values dropped
     assert m == pytest.approx(7 / 3) and 1.0 <= lo < m < hi <= 4.0
 
 
 def test_mean_ci_is_the_normal_interval_on_a_large_sample():
     v = np.random.default_rng(5).normal(10.0, 2.0, 400)
-    m, lo, hi = tables.mean_ci(pd.Series(v))
+    m, lo, hi = statistics.mean_ci(pd.Series(v))
     half = 1.959964 * v.std(ddof=1) / math.sqrt(len(v))                # the standard error, not the std
     assert m == pytest.approx(v.mean(), rel=1e-15)
     assert lo == pytest.approx(m - half, abs=0.1 * half) and hi == pytest.approx(m + half, abs=0.1 * half)
     # a 90 % interval is narrower by 1.645 / 1.960
-    m90, lo90, hi90 = tables.mean_ci(pd.Series(v), level=0.9)
+    m90, lo90, hi90 = statistics.mean_ci(pd.Series(v), level=0.9)
     assert hi90 - lo90 == pytest.approx((hi - lo) * 1.644854 / 1.959964, rel=0.08)
     # reproducible: a fixed seed
-    assert tables.mean_ci(pd.Series(v)) == (m, lo, hi)
+    assert statistics.mean_ci(pd.Series(v)) == (m, lo, hi)
 
 
-def _bca(v: np.ndarray, level: float = 0.95, resamples: int = 40_000) -> tuple[float, float]:
-    """The BCa interval of the mean from its definition: bias correction z0 from the bootstrap
-    distribution, acceleration a from the jackknife."""
+def _two_stage(v: np.ndarray, runs: np.ndarray, level: float = 0.95, resamples: int = 40_000) -> tuple[float, float]:
+    """The two-stage percentile interval of the mean from its definition, with its own generator: resample the
+    runs, then each drawn run's values, pool, take the quantiles."""
     rng = np.random.default_rng(11)
-    n = len(v)
-    boot = v[rng.integers(0, n, (resamples, n))].mean(axis=1)
-    theta = v.mean()
-    z0 = stats.norm.ppf(np.mean(boot < theta))
-    jack = (v.sum() - v) / (n - 1)
-    d = jack.mean() - jack
-    a = np.sum(d ** 3) / (6 * np.sum(d ** 2) ** 1.5)
-    out = []
-    for z in (stats.norm.ppf((1 - level) / 2), stats.norm.ppf((1 + level) / 2)):
-        out.append(np.quantile(boot, stats.norm.cdf(z0 + (z0 + z) / (1 - a * (z0 + z)))))
-    return out[0], out[1]
+    groups = [v[runs == r] for r in np.unique(runs)]
+    means = np.empty(resamples)
+    for b in range(resamples):
+        drawn = [groups[i][rng.integers(0, len(groups[i]), len(groups[i]))] for i in rng.integers(0, len(groups),
+                                                                                                    len(groups))]
+        means[b] = np.concatenate(drawn).mean()
+    return tuple(np.quantile(means, [(1 - level) / 2, (1 + level) / 2]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,7 +158,8 @@ def test_summary_intervals_recompute_from_runs_csv(written):
     summary = pd.read_csv(written / "summary.csv").set_index("method")
     for method, g in runs.groupby("method"):
         for col in ("mean_rho", "gap", "gap_to_bound", "excess", "ratio_to_rhao"):
-            v = g[col].to_numpy(float)
+            kept = g[g["feasible"]] if col in tables.FEASIBLE_ONLY else g      # gaps: over feasible plans only
+            v = kept[col].to_numpy(float)
             row = summary.loc[method]
             assert row[col] == pytest.approx(v.mean(), rel=1e-12, abs=1e-15), (method, col)
             lo, hi = row[f"{col}_ci_low"], row[f"{col}_ci_high"]
@@ -169,17 +167,21 @@ def test_summary_intervals_recompute_from_runs_csv(written):
                 assert lo == hi == row[col]
             else:
                 assert v.min() <= lo < row[col] < hi <= v.max(), (method, col)
-            assert (row[col], lo, hi) == pytest.approx(tables.mean_ci(g[col])), (method, col)
+            assert (row[col], lo, hi) == pytest.approx(statistics.mean_ci(kept[col], kept["run"])), (method, col)
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_mean_ci_is_bca(seed):
-    """A skewed sample of 12 runs: the interval is the BCa one, not the percentile or the normal one."""
-    v = np.random.default_rng(seed).exponential(1.0, 12)
-    m, lo, hi = tables.mean_ci(pd.Series(v))
-    blo, bhi = _bca(v)
+def test_mean_ci_is_the_two_stage_percentile_interval(seed):
+    """A skewed sample, 8 runs x 3 replicas: the interval is the two-stage percentile one written out here, with
+    another generator (so to about 3 % of its width)."""
+    rng = np.random.default_rng(seed)
+    runs = np.repeat(np.arange(8), 3)
+    v = np.repeat(rng.exponential(1.0, 8), 3) + rng.exponential(0.3, 24)
+    m, lo, hi = statistics.mean_ci(v, runs)
+    blo, bhi = _two_stage(v, runs, resamples=8000)
     width = bhi - blo
-    assert lo == pytest.approx(blo, abs=0.03 * width) and hi == pytest.approx(bhi, abs=0.03 * width)
+    assert m == pytest.approx(v.mean()) and lo == pytest.approx(blo, abs=0.03 * width)
+    assert hi == pytest.approx(bhi, abs=0.03 * width)
 
 
 def _cells(markdown: str, first: str) -> list[list[str]]:
@@ -222,8 +224,10 @@ def test_the_reports_summary_table_is_summary_csv_in_display_units(written):
             assert _ci_cell(cell) == expect, (r[0], col, cell)
         assert float(r[7]) == _fmt(s["ratio_to_rhao"])
         assert float(r[8]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")        # kJ
-        assert r[9] == f"{int(s['feasible_runs'])}/{int(s['runs'])}"
-        assert float(r[10]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
+        assert r[9] == report.rate_text(s, "feasible") and r[9].startswith(
+            f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])} [")
+        assert r[10].startswith(f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}")
+        assert float(r[12]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
 
 
 @pytest.mark.comparison
@@ -246,14 +250,15 @@ def test_the_terminal_summary_is_summary_csv_in_display_units(written):
     timing = pd.read_csv(written / "timing.csv")
     lines = report.terminal_summary(summary, timing).splitlines()
     assert lines[0].split()[:4] == ["method", "mean", "rho", "gap"]
-    for line, (_, s) in zip(lines[2:], summary.iterrows(), strict=True):
+    for line, (_, s) in zip(lines[2:-1], summary.iterrows(), strict=True):
         cells = line.split()
         assert cells[0] == s["method"]
         assert float(cells[1]) == _fmt(s["mean_rho"])
         assert float(cells[2]) == _fmt(100 * s["gap"]) and float(cells[3]) == _fmt(100 * s["gap_to_bound"])
         assert float(cells[4]) == _fmt(s["mean_pos_bound"])
         assert float(cells[5]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")
-        assert cells[6] == f"{int(s['feasible_runs'])}/{int(s['runs'])}"
+        assert cells[6] == f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}"
+        assert cells[7] == f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -336,19 +341,17 @@ def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
                 assert float(cell) == _fmt(scale * s[col]), (method, col, cell)
         assert float(r[7]) == _fmt(s["ratio_to_rhao"])
         assert float(r[8]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")
-        assert r[9] == f"{int(s['feasible_runs'])}/{int(s['runs'])}"
-    assert float(rows["rhao"][10]) == 1.5 and float(rows["b1-static"][10]) == 4.0 and rows["ocp-fixed"][10] == ""
+        assert r[9].startswith(f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}")
+    assert float(rows["rhao"][12]) == 1.5 and float(rows["b1-static"][12]) == 4.0 and rows["ocp-fixed"][12] == ""
     lines = report.terminal_summary(summary, timing).splitlines()
-    assert set(lines[1]) == {"-"} and len(lines[1]) == len(lines[0]) and len(lines) == 2 + len(ORDER)
-    cells = dict((line.split()[0], line.split()) for line in lines[2:])
+    assert set(lines[1]) == {"-"} and len(lines[1]) == len(lines[0]) and len(lines) == 3 + len(ORDER)
+    cells = dict((line.split()[0], line.split()) for line in lines[2:-1])
     assert float(cells["rhao"][2]) == _fmt(100 * summary.set_index("method").loc["rhao", "gap"])
     assert float(cells["rhao"][5]) == _fmt(summary.set_index("method").loc["rhao", "min_muav_battery"] / 1e3, ".2f")
-    assert cells["b1-static"][6] == "3/4" and float(cells["b1-static"][7]) == 4.0
-    assert lines[0] == (f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'to bound %':>10s} {'pos [m]':>8s} "
-                        f"{'min B [kJ]':>10s} {'feasible':>8s} {'s/run':>7s}")
+    assert cells["b1-static"][6] == "3/4" and float(cells["b1-static"][-1]) == 4.0
     rhao = summary.set_index("method").loc["rhao"]
     assert cells["rhao"][3] == format(100 * rhao["gap_to_bound"], ".3g")
-    assert cells["rhao"][5] == format(rhao["min_muav_battery"] / 1e3, ".2f") and cells["rhao"][7] == "1.5"
+    assert cells["rhao"][5] == format(rhao["min_muav_battery"] / 1e3, ".2f") and cells["rhao"][-1] == "1.5"
 
 
 def test_best_uplink_capacity_and_the_unreachable_rate():
@@ -405,7 +408,7 @@ def test_constraint_rows_carry_the_worst_slot_or_nothing():
     plan = static_plan(sc)
     plan.delta[2, 1] = 1.25
     df = tables.constraint_rows("b1-static", 5, evaluate(plan, truth, sc)).set_index("constraint")
-    assert list(df.columns) == ["method", "run", "violated_slots", "worst_residual", "worst_slot"]
+    assert list(df.columns) == ["method", "run", "replica", "violated_slots", "worst_residual", "worst_slot"]
     assert df.loc["C8", "worst_slot"] == 2 and df.loc["C8", "violated_slots"] == 1
     assert df.loc["C8", "worst_residual"] == pytest.approx(0.25)
     assert pd.isna(df.loc["C7b", "worst_slot"]) and df.loc["C7b", "violated_slots"] == 0

@@ -16,6 +16,7 @@ from compare.checkpoint import CheckpointError, Store, task_fingerprint
 from compare.cli import main
 from compare.experiment import Task
 from ocp import Scenario
+from rhao.simulate import replica_offset
 
 ARGS = ["--horizon", "2", "--runs", "2", "--ocp", "none", "--no-bound", "--methods", "b1-static,b2-fixed-delta",
         "--quiet"]
@@ -158,7 +159,7 @@ def test_the_fingerprint_covers_every_input_of_a_task():
     changes = [dict(scenario=sc.replace(**{"energy.b_trig": 5000.0})), dict(seed=1), dict(run=2),
                dict(methods=("rhao", "b1-static")), dict(ocp="relaxed"), dict(information="nominal"),
                dict(ocp_time_limit=5.0), dict(ocp_max_iter=7), dict(bound=False), dict(ocp_starts=2),
-               dict(ocp_gap_tol=0.5)]
+               dict(ocp_gap_tol=0.5), dict(replicas=2)]
     # every field but the cache switch, which does not change results (tests/test_solver_cache.py)
     assert {f.name for f in dataclasses.fields(Task)} - {"cache"} == {k for c in changes for k in c}
     prints = {task_fingerprint(base)}
@@ -186,7 +187,8 @@ def test_frames_round_trip_exactly_with_text_that_looks_missing(tmp_path):
 def test_task_toml_and_the_runs_of_a_store(tmp_path):
     sc = Scenario().replace(horizon=2)
     settings = {"seed": 3, "methods": ("rhao", "b1-static"), "ocp": "none", "information": "clairvoyant",
-                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5}
+                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5,
+                "replicas": 4}
     store = Store.create(tmp_path / "p.partial", "compare", "task.toml",
                          checkpoint.task_toml(sc, settings, "compare --x", "abc123", "0.1.0 sha256:0123"))
     meta = json.loads((tmp_path / "p.partial" / checkpoint.MANIFEST).read_text())
@@ -224,7 +226,7 @@ def test_the_fingerprint_is_the_sha256_of_the_documented_task_document():
     task = Task(sc, 5, 3, ("rhao", "b1-static"), "fixed", "nominal", 60.0, 300, True, 4, 0.25)
     doc = {"scenario": scenario_to_dict(sc), "seed": 5, "run": 3, "methods": ["rhao", "b1-static"], "ocp": "fixed",
            "information": "nominal", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": True, "ocp_starts": 4,
-           "ocp_gap_tol": 0.25}
+           "ocp_gap_tol": 0.25, "replicas": task.replicas, "replica_offset": replica_offset()}
     want = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
     assert task_fingerprint(task) == want
     extra = {"point": 2, "values": ["3", "'a'"]}

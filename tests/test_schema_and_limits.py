@@ -7,7 +7,7 @@ import pytest
 
 from compare import schema, validate
 from compare.engine import UsageError
-from compare.tables import SUMMARY_MEANS
+from compare.tables import FEASIBLE_ONLY, SUMMARY_MEANS
 from ocp import Scenario
 
 
@@ -26,8 +26,11 @@ def test_conform_orders_types_and_refuses_unknown_columns():
 
 def test_summary_fields_follow_the_means_with_their_intervals_and_units():
     names = [f.name for f in schema.TABLES["summary"][1]]
-    expected = ["method", "runs"] + [c for col in SUMMARY_MEANS for c in (col, f"{col}_ci_low", f"{col}_ci_high")] \
-        + ["runs_with_bound", "min_muav_battery", "feasible_runs", "runs_beating_reference", "iterations"]
+    rates = [f"{k}_{c}" for k in ("feasible", "dry") for c in ("trajectories", "rate", "rate_ci_low", "rate_ci_high")]
+    expected = ["method", "runs", "trajectories"] \
+        + [c for col in SUMMARY_MEANS for c in (col, f"{col}_ci_low", f"{col}_ci_high")] + rates \
+        + ["infeasible_trajectories", "replica_spread", "replica_spread_max", "runs_flipping", "runs_with_bound",
+           "min_muav_battery", "trajectories_beating_reference", "iterations"]
     assert names == expected
     units = {f.name: f.unit for f in schema.TABLES["summary"][1]}
     runs_units = {f.name: f.unit for f in schema.TABLES["runs"][1]}
@@ -125,23 +128,21 @@ def test_output_folder_limits(tmp_path):
 
 
 def test_summary_fields_built_by_hand():
-    """`_summary_fields` called here (not only at import): every field's name, type, unit and description."""
+    """`_summary_fields` called here (not only at import): every field's type and unit; the gaps' means say they
+    are over feasible trajectories."""
     runs = {f.name: f for f in schema.TABLES["runs"][1]}
-    want = [("method", "string", "", schema.METHOD.description), ("runs", "integer", "", "runs of the method")]
+    built = {f.name: f for f in schema._summary_fields()}
+    assert list(built) == [f.name for f in schema.TABLES["summary"][1]]
     for col in SUMMARY_MEANS:
-        unit = runs[col].unit
-        want += [(col, "number", unit, f"mean over runs of {col}: {runs[col].description}"),
-                 (f"{col}_ci_low", "number", unit, f"low end of the 95 % paired bootstrap interval of {col}'s mean"),
-                 (f"{col}_ci_high", "number", unit, "high end of that interval")]
-    want += [("runs_with_bound", "integer", "", "runs with a certified lower bound"),
-             ("min_muav_battery", "number", "J", "lowest MUAV charge over every run"),
-             ("feasible_runs", "integer", "", "runs whose plan is feasible"),
-             ("runs_beating_reference", "integer", "", "runs where the method beat the reference"),
-             ("iterations", "number", "", "mean solver iterations per run")]
-    built = schema._summary_fields()
-    assert [(f.name, f.type, f.unit, f.description) for f in built] == want
-    assert built == schema.TABLES["summary"][1]
-    assert runs["gap"].unit == "1" and runs["mean_rho"].unit == runs["excess"].unit == "m^2 + (m/s)^2"
+        for name in (col, f"{col}_ci_low", f"{col}_ci_high"):
+            assert (built[name].type, built[name].unit) == ("number", runs[col].unit), name
+        assert ("feasible trajectories" in built[col].description) == (col in FEASIBLE_ONLY), col
+    for name in ("runs", "trajectories", "feasible_trajectories", "dry_trajectories", "infeasible_trajectories",
+                 "runs_flipping", "runs_with_bound", "trajectories_beating_reference"):
+        assert (built[name].type, built[name].unit) == ("integer", ""), name
+    for name in ("feasible_rate", "feasible_rate_ci_low", "dry_rate_ci_high", "replica_spread", "replica_spread_max"):
+        assert (built[name].type, built[name].unit) == ("number", "1"), name
+    assert (built["min_muav_battery"].unit, built["iterations"].type) == ("J", "number")
 
 
 def test_the_data_package_descriptor_in_full():

@@ -31,17 +31,18 @@ def test_files_columns_and_one_row_per_point_method_run(grid_run):
     for name in (*FILES, "gap_vs_fleet.n_muav.png", "gap_vs_energy.d_wpt.png"):
         assert (grid_run / name).stat().st_size > 0, name
     rows = pd.read_csv(grid_run / "sweep.csv")
-    assert list(rows.columns[:5]) == ["point", "fleet.n_muav", "energy.d_wpt", "method", "run"]
+    assert list(rows.columns[:6]) == ["point", "fleet.n_muav", "energy.d_wpt", "method", "run", "replica"]
     assert {"mean_rho", "gap", "ratio_to_rhao", "ratio_to_best", "feasible", "status", "reference"} <= set(rows.columns)
-    assert len(rows) == 4 * 3 * 2                          # points x (rhao, b3, ocp-fixed) x runs
-    assert rows.groupby(["fleet.n_muav", "energy.d_wpt", "method"]).size().eq(2).all()
+    assert len(rows) == 4 * (2 * 4 + 1) * 2                 # points x (rhao, b3: 4 replicas each; ocp-fixed) x runs
+    sizes = rows.groupby(["fleet.n_muav", "energy.d_wpt", "method"]).size()
+    assert sizes.eq(np.where(sizes.index.get_level_values("method") == "ocp-fixed", 2, 8)).all()
     for _, g in rows.groupby(["point", "run"]):
         ref = g[g["method"].str.startswith("ocp-") & g["feasible"]]["mean_rho"].min()
         assert np.allclose(g["gap"], g["mean_rho"] / ref - 1, rtol=1e-12, equal_nan=True)
     summary = pd.read_csv(grid_run / "sweep_summary.csv")
     assert len(summary) == 4 * 3
-    assert {"gap", "gap_ci_low", "gap_ci_high", "feasible_runs", "runs_with_reference"} <= set(summary.columns)
-    with_ref = rows.groupby(["point", "method"], sort=False)["gap"].count()
+    assert {"gap", "gap_ci_low", "gap_ci_high", "feasible_trajectories", "runs_with_reference"} <= set(summary.columns)
+    with_ref = rows[np.isfinite(rows["gap"])].groupby(["point", "method"], sort=False)["run"].nunique()
     assert (summary.set_index(["point", "method"])["runs_with_reference"] == with_ref).all()
     doc = tomllib.loads((grid_run / "sweep.toml").read_text())
     assert doc["grid"] == {"fleet": {"n_muav": [2, 3]}, "energy": {"d_wpt": [40.0, 50.0]}}
@@ -54,9 +55,9 @@ def test_every_point_is_the_single_comparison_with_the_same_seeds(grid_run, tmp_
     """Common random numbers across points: point (N=3, d_wpt=50) is `compare` of the default scenario."""
     single = tmp_path / "single"
     assert main(["--ocp", "fixed", "--methods", "rhao,b3-greedy", *TINY, "--out", str(single)]) == 0
-    runs = pd.read_csv(single / "runs.csv").set_index(["method", "run"])
+    runs = pd.read_csv(single / "runs.csv").set_index(["method", "run", "replica"])
     rows = pd.read_csv(grid_run / "sweep.csv")
-    point = rows[(rows["fleet.n_muav"] == 3) & (rows["energy.d_wpt"] == 50)].set_index(["method", "run"])
+    point = rows[(rows["fleet.n_muav"] == 3) & (rows["energy.d_wpt"] == 50)].set_index(["method", "run", "replica"])
     assert sorted(point.index) == sorted(runs.index)
     for col in ("mean_rho", "gap", "min_muav_battery", "status"):
         pd.testing.assert_series_equal(point[col].sort_index(), runs.loc[point.index, col].sort_index(),

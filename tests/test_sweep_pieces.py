@@ -14,12 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from compare import checkpoint, engine, sweep, tables
+from compare import checkpoint, engine, statistics, sweep, tables
 from compare.engine import UsageError
 from compare.experiment import Task
 from compare.report import format_number
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_to_dict
+from rhao.simulate import replica_offset
 
 HINT = ("; allowed: the dotted names of the scenario table in docs/model.md (e.g. fleet.n_muav, energy.d_wpt) or "
         "N, M, T, R_th, d_wpt, B_trig")
@@ -215,7 +216,8 @@ def test_the_fingerprint_is_the_task_point_and_values_hashed():
     st = sweep.SweepTask(2, (3, 40.0), t)
     doc = {"scenario": scenario_to_dict(SC), "seed": 0, "run": 1, "methods": ["rhao", "b1-static"], "ocp": "none",
            "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
-           "ocp_starts": t.ocp_starts, "ocp_gap_tol": 0.02, "point": 2, "values": ["3", "40.0"]}
+           "ocp_starts": t.ocp_starts, "ocp_gap_tol": 0.02, "replicas": t.replicas, "replica_offset": replica_offset(),
+           "point": 2, "values": ["3", "40.0"]}
     expected = hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
     assert sweep.sweep_fingerprint(st) == expected
     others = [sweep.SweepTask(1, (3, 40.0), t), sweep.SweepTask(2, (3, 40), t), sweep.SweepTask(2, (3, 41.0), t),
@@ -421,17 +423,18 @@ def test_sweep_tables_sort_label_and_summarise_by_hand():
     # ratio to the run's best method, and the gap over the runs with a feasible reference (point 1 run 1 has none)
     ratios = {(0, "rhao"): [12 / 10, 11 / 10], (0, "b1-static"): [3.0, 3.3], (0, "ocp-fixed"): [1.0, 1.0],
               (1, "rhao"): [9 / 8, 7 / 6], (1, "ocp-fixed"): [1.0, 1.0]}
-    gaps = {(0, "rhao"): [0.2, 0.1], (0, "b1-static"): [2.0, 2.3], (0, "ocp-fixed"): [0.0, 0.0],
+    # the gaps over the feasible trajectories only (rhao is infeasible on point 0, run 1)
+    gaps = {(0, "rhao"): [0.2], (0, "b1-static"): [2.0, 2.3], (0, "ocp-fixed"): [0.0, 0.0],
             (1, "rhao"): [9 / 8 - 1], (1, "ocp-fixed"): [0.0]}
     for key, values in ratios.items():
         row = s.loc[key]
-        m, lo, hi = tables.mean_ci(pd.Series(values))
+        m, lo, hi = statistics.mean_ci(pd.Series(values))
         assert row["ratio_to_best"] == pytest.approx(np.mean(values), rel=1e-14)
         assert (row["ratio_to_best_ci_low"], row["ratio_to_best_ci_high"]) == pytest.approx((lo, hi), nan_ok=True)
         assert row["runs"] == 2
-        assert row["runs_with_reference"] == len(gaps[key])
+        assert row["runs_with_reference"] == (1 if key[0] == 1 else 2)
         assert row["gap"] == pytest.approx(np.mean(gaps[key]), abs=1e-14)
-    assert s.loc[(0, "rhao"), "feasible_runs"] == 1 and s.loc[(1, "ocp-fixed"), "feasible_runs"] == 1
+    assert s.loc[(0, "rhao"), "feasible_trajectories"] == 1 and s.loc[(1, "ocp-fixed"), "feasible_trajectories"] == 1
     assert s.loc[(0, "b1-static"), "ratio_to_best_ci_low"] < 3.15 < s.loc[(0, "b1-static"), "ratio_to_best_ci_high"]
 
 
@@ -448,7 +451,8 @@ def _summary(gap, ratio) -> pd.DataFrame:
     return pd.DataFrame({"fleet.n_muav": [2, 3], "energy.d_wpt": [40.0, 40.0], "method": ["rhao", "b1-static"],
                          "gap": gap, "gap_ci_low": [0.05, np.nan], "gap_ci_high": [0.25, np.nan],
                          "ratio_to_best": ratio, "ratio_to_best_ci_low": [1.05, 1.5], "ratio_to_best_ci_high":
-                         [1.25, 3.5], "feasible_runs": [1, 2], "runs": [2, 2], "runs_with_reference": [2, 0]})
+                         [1.25, 3.5], "feasible_trajectories": [1, 2], "trajectories": [2, 2], "runs": [2, 2],
+                         "runs_with_reference": [2, 0]})
 
 
 def test_summary_text_prints_the_gap_in_percent():
@@ -506,7 +510,7 @@ def test_prepare_builds_every_task_and_the_settings(tmp_path):
     assert prep.settings == {"base": scenario_to_dict(base), "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 4,
                              "methods": ["rhao", "b1-static"], "ocp": "none", "information": "clairvoyant",
                              "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
-                             "ocp_starts": prep.args.ocp_starts, "ocp_gap_tol": 0.02}
+                             "ocp_starts": prep.args.ocp_starts, "ocp_gap_tol": 0.02, "replicas": 4}
     assert prep.argv == [*ARGS, "--seed", "4", "--out", str(out)]       # --quiet is not the sweep's
     assert prep.work == ""
     assert list(tmp_path.iterdir()) == []
@@ -612,7 +616,7 @@ def test_main_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys):
 
 def test_one_task_gives_its_rows_with_the_point_and_the_ratio_to_the_best():
     st = sweep.SweepTask(5, (1,), Task(SC.replace(**{"fleet.n_muav": 1}), 0, 1, ("b1-static", "rhao"), "none",
-                                       bound=False))
+                                       bound=False, replicas=1))
     res = sweep.run_sweep_task(st)
     assert res.key == (5, 1) and res.point == 5 and res.run == 1
     assert list(res.rows.columns[:3]) == ["point", "method", "run"] and list(res.rows["point"]) == [5, 5]
@@ -626,7 +630,7 @@ def test_one_task_gives_its_rows_with_the_point_and_the_ratio_to_the_best():
 def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     out = tmp_path / "s"
     argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static,rhao",
-            "--seed", "3", "--out", str(out)]
+            "--seed", "3", "--replicas", "1", "--out", str(out)]
     assert sweep.main(argv) == 0
     captured = capsys.readouterr()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]              # the partial folder is gone
@@ -734,7 +738,7 @@ def test_resume_takes_the_disk_cache_setting_given_now(tmp_path):
 
 def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch, capsys):
     argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static",
-            "--quiet"]
+            "--replicas", "1", "--quiet"]
     out = tmp_path / "o"
     real = sweep.run_sweep_task
 

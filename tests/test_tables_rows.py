@@ -4,7 +4,7 @@ the report's remaining tables on hand-built runs; no comparison is run."""
 import numpy as np
 import pandas as pd
 
-from compare import report, tables
+from compare import report, statistics, tables
 from ocp import Scenario, draw_realisation, evaluate, static_plan
 
 SC = Scenario().replace(horizon=2)
@@ -95,7 +95,7 @@ def test_run_row_status_and_socp_failures():
 
 
 def test_two_values_have_an_interval_and_a_slot_one_worst_is_kept():
-    m, lo, hi = tables.mean_ci(pd.Series([1.0, 3.0]))
+    m, lo, hi = statistics.mean_ci(pd.Series([1.0, 3.0]))
     assert m == 2.0 and 1.0 <= lo < 2.0 < hi <= 3.0
     plan = static_plan(SC)
     plan.delta[1, 0] = 1.5
