@@ -83,6 +83,7 @@ def committed_references(rhao: list) -> dict[int, tuple[float, float]]:
     """Per run: (reference, lower bound) of the committed default comparison (results/compare/runs.csv, seed 0,
     the same realisations), used only if RHAO reproduces its committed mean rho there to 1e-9."""
     runs = pd.read_csv(ROOT / "results" / "compare" / "runs.csv")
+    runs = runs[runs["replica"] == 0]                  # the unperturbed trajectories, which closed_loop flies
     out = {}
     for r, (_, m, _) in enumerate(rhao):
         g = runs[runs["run"] == r].set_index("method")

@@ -123,12 +123,6 @@ def _trajectory(r) -> str:
     return f"run {r.run}" + (f"/{int(k)}" if not pd.isna(k) and int(k) else "")
 
 
-def _violated(constraints: pd.DataFrame, method: str, run: int) -> list[str]:
-    g = constraints[(constraints["method"] == method) & (constraints["run"] == run)
-                    & (constraints["violated_slots"] > 0)]
-    return [f"{r.constraint} in {r.violated_slots} slots" for r in g.itertuples()]
-
-
 def feasibility_markdown(runs: pd.DataFrame, constraints: pd.DataFrame, order: list[str]) -> str:
     """Per method: infeasible trajectories and why, who ran dry when, SOCP fallbacks, unusual solver statuses
     (a trajectory is ``run r`` for replica 0 and ``run r/k`` for replica k)."""
@@ -174,10 +168,7 @@ def report_markdown(sc: Scenario, tables: dict[str, pd.DataFrame], command: str,
         notes.append(f"**Scenario infeasible (C1, uplink rate):** {unreachable}.")
     if len(flagged):
         notes.append("**Reference beaten:** " + ", ".join(
-            f"{r.method} on {_trajectory(r)} (gap {100 * r.gap:.3g} %, "
-            + ("feasible" if r.feasible else "infeasible: " + ", ".join(_violated(tables["constraints"], r.method,
-                                                                                  r.run)))
-            + f"; reference {r.reference})"
+            f"{r.method} on {_trajectory(r)} (gap {100 * r.gap:.3g} %; reference {r.reference})"
             for r in flagged.itertuples())
             + ". The whole-horizon reference is worse than a method on these runs (a local or truncated solve, "
               "or a causal method that beats a nominal plan); the gap is negative and is kept as it is.")

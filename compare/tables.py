@@ -180,8 +180,9 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     rhao = out[out["method"] == "rhao"].set_index(["run", "replica"])["mean_rho"]
     key = pd.MultiIndex.from_frame(out[["run", "replica"]])
     out["ratio_to_rhao"] = out["mean_rho"].to_numpy() / rhao.reindex(key).to_numpy() if len(rhao) else np.nan
-    # a method that beats the reference on a run is flagged, not hidden
-    out["beats_reference"] = out["gap"] < -1e-9
+    # a feasible plan that beats the reference on a run is flagged, not hidden (an infeasible one has no gap to
+    # the optimum: it does not compete with the reference)
+    out["beats_reference"] = (out["gap"] < -1e-9) & out["feasible"].astype(bool)
     return out
 
 

@@ -98,7 +98,9 @@ class FailsOnOnePrediction(Policy):
 
 def test_a_method_failing_on_one_replica_costs_only_that_row(monkeypatch):
     F, _, _ = model.dynamics(SC)
-    monkeypatch.setattr(FailsOnOnePrediction, "failing", F @ draw_realisation(SC, 0, 0).initial_estimate(2))
+    # replica 2 as this process flies it (pytest --replica-offset K shifts every closed loop by K)
+    failing = F @ draw_realisation(SC, 0, 0).initial_estimate(2 + replica_offset())
+    monkeypatch.setattr(FailsOnOnePrediction, "failing", failing)
     monkeypatch.setitem(POLICIES, "fails-on-one", FailsOnOnePrediction)
     res = run_task(Task(SC, 0, 0, ("fails-on-one",), ocp="none", bound=False, replicas=3))
     rows = res.runs.set_index("replica")

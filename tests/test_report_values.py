@@ -64,10 +64,13 @@ def test_gaps_are_to_the_best_feasible_ocp_plan_of_the_run():
     rhao = out.loc["rhao"]
     np.testing.assert_allclose(rhao["gap"], [0.1, 0.1, 0.1, -0.05], rtol=1e-12)
     assert list(rhao["beats_reference"]) == [False, False, False, True]
-    # the infeasible relaxed plan of run 0 is below the reference: a negative gap, but not "beating" it as a
-    # reference could; it is flagged like any other row
+    # the infeasible relaxed plan of run 0 is below the reference: its ratio is kept in the gap column, but an
+    # infeasible plan has no gap to the optimum, so it beats nothing
     assert out.loc[("ocp-relaxed", 0), "gap"] == pytest.approx(-0.05)
-    assert out.loc[("ocp-relaxed", 0), "beats_reference"]
+    assert not out.loc[("ocp-relaxed", 0), "beats_reference"]
+    rhao_infeasible = _runs()
+    rhao_infeasible.loc[(rhao_infeasible["method"] == "rhao") & (rhao_infeasible["run"] == 3), "feasible"] = False
+    assert not tables.add_gaps(rhao_infeasible).set_index(["method", "run"]).loc[("rhao", 3), "beats_reference"]
 
 
 def test_no_feasible_reference_leaves_the_gaps_empty():
@@ -312,8 +315,8 @@ def test_the_paper_table_and_the_notes():
     tabs = {"summary": summary, "runs": runs, "timing": timing, "constraints": _constraints(runs)}
     text = report.report_markdown(Scenario().replace(horizon=3), tabs, "compare --x", 1.0, {"numpy": "2"})
     assert "**Reference beaten:** " in text
-    assert "rhao on run 3 (gap -5 %, feasible; reference ocp-fixed)" in text
-    assert "ocp-relaxed on run 0 (gap -5 %, infeasible: C1 in 2 slots; reference ocp-fixed)" in text
+    assert "rhao on run 3 (gap -5 %; reference ocp-fixed)" in text
+    assert "ocp-relaxed on run 0" not in text.split("**Reference beaten:** ")[1].split("\n")[0]   # infeasible
     assert "**SOCP failures**: 3 slots" in text
     assert "No certified lower bound" not in text and "No feasible reference" not in text
     runs.loc[runs["run"] == 1, "lower_bound"] = np.nan

@@ -183,3 +183,20 @@ def test_conform_types_booleans_and_text_with_missing_cells():
     assert str(out["method"].dtype) == "string" and out["method"].isna().tolist() == [False, True]
     assert str(out["mean_rho"].dtype) == "float64" and str(out["depleted_muav"].dtype) == "Int64"
     assert list(out.columns) == [f.name for f in schema.TABLES["runs"][1]]
+
+
+def test_the_docs_select_only_columns_the_tables_have():
+    """Every `c.summary()[[...]]`-style selection in the README and docs/ names columns of that table's schema
+    (a renamed column would otherwise leave the quickstart raising KeyError)."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    pattern = re.compile(r"\.(summary|runs|per_slot)\(\)\[\[([^\]]*)\]\]")
+    found = 0
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for table, columns in pattern.findall(page.read_text()):
+            names = {f.name for f in schema.TABLES[table][1]}
+            missing = set(re.findall(r'"([^"]+)"', columns)) - names
+            assert not missing, f"{page.name}: {table}() has no column {sorted(missing)}"
+            found += 1
+    assert found >= 2

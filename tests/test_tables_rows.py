@@ -135,6 +135,10 @@ def test_bracket_feasibility_and_notes_on_hand_built_runs():
     runs.loc[3, "status"] = "error: ValueError: boom"
     text = report.report_markdown(SC, tabs, "compare", 2.0, {})
     assert "**Methods that raised** (no plan, no scores): ocp-fixed run 0: error: ValueError: boom" in text
-    assert ("rhao on run 1 (gap -10 %, infeasible: C1 in 2 slots, C7a in 1 slots; reference ocp-fixed). The "
+    # rhao's run 1 is below the reference but infeasible: no gap to the optimum, so it beats nothing
+    assert "Reference beaten" not in text
+    runs.loc[0, "feasible"] = True
+    text = report.report_markdown(SC, tabs | {"runs": tables.add_gaps(runs)}, "compare", 2.0, {})
+    assert ("rhao on run 1 (gap -10 %; reference ocp-fixed). The "
             "whole-horizon reference is worse than a method on these runs") in text
 
