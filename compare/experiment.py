@@ -44,6 +44,8 @@ DEFAULT_GAP_TOL = 0.02
 # --replicas: closed-loop trajectories per realisation (`Realisation.initial_estimate`); 4 keeps `make compare`
 # near a minute on 2 cores and gives 40 trajectories per method for the rates' intervals (docs/outputs.md)
 DEFAULT_REPLICAS = 4
+# the bound columns of a run without a bound (its status says why)
+NO_BOUND = {"lower_bound": np.nan, "bound_correction": np.nan, "bound_gap": np.nan}
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,7 @@ def _run_task(task: Task) -> RunResult:
     modes = ocp_modes(task.ocp)
     # the bound first: it tells the reference's multi-starts when a plan is good enough to stop
     bound = _bound_columns(sc, real) if task.bound else \
-        {"lower_bound": np.nan, "bound_status": "not computed (--no-bound)", "bound_gap": np.nan}
+        {**NO_BOUND, "bound_status": "not computed (--no-bound)"}
     if task.bound:
         times["lower-bound"] = bound.pop("bound_time")
     good_enough = bound["lower_bound"] * (1 + task.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
@@ -196,15 +198,18 @@ def _run_task(task: Task) -> RunResult:
 
 def _bound_columns(sc: Scenario, real) -> dict:
     """The run's certified lower bound (`ocp.lower_bound`) as the columns every row of the run carries:
-    ``lower_bound`` (NaN unless certified), ``bound_status`` and ``bound_gap`` (Clarabel's duality gap);
-    ``bound_time`` goes to timing.csv.  A solver that raises is a status, not a crash."""
+    ``lower_bound`` (NaN unless certified), ``bound_status`` ("certified (<Clarabel's status>)" or "not
+    certified (...)"), ``bound_correction`` (Clarabel's dual objective minus the verified bound) and
+    ``bound_gap`` (Clarabel's duality gap); ``bound_time`` goes to timing.csv.  A solver that raises is a
+    status, not a crash."""
     t0 = time.perf_counter()
     try:
         b = lower_bound(sc, real)
     except Exception as exc:
-        return {"lower_bound": np.nan, "bound_status": _fault(exc), "bound_gap": np.nan,
-                "bound_time": time.perf_counter() - t0}
-    return {"lower_bound": b.value, "bound_status": b.status, "bound_gap": b.duality_gap, "bound_time": b.wall_time}
+        return {**NO_BOUND, "bound_status": f"not certified ({_fault(exc)})", "bound_time": time.perf_counter() - t0}
+    status = f"{'certified' if b.certified else 'not certified'} ({b.status}{', second solve' if b.retried else ''})"
+    return {"lower_bound": b.value, "bound_status": status,
+            "bound_correction": b.correction, "bound_gap": b.duality_gap, "bound_time": b.wall_time}
 
 
 def _best_feasible(plans: dict[str, Plan], real, sc: Scenario) -> list[Plan]:

@@ -13,7 +13,7 @@ from .tables import scenario_summary
 CONSTRAINT_NAMES = {"C1": "uplink rate", "C2": "MUAV battery", "C3": "CUAV battery", "C4a": "binary admission",
                     "C4b": "one MUAV per CUAV", "C4c": "one CUAV per MUAV", "C5a": "WPT power", "C5b": "WPT range",
                     "C6a": "MUAV speed", "C6b": "CUAV speed", "C7a": "MUAV separation", "C7b": "CUAV separation",
-                    "C8": "time split"}
+                    "C8": "time split", "Ha": "MUAV altitude", "Hb": "CUAV altitude"}
 # Statuses that are not worth a line in the report: a clean solve, and RHAO's SCA stopping at its iteration cap
 ROUTINE_STATUSES = {"ok", "optimal", "Solve_Succeeded", "Solved_To_Acceptable_Level", "max_iter"}
 
@@ -232,9 +232,9 @@ Per run, the bracket of the optimum itself (reference slack = reference / lower 
 
 ## Feasibility, faults and solver statuses
 
-A plan is feasible when every residual of C1-C8 is at most 1e-6 (`ocp.evaluate`).  Each run with an infeasible
-trajectory is listed under every constraint it breaks; "run dry" is the first (slot, MUAV) with a negative
-charge, per trajectory (run r/k is replica k of run r).
+A plan is feasible when every residual of C1-C8 and of Ha, Hb (each tier at the fixed altitude H) is at most
+1e-6 (`ocp.evaluate`).  Each run with an infeasible trajectory is listed under every constraint it breaks; "run
+dry" is the first (slot, MUAV) with a negative charge, per trajectory (run r/k is replica k of run r).
 
 {feasibility_markdown(runs, tables["constraints"], order)}
 

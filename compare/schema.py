@@ -62,10 +62,12 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("mean_rho", "number", RHO_UNIT, "(1/T) sum_t rho_t, the objective of (P)"),
         _f("mean_pos_bound", "number", "m", "mean PCRB position bound over slots 1..T"),
         _f("min_muav_battery", "number", "J", "lowest MUAV charge over the horizon"),
-        _f("feasible", "boolean", "", "every residual of C1-C8 at most 1e-6 and the score numerically sound"),
+        _f("feasible", "boolean", "", "every residual of C1-C8, Ha and Hb at most 1e-6 and the score numerically "
+           "sound"),
         _f("worst_constraint", "string", "", "the constraint with the largest residual (constraints.csv has all)"),
         _f("worst_residual", "number", FRACTION, "its residual, scaled as in ocp.evaluate (<= 1e-6 is satisfied)"),
-        _f("violated_constraints", "integer", "", "how many of C1-C8 are violated in some slot (constraints.csv)"),
+        _f("violated_constraints", "integer", "", "how many of C1-C8, Ha and Hb are violated in some slot "
+           "(constraints.csv)"),
         _f("depleted_muav", "integer", "", "the first MUAV whose charge goes below zero; empty if none"),
         _f("depletion_slot", "integer", "", "the slot in which it does; empty if none"),
         _f("status", "string", "", "solver or method status; 'error: ...' for a method that raised (no scores)"),
@@ -79,8 +81,11 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("start_spread", "number", FRACTION, "OCP rows: worst / best - 1 of the feasible starts' mean rho"),
         _f("lower_bound", "number", RHO_UNIT, "the run's certified lower bound on (P) (ocp.lower_bound); empty "
            "unless certified"),
-        _f("bound_status", "string", "", "Clarabel's status for the bound (certified only at 'Solved')"),
-        _f("bound_gap", "number", FRACTION, "Clarabel's relative duality gap at the bound"),
+        _f("bound_status", "string", "", "'certified (S)' or 'not certified (S)', S Clarabel's status or the "
+           "fault; 'not computed (--no-bound)'"),
+        _f("bound_correction", "number", RHO_UNIT, "Clarabel's dual objective minus the certified bound: what "
+           "verifying its dual iterate costs (docs/reference.md)"),
+        _f("bound_gap", "number", RHO_UNIT, "Clarabel's duality gap (primal - dual objective) at the bound"),
         _f("reference", "string", "", "the run's reference: its feasible OCP row with the lowest mean rho"),
         _f("gap", "number", FRACTION, "mean_rho / reference - 1: the low end of the bracket of the true gap"),
         _f("gap_to_bound", "number", FRACTION, "mean_rho / lower_bound - 1: the high end of the bracket"),
@@ -91,8 +96,11 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("pos_gap", "number", FRACTION, "mean_pos_bound / the reference's - 1"),
         _f("ratio_to_rhao", "number", FRACTION, "mean_rho / RHAO's on the same run"),
         _f("beats_reference", "boolean", "", "gap below -1e-9: the method beat the best plan found")]),
-    "constraints": ("One row per (method, run, replica, constraint C1-C8): how often and how badly it is violated.", [
-        METHOD, RUN, REPLICA, _f("constraint", "string", "", "the constraint's label in the paper (C1 ... C8)"),
+    "constraints": ("One row per (method, run, replica, constraint C1-C8, Ha, Hb): how often and how badly it is "
+                    "violated.", [
+        METHOD, RUN, REPLICA, _f("constraint", "string", "", "the constraint's label: the paper's C1 ... C8, or "
+                                 "Ha / Hb, the model's fixed altitude H of the MUAVs / CUAVs (abs(z - H) / H, "
+                                 "ocp.evaluate)"),
         _f("violated_slots", "integer", "", "slots whose residual is above 1e-6"),
         _f("worst_residual", "number", FRACTION, "the largest residual over slots 1..T (scaled, ocp.evaluate); "
            "empty where the constraint does not apply"),

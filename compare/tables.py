@@ -126,8 +126,9 @@ CONSTRAINT_COLUMNS = ["method", "run", "replica", "constraint", "violated_slots"
 
 
 def constraint_rows(method: str, run: int, metrics: Metrics, replica: int = 0) -> pd.DataFrame:
-    """One row per constraint C1-C8: slots violating it (residual above the evaluator's tolerance), its worst
-    residual (dimensionless, `ocp.evaluate`) and that residual's slot (empty where it does not apply)."""
+    """One row per constraint of `ocp.CONSTRAINTS` (the paper's C1-C8, then the altitudes Ha, Hb): slots violating
+    it (residual above the evaluator's tolerance), its worst residual (dimensionless, `ocp.evaluate`) and that
+    residual's slot (empty where it does not apply)."""
     table = metrics.constraint_table().rename(columns={"worst": "worst_residual"})
     table["worst_slot"] = pd.array(table["worst_slot"].where(table["worst_slot"] >= 1), dtype="Int64")
     table.insert(0, "replica", replica)

@@ -12,19 +12,25 @@ c = delta P_tx / (kappa_s d^4), u the unit vector from the target to the MUAV). 
   linear in (X, Y) (`phi_lmi`).  Phi is monotone, so every feasible plan's J[t] satisfies the relaxed chain;
 * M_n[t] symmetric positive semi-definite (the rank-one condition is dropped), with the valid cuts of
   `Cuts`, computed from the true target path and the set of positions MUAV n can reach by slot t (the
-  disk of radius v_max tau t around its start at altitude H, C6a);
+  disk of radius v_max tau t around its start, at altitude H within the evaluator's band, C6a and Ha);
 
 and drops C2-C5 and C7 (batteries, admission, WPT, collisions).  Its optimum is therefore below the
 evaluated mean rho of every plan, causal or clairvoyant, that meets C1, C6a and C8 on that realisation,
 within the evaluator's tolerance (`DEFAULT_TOL`: the cuts widen the reachable disk and the C1 cap by it).
 
-Certification.  The value reported is Clarabel's *dual* objective of the conic problem `_relaxation`
-assembles, taken only when Clarabel's status is ``Solved``: by weak duality it is below the relaxation's optimum,
-hence below every feasible plan, provided the dual iterate is feasible.  Clarabel stops when the primal
-and dual residuals are below ``tol_feas`` and the duality gap below ``tol_gap_abs`` / ``tol_gap_rel``
-(`SOLVER_OPTIONS`: residuals 1e-6, gap 1e-7, relative), so the certificate holds to that relative accuracy,
-far below the per-cent brackets it is used for; `Bound` records the status, both objectives, the gap and the residuals.
-Any other status gives ``certified = False`` and a NaN value.
+Certification.  Clarabel's dual objective is not a bound by itself: its iterate z is only nearly dual feasible
+(its stopping test is on residuals normalised by the data, and where the data span many decades, as at
+kappa_s = 1e-12, a normalised residual that passes leaves |A'z + q| at 1e-3 and z slightly outside the PSD
+cone), and plans were found 1e-4 below it.  The value reported is therefore a verified bound in the style of
+Jansson and Neumaier (`verified_bound`): z is moved into the dual cone (`dual_cone_point`), and the remaining
+dual infeasibility r = A'z + q is priced over a box that contains the point of every feasible plan (`_box`,
+from the trace caps, the information cap and the covariance propagated without measurements):
+q'x >= -b'z + sum_i min(r_i lo_i, r_i hi_i) for every such x, with every rounding error of that sum enclosed
+by a priori bounds.  It is computed for the statuses in CERTIFYING (``Solved`` and ``AlmostSolved``); it holds
+for any z, so the status only says how good z is.  The correction (dual objective minus the bound) is about
+1e-6 relative on the default scenario and 1e-3 at kappa_s = 1e-12 (docs/reference.md).  What it certifies:
+every plan that meets C1, C6a, C8 and the model's altitude and start (which the evaluator checks) on that
+realisation has a mean rho at least `Bound.value`, to the rounding of the evaluator's own arithmetic.
 
 The problem is solved in congruence-scaled coordinates (`_relaxation`): unscaled, the FIM spans seven
 decades, Clarabel stalls, and its relative residuals certify little.  It is assembled per realisation directly
@@ -43,7 +49,7 @@ import numpy as np
 from scipy import sparse
 
 from . import model
-from .evaluate import DEFAULT_TOL
+from .evaluate import DEFAULT_TOL, START_TOL
 from .realisation import Realisation
 from .scenario import Scenario
 
@@ -51,6 +57,21 @@ from .scenario import Scenario
 # precision reaches here, and a residual tolerance of 1e-7 too: 2 of the 14 default runs at T = 60 and 120 then
 # end AlmostSolved with a dual residual of 1.01-1.02e-7 (docs/reference.md).
 SOLVER_OPTIONS = {"tol_feas": 1e-6, "tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "max_iter": 500}
+# The statuses whose dual iterate is turned into a verified bound (`verified_bound`); any other status (an
+# iteration cap, insufficient progress, a numerical error) certifies nothing.
+CERTIFYING = ("Solved", "AlmostSolved")
+# The information caps scale the relaxation (`_information_cap`); a cap above CAP_CLIP (a MUAV that can reach
+# the target's horizontal position at the target's altitude) is clipped there, and the box of `_box` has no
+# finite bound on that slot's information, so no bound is certified.
+CAP_CLIP = 1e12
+# Relative margin of the box over the bounds it is computed from (`_box`): it covers the rounding of the
+# recursions that compute them, and costs the same fraction of the correction term.
+BOX_MARGIN = 1e-2
+_U = np.finfo(float).eps / 2                  # unit roundoff
+# Where the first solve certifies nothing, a second one with a stronger static regularisation (Clarabel's default
+# 1e-8): measured at radio.kappa_s = 1e-13 (N = 3, T = 10, run 0) the first ends AlmostDualInfeasible after 2
+# iterations and this one Solved; the verified bound holds for either's dual iterate (docs/reference.md).
+RETRY_OPTIONS = {"static_regularization_constant": 1e-7}
 
 
 @dataclass(frozen=True)
@@ -60,14 +81,20 @@ class Bound:
     Attributes
     ----------
     value : float
-        Certified lower bound on the mean rho of every feasible plan, m^2 + (m/s)^2: Clarabel's dual
-        objective (or its primal one, should that be lower by rounding); NaN unless ``certified``.
-    primal : float
-        The relaxation's primal objective at Clarabel's iterate (>= value by the duality gap).
+        Certified lower bound on the mean rho of every feasible plan, m^2 + (m/s)^2: the verified bound
+        (`verified_bound`) from Clarabel's dual iterate; NaN unless ``certified``.
+    primal, dual : float
+        The relaxation's primal and dual objectives at Clarabel's iterate, as Clarabel reports them (NaN
+        unless the status is in CERTIFYING).  Neither is a bound by itself.
     status : str
-        Clarabel's status (``Solved`` is the only certifying one).
+        Clarabel's status.
     certified : bool
-        status is ``Solved``.
+        The status is in CERTIFYING and the verified bound is finite and positive.
+    retried : bool
+        The first solve certified nothing, so a second one with RETRY_OPTIONS was made (its answer is reported
+        where it certifies, else the first's).
+    correction : float
+        dual - value: what the verification costs (the dual's infeasibility priced over the box, and rounding).
     duality_gap : float
         primal - dual objective.
     primal_residual, dual_residual : float
@@ -81,8 +108,11 @@ class Bound:
     """
     value: float
     primal: float
+    dual: float
     status: str
     certified: bool
+    retried: bool
+    correction: float
     duality_gap: float
     primal_residual: float
     dual_residual: float
@@ -125,17 +155,19 @@ def noise_factor(f: np.ndarray, q: np.ndarray) -> np.ndarray:
 class Cuts:
     """Per (slot t = 1..T, MUAV n) coefficients of the cuts, each valid for every feasible plan.
 
-    With d the 3-D and h the horizontal range from the target to the MUAV, dz = H - z_target, and the
-    MUAV anywhere in its reachable disk (horizontal range in [h_lo, h_hi], so d >= d_lo =
-    sqrt(dz^2 + h_lo^2)), M = c u u^T has tr M = c, M_zz = c dz^2 / d^2, tr M_h = c h^2 / d^2.  Then
+    With d the 3-D and h the horizontal range from the target to the MUAV, dz = |z - z_target| in
+    [dz_lo, dz_hi] (z within the evaluator's altitude band |z - H| <= tol H, Ha), and the MUAV anywhere in its
+    reachable disk (horizontal range in [h_lo, h_hi], so d >= d_lo = sqrt(dz_lo^2 + h_lo^2)), M = c u u^T has
+    tr M = c, M_zz = c dz^2 / d^2, tr M_h = c h^2 / d^2.  Then
 
     * trace cap: c = delta P / (kappa d^4) <= delta_cap P / (kappa d_lo^4), written
       ``trace_scale * c <= delta_cap`` with trace_scale = kappa d_lo^4 / P, where delta_cap bounds delta
       over the disk by C1 (delta <= 1 - R_th / capacity(q), largest at the disk point nearest the BS)
       and C8;
-    * vertical share: h_lo^2 M_zz <= dz^2 tr M_h <= h_hi^2 M_zz (tr M_h / M_zz = h^2 / dz^2);
+    * vertical share: h_lo^2 M_zz <= dz_hi^2 tr M_h and dz_lo^2 tr M_h <= h_hi^2 M_zz (tr M_h / M_zz =
+      h^2 / dz^2);
     * vertical floor: from delta <= delta_cap, d^2 <= sqrt(delta_cap P / (kappa c)), so
-      M_zz >= dz^2 sqrt(kappa / (delta_cap P)) c^(3/2) = (g c)^(3/2), as two rotated second-order cones
+      M_zz >= dz_lo^2 sqrt(kappa / (delta_cap P)) c^(3/2) = (g c)^(3/2), as two rotated second-order cones
       s^2 <= g c, (g c)^2 <= M_zz s;
     * bearing cone: while the disk excludes the target's horizontal position (distance D from the disk's
       centre to it above the radius r), the horizontal bearing lies within alpha = asin(r / D) of the
@@ -151,8 +183,9 @@ class Cuts:
     delta_cap: np.ndarray        # (T, N)
     h_lo2: np.ndarray            # (T, N), m^2
     h_hi2: np.ndarray            # (T, N), m^2
-    dz2: np.ndarray              # (T, N), m^2
-    floor: np.ndarray            # (T, N): g = (dz^2 sqrt(kappa / (delta_cap P)))^(2/3); 0 where delta_cap = 0
+    dz_lo2: np.ndarray           # (T, N), m^2: the least (z - z_target)^2 within the evaluator's altitude band
+    dz_hi2: np.ndarray           # (T, N), m^2: the largest
+    floor: np.ndarray            # (T, N): g = (dz_lo^2 sqrt(kappa / (delta_cap P)))^(2/3); 0 where delta_cap = 0
     cone: np.ndarray             # (T, N, 3): W's entries (xx, xy, yy)
     cone3: np.ndarray            # (T, N, 6): W3's entries (xx, xy, xz, yy, yz, zz)
 
@@ -161,26 +194,30 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     """The cut coefficients for target path `path` (>= T + 1 rows, m), widened by the evaluator's `tol`."""
     T, N, r = horizon, sc.n, sc.radio
     start = sc.muav_initial[:, :2]                                            # (N, 2)
-    radius = sc.fleet.v_max_muav * sc.tau * (1 + tol) * np.arange(1, T + 1) + 1e-9   # (T,), m
+    radius = sc.fleet.v_max_muav * sc.tau * (1 + tol) * np.arange(1, T + 1) + START_TOL   # (T,), m
     target = np.asarray(path, dtype=float)[1: T + 1]                         # (T, 3)
     rel = start[None, :, :] - target[:, None, :2]                            # (T, N, 2): target -> centre
     dist = np.linalg.norm(rel, axis=-1)                                      # D
     h_lo = np.maximum(dist - radius[:, None], 0.0)
     h_hi = dist + radius[:, None]
-    dz2 = np.broadcast_to(((sc.fleet.altitude - target[:, 2]) ** 2)[:, None], (T, N)).copy()
-    # C1: delta <= 1 - R_th / capacity, largest where the capacity is: at the disk point nearest the BS
+    # the evaluator accepts |z - H| <= tol H (Ha; H = 0 counts as 1 m), so each vertical offset is an interval
+    band = tol * (sc.fleet.altitude if sc.fleet.altitude != 0 else 1.0)
+    dz = np.abs(sc.fleet.altitude - target[:, 2])
+    dz_lo2 = np.broadcast_to((np.maximum(dz - band, 0.0) ** 2)[:, None], (T, N)).copy()
+    dz_hi2 = np.broadcast_to(((dz + band) ** 2)[:, None], (T, N)).copy()
+    # C1: delta <= 1 - R_th / capacity, largest where the capacity is: at the disk point nearest the BS, at the
+    # altitude band's edge nearer to it
     bs = np.asarray(r.bs_position, dtype=float)
     to_bs = np.linalg.norm(start - bs[:2], axis=1)                           # (N,)
     near = np.maximum(to_bs[None, :] - radius[:, None], 0.0)                 # (T, N) horizontal range to BS
-    best_q = np.stack([bs[0] + near, np.full_like(near, bs[1]), np.full_like(near, sc.fleet.altitude)], axis=-1)
-    capacity = np.vectorize(lambda x, y, z: float(model.uplink_capacity(np.array([x, y, z]), r)))(
-        best_q[..., 0], best_q[..., 1], best_q[..., 2])
+    capacity = np.max([np.vectorize(lambda x, z: float(model.uplink_capacity(np.array([x, bs[1], z]), r)))(
+        bs[0] + near, np.full_like(near, z)) for z in (sc.fleet.altitude - band, sc.fleet.altitude + band)], axis=0)
     delta_cap = np.clip(1 - r.rate_min * (1 - tol) / capacity, 0.0, 1.0)
-    d_lo2 = dz2 + h_lo ** 2
+    d_lo2 = dz_lo2 + h_lo ** 2
     # eq. range_crb through `model`: 1/sigma^2 = range_information(d^2, delta), so the largest information per
     # unit delta at d_lo is range_information(d_lo^2, 1), and delta P / kappa = range_information(1 m^2, delta)
     with np.errstate(divide="ignore"):
-        k = dz2 / np.sqrt(model.range_information(1.0, delta_cap, r))
+        k = dz_lo2 / np.sqrt(model.range_information(1.0, delta_cap, r))
         trace_scale = 1 / model.range_information(d_lo2, 1.0, r)
     floor = np.where(delta_cap > 0, k, 0.0) ** (2 / 3)
     cone = np.zeros((T, N, 3))
@@ -191,14 +228,16 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     cone[..., 1] = np.where(outside, e[..., 0] * e[..., 1], 0.0)
     cone[..., 2] = np.where(outside, e[..., 1] ** 2 - cos2, 0.0)
     centre = np.concatenate([np.broadcast_to(start, (T, N, 2)), np.full((T, N, 1), sc.fleet.altitude)], axis=-1)
-    cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2))
+    cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2), band)
     return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2,
-                 h_hi2=h_hi ** 2, dz2=dz2, floor=floor, cone=cone, cone3=cone3)
+                 h_hi2=h_hi ** 2, dz_lo2=dz_lo2, dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3)
 
 
-def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, samples: int = 720) -> np.ndarray:
+def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, band: float = 0.0,
+                    samples: int = 720) -> np.ndarray:
     """W3 = u0 u0^T - cos^2(beta) I per (slot, MUAV), u0 = w / |w|, w (T, N, 3) from the target to the disk's
-    centre, the disk horizontal with radius `radius` (T,).
+    centre, the disk horizontal with radius `radius` (T,), each of its points free to move vertically by `band`
+    (m; which turns the direction by at most asin(band / d_lo), added to beta).
 
     The angle between u0 and the direction to a disk point is quasi-convex on the cone of directions
     (its sublevel sets are circular cones), so its maximum over the disk is on the rim.  The rim is
@@ -213,6 +252,7 @@ def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, samples
     cosang = np.einsum("tnsk,tnk->tns", points, u0) / np.linalg.norm(points, axis=-1)
     beta = np.arccos(np.clip(cosang.min(axis=-1), -1.0, 1.0))
     beta = beta + np.pi / samples * radius[:, None] / np.maximum(d_lo, 1e-300)
+    beta = beta + np.arcsin(np.minimum(1.0, band / np.maximum(d_lo, 1e-300)))
     cos2 = np.where(beta < np.pi / 2, np.cos(np.minimum(beta, np.pi / 2)) ** 2, 0.0)
     outer = u0[..., :, None] * u0[..., None, :]
     w3 = np.where((beta < np.pi / 2)[..., None, None], outer - cos2[..., None, None] * np.eye(3), 0.0)
@@ -224,16 +264,22 @@ def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, samples
 # The relaxation of one realisation, in Clarabel's standard form
 # ---------------------------------------------------------------------------------------------
 
+def _trace_cap(cuts: Cuts) -> np.ndarray:
+    """(T, N): the largest tr M_n[t] = c of a feasible plan, delta_cap / trace_scale (inf where the disk reaches
+    the target, trace_scale = 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(cuts.trace_scale > 0, cuts.delta_cap / cuts.trace_scale, np.inf)
+
+
 def _information_cap(sc: Scenario, cuts: Cuts, horizon: int) -> np.ndarray:
     """J_cap[t] = Phi(J_cap[t-1]) + sum_n cap_n[t] E I_3 E^T: above every feasible J[t] (M_n <= tr(M_n) I and
     Phi is monotone).  Only its diagonal is used, to scale the relaxation."""
     F, Q, J0 = model.dynamics(sc)
-    with np.errstate(divide="ignore"):
-        cap = np.where(cuts.trace_scale > 0, cuts.delta_cap / cuts.trace_scale, np.inf).sum(axis=1)
+    cap = _trace_cap(cuts).sum(axis=1)
     J = [J0]
     for t in range(horizon):
         info = np.zeros((6, 6))
-        info[:3, :3] = np.eye(3) * min(cap[t], 1e12)
+        info[:3, :3] = np.eye(3) * min(cap[t], CAP_CLIP)
         J.append(model.pcrb_update(J[-1], F, Q, info))
     return np.array(J)
 
@@ -263,6 +309,12 @@ def _basis(m: int) -> np.ndarray:
     return b
 
 
+def _unsvec(v: np.ndarray, m: int) -> np.ndarray:
+    """The symmetric matrices (..., m, m) whose PSDTriangleConeT vectors are v (the inverse of `_svec`)."""
+    i, j = _triangle(m)
+    return _unpack(v * np.where(i == j, 1.0, 1 / np.sqrt(2.0)), m)
+
+
 def _unpack(v: np.ndarray, m: int) -> np.ndarray:
     """The symmetric matrices (..., m, m) whose upper-triangle entries (triangle order) are v (..., m (m+1) / 2)."""
     i, j = _triangle(m)
@@ -277,15 +329,26 @@ class _Conic:
     """The relaxation as min q'x s.t. A x + s = b, s in cones (Clarabel's standard form, P = 0).
 
     Variables, slot k = 0..T-1 (slot t = k + 1) at columns k * width + ...: Y~_t's upper triangle (21),
-    S_t's (21), M~_{t,n}'s (6 each) and root_{t,n} (one each).
+    S_t's (21), M~_{t,n}'s (6 each) and root_{t,n} (one each).  `layout` lists the cones in row order as
+    (kind, dimension, count), kind "nonnegative", "soc" or "psd" (a PSD triangle of an m x m matrix: dimension
+    m).  [box_lo, box_hi] contains the point of every feasible plan (`_box`), which the verified bound needs.
     """
     q: np.ndarray
     A: sparse.csc_matrix
     b: np.ndarray
-    cones: list
+    layout: tuple
     width: int
     n_muav: int
     scale: np.ndarray            # (T, 6): diag(D_t), t = 1..T
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+
+    @property
+    def cones(self) -> list:
+        """Clarabel's cone objects, in row order."""
+        make = {"nonnegative": clarabel.NonnegativeConeT, "soc": clarabel.SecondOrderConeT,
+                "psd": clarabel.PSDTriangleConeT}
+        return [make[kind](dim) for kind, dim, count in self.layout for _ in range(count)]
 
 
 class _Rows:
@@ -329,6 +392,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     F, Q, J0 = model.dynamics(sc)
     ell = noise_factor(F, Q)
     r = ell.shape[1]
+    cap = _trace_cap(cuts)
     dg = np.diagonal(_information_cap(sc, cuts, T), axis1=1, axis2=2) ** -0.5   # (T + 1, 6): diag(D_t)
     width = 42 + 7 * N
     base = width * np.arange(T)[:, None]                                      # (T, 1)
@@ -347,8 +411,8 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     # --- linear cuts (Cuts): s = const + coef . (M~, root) >= 0 ---------------------------------
     eye3 = np.broadcast_to(np.eye(3), (T, N, 3, 3))
     diag = np.zeros((T, N, 2, 3, 3))
-    diag[:, :, 0] = np.eye(3) * np.stack([cuts.dz2, cuts.dz2, -cuts.h_lo2], axis=-1)[..., None, :]
-    diag[:, :, 1] = np.eye(3) * np.stack([-cuts.dz2, -cuts.dz2, cuts.h_hi2], axis=-1)[..., None, :]
+    diag[:, :, 0] = np.eye(3) * np.stack([cuts.dz_hi2, cuts.dz_hi2, -cuts.h_lo2], axis=-1)[..., None, :]
+    diag[:, :, 1] = np.eye(3) * np.stack([-cuts.dz_lo2, -cuts.dz_lo2, cuts.h_hi2], axis=-1)[..., None, :]
     cone = np.zeros((T, N, 3, 3))
     cone[..., 0, 0], cone[..., 1, 1] = cuts.cone[..., 0], cuts.cone[..., 2]
     cone[..., 0, 1] = cone[..., 1, 0] = cuts.cone[..., 1]
@@ -368,7 +432,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     live = np.any(coef[:, 0] != 0, axis=1) | (const[:, 0] != 0)
     rows = _Rows()
     rows.add(coef[live], cols[live], const[live])
-    cones = [clarabel.NonnegativeConeT(rows.count)]
+    layout = [("nonnegative", rows.count, 1)]
     # --- vertical floor: root^2 <= g c as (1 + g c, 1 - g c, 2 root) in SOC, (g c)^2 <= M_zz root as
     # (M_zz + root, M_zz - root, 2 g c) in SOC ----------------------------------------------------
     gc = cuts.floor[..., None] * form(eye3[:, :, None])[:, :, 0]             # (T, N, 6): g c
@@ -383,10 +447,10 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     soc_const[:, :, 0, :2] = 1.0
     rows.add(soc.reshape(T * N * 2, 3, 7), np.repeat(cols.reshape(T * N, 6, 7)[:, 0], 2, axis=0),
              soc_const.reshape(T * N * 2, 3))
-    cones += [clarabel.SecondOrderConeT(3)] * (T * N * 2)
+    layout.append(("soc", 3, T * N * 2))
     # --- M~_{t,n} >= 0 -----------------------------------------------------------------------------
     rows.add(np.broadcast_to(_svec(b3).T, (T * N, 6, 6)), col_m.reshape(T * N, 6), np.zeros((T * N, 6)))
-    cones += [clarabel.PSDTriangleConeT(3)] * (T * N)
+    layout.append(("psd", 3, T * N))
     # --- Y~_t <= Phi~(J~_{t-1}): phi_lmi(X, Y, F~, L~) >= 0 -------------------------------------------
     f_s = dg[1:, :, None] ** -1 * F * dg[:-1, None, :]                        # D_t^-1 F D_{t-1}, (T, 6, 6)
     ell_s = ell / dg[:-1, :, None]                                            # D_{t-1}^-1 L, (T, 6, r)
@@ -405,7 +469,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     coef[0, :, 21:] = 0.0                                                     # slot 1's X is the constant J~_0
     cols[0, 21:] = cols[0, :1]
     rows.add(coef, cols, const)
-    cones += [clarabel.PSDTriangleConeT(6 + r)] * T
+    layout.append(("psd", 6 + r, T))
     # --- objective: [[S_t, D_t], [D_t, J~_t]] >= 0 ---------------------------------------------------
     big = np.zeros((21 + 21 + 6 * N, 12, 12))
     big[:21, :6, :6] = b6                                                     # S_t
@@ -416,12 +480,132 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     off[:, idx, 6 + idx] = off[:, 6 + idx, idx] = dg[1:]                      # D_t
     rows.add(np.broadcast_to(_svec(big).T, (T, 78, big.shape[0])),
              np.concatenate([col_s, col_y, col_m.reshape(T, 6 * N)], axis=1), _svec(off))
-    cones += [clarabel.PSDTriangleConeT(12)] * T
+    layout.append(("psd", 12, T))
     q = np.zeros(width * T)
     q[col_s[:, np.flatnonzero(_triangle(6)[0] == _triangle(6)[1])]] = 1.0 / T
     A = sparse.csc_matrix((np.concatenate(rows.vals), (np.concatenate(rows.rows), np.concatenate(rows.cols))),
                           shape=(rows.count, width * T))
-    return _Conic(q=q, A=A, b=np.concatenate(rows.b), cones=cones, width=width, n_muav=N, scale=dg[1:])
+    lo, hi = _box(sc, cuts, T, dg, cap)
+    return _Conic(q=q, A=A, b=np.concatenate(rows.b), layout=tuple(layout), width=width, n_muav=N, scale=dg[1:],
+                  box_lo=lo, box_hi=hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# The verified bound: a dual point made feasible, and a box on the primal
+# ---------------------------------------------------------------------------------------------
+
+def _box(sc: Scenario, cuts: Cuts, horizon: int, dg: np.ndarray, cap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds [lo, hi] on every variable of the relaxation at the point of any feasible plan.
+
+    A feasible plan's point has Y~_t = D_t Phi(J[t-1]) D_t, S_t = J[t]^-1, M~_{t,n} = D M_n[t] D (position
+    block) and root_{t,n} = sqrt(g c) (c = tr M_n[t]); it satisfies every row of the relaxation.  Each block is
+    positive semi-definite, so |X_ij| <= sqrt(X_ii X_jj), and its diagonal is bounded:
+
+    * M_n[t] <= c I with c <= cap_{t,n} (`_trace_cap`, the trace cut), so M~_ii <= D_ii^2 cap;
+    * Y~_t <= D_t J[t] D_t <= D_t J_cap[t] D_t, whose diagonal is 1 (`_information_cap`: J[t] <= J_cap[t] by
+      induction, Phi being monotone), unless a cap was clipped at CAP_CLIP in slot t or before (then inf);
+    * J[t] >= Phi^t(J_0) (no measurement at all), so S_t <= P_t with P_t = F P_{t-1} F^T + Q, P_0 = J_0^-1;
+    * 0 <= root <= sqrt(g cap).
+
+    Every upper bound is widened by the relative BOX_MARGIN.
+    """
+    T, N = horizon, sc.n
+    F, Q, J0 = model.dynamics(sc)
+    i6, j6 = _triangle(6)
+    i3, j3 = _triangle(3)
+    J_cap = _information_cap(sc, cuts, T)
+    clipped = np.cumsum(cap.sum(axis=1) > CAP_CLIP) > 0                      # (T,): slot t or an earlier one
+    y_diag = np.where(clipped[:, None], np.inf, dg[1:] ** 2 * np.diagonal(J_cap[1:], axis1=1, axis2=2))
+    P, s_diag = np.linalg.inv(J0), []
+    for _ in range(T):
+        P = F @ P @ F.T + Q
+        s_diag.append(np.diag(P).copy())
+    s_diag = np.array(s_diag)                                                # (T, 6)
+    with np.errstate(invalid="ignore"):
+        m_diag = dg[1:, None, :3] ** 2 * cap[..., None]                     # (T, N, 3)
+        root = np.sqrt(cuts.floor * cap)                                     # (T, N)
+    root = np.where(cuts.floor > 0, root, 0.0)
+    m_diag = np.where(np.isnan(m_diag), np.inf, m_diag)
+
+    def entries(diag, i, j):                                                 # |X_ij| <= sqrt(X_ii X_jj)
+        with np.errstate(invalid="ignore"):
+            return np.where(i == j, diag[..., i], np.sqrt(diag[..., i] * diag[..., j]))
+
+    hi = np.concatenate([entries(y_diag, i6, j6), entries(s_diag, i6, j6),
+                         entries(m_diag, i3, j3).reshape(T, 6 * N), root], axis=1) * (1 + BOX_MARGIN)
+    diagonal = np.concatenate([i6 == j6, i6 == j6, np.tile(i3 == j3, N), np.ones(N, dtype=bool)])
+    lo = np.where(diagonal, 0.0, -hi)                  # diagonals (and the roots) are nonnegative
+    return lo.ravel(), hi.ravel()
+
+
+def _gamma(k: float) -> float:
+    """Higham's gamma_k = k u / (1 - k u): a sum or dot product of k terms in floating point is within
+    gamma_k times the sum of the terms' magnitudes of the exact one."""
+    return k * _U / (1 - k * _U)
+
+
+def dual_cone_point(z: np.ndarray, layout) -> np.ndarray:
+    """A point of the dual cone K* (K is self-dual here) near z: nonnegative entries clipped at 0, each
+    second-order cone's head raised to the norm of its tail, and each PSD block's negative eigenvalues set to 0,
+    then shifted by a multiple of the identity that covers the eigensolver's error (Weyl), so that the result
+    is in K* whatever the rounding."""
+    z = np.array(z, dtype=float)
+    pos = 0
+    for kind, dim, count in layout:
+        if kind == "nonnegative":
+            part = z[pos: pos + dim * count]
+            np.maximum(part, 0.0, out=part)
+            pos += dim * count
+        elif kind == "soc":
+            part = z[pos: pos + dim * count].reshape(count, dim)
+            tail = np.linalg.norm(part[:, 1:], axis=1)
+            part[:, 0] = np.maximum(part[:, 0], tail * (1 + 4 * dim * _U) + np.finfo(float).tiny)
+            z[pos: pos + dim * count] = part.ravel()
+            pos += dim * count
+        else:
+            size = dim * (dim + 1) // 2
+            mats = _unsvec(z[pos: pos + size * count].reshape(count, size), dim)
+            w, v = np.linalg.eigh(mats)
+            mats = (v * np.maximum(w, 0.0)[:, None, :]) @ np.swapaxes(v, 1, 2)
+            mats = (mats + np.swapaxes(mats, 1, 2)) / 2
+            lam = np.linalg.eigvalsh(mats)[:, 0]
+            frob = np.linalg.norm(mats, axis=(1, 2))
+            shift = np.maximum(-lam, 0.0) + 32 * dim * _U * frob + np.finfo(float).tiny
+            mats = mats + shift[:, None, None] * np.eye(dim)
+            z[pos: pos + size * count] = _svec(mats).ravel()
+            pos += size * count
+    if pos != z.size:
+        raise ValueError(f"the cone layout covers {pos} rows, z has {z.size}")
+    return z
+
+
+def verified_bound(A: sparse.spmatrix, b: np.ndarray, q: np.ndarray, z: np.ndarray, layout,
+                   lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+    """A rigorous lower bound on min q'x s.t. A x + s = b, s in K, x in [lo, hi], from any dual guess z.
+
+    With z in K* (`dual_cone_point`) and r = A^T z + q, every such x has
+    q'x = -b'z + r'x + z's >= -b'z + sum_i min(r_i lo_i, r_i hi_i), since z's >= 0 (Jansson and Neumaier's
+    bound; a dual that is exactly feasible has r = 0 and gives its objective).  Rounding: r is enclosed in
+    r^ +- gamma_k (|A|^T |z| + |q|) (k the largest column count plus one), and each sum is lowered by its
+    gamma bound.  Returns (bound, -b'z at the projected z); -inf if the box is infinite where r may be nonzero.
+    """
+    z = dual_cone_point(z, layout)
+    A = sparse.csc_matrix(A)
+    r = A.T @ z + q
+    k = int(np.diff(A.indptr).max(initial=0)) + 1
+    err = _gamma(k + 1) * (abs(A).T @ np.abs(z) + np.abs(q))
+    rl, rh = r - err, r + err
+    with np.errstate(invalid="ignore"):
+        terms = np.minimum(np.minimum(rl * lo, rl * hi), np.minimum(rh * lo, rh * hi))
+    terms = np.where((rl == 0) & (rh == 0), 0.0, terms)
+    terms = np.where(np.isnan(terms), -np.inf, terms)
+    dual = float(-(b @ z))
+    if not np.all(np.isfinite(terms)):
+        return -np.inf, dual
+    total = dual + float(terms.sum())
+    slack = _gamma(b.size + 1) * float(np.abs(b) @ np.abs(z)) + _gamma(terms.size + 2) * (
+        float(np.abs(terms).sum()) + abs(dual) + abs(total))
+    return total - slack, dual
 
 
 def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | None = None) -> Bound:
@@ -438,7 +622,7 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     Returns
     -------
     Bound
-        ``value`` is NaN unless Clarabel reports ``Solved`` (module docstring).
+        ``value`` is NaN unless ``certified`` (module docstring).
     """
     t0 = time.perf_counter()
     T = sc.horizon if horizon is None else int(horizon)
@@ -446,26 +630,42 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     if path.ndim != 2 or path.shape[0] < T + 1 or path.shape[1] != 3:
         raise ValueError(f"target path has shape {path.shape}, expected ({T + 1}, 3) or longer")
     conic = _relaxation(sc, path_cuts(sc, path, T), T)
-    raw = _solve(conic)
+    raw, value = _certify(conic, SOLVER_OPTIONS)
+    retried = not value > 0
+    if retried:                                # a second solve, regularised, where the first certified nothing
+        second = _certify(conic, {**SOLVER_OPTIONS, **RETRY_OPTIONS})
+        if second[1] > 0:
+            raw, value = second
     status = str(raw.status)
-    certified = status == "Solved"
     primal = dual = np.nan
     slot_rho = np.full(T + 1, np.nan)
     slot_rho[0] = float(np.trace(np.linalg.inv(model.prior_fim(sc.target))))
-    if status in ("Solved", "AlmostSolved"):
+    if status in CERTIFYING:
         primal, dual = float(raw.obj_val), float(raw.obj_val_dual)
-        if certified:
-            slot_rho[1:] = _slot_rho(conic, np.asarray(raw.x))
-    return Bound(value=min(primal, dual) if certified else np.nan, primal=primal, status=status, certified=certified,
-                 duality_gap=primal - dual, primal_residual=float(raw.r_prim), dual_residual=float(raw.r_dual),
-                 iterations=int(raw.iterations), wall_time=time.perf_counter() - t0, slot_rho=slot_rho)
+        slot_rho[1:] = _slot_rho(conic, np.asarray(raw.x))
+    certified = bool(value > 0)
+    value = value if certified else np.nan
+    return Bound(value=value, primal=primal, dual=dual, status=status, certified=certified, retried=retried,
+                 correction=dual - value, duality_gap=primal - dual, primal_residual=float(raw.r_prim),
+                 dual_residual=float(raw.r_dual), iterations=int(raw.iterations),
+                 wall_time=time.perf_counter() - t0, slot_rho=slot_rho)
 
 
-def _solve(conic: _Conic):
-    """Clarabel on `conic` with `SOLVER_OPTIONS` (the rest at Clarabel's defaults): its solution object."""
+def _certify(conic: _Conic, options: dict) -> tuple:
+    """Clarabel's answer with `options` and its verified bound (NaN unless its status is in CERTIFYING and its
+    dual iterate is finite)."""
+    raw = _solve(conic, options)
+    z = np.asarray(raw.z, dtype=float)
+    if str(raw.status) not in CERTIFYING or not np.all(np.isfinite(z)):
+        return raw, np.nan
+    return raw, verified_bound(conic.A, conic.b, conic.q, z, conic.layout, conic.box_lo, conic.box_hi)[0]
+
+
+def _solve(conic: _Conic, options: dict):
+    """Clarabel on `conic` with `options` (the rest at Clarabel's defaults): its solution object."""
     settings = clarabel.DefaultSettings()
     settings.verbose = False
-    for name, value in SOLVER_OPTIONS.items():
+    for name, value in options.items():
         setattr(settings, name, value)
     n = conic.q.size
     return clarabel.DefaultSolver(sparse.csc_matrix((n, n)), conic.q, conic.A, conic.b, conic.cones,

@@ -3,7 +3,10 @@
 Every method, the whole-horizon OCP included, is scored here and only here; gaps are computed
 from `Metrics`, never from a solver's own objective.
 
-Constraint residuals are dimensionless and positive when violated (negative = slack):
+Constraint residuals are dimensionless and positive when violated (negative = slack).  C1-C8 are the
+paper's (P); Ha and Hb are the model's fixed altitude (paper, Sec. IV-A: both tiers "fixed at altitude
+H"; docs/model.md), which (P) leaves implicit and every method, the whole-horizon OCP and the lower bound
+assume:
 
 =====  ==================================================  =====================
 C1     (R_th - R_n[t]) / R_th                               per MUAV
@@ -19,11 +22,22 @@ C6b    (||u_m[t] - u_m[t-1]|| - v^c tau) / (v^c tau)         per CUAV
 C7a    (d_safe - ||q_n - q_n'||) / d_safe                   per MUAV pair
 C7b    (d_safe - ||u_m - u_m'||) / d_safe                   per CUAV pair
 C8     max(-delta, delta - 1)                               per MUAV
+Ha     |z(q_n[t]) - H| / H   (MUAV altitude)                per MUAV
+Hb     |z(u_m[t]) - H| / H   (CUAV altitude)                per CUAV
 =====  ==================================================  =====================
 
-(A scale that is zero in a scenario, e.g. R_th = 0, is replaced by 1 in its unit.)  The batteries
-are *not* clipped: a plan that over-spends shows a negative charge and a C2/C3 violation.  The
-FIM and the rate use delta clipped to [0, 1]; C8 reports the unclipped value.
+(A scale that is zero in a scenario, e.g. R_th = 0, is replaced by 1 in its unit.)  Every residual counts
+as violated above the tolerance `DEFAULT_TOL` = 1e-6, so Ha and Hb allow |z - H| <= 1e-6 H (0.1 mm at the
+default H = 100 m); they are 0 for a plan exactly at H, and are never negative (an equality, like C4a).
+The batteries are *not* clipped: a plan that over-spends shows a negative charge and a C2/C3 violation.
+The FIM and the rate use delta clipped to [0, 1]; C8 reports the unclipped value.
+
+What is not a residual but refused outright (ValueError, the plan is not scored): a plan whose fleet size
+differs from the scenario's, a delta that is not finite in slots 1..T, and slot 0 positions more than
+`START_TOL` = 1e-9 m (Euclidean, per UAV) from the initial layout (the scenario's, or `initial`'s).  Slot 0
+is given, not decided: the closed loop (`rhao.simulate`) starts every plan there, and the lower bound's
+reachable disks are centred on it.  The paper's mission area (1 km x 1 km) is the simulation's setting, not
+a constraint of (P), and is not checked.
 """
 
 from __future__ import annotations
@@ -37,8 +51,11 @@ from . import model
 from .plan import Plan
 from .scenario import Scenario
 
-CONSTRAINTS = ("C1", "C2", "C3", "C4a", "C4b", "C4c", "C5a", "C5b", "C6a", "C6b", "C7a", "C7b", "C8")
+# the paper's C1-C8, then the model's implicit fixed altitude of each tier (Ha: MUAVs, Hb: CUAVs); appended
+# last, so that a tie for the worst residual still names a constraint of the paper
+CONSTRAINTS = ("C1", "C2", "C3", "C4a", "C4b", "C4c", "C5a", "C5b", "C6a", "C6b", "C7a", "C7b", "C8", "Ha", "Hb")
 DEFAULT_TOL = 1e-6
+START_TOL = 1e-9            # m: how far (Euclidean, per UAV) slot 0 may be from the initial layout
 
 
 @dataclass
@@ -277,11 +294,15 @@ def _evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float, init
     T = plan.horizon
     if np.any(~np.isfinite(plan.delta[1:])):
         raise ValueError(f"plan '{plan.method}': delta is not finite in slots 1..{T}")
+    if plan.muav.shape[1] != sc.n or plan.cuav.shape[1] != sc.m:
+        raise ValueError(f"plan '{plan.method}' has {plan.muav.shape[1]} MUAVs and {plan.cuav.shape[1]} CUAVs, "
+                         f"the scenario N = {sc.n} and M = {sc.m}")
     muav0, cuav0 = (sc.muav_initial, sc.cuav_initial) if initial is None else (initial.muav, initial.cuav)
-    if not (np.allclose(plan.muav[0], muav0, rtol=0, atol=1e-9)
-            and np.allclose(plan.cuav[0], cuav0, rtol=0, atol=1e-9)):
+    off = np.concatenate([np.linalg.norm(plan.muav[0] - muav0, axis=-1), np.linalg.norm(plan.cuav[0] - cuav0, axis=-1)])
+    if not np.all(off <= START_TOL):                          # a NaN position too
         raise ValueError(f"plan '{plan.method}': slot 0 positions differ from the "
-                         f"{'scenario' if initial is None else 'given'}'s initial layout")
+                         f"{'scenario' if initial is None else 'given'}'s initial layout by {np.max(off):.3g} m "
+                         f"(allowed {START_TOL:g} m)")
     target_pos = np.asarray(target_pos)[: T + 1]
     if target_pos.shape != (T + 1, 3):
         raise ValueError(f"target path has shape {target_pos.shape}, expected ({T + 1}, 3) or longer")
@@ -316,6 +337,8 @@ def _evaluate(plan: Plan, target_pos: np.ndarray, sc: Scenario, tol: float, init
         "C7a": (fl.d_safe - _pair_gaps(plan.muav)) / _scale(fl.d_safe),
         "C7b": (fl.d_safe - _pair_gaps(plan.cuav)) / _scale(fl.d_safe),
         "C8": np.maximum(-plan.delta, plan.delta - 1),
+        "Ha": np.abs(plan.muav[..., 2] - fl.altitude) / _scale(fl.altitude),
+        "Hb": np.abs(plan.cuav[..., 2] - fl.altitude) / _scale(fl.altitude),
     }
     residuals = {}
     for name, v in terms.items():

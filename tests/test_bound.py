@@ -67,14 +67,16 @@ def test_every_cut_holds_for_reachable_measurements(scenario):
         radius = fl.v_max_muav * scenario.tau * (k + 1)
         for _ in range(40):
             rad, ang = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
-            q = scenario.muav_initial[n] + [rad * np.cos(ang), rad * np.sin(ang), 0.0]
+            # anywhere in the disk, and anywhere in the altitude band the evaluator accepts (Ha)
+            dz = rng.choice([-1.0, 1.0, rng.uniform(-1, 1)]) * 1e-6 * fl.altitude
+            q = scenario.muav_initial[n] + [rad * np.cos(ang), rad * np.sin(ang), dz]
             delta = rng.uniform(0, 1) * float(model.delta_opt(q, r))        # C1 and C8 hold
             M = model.fim_single(q, truth[k + 1], delta, r)[:3, :3]
             c, mzz, hh = np.trace(M), M[2, 2], M[0, 0] + M[1, 1]
             slack = 1e-9 * max(c, 1e-12)
             assert cuts.trace_scale[k, n] * c <= cuts.delta_cap[k, n] + 1e-12
-            assert cuts.h_lo2[k, n] * mzz <= cuts.dz2[k, n] * hh + slack * cuts.dz2[k, n]
-            assert cuts.dz2[k, n] * hh <= cuts.h_hi2[k, n] * mzz + slack * cuts.h_hi2[k, n]
+            assert cuts.h_lo2[k, n] * mzz <= cuts.dz_hi2[k, n] * hh + slack * cuts.dz_hi2[k, n]
+            assert cuts.dz_lo2[k, n] * hh <= cuts.h_hi2[k, n] * mzz + slack * cuts.h_hi2[k, n]
             assert (cuts.floor[k, n] * c) ** 1.5 <= mzz + slack              # the vertical floor
             w = cuts.cone[k, n]
             assert w[0] * M[0, 0] + 2 * w[1] * M[0, 1] + w[2] * M[1, 1] >= -slack
@@ -224,3 +226,32 @@ def test_long_horizon_bound_is_below_every_closed_loop_plan_that_meets_its_const
     assert "rhao-mm" in scores
     assert all(b.value <= v for v in scores.values()), (b.value, scores)
     assert min(scores.values()) <= 1.03 * b.value
+
+
+@pytest.mark.parametrize("scenario", [SC, SC.replace(**{"target.vertical_noise": True, "radio.rate_min": 5e6})])
+def test_every_cut_holds_at_the_edges_of_what_the_evaluator_accepts(scenario):
+    """The extreme measurements: each MUAV on the rim of its disk (the 3-D step at v_max, C6a's edge), on the
+    bearings nearest to and farthest from the target and at right angles, at the edges of the altitude band
+    (Ha: |z - H| up to 1e-6 H, 0.1 mm), delta at the C1 cap: every cut holds to 1e-12 relative.  (Inside the
+    disk a missing widening goes unnoticed; here a cut written for z = H exactly fails by ~4e-6.)"""
+    truth = draw_realisation(scenario, 2, 0).target_positions
+    cuts = path_cuts(scenario, truth, T)
+    fl, r = scenario.fleet, scenario.radio
+    band = 0.999e-6 * fl.altitude
+    for k, n in itertools.product(range(T), range(scenario.n)):
+        radius = fl.v_max_muav * scenario.tau * (k + 1)
+        start = scenario.muav_initial[n]
+        toward = np.arctan2(*(truth[k + 1, 1::-1] - start[1::-1]))
+        for ang, dz in itertools.product(toward + np.pi / 2 * np.arange(4), (-band, band)):
+            q = start + [radius * np.cos(ang), radius * np.sin(ang), dz]
+            delta = float(model.delta_opt(q, r))
+            M = model.fim_single(q, truth[k + 1], delta, r)[:3, :3]
+            c, mzz, hh = np.trace(M), M[2, 2], M[0, 0] + M[1, 1]
+            slack = 1e-12 * c
+            assert cuts.trace_scale[k, n] * c <= cuts.delta_cap[k, n] * (1 + 1e-12)
+            assert cuts.h_lo2[k, n] * mzz <= cuts.dz_hi2[k, n] * hh + slack * cuts.dz_hi2[k, n]
+            assert cuts.dz_lo2[k, n] * hh <= cuts.h_hi2[k, n] * mzz + slack * cuts.h_hi2[k, n]
+            assert (cuts.floor[k, n] * c) ** 1.5 <= mzz + slack
+            w3 = np.zeros((3, 3))
+            w3[np.triu_indices(3)] = cuts.cone3[k, n]
+            assert np.sum((w3 + np.triu(w3, 1).T) * M) >= -slack

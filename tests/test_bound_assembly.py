@@ -51,8 +51,8 @@ def _cvxpy_relaxation(sc: Scenario, cuts: Cuts, horizon: int):
             w3[np.triu_indices(3)] = cuts.cone3[k, n]
             w3 = w3 + np.triu(w3, 1).T
             cons += [cuts.trace_scale[k, n] * c <= cuts.delta_cap[k, n],
-                     cuts.h_lo2[k, n] * m[2, 2] <= cuts.dz2[k, n] * hh,
-                     cuts.dz2[k, n] * hh <= cuts.h_hi2[k, n] * m[2, 2],
+                     cuts.h_lo2[k, n] * m[2, 2] <= cuts.dz_hi2[k, n] * hh,
+                     cuts.dz_lo2[k, n] * hh <= cuts.h_hi2[k, n] * m[2, 2],
                      cp.square(root) <= cuts.floor[k, n] * c,
                      cp.quad_over_lin(cuts.floor[k, n] * c, root) <= m[2, 2],
                      w[0] * m[0, 0] + 2 * w[1] * m[0, 1] + w[2] * m[1, 1] >= 0,
@@ -200,8 +200,9 @@ def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
     problem, slots = _cvxpy_relaxation(sc, cuts, sc.horizon)
     problem.solve(solver=cp.CLARABEL, **bound_module.SOLVER_OPTIONS)
     assert problem.status == "optimal"
-    assert b.value == pytest.approx(problem.value, rel=1e-6)
+    assert b.dual == pytest.approx(problem.value, rel=1e-6)
     assert b.primal == pytest.approx(problem.value, rel=1e-6)
+    assert (1 - 1e-5) * b.dual <= b.value <= b.dual                 # the verified bound costs little here
     conic = bound_module._relaxation(sc, cuts, sc.horizon)
     x = _oracle_point(conic, slots)
     assert conic.q @ x == pytest.approx(problem.value, rel=1e-12)
@@ -248,25 +249,81 @@ def test_the_default_run_that_stalled_at_a_residual_tolerance_of_1e_7_certifies(
     assert b.dual_residual <= bound_module.SOLVER_OPTIONS["tol_feas"] and b.duality_gap <= 1e-7 * b.value
 
 
-def test_an_almost_solved_bound_keeps_its_objectives_but_certifies_nothing(monkeypatch):
-    """Clarabel's answer with its status injected as AlmostSolved (which status a solve reaches depends on its
-    last iterations, and so on the CPU): no value, but both objectives and the residuals of the iterate are
-    recorded."""
+def _injected(monkeypatch, status: str, z=None) -> tuple:
+    """lower_bound on run 0 with Clarabel's answer given `status` (and dual iterate `z`, if given): which status a
+    solve reaches depends on its last iterations, and so on the CPU, so it is injected, not provoked."""
     solve = bound_module._solve
 
-    class Almost:
+    class Injected:
         def __init__(self, raw):
             self._raw = raw
-            self.status = "AlmostSolved"
+            self.status = status
+            self.z = raw.z if z is None else z(np.asarray(raw.z))
 
         def __getattr__(self, name):
             return getattr(self._raw, name)
 
     answers = []
-    monkeypatch.setattr(bound_module, "_solve", lambda conic: answers.append(Almost(solve(conic))) or answers[-1])
-    b = lower_bound(SC, draw_realisation(SC, 0, 0))
-    raw = answers[0]._raw
-    assert b.status == "AlmostSolved" and not b.certified and np.isnan(b.value)
-    assert b.primal == raw.obj_val and b.duality_gap == raw.obj_val - raw.obj_val_dual
+    monkeypatch.setattr(bound_module, "_solve",
+                        lambda conic, options: answers.append(Injected(solve(conic, options))) or answers[-1])
+    return lower_bound(SC, draw_realisation(SC, 0, 0)), answers[0]._raw
+
+
+def test_an_almost_solved_bound_is_verified_like_a_solved_one(monkeypatch):
+    """AlmostSolved: the verified bound holds for any dual iterate, so it is computed and certified; both
+    objectives and the residuals of the iterate are recorded."""
+    solved = lower_bound(SC, draw_realisation(SC, 0, 0))
+    b, raw = _injected(monkeypatch, "AlmostSolved")
+    assert b.status == "AlmostSolved" and b.certified and b.value == solved.value
+    assert b.primal == raw.obj_val and b.dual == raw.obj_val_dual and b.duality_gap == raw.obj_val - raw.obj_val_dual
     assert b.dual_residual == raw.r_dual and b.primal_residual == raw.r_prim
+    assert np.isfinite(b.slot_rho).all()
+
+
+@pytest.mark.parametrize("status", ["MaxIterations", "InsufficientProgress", "NumericalError"])
+def test_a_status_that_certifies_nothing_gives_no_value(monkeypatch, status):
+    b, _ = _injected(monkeypatch, status)
+    assert b.status == status and not b.certified and np.isnan(b.value)
     assert np.isnan(b.slot_rho[1:]).all() and np.isfinite(b.slot_rho[0])
+
+
+def test_a_dual_iterate_with_nan_or_far_from_its_cone_is_not_a_certificate(monkeypatch):
+    b, _ = _injected(monkeypatch, "Solved", z=lambda z: np.where(np.arange(z.size) == 7, np.nan, z))
+    assert not b.certified and np.isnan(b.value)
+    # a dual pushed far outside its cone and off its equalities still gives a valid bound, only a weak one,
+    # and a worthless one (<= 0) is no certificate
+    b, _ = _injected(monkeypatch, "Solved", z=lambda z: -1e3 * np.abs(z))
+    assert not b.certified and np.isnan(b.value)
+
+
+def test_a_first_solve_that_certifies_nothing_is_retried_regularised(monkeypatch):
+    """The first solve's status is injected as a failure: a second solve with RETRY_OPTIONS is made, and its
+    certified answer is reported (`retried`); where the second fails too, nothing is certified."""
+    solve = bound_module._solve
+    calls = []
+
+    def failing_first(conic, options):
+        raw = solve(conic, options)
+        calls.append(options)
+        if len(calls) == 1:
+            class Failed:
+                status, z = "NumericalError", raw.z
+
+                def __getattr__(self, name):
+                    return getattr(raw, name)
+            return Failed()
+        return raw
+
+    monkeypatch.setattr(bound_module, "_solve", failing_first)
+    b = lower_bound(SC, draw_realisation(SC, 0, 0))
+    assert len(calls) == 2
+    assert calls[0] == bound_module.SOLVER_OPTIONS
+    assert calls[1] == {**bound_module.SOLVER_OPTIONS, **bound_module.RETRY_OPTIONS}
+    assert b.retried and b.certified and b.status == "Solved" and np.isfinite(b.value)
+    # a certifying first solve is not retried
+    monkeypatch.setattr(bound_module, "_solve", solve)
+    b = lower_bound(SC, draw_realisation(SC, 0, 0))
+    assert not b.retried and b.certified
+    # both fail: nothing certified, the first answer's status reported
+    b, _ = _injected(monkeypatch, "NumericalError")
+    assert b.retried and not b.certified and b.status == "NumericalError"

@@ -78,7 +78,7 @@ def test_every_cut_coefficient_by_hand(changes, xy, z):
     T, tol, r, fl = 3, DEFAULT_TOL, sc.radio, sc.fleet
     path = _path(sc, T + 2, xy, z, velocity=(4.0, -3.0))
     cuts = bm.path_cuts(sc, path, T)
-    for name in ("trace_scale", "delta_cap", "h_lo2", "h_hi2", "dz2", "floor"):
+    for name in ("trace_scale", "delta_cap", "h_lo2", "h_hi2", "dz_lo2", "dz_hi2", "floor"):
         assert getattr(cuts, name).shape == (T, sc.n), name
     assert cuts.cone.shape == (T, sc.n, 3) and cuts.cone3.shape == (T, sc.n, 6)
     for k, n in itertools.product(range(T), range(sc.n)):
@@ -87,14 +87,16 @@ def test_every_cut_coefficient_by_hand(changes, xy, z):
         centre = sc.muav_initial[n]
         D = np.hypot(*(centre[:2] - target[:2]))
         h_lo = max(D - radius, 0.0)
-        dz2 = (fl.altitude - target[2]) ** 2
+        band = tol * fl.altitude                                     # Ha: |z - H| <= tol H
+        dz2 = max(abs(fl.altitude - target[2]) - band, 0.0) ** 2
         assert cuts.h_lo2[k, n] == pytest.approx(h_lo ** 2, rel=1e-12, abs=1e-12)
         assert cuts.h_hi2[k, n] == pytest.approx((D + radius) ** 2, rel=1e-12)
-        assert cuts.dz2[k, n] == pytest.approx(dz2, rel=1e-12)
-        # C1 at the reachable point nearest the base station, with the evaluator's tolerance
+        assert cuts.dz_lo2[k, n] == pytest.approx(dz2, rel=1e-12, abs=1e-18)
+        assert cuts.dz_hi2[k, n] == pytest.approx((abs(fl.altitude - target[2]) + band) ** 2, rel=1e-12)
+        # C1 at the reachable point nearest the base station, at the altitude band's edges, with the tolerance
         bs = np.asarray(r.bs_position, float)
         near = max(np.hypot(*(centre[:2] - bs[:2])) - radius, 0.0)
-        cap = _capacity([bs[0] + near, bs[1], fl.altitude], r)
+        cap = max(_capacity([bs[0] + near, bs[1], fl.altitude + s * band], r) for s in (-1, 1))
         delta_cap = min(max(1 - r.rate_min * (1 - tol) / cap, 0.0), 1.0)
         assert cuts.delta_cap[k, n] == pytest.approx(delta_cap, rel=1e-12)
         d_lo2 = dz2 + h_lo ** 2
@@ -242,8 +244,8 @@ def _unscaled_relaxation(sc, path, T):
             w3[np.triu_indices(3)] = cuts.cone3[k, n]
             w3 = w3 + np.triu(w3, 1).T
             cons += [cuts.trace_scale[k, n] * c <= cuts.delta_cap[k, n],
-                     cuts.h_lo2[k, n] * M[2, 2] <= cuts.dz2[k, n] * hh,
-                     cuts.dz2[k, n] * hh <= cuts.h_hi2[k, n] * M[2, 2],
+                     cuts.h_lo2[k, n] * M[2, 2] <= cuts.dz_hi2[k, n] * hh,
+                     cuts.dz_lo2[k, n] * hh <= cuts.h_hi2[k, n] * M[2, 2],
                      cp.power(cuts.floor[k, n] * c, 1.5) <= M[2, 2],
                      w[0] * M[0, 0] + 2 * w[1] * M[0, 1] + w[2] * M[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, M)) >= 0]
@@ -272,7 +274,8 @@ def test_the_bound_records_its_solve():
     real = draw_realisation(sc, 0, 0)
     b = bm.lower_bound(sc, real)
     assert b.certified and b.status == "Solved"
-    assert b.value == min(b.primal, b.primal - b.duality_gap)
+    assert b.dual == b.primal - b.duality_gap and b.value == b.dual - b.correction
+    assert 0 <= b.correction <= 1e-4 * b.dual                     # the verification's price, here 4e-6
     assert abs(b.duality_gap) <= 1e-6 * b.primal and b.iterations >= 1
     tol = bm.SOLVER_OPTIONS["tol_feas"]
     assert 0 <= b.primal_residual <= tol and 0 <= b.dual_residual <= tol
@@ -296,7 +299,7 @@ def test_an_uncertified_solve_reports_its_objectives_but_no_value(monkeypatch):
     sc = Scenario().replace(horizon=2, **{"fleet.n_muav": 2})
     monkeypatch.setitem(bm.SOLVER_OPTIONS, "max_iter", 3)
     b = bm.lower_bound(sc, draw_realisation(sc, 0, 0))
-    assert not b.certified and b.status in ("MaxIterations", "AlmostSolved")
+    assert not b.certified and b.status == "MaxIterations"
     assert np.isnan(b.value) and np.all(np.isnan(b.slot_rho[1:])) and np.isfinite(b.slot_rho[0])
     assert b.iterations == 3
 
@@ -362,9 +365,9 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
         c, hh, mzz = np.trace(M), M[0, 0] + M[1, 1], M[2, 2]
         lo, hi = side(cons[base])
         assert lo == pytest.approx(cuts.trace_scale[k, n] * c, rel=1e-9) and hi == cuts.delta_cap[k, n]
-        share = (cuts.h_lo2[k, n] * mzz, cuts.dz2[k, n] * hh, cuts.h_hi2[k, n] * mzz)
+        share = (cuts.h_lo2[k, n] * mzz, cuts.dz_hi2[k, n] * hh, cuts.dz_lo2[k, n] * hh, cuts.h_hi2[k, n] * mzz)
         assert side(cons[base + 1]) == (pytest.approx(share[0], rel=1e-9), pytest.approx(share[1], rel=1e-9))
-        assert side(cons[base + 2]) == (pytest.approx(share[1], rel=1e-9), pytest.approx(share[2], rel=1e-9))
+        assert side(cons[base + 2]) == (pytest.approx(share[2], rel=1e-9), pytest.approx(share[3], rel=1e-9))
         (root,) = {v for v in cons[base + 3].variables() if v.shape == ()}
         root.value = 0.7
         g = cuts.floor[k, n] * c

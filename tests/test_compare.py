@@ -46,7 +46,7 @@ def test_every_gap_is_a_bracket_with_a_certified_end(short_run):
     the bound is at least its gap to the reference; the summary carries both with CIs."""
     runs = pd.read_csv(short_run / "runs.csv")
     for _, g in runs.groupby("run"):
-        assert g["lower_bound"].nunique() == 1 and set(g["bound_status"]) == {"Solved"}
+        assert g["lower_bound"].nunique() == 1 and set(g["bound_status"]) == {"certified (Solved)"}
         bound = g["lower_bound"].iloc[0]
         assert np.isfinite(bound)
         assert (g.loc[g["feasible"], "mean_rho"] >= bound).all()

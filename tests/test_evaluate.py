@@ -67,6 +67,10 @@ def _violate(name):
         plan.cuav[9:, 0] = plan.cuav[9, 1] + [5.0, 0.0, 0.0]
     elif name == "C8":
         plan.delta[4, 1] = 1.2
+    elif name == "Ha":
+        plan.muav[9:, 1, 2] -= 10.0                    # below the altitude H (a 10 m step, within C6a)
+    elif name == "Hb":
+        plan.cuav[9:, 0, 2] += 10.0
     return plan, sc
 
 

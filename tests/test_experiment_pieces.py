@@ -105,29 +105,39 @@ def test_fault_is_one_line():
 
 
 class FakeBound:
-    value, status, duality_gap, wall_time = 71.5, "Solved", 3e-6, 0.25
+    value, status, certified, retried, correction, duality_gap, wall_time = 71.5, "AlmostSolved", True, False, 2e-5, \
+        3e-6, 0.25
 
 
 def test_bound_columns(monkeypatch):
     real = draw_realisation(SC1, 0, 0)
     got = _bound_columns(SC1, real)
     b = lower_bound(SC1, real)
-    assert set(got) == {"lower_bound", "bound_status", "bound_gap", "bound_time"}
-    assert (got["lower_bound"], got["bound_status"]) == (b.value, b.status) and got["bound_time"] > 0
+    assert set(got) == {"lower_bound", "bound_status", "bound_correction", "bound_gap", "bound_time"}
+    assert (got["lower_bound"], got["bound_status"]) == (b.value, f"certified ({b.status})") and got["bound_time"] > 0
     assert got["bound_gap"] == pytest.approx(b.duality_gap, abs=1e-9)
+    assert got["bound_correction"] == pytest.approx(b.correction, abs=1e-9)
     seen = []
     monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: seen.append((sc, r)) or FakeBound())
-    assert _bound_columns(SC1, real) == {"lower_bound": 71.5, "bound_status": "Solved", "bound_gap": 3e-6,
-                                         "bound_time": 0.25}
+    assert _bound_columns(SC1, real) == {"lower_bound": 71.5, "bound_status": "certified (AlmostSolved)",
+                                         "bound_correction": 2e-5, "bound_gap": 3e-6, "bound_time": 0.25}
     assert seen == [(SC1, real)]
+
+    class Uncertified(FakeBound):
+        certified, retried, value, status = False, True, math.nan, "MaxIterations"
+
+    monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: Uncertified())
+    got = _bound_columns(SC1, real)
+    assert got["bound_status"] == "not certified (MaxIterations, second solve)" and math.isnan(got["lower_bound"])
 
     def broken(sc, r):
         raise ArithmeticError("clarabel\nfell over")
 
     monkeypatch.setattr(experiment, "lower_bound", broken)
     got = _bound_columns(SC1, real)
-    assert got["bound_status"] == "error: ArithmeticError: clarabel fell over"
+    assert got["bound_status"] == "not certified (error: ArithmeticError: clarabel fell over)"
     assert math.isnan(got["lower_bound"]) and math.isnan(got["bound_gap"]) and 0 <= got["bound_time"] < 1
+    assert math.isnan(got["bound_correction"])
 
 
 class Scored:
@@ -254,7 +264,8 @@ def test_the_bound_is_on_every_row_and_timed_last():
     task = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=True, replicas=1)
     res = run_task(task)
     b = lower_bound(SC1, draw_realisation(SC1, 0, 0))
-    assert res.runs["lower_bound"].tolist() == [b.value, b.value] and (res.runs["bound_status"] == b.status).all()
+    assert res.runs["lower_bound"].tolist() == [b.value, b.value]
+    assert (res.runs["bound_status"] == f"certified ({b.status})").all()
     assert res.runs["bound_gap"].tolist() == pytest.approx([b.duality_gap] * 2, abs=1e-9)
     assert res.timing["method"].tolist() == ["b1-static", "rhao", "lower-bound"]
     assert (res.timing["wall_time"] > 0).all()                     # the bound's own time, not a NaN

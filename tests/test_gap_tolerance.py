@@ -36,7 +36,7 @@ def test_a_stopped_multi_start_is_within_the_tolerance_of_the_bound(runs):
     for tol, table in runs.items():
         rows = table.set_index("method")
         bound = rows["lower_bound"].iloc[0]
-        assert np.isfinite(bound) and (rows["bound_status"] == "Solved").all()
+        assert np.isfinite(bound) and (rows["bound_status"] == "certified (Solved)").all()
         for method in ("ocp-relaxed", "ocp-rounded"):
             row = rows.loc[method]
             assert row["feasible"] and row["mean_rho"] >= bound * (1 - 1e-7)
