@@ -6,6 +6,7 @@ import time
 
 from . import (
     bound_speed,
+    bound_tightness,
     bound_verification,
     certified_gap,
     compare_e2e,
@@ -22,7 +23,8 @@ from . import (
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
            "bracket": certified_gap.main, "bound-speed": bound_speed.main,
-           "bound-verify": bound_verification.main, "compare": compare_e2e.main,
+           "bound-verify": bound_verification.main,
+           "bound-tight": bound_tightness.main, "compare": compare_e2e.main,
            "paper": paper_checks.main}
 
 

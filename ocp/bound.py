@@ -12,11 +12,13 @@ c = delta P_tx / (kappa_s d^4), u the unit vector from the target to the MUAV). 
   linear in (X, Y) (`phi_lmi`).  Phi is monotone, so every feasible plan's J[t] satisfies the relaxed chain;
 * M_n[t] symmetric positive semi-definite (the rank-one condition is dropped), with the valid cuts of
   `Cuts`, computed from the true target path and the set of positions MUAV n can reach by slot t (the
-  disk of radius v_max tau t around its start, at altitude H within the evaluator's band, C6a and Ha);
+  disk of radius v_max tau t around its start, at altitude H within the evaluator's band, C6a and Ha), the
+  support cuts of the first SUPPORT_SLOTS slots among them (`_support`);
 
 and drops C2-C5 and C7 (batteries, admission, WPT, collisions).  Its optimum is therefore below the
-evaluated mean rho of every plan, causal or clairvoyant, that meets C1, C6a and C8 on that realisation,
-within the evaluator's tolerance (`DEFAULT_TOL`: the cuts widen the reachable disk and the C1 cap by it).
+evaluated mean rho of every plan, causal or clairvoyant, that meets C1, C6a, C8 and Ha on that realisation,
+within the evaluator's tolerance (`DEFAULT_TOL`: the cuts widen the reachable disk, the altitude and the C1 cap
+by it).
 
 Certification.  Clarabel's dual objective is not a bound by itself: its iterate z is only nearly dual feasible
 (its stopping test is on residuals normalised by the data, and where the data span many decades, as at
@@ -28,7 +30,7 @@ from the trace caps, the information cap and the covariance propagated without m
 q'x >= -b'z + sum_i min(r_i lo_i, r_i hi_i) for every such x, with every rounding error of that sum enclosed
 by a priori bounds.  It is computed for the statuses in CERTIFYING (``Solved`` and ``AlmostSolved``); it holds
 for any z, so the status only says how good z is.  The correction (dual objective minus the bound) is about
-1e-6 relative on the default scenario and 1e-3 at kappa_s = 1e-12 (docs/reference.md).  What it certifies:
+1e-7 to 1e-5 relative on the default scenarios and 4e-3 at kappa_s = 1e-12 (docs/reference.md).  What it certifies:
 every plan that meets C1, C6a, C8 and the model's altitude and start (which the evaluator checks) on that
 realisation has a mean rho at least `Bound.value`, to the rounding of the evaluator's own arithmetic.
 
@@ -67,6 +69,9 @@ CAP_CLIP = 1e12
 # Relative margin of the box over the bounds it is computed from (`_box`): it covers the rounding of the
 # recursions that compute them, and costs the same fraction of the correction term.
 BOX_MARGIN = 1e-2
+# Support-function cuts w^T M_n[t] w <= sigma_n[t](w) (`_support`) in DIRECTIONS, for the first SUPPORT_SLOTS
+# slots, where the reachable disks are small and the bound's slack sits (docs/reference.md)
+SUPPORT_SLOTS = 4
 _U = np.finfo(float).eps / 2                  # unit roundoff
 # Where the first solve certifies nothing, a second one with a stronger static regularisation (Clarabel's default
 # 1e-8): measured at radio.kappa_s = 1e-13 (N = 3, T = 10, run 0) the first ends AlmostDualInfeasible after 2
@@ -188,10 +193,13 @@ class Cuts:
     floor: np.ndarray            # (T, N): g = (dz_lo^2 sqrt(kappa / (delta_cap P)))^(2/3); 0 where delta_cap = 0
     cone: np.ndarray             # (T, N, 3): W's entries (xx, xy, yy)
     cone3: np.ndarray            # (T, N, 6): W3's entries (xx, xy, xz, yy, yz, zz)
+    support: np.ndarray          # (T, N, K): sigma_k >= w_k^T M w_k over the disk (inf: no cut), w_k = DIRECTIONS[k]
 
 
-def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT_TOL) -> Cuts:
-    """The cut coefficients for target path `path` (>= T + 1 rows, m), widened by the evaluator's `tol`."""
+def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT_TOL,
+              support_slots: int = SUPPORT_SLOTS) -> Cuts:
+    """The cut coefficients for target path `path` (>= T + 1 rows, m), widened by the evaluator's `tol`; support
+    cuts in the first `support_slots` slots."""
     T, N, r = horizon, sc.n, sc.radio
     start = sc.muav_initial[:, :2]                                            # (N, 2)
     radius = sc.fleet.v_max_muav * sc.tau * (1 + tol) * np.arange(1, T + 1) + START_TOL   # (T,), m
@@ -229,8 +237,109 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     cone[..., 2] = np.where(outside, e[..., 1] ** 2 - cos2, 0.0)
     centre = np.concatenate([np.broadcast_to(start, (T, N, 2)), np.full((T, N, 1), sc.fleet.altitude)], axis=-1)
     cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2), band)
+    support = np.full((T, N, len(DIRECTIONS)), np.inf)
+    early = min(T, support_slots)
+    if early:
+        peak = _support(start[None] - target[:early, None, :2], sc.fleet.altitude - target[:early, 2], radius[:early],
+                        band, DIRECTIONS)                                     # (early, N, K): max (a.w)^2 / |a|^6
+        support[:early] = model.range_information(1.0, delta_cap[:early], r)[..., None] * peak
     return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2,
-                 h_hi2=h_hi ** 2, dz_lo2=dz_lo2, dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3)
+                 h_hi2=h_hi ** 2, dz_lo2=dz_lo2, dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3, support=support)
+
+
+def _hemisphere(count: int) -> np.ndarray:
+    """`count` unit vectors spread over the upper hemisphere (a Fibonacci lattice; w and -w give the same cut)."""
+    k = np.arange(count) + 0.5
+    z = 1 - k / count                                                        # uniform in (0, 1]: equal areas
+    phi = np.pi * (3 - np.sqrt(5)) * np.arange(count)
+    rho = np.sqrt(1 - z ** 2)
+    return np.column_stack([rho * np.cos(phi), rho * np.sin(phi), z])
+
+
+DIRECTIONS = _hemisphere(150)                 # the support cuts' directions w_k
+
+
+def _support(centre: np.ndarray, height: np.ndarray, radius: np.ndarray, band: float, w: np.ndarray,
+             rel_tol: float = 1e-3, grid: int = 8, max_rounds: int = 40) -> np.ndarray:
+    """Rigorous upper bounds on max (a.w_k)^2 / |a|^6 over the MUAV positions a MUAV can reach, per (slot, MUAV,
+    direction): a = q - target, q in the horizontal disk of radius `radius` (S,) around the start (`centre`
+    (S, N, 2) is start - target, horizontally), at height `height` (S,) = H - z_target above the target, give or
+    take `band`.
+
+    Branch and bound over square cells: on a cell (centre c, half-widths e, with e_z = band) the exact
+    max |a.w| = |c.w| + e.|w| and min |a| = |max(|c| - e, 0)| give an upper bound, and so does Taylor's
+    f(c) + grad f(c).e + ||grad^2 f||_max |e|^2 / 2 with the Hessian's norm bounded over the cell (second order:
+    the cells near the maximum need not be small); the disk points among the cells' centres give a lower one.
+    Cells whose upper bound is within (1 + rel_tol) of the best lower bound are dropped, the others split in
+    four, until none is left (or `max_rounds`); the answer is the larger of the best lower bound times
+    (1 + rel_tol) and every cell left's upper bound, raised by 1e-12 for rounding.  So it is an upper bound on
+    the maximum, and within rel_tol of it when the search ends.
+    """
+    S, N, _ = centre.shape
+    K = w.shape[0]
+    problems = S * N * K
+    # one problem per (slot, MUAV, direction); a cell is (problem, x, y, half-width)
+    slot = np.repeat(np.arange(S), N * K)
+    muav = np.tile(np.repeat(np.arange(N), K), S)
+    direction = np.tile(np.arange(K), S * N)
+    u = (np.arange(grid) + 0.5) / grid * 2 - 1                              # cell centres in [-1, 1]
+    gx, gy = (g.ravel() for g in np.meshgrid(u, u))
+    prob = np.repeat(np.arange(problems), grid * grid)
+    half = np.repeat(radius[slot] / grid, grid * grid)
+    x = np.repeat(radius[slot], grid * grid) * np.tile(gx, problems)
+    y = np.repeat(radius[slot], grid * grid) * np.tile(gy, problems)
+    best = np.zeros(problems)
+    upper = np.zeros(problems)
+    unbounded = np.zeros(problems, dtype=bool)
+    # per problem: the disk's centre from the target, the height, the direction, the disk's radius
+    px, py = centre[slot, muav, 0], centre[slot, muav, 1]
+    pz, rad2 = height[slot], radius[slot] ** 2
+    wx, wy, wz = w[direction, 0], w[direction, 1], w[direction, 2]
+    spread, lift = np.abs(wx) + np.abs(wy), band * np.abs(wz)
+    vertical = np.maximum(np.abs(pz) - band, 0.0) ** 2
+
+    def bounds(prob, x, y, half):
+        ax, ay, az = px[prob] + x, py[prob] + y, pz[prob]
+        proj = ax * wx[prob] + ay * wy[prob] + az * wz[prob]
+        r2 = ax ** 2 + ay ** 2 + az ** 2
+        dot = np.abs(proj) + half * spread[prob] + lift[prob]               # max |a.w| over the cell
+        near = np.maximum(np.abs(ax) - half, 0.0) ** 2 + np.maximum(np.abs(ay) - half, 0.0) ** 2 + vertical[prob]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            value = proj ** 2 / r2 ** 3                                      # f at the cell's centre
+            # f <= max|a.w|^2 / min|a|^6, and Taylor's bound with the Hessian's norm over the cell,
+            # ||grad^2 f|| <= 2 / r^6 + 24 |p| / r^7 + 48 p^2 / r^8 (f = p^2 r^-6, p = a.w, |p| <= r)
+            crude = dot ** 2 / near ** 3
+            g = 2 * proj / r2 ** 3                                           # grad f = g w - h a
+            h = 6 * proj ** 2 / r2 ** 4
+            gx, gy, gz = g * wx[prob] - h * ax, g * wy[prob] - h * ay, g * wz[prob] - h * az
+            hess = 2 / near ** 3 + 24 * dot / near ** 3.5 + 48 * dot ** 2 / near ** 4
+            taylor = (value + half * (np.abs(gx) + np.abs(gy)) + band * np.abs(gz)
+                      + hess * (2 * half ** 2 + band ** 2) / 2)
+            ub = np.where(near > 0, np.minimum(crude, taylor), np.inf)
+        return ub, np.where(x ** 2 + y ** 2 <= rad2[prob], value, 0.0)
+
+    for _ in range(max_rounds):
+        # a cell that misses the disk holds no reachable point
+        touches = np.hypot(np.maximum(np.abs(x) - half, 0.0), np.maximum(np.abs(y) - half, 0.0)) <= radius[slot[prob]]
+        prob, x, y, half = prob[touches], x[touches], y[touches], half[touches]
+        ub, lb = bounds(prob, x, y, half)
+        np.maximum.at(best, prob, lb)
+        # a cell that reaches the target (|a| = 0 possible) has no finite maximum: that problem's sigma is inf
+        unbounded[prob[~np.isfinite(ub)]] = True
+        open_ = (ub > best[prob] * (1 + rel_tol)) & ~unbounded[prob]
+        prob, x, y, half = prob[open_], x[open_], y[open_], half[open_]
+        if not prob.size:
+            break
+        half = half / 2
+        prob = np.repeat(prob, 4)
+        x = np.repeat(x, 4) + np.tile([-1.0, 1.0, -1.0, 1.0], half.size) * np.repeat(half, 4)
+        y = np.repeat(y, 4) + np.tile([-1.0, -1.0, 1.0, 1.0], half.size) * np.repeat(half, 4)
+        half = np.repeat(half, 4)
+    if prob.size:
+        ub, _ = bounds(prob, x, y, half)
+        np.maximum.at(upper, prob, ub)
+    sigma = np.maximum(best * (1 + rel_tol), upper) * (1 + 1e-12)
+    return np.where(unbounded, np.inf, sigma).reshape(S, N, K)
 
 
 def _direction_cone(w: np.ndarray, radius: np.ndarray, d_lo: np.ndarray, band: float = 0.0,
@@ -419,16 +528,25 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     cone3 = np.zeros((T, N, 3, 3))
     iu = np.triu_indices(3)                                                   # Cuts.cone3's order: xx, xy, xz, yy, ...
     cone3[..., iu[0], iu[1]] = cone3[..., iu[1], iu[0]] = cuts.cone3
+    # support cuts 1 - <w_k w_k^T, M> / sigma_k >= 0 (each row scaled to order one), where sigma_k is finite (the
+    # first SUPPORT_SLOTS slots)
+    live_k = np.isfinite(cuts.support) & (cuts.support > 0)                  # (T, N, K)
+    outer = np.einsum("ki,kj->kij", DIRECTIONS, DIRECTIONS)
+    with np.errstate(divide="ignore"):
+        inv_sigma = np.where(live_k, 1 / cuts.support, 0.0)
+    support = -inv_sigma[..., None, None] * outer                             # (T, N, K, 3, 3)
     w = np.concatenate([-cuts.trace_scale[..., None, None, None] * eye3[:, :, None], diag,
-                        cone[:, :, None], cone3[:, :, None]], axis=2)         # (T, N, 5, 3, 3)
-    coef = np.zeros((T, N, 6, 7))
-    coef[:, :, :5, :6] = form(w)
-    coef[:, :, 5, 6] = 1.0                                                    # root >= 0
-    const = np.zeros((T, N, 6))
+                        cone[:, :, None], cone3[:, :, None], support], axis=2)   # (T, N, 5 + K, 3, 3)
+    rows_tn = w.shape[2] + 1
+    coef = np.zeros((T, N, rows_tn, 7))
+    coef[:, :, :-1, :6] = form(w)
+    coef[:, :, -1, 6] = 1.0                                                   # root >= 0
+    const = np.zeros((T, N, rows_tn))
     const[..., 0] = cuts.delta_cap                                            # delta_cap - trace_scale c >= 0
-    coef, const = coef.reshape(T * N * 6, 1, 7), const.reshape(T * N * 6, 1)
+    const[..., 5: -1] = live_k
+    coef, const = coef.reshape(T * N * rows_tn, 1, 7), const.reshape(T * N * rows_tn, 1)
     cols = np.concatenate([col_m, col_root[..., None]], axis=-1)             # (T, N, 7)
-    cols = np.repeat(cols.reshape(T * N, 1, 7), 6, axis=1).reshape(T * N * 6, 7)
+    cols = np.repeat(cols.reshape(T * N, 1, 7), rows_tn, axis=1).reshape(T * N * rows_tn, 7)
     live = np.any(coef[:, 0] != 0, axis=1) | (const[:, 0] != 0)
     rows = _Rows()
     rows.add(coef[live], cols[live], const[live])
@@ -445,7 +563,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     soc[:, :, 1, 2, :6] = 2 * gc
     soc_const = np.zeros((T, N, 2, 3))
     soc_const[:, :, 0, :2] = 1.0
-    rows.add(soc.reshape(T * N * 2, 3, 7), np.repeat(cols.reshape(T * N, 6, 7)[:, 0], 2, axis=0),
+    rows.add(soc.reshape(T * N * 2, 3, 7), np.repeat(cols.reshape(T * N, rows_tn, 7)[:, 0], 2, axis=0),
              soc_const.reshape(T * N * 2, 3))
     layout.append(("soc", 3, T * N * 2))
     # --- M~_{t,n} >= 0 -----------------------------------------------------------------------------
@@ -608,7 +726,8 @@ def verified_bound(A: sparse.spmatrix, b: np.ndarray, q: np.ndarray, z: np.ndarr
     return total - slack, dual
 
 
-def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | None = None) -> Bound:
+def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | None = None,
+                support_slots: int = SUPPORT_SLOTS) -> Bound:
     """Certified lower bound on the mean rho of every feasible plan of (P) on one realisation.
 
     Parameters
@@ -618,6 +737,9 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
         The realisation (its true target path is used) or the true target positions, m.
     horizon : int, optional
         Number of slots T (default sc.horizon).
+    support_slots : int, optional
+        The slots 1..support_slots get support-function cuts (`_support`; 0: none).  More cost more and, past
+        the first four, measured to gain nothing (docs/reference.md).
 
     Returns
     -------
@@ -629,7 +751,7 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     path = target.target_positions if isinstance(target, Realisation) else np.asarray(target, dtype=float)
     if path.ndim != 2 or path.shape[0] < T + 1 or path.shape[1] != 3:
         raise ValueError(f"target path has shape {path.shape}, expected ({T + 1}, 3) or longer")
-    conic = _relaxation(sc, path_cuts(sc, path, T), T)
+    conic = _relaxation(sc, path_cuts(sc, path, T, support_slots=support_slots), T)
     raw, value = _certify(conic, SOLVER_OPTIONS)
     retried = not value > 0
     if retried:                                # a second solve, regularised, where the first certified nothing

@@ -84,6 +84,9 @@ def test_every_cut_holds_for_reachable_measurements(scenario):
             w3[np.triu_indices(3)] = cuts.cone3[k, n]
             w3 = w3 + np.triu(w3, 1).T
             assert np.sum(w3 * M) >= -slack                                   # the direction cone
+            live = np.isfinite(cuts.support[k, n])
+            assert np.all(np.einsum("ki,ij,kj->k", bound_module.DIRECTIONS[live], M, bound_module.DIRECTIONS[live])
+                          <= cuts.support[k, n, live] * (1 + 1e-12))        # the support cuts
             checked += 1
     assert checked == T * scenario.n * 40
     # and the cuts are not vacuous: the disks exclude the target early on, so cones are active
@@ -120,7 +123,7 @@ def test_bound_is_certified_and_reports_its_solve(run0):
     assert b.certified and b.status == "Solved"
     assert np.isfinite(b.value) and b.value <= b.primal + 1e-12
     assert abs(b.duality_gap) <= 1e-6 * b.primal
-    assert b.dual_residual <= 1e-7 and b.iterations >= 1
+    assert b.dual_residual <= bound_module.SOLVER_OPTIONS["tol_feas"] and b.iterations >= 1
     assert b.slot_rho.shape == (T + 1,) and np.all(np.isfinite(b.slot_rho))
     assert np.mean(b.slot_rho[1:]) == pytest.approx(b.primal, rel=1e-6)
 
@@ -255,3 +258,35 @@ def test_every_cut_holds_at_the_edges_of_what_the_evaluator_accepts(scenario):
             w3 = np.zeros((3, 3))
             w3[np.triu_indices(3)] = cuts.cone3[k, n]
             assert np.sum((w3 + np.triu(w3, 1).T) * M) >= -slack
+            live = np.isfinite(cuts.support[k, n])
+            assert np.all(np.einsum("ki,ij,kj->k", bound_module.DIRECTIONS[live], M, bound_module.DIRECTIONS[live])
+                          <= cuts.support[k, n, live] * (1 + 1e-12))        # the support cuts
+
+
+@pytest.mark.parametrize("n_muav", [2, 3])
+def test_the_support_cuts_are_the_maximum_over_the_disk_from_above(n_muav):
+    """sigma_k is an upper bound on max w_k^T M w_k over every reachable measurement (a fine polar grid of the disk,
+    its rim included, at both edges of the altitude band, delta at the C1 cap), and within the search's relative
+    tolerance of that maximum: rigorous, and not loose."""
+    sc = SC.replace(**{"fleet.n_muav": n_muav})
+    truth = draw_realisation(sc, 1, 0).target_positions
+    cuts = path_cuts(sc, truth, T)
+    fl, r = sc.fleet, sc.radio
+    band = 1e-6 * fl.altitude
+    w = bound_module.DIRECTIONS
+    early = bound_module.SUPPORT_SLOTS
+    assert np.isfinite(cuts.support[:early]).all() and np.isinf(cuts.support[early:]).all()
+    rad, ang = np.meshgrid(np.linspace(0, 1, 121), np.linspace(0, 2 * np.pi, 1441))
+    for k, n in itertools.product(range(bound_module.SUPPORT_SLOTS), range(sc.n)):
+        radius = fl.v_max_muav * sc.tau * (k + 1)
+        best = np.zeros(len(w))
+        for dz in (-band, band):
+            q = sc.muav_initial[n] + np.stack([radius * rad.ravel() * np.cos(ang.ravel()),
+                                               radius * rad.ravel() * np.sin(ang.ravel()),
+                                               np.full(rad.size, dz)], axis=1)
+            a = q - truth[k + 1]
+            d2 = np.sum(a * a, axis=1)
+            info = model.range_information(d2, cuts.delta_cap[k, n], r)          # c at delta_cap: the largest
+            best = np.maximum(best, np.max(info[:, None] * (a @ w.T) ** 2 / d2[:, None], axis=0))
+        assert np.all(best <= cuts.support[k, n])
+        assert np.all(best >= cuts.support[k, n] / (1 + 1e-3) * (1 - 1e-3))

@@ -57,6 +57,9 @@ def _cvxpy_relaxation(sc: Scenario, cuts: Cuts, horizon: int):
                      cp.quad_over_lin(cuts.floor[k, n] * c, root) <= m[2, 2],
                      w[0] * m[0, 0] + 2 * w[1] * m[0, 1] + w[2] * m[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, m)) >= 0]
+            cons += [(d @ m @ d) / sigma <= 1                               # the support cuts of the first slots
+                     for d, sigma in zip(bound_module.DIRECTIONS, cuts.support[k, n], strict=True)
+                     if 0 < sigma < np.inf]
             roots.append(root)
         slots.append((y, m_s, s, roots, d_now))
         prev = j
@@ -199,7 +202,7 @@ def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
     cuts = path_cuts(sc, real.target_positions, sc.horizon)
     problem, slots = _cvxpy_relaxation(sc, cuts, sc.horizon)
     problem.solve(solver=cp.CLARABEL, **bound_module.SOLVER_OPTIONS)
-    assert problem.status == "optimal"
+    assert problem.status in ("optimal", "optimal_inaccurate")     # both solvers stop at the same floor (AlmostSolved)
     assert b.dual == pytest.approx(problem.value, rel=1e-6)
     assert b.primal == pytest.approx(problem.value, rel=1e-6)
     assert (1 - 1e-5) * b.dual <= b.value <= b.dual                 # the verified bound costs little here
@@ -220,7 +223,9 @@ def test_dropped_rows_are_only_vacuous_ones():
     conic = bound_module._relaxation(sc, cuts, 40)
     vacuous = np.all(cuts.cone == 0, axis=-1).sum() + np.all(cuts.cone3 == 0, axis=-1).sum()
     assert vacuous > 0                                           # the disks reach the target: some cuts are void
-    assert repr(conic.cones[0]).removeprefix("Py") == f"NonnegativeConeT({6 * 40 * sc.n - vacuous})"
+    support = np.isfinite(cuts.support).sum()                    # the support cuts, in the first slots only
+    assert support == bound_module.SUPPORT_SLOTS * sc.n * len(bound_module.DIRECTIONS)
+    assert repr(conic.cones[0]).removeprefix("Py") == f"NonnegativeConeT({6 * 40 * sc.n - vacuous + support})"
 
 
 def test_phi_lmi_batches_over_leading_axes():

@@ -249,6 +249,8 @@ def _unscaled_relaxation(sc, path, T):
                      cp.power(cuts.floor[k, n] * c, 1.5) <= M[2, 2],
                      w[0] * M[0, 0] + 2 * w[1] * M[0, 1] + w[2] * M[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, M)) >= 0]
+            cons += [(d @ M @ d) / sigma <= 1 for d, sigma in zip(bm.DIRECTIONS, cuts.support[k, n], strict=True)
+                     if 0 < sigma < np.inf]
         prev = j
     problem = cp.Problem(cp.Minimize(obj / T), cons)
     problem.solve(solver=cp.CLARABEL)
@@ -348,7 +350,8 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
     cuts = bm.path_cuts(sc, path, T)
     problem, _ = _cvxpy_relaxation(sc, cuts, T)
     cons = problem.constraints
-    assert len(cons) == T * (2 + 7 * N)
+    live = ((cuts.support > 0) & np.isfinite(cuts.support)).sum(axis=-1)   # (T, N): support cuts per MUAV
+    assert len(cons) == T * (2 + 7 * N) + live.sum() and np.all(live == len(bm.DIRECTIONS))
     cap = bm._information_cap(sc, cuts, T)
     rng = np.random.default_rng(2)
 
@@ -356,7 +359,7 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
         return con.args[0].value, con.args[1].value
 
     for k, n in itertools.product(range(T), range(N)):
-        base = k * (2 + 7 * N) + 2 + 7 * n
+        base = k * (2 + 7 * N) + live[:k].sum() + 2 + 7 * n + live[k, :n].sum()
         (ms,) = {v for v in cons[base].variables() if v.shape == (3, 3)}
         a = rng.standard_normal((3, 3))
         ms.value = a @ a.T + np.eye(3)
@@ -383,4 +386,7 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
         w3 = w3 + np.triu(w3, 1).T
         lo, hi = side(cons[base + 6])
         assert hi - lo == pytest.approx(np.sum(w3 * M), rel=1e-9, abs=1e-12)
+        for j, d in enumerate(bm.DIRECTIONS):                                # the support cuts: d'M d <= sigma
+            lo, hi = side(cons[base + 7 + j])
+            assert lo == pytest.approx(d @ M @ d / cuts.support[k, n, j], rel=1e-9) and hi == 1
     assert np.any(cuts.cone[..., 1] != 0)                                  # the xy coefficient is exercised
