@@ -290,3 +290,15 @@ def test_the_support_cuts_are_the_maximum_over_the_disk_from_above(n_muav):
             best = np.maximum(best, np.max(info[:, None] * (a @ w.T) ** 2 / d2[:, None], axis=0))
         assert np.all(best <= cuts.support[k, n])
         assert np.all(best >= cuts.support[k, n] / (1 + 1e-3) * (1 - 1e-3))
+
+
+def test_the_support_cuts_raise_the_bound_and_keep_it_below_the_plans(run0):
+    """Slots 1-4 carry the support cuts: without them (support_slots=0) the bound is lower, by a margin no
+    rounding explains, and with them it is still below every feasible closed-loop plan of the run."""
+    real, b = run0
+    plain = lower_bound(SC, real, support_slots=0)
+    assert plain.certified and b.certified
+    assert b.value > plain.value * (1 + 1e-3)
+    for name in ("rhao-mm", "b3-greedy"):
+        m = evaluate(run_policy(SC, real, make_policy(name, SC)), real.target_positions, SC)
+        assert m.feasible and b.value <= m.mean_rho
