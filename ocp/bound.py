@@ -634,10 +634,10 @@ def _box(sc: Scenario, cuts: Cuts, horizon: int, dg: np.ndarray, cap: np.ndarray
     J_cap = _information_cap(sc, cuts, T)
     clipped = np.cumsum(cap.sum(axis=1) > CAP_CLIP) > 0                      # (T,): slot t or an earlier one
     y_diag = np.where(clipped[:, None], np.inf, dg[1:] ** 2 * np.diagonal(J_cap[1:], axis1=1, axis2=2))
-    P, s_diag = np.linalg.inv(J0), []
-    for _ in range(T):
-        P = F @ P @ F.T + Q
-        s_diag.append(np.diag(P).copy())
+    J, s_diag = J0, []
+    for _ in range(T):                                                       # Phi^t(J_0): no measurement at all
+        J = model.predict_fim(J, F, Q)
+        s_diag.append(np.diag(np.linalg.inv(J)))
     s_diag = np.array(s_diag)                                                # (T, 6)
     with np.errstate(invalid="ignore"):
         m_diag = dg[1:, None, :3] ** 2 * cap[..., None]                     # (T, N, 3)
