@@ -1,13 +1,14 @@
 """Study 5d, how tight the certified bound is, and what the support cuts buy.
 
 `python -m benchmarks --only bound-tight [--quick]` computes `ocp.lower_bound` (seed 0, T = 60, the default
-scenario with N = 2, 3, 4, 6 MUAVs, runs 0-2; quick: N = 3, run 0) with and without the support-function cuts
-of the first slots (`support_slots` 0 and the default `ocp.bound.SUPPORT_SLOTS`), and sets each against the run's
+scenario with N = 2, 3, 4, 6 MUAVs, runs 0-2; quick: N = 3, run 0) without the support-function cuts of the
+first slots (`support_slots=0`), with the default ones (`ocp.bound.SUPPORT_SLOTS` slots,
+`ocp.bound.SUPPORT_DIRECTIONS` directions) and with a deeper setting (DEEP directions), and sets each against the run's
 reference, the best feasible whole-horizon plan of the committed sweep (`results/sweep-n/ocp-both/sweep.csv`,
 the same realisations; the reference is a plan found, not the optimum, so the bracket reference / bound - 1 is
-an upper bound on how far the bound is from the optimum).  Per row: both bounds and their statuses, both
-brackets, the fraction of the bracket the cuts close, and the wall seconds of each bound (cuts, assembly,
-solves and verification).
+an upper bound on how far the bound is from the optimum).  Per row: the three bounds and their statuses and
+brackets, the fraction of the bracket the default cuts close, and the wall seconds of each bound (cuts,
+assembly, solves and verification).
 """
 
 from __future__ import annotations
@@ -18,10 +19,11 @@ from pathlib import Path
 import pandas as pd
 
 from ocp import Scenario, draw_realisation, lower_bound
-from ocp.bound import SUPPORT_SLOTS
+from ocp.bound import SUPPORT_DIRECTIONS, SUPPORT_SLOTS
 
 from .common import show, write
 
+DEEP = 800                    # support directions of the deeper setting
 SWEEP = Path(__file__).resolve().parents[1] / "results" / "sweep-n" / "ocp-both" / "sweep.csv"
 
 
@@ -45,14 +47,16 @@ def main(quick: bool) -> pd.DataFrame:
         sc = Scenario().replace(**{"fleet.n_muav": n})
         real = draw_realisation(sc, 0, run)
         row = {"N": n, "run": run, "reference": refs.get((n, run), float("nan"))}
-        for label, slots in (("plain", 0), ("cuts", SUPPORT_SLOTS)):
+        for label, slots, count in (("plain", 0, SUPPORT_DIRECTIONS), ("cuts", SUPPORT_SLOTS, SUPPORT_DIRECTIONS),
+                                    ("deep", SUPPORT_SLOTS, DEEP)):
             t0 = time.perf_counter()
-            b = lower_bound(sc, real, 60, support_slots=slots)
+            b = lower_bound(sc, real, 60, support_slots=slots, directions=count)
             row.update({f"{label}_bound": b.value, f"{label}_status": b.status, f"{label}_s": time.perf_counter() - t0,
                         f"{label}_bracket": row["reference"] / b.value - 1})
         row["closed"] = 1 - row["cuts_bracket"] / row["plain_bracket"]
         rows.append(row)
     df = pd.DataFrame(rows)
     write("bound_tightness", df)
-    show(f"Study 5d: the bound with and without support cuts in slots 1-{SUPPORT_SLOTS} (seed 0, T = 60)", df)
+    show(f"Study 5d: the bound without support cuts, with {SUPPORT_DIRECTIONS} and with {DEEP} directions in slots "
+         f"1-{SUPPORT_SLOTS} (seed 0, T = 60)", df)
     return df

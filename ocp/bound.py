@@ -69,9 +69,11 @@ CAP_CLIP = 1e12
 # Relative margin of the box over the bounds it is computed from (`_box`): it covers the rounding of the
 # recursions that compute them, and costs the same fraction of the correction term.
 BOX_MARGIN = 1e-2
-# Support-function cuts w^T M_n[t] w <= sigma_n[t](w) (`_support`) in DIRECTIONS, for the first SUPPORT_SLOTS
-# slots, where the reachable disks are small and the bound's slack sits (docs/reference.md)
+# Support-function cuts w^T M_n[t] w <= sigma_n[t](w) (`_support`) in SUPPORT_DIRECTIONS directions (`_hemisphere`),
+# for the first SUPPORT_SLOTS slots, where the reachable disks are small and the bound's slack sits
+# (docs/reference.md: more directions tighten the bound a little, at a cost about proportional to their number)
 SUPPORT_SLOTS = 4
+SUPPORT_DIRECTIONS = 150
 _U = np.finfo(float).eps / 2                  # unit roundoff
 # Where the first solve certifies nothing, a second one with a stronger static regularisation (Clarabel's default
 # 1e-8): measured at radio.kappa_s = 1e-13 (N = 3, T = 10, run 0) the first ends AlmostDualInfeasible after 2
@@ -193,13 +195,14 @@ class Cuts:
     floor: np.ndarray            # (T, N): g = (dz_lo^2 sqrt(kappa / (delta_cap P)))^(2/3); 0 where delta_cap = 0
     cone: np.ndarray             # (T, N, 3): W's entries (xx, xy, yy)
     cone3: np.ndarray            # (T, N, 6): W3's entries (xx, xy, xz, yy, yz, zz)
-    support: np.ndarray          # (T, N, K): sigma_k >= w_k^T M w_k over the disk (inf: no cut), w_k = DIRECTIONS[k]
+    support: np.ndarray          # (T, N, K): sigma_k >= w_k^T M w_k over the disk (inf: no cut)
+    directions: np.ndarray       # (K, 3): the support cuts' unit directions w_k
 
 
 def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT_TOL,
-              support_slots: int = SUPPORT_SLOTS) -> Cuts:
+              support_slots: int = SUPPORT_SLOTS, directions: int = SUPPORT_DIRECTIONS) -> Cuts:
     """The cut coefficients for target path `path` (>= T + 1 rows, m), widened by the evaluator's `tol`; support
-    cuts in the first `support_slots` slots."""
+    cuts in `directions` directions in the first `support_slots` slots."""
     T, N, r = horizon, sc.n, sc.radio
     start = sc.muav_initial[:, :2]                                            # (N, 2)
     radius = sc.fleet.v_max_muav * sc.tau * (1 + tol) * np.arange(1, T + 1) + START_TOL   # (T,), m
@@ -237,14 +240,15 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     cone[..., 2] = np.where(outside, e[..., 1] ** 2 - cos2, 0.0)
     centre = np.concatenate([np.broadcast_to(start, (T, N, 2)), np.full((T, N, 1), sc.fleet.altitude)], axis=-1)
     cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2), band)
-    support = np.full((T, N, len(DIRECTIONS)), np.inf)
+    w = _hemisphere(directions)
+    support = np.full((T, N, directions), np.inf)
     early = min(T, support_slots)
     if early:
         peak = _support(start[None] - target[:early, None, :2], sc.fleet.altitude - target[:early, 2], radius[:early],
-                        band, DIRECTIONS)                                     # (early, N, K): max (a.w)^2 / |a|^6
+                        band, w)                                              # (early, N, K): max (a.w)^2 / |a|^6
         support[:early] = model.range_information(1.0, delta_cap[:early], r)[..., None] * peak
-    return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2,
-                 h_hi2=h_hi ** 2, dz_lo2=dz_lo2, dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3, support=support)
+    return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2, h_hi2=h_hi ** 2, dz_lo2=dz_lo2,
+                dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3, support=support, directions=w)
 
 
 def _hemisphere(count: int) -> np.ndarray:
@@ -254,9 +258,6 @@ def _hemisphere(count: int) -> np.ndarray:
     phi = np.pi * (3 - np.sqrt(5)) * np.arange(count)
     rho = np.sqrt(1 - z ** 2)
     return np.column_stack([rho * np.cos(phi), rho * np.sin(phi), z])
-
-
-DIRECTIONS = _hemisphere(150)                 # the support cuts' directions w_k
 
 
 def _support(centre: np.ndarray, height: np.ndarray, radius: np.ndarray, band: float, w: np.ndarray,
@@ -531,7 +532,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     # support cuts 1 - <w_k w_k^T, M> / sigma_k >= 0 (each row scaled to order one), where sigma_k is finite (the
     # first SUPPORT_SLOTS slots)
     live_k = np.isfinite(cuts.support) & (cuts.support > 0)                  # (T, N, K)
-    outer = np.einsum("ki,kj->kij", DIRECTIONS, DIRECTIONS)
+    outer = np.einsum("ki,kj->kij", cuts.directions, cuts.directions)
     with np.errstate(divide="ignore"):
         inv_sigma = np.where(live_k, 1 / cuts.support, 0.0)
     support = -inv_sigma[..., None, None] * outer                             # (T, N, K, 3, 3)
@@ -727,7 +728,7 @@ def verified_bound(A: sparse.spmatrix, b: np.ndarray, q: np.ndarray, z: np.ndarr
 
 
 def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | None = None,
-                support_slots: int = SUPPORT_SLOTS) -> Bound:
+                support_slots: int = SUPPORT_SLOTS, directions: int = SUPPORT_DIRECTIONS) -> Bound:
     """Certified lower bound on the mean rho of every feasible plan of (P) on one realisation.
 
     Parameters
@@ -740,6 +741,10 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     support_slots : int, optional
         The slots 1..support_slots get support-function cuts (`_support`; 0: none).  More cost more and, past
         the first four, measured to gain nothing (docs/reference.md).
+    directions : int, optional
+        The number of support cuts per slot and MUAV, in directions spread evenly over the hemisphere.  More
+        tighten the bound a little (N = 3, T = 60, run 0: 150 give a bracket of 0.565 %, 800 give 0.500 %) and cost
+        about proportionally more (docs/reference.md).
 
     Returns
     -------
@@ -751,7 +756,7 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
     path = target.target_positions if isinstance(target, Realisation) else np.asarray(target, dtype=float)
     if path.ndim != 2 or path.shape[0] < T + 1 or path.shape[1] != 3:
         raise ValueError(f"target path has shape {path.shape}, expected ({T + 1}, 3) or longer")
-    conic = _relaxation(sc, path_cuts(sc, path, T, support_slots=support_slots), T)
+    conic = _relaxation(sc, path_cuts(sc, path, T, support_slots=support_slots, directions=directions), T)
     raw, value = _certify(conic, SOLVER_OPTIONS)
     retried = not value > 0
     if retried:                                # a second solve, regularised, where the first certified nothing

@@ -58,7 +58,7 @@ def _cvxpy_relaxation(sc: Scenario, cuts: Cuts, horizon: int):
                      w[0] * m[0, 0] + 2 * w[1] * m[0, 1] + w[2] * m[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, m)) >= 0]
             cons += [(d @ m @ d) / sigma <= 1                               # the support cuts of the first slots
-                     for d, sigma in zip(bound_module.DIRECTIONS, cuts.support[k, n], strict=True)
+                     for d, sigma in zip(cuts.directions, cuts.support[k, n], strict=True)
                      if 0 < sigma < np.inf]
             roots.append(root)
         slots.append((y, m_s, s, roots, d_now))
@@ -215,6 +215,24 @@ def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
     np.testing.assert_allclose(rho, [np.trace(s.value) for _, _, s, _, _ in slots], rtol=1e-5)
 
 
+@pytest.mark.parametrize("count", [12, 60])
+def test_another_number_of_support_directions_is_the_cvxpy_formulation_with_those_cuts(count):
+    """`directions=K` gives K support cuts per early slot and MUAV, in K distinct unit directions of the upper
+    hemisphere, and the direct assembly built from them has the optimum of the cvxpy formulation of the same cuts."""
+    sc = SC
+    real = draw_realisation(sc, 0, 0)
+    cuts = path_cuts(sc, real.target_positions, sc.horizon, directions=count)
+    w = cuts.directions
+    assert w.shape == (count, 3) and cuts.support.shape == (sc.horizon, sc.n, count)
+    np.testing.assert_allclose(np.linalg.norm(w, axis=1), 1.0, rtol=1e-12)
+    assert np.all(w[:, 2] > 0) and np.unique(np.round(w, 9), axis=0).shape[0] == count
+    b = lower_bound(sc, real, directions=count)
+    assert b.certified
+    problem, _ = _cvxpy_relaxation(sc, cuts, sc.horizon)
+    problem.solve(solver=cp.CLARABEL, **bound_module.SOLVER_OPTIONS)
+    assert b.dual == pytest.approx(problem.value, rel=1e-6)
+
+
 def test_dropped_rows_are_only_vacuous_ones():
     """Rows 0 >= 0 (a cone cut with W = 0) are the only ones left out: count the linear rows."""
     sc = Scenario().replace(horizon=40)
@@ -224,7 +242,7 @@ def test_dropped_rows_are_only_vacuous_ones():
     vacuous = np.all(cuts.cone == 0, axis=-1).sum() + np.all(cuts.cone3 == 0, axis=-1).sum()
     assert vacuous > 0                                           # the disks reach the target: some cuts are void
     support = np.isfinite(cuts.support).sum()                    # the support cuts, in the first slots only
-    assert support == bound_module.SUPPORT_SLOTS * sc.n * len(bound_module.DIRECTIONS)
+    assert support == bound_module.SUPPORT_SLOTS * sc.n * bound_module.SUPPORT_DIRECTIONS
     assert repr(conic.cones[0]).removeprefix("Py") == f"NonnegativeConeT({6 * 40 * sc.n - vacuous + support})"
 
 
