@@ -275,6 +275,13 @@ def _finite(values: np.ndarray, limit: float = 1e12) -> np.ndarray:
     return np.where(np.isfinite(v), np.clip(v, -limit, limit), np.nan)
 
 
+def _drawable(frame: pd.DataFrame) -> pd.DataFrame:
+    """`frame` with every float column through `_finite` (the plans are checked before they are scored, so this is
+    the figures' own guard, e.g. for an infinite score)."""
+    floats = [c for c in frame.columns if pd.api.types.is_float_dtype(frame[c])]
+    return frame.assign(**{c: _finite(frame[c].to_numpy(float)) for c in floats}) if floats else frame
+
+
 # ---------------------------------------------------------------------------------------------
 # replicas.png
 # ---------------------------------------------------------------------------------------------
@@ -578,7 +585,9 @@ def figures(per_slot: pd.DataFrame, runs: pd.DataFrame, trajectories: pd.DataFra
             order: list[str] | None = None, windows: dict[str, int] | None = None) -> dict[str, Figure]:
     """The figures of one comparison by file name: rho.png, pos_bound.png, battery.png, gap.png, replicas.png,
     paths.png
-    (run: the lowest run number) and, with `windows` (mpc-W method -> W), gap_vs_window.png."""
+    (run: the lowest run number) and, with `windows` (mpc-W method -> W), gap_vs_window.png.  Every number they
+    draw is finite and at most 1e12 in size (`_drawable`): a table cell that is not is not drawn or is clipped."""
+    per_slot, runs, trajectories = _drawable(per_slot), _drawable(runs), _drawable(trajectories)
     out = {"rho.png": rho_figure(per_slot, runs, order),
            "pos_bound.png": pos_bound_figure(per_slot, runs, order),
            "battery.png": battery_figure(per_slot, sc, order),
