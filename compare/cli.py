@@ -88,10 +88,10 @@ def _check_out(args) -> None:
 def write_outputs(folder: Path, sc: Scenario, args, results: list[RunResult], command: str, wall: float,
                   executor: dict | None = None):
     """Write every file of the output folder (`compare.api.Comparison.write_files`; `executor`: what ran the
-    runs, `engine.Backend.record`); returns the summary and timing tables."""
+    runs, `engine.Backend.record`); returns the summary, timing and runs tables."""
     c = Comparison.from_results(sc, settings_of(args), results, command, wall, executor)
     c.write_files(folder)
-    return c.tables["summary"], c.tables["timing"]
+    return c.tables["summary"], c.tables["timing"], c.tables["runs"]
 
 
 def _settings(args) -> dict:
@@ -205,8 +205,7 @@ def _run(args, sc: Scenario, command: str, store: checkpoint.Store | None, start
         jobs=args.jobs, scheduler=args.scheduler, worker_timeout=args.worker_timeout, quiet=args.quiet)
     code, written = runner.run_job(job, store, signals)
     if code == 0 and not args.quiet:
-        summary, timing = written
-        print(report.terminal_summary(summary, timing))
+        print(report.terminal_summary(*written))
         print(f"\n{len(tasks)} runs in {time.perf_counter() - start:.1f} s; results in {out}")
     return code
 

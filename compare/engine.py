@@ -199,7 +199,7 @@ def experiment_record(args, executor: dict | None = None) -> dict:
     return {"methods": list(args.methods), "ocp": args.ocp, "information": args.information,
             "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
             "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol, "replicas": args.replicas,
-            "code_version": code_version(),
+            "method_time_limit": args.method_time_limit, "code_version": code_version(),
             "git_commit": git_commit(),
             **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}, **numerics_record(),
             **(executor or {})}

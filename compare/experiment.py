@@ -7,7 +7,6 @@ whichever process computes them; `run_tasks` returns results in run order for an
 from __future__ import annotations
 
 import contextlib
-import functools
 import time
 import warnings
 from collections.abc import Callable
@@ -18,13 +17,14 @@ import numpy as np
 import pandas as pd
 
 from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
-from ocp.plan import Plan
+from ocp.plan import Plan, check_plan
 from ocp.reference import DEFAULT_STARTS, solve_references
 from ocp.transcription import OCPOptions
 from rhao import make_policy, method_name
 from rhao import run as run_policy
 
 from . import engine
+from .isolation import DEFAULT_TIME_LIMIT, fault, run_isolated
 from .tables import (
     CONSTRAINT_COLUMNS,
     PER_SLOT_COLUMNS,
@@ -64,12 +64,14 @@ class Task:
     ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound
     replicas: int = DEFAULT_REPLICAS              # closed-loop trajectories per realisation (replica 0: unperturbed)
     cache: bool = True                            # disk cache of built NLPs (`ocp.solver_cache`); no effect on results
+    method_time_limit: float = DEFAULT_TIME_LIMIT # s a closed-loop method may take to start or decide one slot
 
 
 def task_of(args, sc: Scenario, run: int) -> Task:
     """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
     return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
-                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas, cache=args.cache)
+                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas, cache=args.cache,
+                method_time_limit=args.method_time_limit)
 
 
 @dataclass
@@ -82,20 +84,8 @@ class RunResult:
     constraints: pd.DataFrame
 
 
-@functools.lru_cache(maxsize=16)
-def _policy(name: str, sc: Scenario):
-    """Policies are built once per (method, scenario) in each process and reset per realisation."""
-    return make_policy(name, sc)
-
-
 def ocp_modes(choice: str) -> tuple[str, ...]:
     return {"both": ("relaxed", "fixed"), "relaxed": ("relaxed",), "fixed": ("fixed",), "none": ()}[choice]
-
-
-def _fault(exc: Exception) -> str:
-    """One-line status of a method that raised: ``error: <type>: <message>``."""
-    text = " ".join(str(exc).split())
-    return f"error: {type(exc).__name__}" + (f": {text[:200]}" if text else "")
 
 
 def run_task(task: Task) -> RunResult:
@@ -124,7 +114,8 @@ def run_task(task: Task) -> RunResult:
 def _run_task(task: Task) -> RunResult:
     sc = task.scenario
     real = draw_realisation(sc, task.seed, task.run)
-    plans, times, errors = {}, {}, {}
+    scored, times = {}, {}                        # (row name, replica) -> (plan, metrics) or error status
+    produced = set()                              # the row names whose replica 0 came back as a plan
     needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
     shown = set(needed)
     modes = ocp_modes(task.ocp)
@@ -136,56 +127,52 @@ def _run_task(task: Task) -> RunResult:
     good_enough = bound["lower_bound"] * (1 + task.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
     if modes and "rhao" not in needed:
         needed["rhao"] = "rhao"                   # the OCP's warm start and fixed admission come from RHAO
-    replicas = {}                                 # (name, replica >= 1) -> plan or error
     for name, method in needed.items():
+        count = task.replicas if name in shown else 1
         t0 = time.perf_counter()
-        try:
-            plans[name] = run_policy(sc, real, _policy(method, sc))
-        except Exception as exc:
-            errors[name] = _fault(exc)
-        for k in range(1, task.replicas if name in shown else 1):
-            try:
-                replicas[name, k] = run_policy(sc, real, _policy(method, sc), replica=k)
-            except Exception as exc:
-                replicas[name, k] = _fault(exc)
-        times[name] = (time.perf_counter() - t0) / (task.replicas if name in shown else 1)
+        flown = closed_loops(name, method, sc, real, count, task.method_time_limit)
+        times[name] = (time.perf_counter() - t0) / count
+        for k, plan in enumerate(flown):
+            scored[name, k] = _score(plan, real, sc)
+        if isinstance(flown[0], Plan):
+            produced.add(name)
     if modes:
         names = [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes)
-        if "rhao" in errors:
-            errors.update({n: f"error: no RHAO plan to start from ({errors['rhao']})" for n in names})
+        if isinstance(scored["rhao", 0], str):
+            scored.update({(n, 0): f"error: no RHAO plan to start from ({scored['rhao', 0]})" for n in names})
         else:
             t0 = time.perf_counter()
             try:
-                refs = solve_references(sc, real, plans["rhao"], modes, task.information,
-                                        schedule_starts=_best_feasible(plans, real, sc), starts=task.ocp_starts,
+                refs = solve_references(sc, real, scored["rhao", 0][0], modes, task.information,
+                                        schedule_starts=_best_feasible(scored), starts=task.ocp_starts,
                                         options=OCPOptions(max_wall_time=task.ocp_time_limit,
                                                            max_iter=task.ocp_max_iter), good_enough=good_enough)
             except Exception as exc:
-                errors.update({n: _fault(exc) for n in names})
+                scored.update({(n, 0): fault(exc) for n in names})
                 times.update({n: time.perf_counter() - t0 for n in names})
             else:
                 for name, plan in refs.items():
-                    plans[name] = plan
+                    scored[name, 0] = _score(plan, real, sc)
+                    produced.add(name)
                     times[name] = plan.info.wall_time
     traj, slots, rows, checks = [], [], [], []
-    wanted = [n for n in [*plans, *errors] if n in shown or n.startswith("ocp-")]
-    for name in dict.fromkeys(wanted):
-        trajectories = [(0, plans.get(name, errors.get(name)))]
-        trajectories += [(k, replicas[name, k]) for k in range(1, task.replicas) if (name, k) in replicas]
-        for k, plan in trajectories:
-            if isinstance(plan, Plan):
-                try:
-                    m = evaluate(plan, real.target_positions, sc)
-                except Exception as exc:
-                    plan = _fault(exc)
-                else:
-                    if k == 0:
-                        traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
-                        slots.append(per_slot_rows(name, task.run, m))
-                    rows.append(run_row(name, task.run, plan, m, sc) | {"replica": k})
-                    checks.append(constraint_rows(name, task.run, m, k))
-                    continue
-            rows.append(error_row(name, task.run, plan) | {"replica": k})
+    # the methods that produced a replica-0 plan first, then those that did not, each in the order they ran
+    first = [name for (name, k) in scored if k == 0 and (name in shown or name.startswith("ocp-"))]
+    wanted = sorted(first, key=lambda n: n not in produced)
+    for name in wanted:
+        for k in range(task.replicas if name in shown else 1):
+            if (name, k) not in scored:
+                continue
+            result = scored[name, k]
+            if isinstance(result, str):
+                rows.append(error_row(name, task.run, result) | {"replica": k})
+                continue
+            plan, m = result
+            if k == 0:
+                traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
+                slots.append(per_slot_rows(name, task.run, m))
+            rows.append(run_row(name, task.run, plan, m, sc) | {"replica": k})
+            checks.append(constraint_rows(name, task.run, m, k))
     runs = pd.DataFrame(rows)
     runs.insert(2, "replica", runs.pop("replica"))
     for col, value in bound.items():
@@ -194,6 +181,52 @@ def _run_task(task: Task) -> RunResult:
                            for k in dict.fromkeys(wanted + ["lower-bound"] * task.bound)])
     return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS), runs, timing,
                      _concat(checks, CONSTRAINT_COLUMNS))
+
+
+def closed_loops(name: str, method: str, sc: Scenario, real, replicas: int, time_limit: float) -> list[Plan | str]:
+    """`method`'s plans on `real`, replicas 0..`replicas` - 1, flown in a child process of their own
+    (`compare.isolation`): per replica the plan (not yet checked) or its error status.  A method that raises
+    costs that replica; one that ends its process (an exit, a signal, memory) or takes more than `time_limit` s
+    to start or to decide a slot costs that replica and the ones after it."""
+    def fly(channel) -> None:
+        try:
+            policy = make_policy(method, sc)
+        except BaseException as exc:  # noqa: BLE001 - SystemExit and KeyboardInterrupt too: the method's failure
+            for _ in range(replicas):
+                channel.send(fault(exc))
+            return
+        for k in range(replicas):
+            try:
+                plan = run_policy(sc, real, policy, replica=k,
+                                  on_slot=lambda t, k=k: channel.tick(f"slot {t} of replica {k}"))
+                channel.send(plan.to_record())
+            except BaseException as exc:  # noqa: BLE001 - as above
+                channel.send(fault(exc))
+
+    values, ended = run_isolated(fly, time_limit)
+    flown: list[Plan | str] = []
+    for value in values[:replicas]:
+        if isinstance(value, str) and value.startswith("error: "):
+            flown.append(" ".join(value.split())[:300])
+            continue
+        try:
+            flown.append(Plan.from_record(value, name))
+        except ValueError as exc:
+            flown.append(f"error: the method's process sent a malformed plan: {exc}")
+    reason = f"error: {ended}" if ended else "error: the method's process sent no plan"
+    return flown + [reason] * (replicas - len(flown))
+
+
+def _score(plan: Plan | str, real, sc: Scenario) -> tuple[Plan, object] | str:
+    """A plan checked (`ocp.plan.check_plan`) and scored once, as it arrives, before anything else reads it;
+    an error status as it is, and a plan that fails the check or the evaluator becomes one."""
+    if isinstance(plan, str):
+        return plan
+    try:
+        check_plan(plan, sc)
+        return plan, evaluate(plan, real.target_positions, sc)
+    except Exception as exc:
+        return fault(exc)
 
 
 def _bound_columns(sc: Scenario, real) -> dict:
@@ -206,18 +239,19 @@ def _bound_columns(sc: Scenario, real) -> dict:
     try:
         b = lower_bound(sc, real)
     except Exception as exc:
-        return {**NO_BOUND, "bound_status": f"not certified ({_fault(exc)})", "bound_time": time.perf_counter() - t0}
+        return {**NO_BOUND, "bound_status": f"not certified ({fault(exc)})", "bound_time": time.perf_counter() - t0}
     status = f"{'certified' if b.certified else 'not certified'} ({b.status}{', second solve' if b.retried else ''})"
     return {"lower_bound": b.value, "bound_status": status,
             "bound_correction": b.correction, "bound_gap": b.duality_gap, "bound_time": b.wall_time}
 
 
-def _best_feasible(plans: dict[str, Plan], real, sc: Scenario) -> list[Plan]:
-    """The run's feasible heuristic plan with the lowest mean rho (none if none is feasible): its
-    schedule is one of the reference's bases (`ocp.reference.solve_references`)."""
-    scored = [(m.mean_rho, name) for name, plan in plans.items()
-              if (m := evaluate(plan, real.target_positions, sc)).feasible]
-    return [plans[min(scored)[1]]] if scored else []
+def _best_feasible(scored: dict) -> list[Plan]:
+    """The run's feasible heuristic replica-0 plan with the lowest mean rho (none if none is feasible): its
+    schedule is one of the reference's bases (`ocp.reference.solve_references`).  Reads the scores of `_score`:
+    no plan is evaluated here."""
+    feasible = [(result[1].mean_rho, name) for (name, k), result in scored.items()
+                if k == 0 and not isinstance(result, str) and result[1].feasible]
+    return [scored[min(feasible)[1], 0][0]] if feasible else []
 
 
 def _concat(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:

@@ -20,16 +20,19 @@ from rhao.simulate import METHOD_NAMES, replica_offset
 from . import validate
 from .engine import CLUSTER_HINT, UsageError, check_scheduler
 from .experiment import BASELINES, DEFAULT_GAP_TOL, DEFAULT_REPLICAS, OCP_CHOICES
+from .isolation import DEFAULT_TIME_LIMIT, memory_limit
 
 INFORMATION = ("clairvoyant", "nominal")
 MAX_WORKER_TIMEOUT = 7 * 86400.0                 # s: a batch queue may take days; beyond, a typo
 MAX_STARTS = 1000                                  # a typo guard: each start is one NLP solve per run
+MAX_METHOD_TIME_LIMIT = 7 * 86400.0              # s: a slot may take a day of a slow solver; beyond, a typo
 MAX_REPLICAS = 1000                                # a typo guard: each replica is one closed loop per method and run
 
 
-# options that may differ between a comparison or sweep and its resumption (none of them changes a result):
-# `compare --resume` and `compare sweep --resume` take these from the new command line
-RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
+# options that may differ between a comparison or sweep and its resumption (none of them changes a result; the
+# time limit only the rows of a method that breaks it): `compare --resume` and `compare sweep --resume` take these
+# from the new command line
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache", "method_time_limit")
 
 
 def resumable_flags() -> str:
@@ -76,6 +79,9 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--ocp-gap-tol", type=float, default=DEFAULT_GAP_TOL, metavar="TOL",
                    help="stop the reference's multi-starts once a feasible plan is within this fraction above the "
                         "run's certified lower bound (0: solve every start; without --bound every start is solved)")
+    p.add_argument("--method-time-limit", type=float, default=DEFAULT_TIME_LIMIT, metavar="S",
+                   help="wall-time limit of a closed-loop method for its start and for each slot's decision, s (0: "
+                        "none); a method over it gets an error row for the run (docs/faults.md)")
     p.add_argument("--replicas", type=int, default=DEFAULT_REPLICAS, metavar="R",
                    help="closed-loop trajectories per run and method: replica k >= 1 starts the estimator perturbed "
                         "by a relative 1e-12, so the spread says how much of a trajectory is chance; the reference "
@@ -117,6 +123,9 @@ def check(args) -> Scenario:
     if not args.ocp_time_limit > 0:
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
     validate.integer_option("--ocp-max-iter", args.ocp_max_iter, 1, validate.INT_MAX, "Ipopt's int")
+    if not 0 <= args.method_time_limit <= MAX_METHOD_TIME_LIMIT:
+        raise UsageError(f"--method-time-limit = {args.method_time_limit}: allowed a number of seconds from 0 (no "
+                         f"limit) to {MAX_METHOD_TIME_LIMIT:g}")
     check_executor(args)
     if not 0 <= args.ocp_starts <= MAX_STARTS:
         raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
@@ -124,6 +133,7 @@ def check(args) -> Scenario:
         raise UsageError(f"--replicas = {args.replicas}: allowed an integer from 1 to {MAX_REPLICAS}")
     try:
         replica_offset()
+        memory_limit()
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if not 0 <= args.ocp_gap_tol < math.inf:

@@ -265,7 +265,9 @@ type, unit and meaning (SI units; gaps as fractions).
 """
 
 
-def terminal_summary(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
+def terminal_summary(summary: pd.DataFrame, timing: pd.DataFrame, runs: pd.DataFrame | None = None) -> str:
+    """The summary table as the command prints it; with `runs`, one line more per method that has error rows:
+    how many of its trajectories failed and the first one's status."""
     wall = timing.groupby("method")["wall_time"].mean()
     head = f"{'method':16s} {'mean rho':>10s} {'gap %':>10s} {'to bound %':>10s} {'pos [m]':>8s} " \
            f"{'min B [kJ]':>10s} {'feasible':>9s} {'dry':>7s} {'spread %':>9s} {'s/traj':>7s}"
@@ -278,4 +280,10 @@ def terminal_summary(summary: pd.DataFrame, timing: pd.DataFrame) -> str:
                      f"{str(r['dry_trajectories']) + '/' + str(r['trajectories']):>7s} "
                      f"{_fmt(100 * r['replica_spread'], '.2g'):>9s} {_fmt(wall.get(r['method'], np.nan)):>7s}")
     lines.append("gaps over feasible trajectories only; spread: median over runs of the replicas' (max - min) / mean")
+    if runs is not None:
+        failed = runs[runs["status"].astype(str).str.startswith("error")]
+        for method, g in failed.groupby("method", sort=False):
+            first = g.iloc[0]
+            lines.append(f"{method}: {len(g)} of {int((runs['method'] == method).sum())} trajectories failed "
+                         f"(run {first['run']}, replica {first['replica']}: {first['status']})")
     return "\n".join(lines)

@@ -130,9 +130,70 @@ class Plan:
     def from_csv(cls, path: str | Path, method: str = "") -> Plan:
         return cls.from_frame(pd.read_csv(path), method=method)
 
+    # -- a JSON record: exact (floats as their repr), data only --------------------------------
+    ARRAYS = ("muav", "cuav", "delta", "admission", "wpt_power")
+
+    def to_record(self) -> dict:
+        """The arrays as nested lists, and of the info what a comparison reads: status, iterations, wall time
+        and each slot's SOCP failures (`from_record` restores them exactly)."""
+        info = self.info
+        return {**{name: getattr(self, name).tolist() for name in self.ARRAYS}, "status": str(info.status),
+                "iterations": int(info.iterations), "wall_time": float(info.wall_time),
+                "socp_failures": [int(s.get("socp_failures", 0)) for s in info.slots]}
+
+    @classmethod
+    def from_record(cls, record: dict, method: str) -> Plan:
+        """The plan of a `to_record` record; ValueError with a one-line reason for anything else."""
+        if not isinstance(record, dict) or not set(cls.ARRAYS) <= set(record):
+            raise ValueError("not a plan record")
+        status, iterations, wall, fails = (record.get(k) for k in ("status", "iterations", "wall_time",
+                                                                    "socp_failures"))
+        counts = isinstance(fails, list) and all(type(n) is int and n >= 0 for n in fails)
+        if not (isinstance(status, str) and type(iterations) is int and iterations >= 0 and counts
+                and isinstance(wall, float | int) and 0 <= wall < np.inf):
+            raise ValueError("the plan record's status, iterations, wall_time or socp_failures are malformed")
+        try:
+            arrays = {name: np.array(record[name], dtype=float) for name in cls.ARRAYS}
+            plan = cls(method, **arrays)
+        except (TypeError, ValueError, IndexError, OverflowError) as exc:
+            raise ValueError(f"the plan record's arrays are malformed ({' '.join(str(exc).split())[:100]})") from None
+        plan.info = SolveInfo(" ".join(status.split())[:300], iterations, float(wall),
+                              [{"slot": t, "socp_failures": n} for t, n in enumerate(fails, 1)])
+        return plan
+
 
 def static_plan(sc: Scenario, horizon: int | None = None, method: str = "static") -> Plan:
     """The paper's static initial plan: every UAV holds its start, delta = delta* each slot, no WPT."""
     plan = Plan.empty(method, sc, horizon)
     plan.delta[1:] = [[float(model.delta_opt(q, sc.radio)) for q in sc.muav_initial]] * plan.horizon
     return plan
+
+
+# No entry of a plan (m, W or a fraction) comes near this: beyond it the plan is a method's bug, and its squared and
+# cubed differences (ranges, speeds, propulsion power) would no longer be numbers worth scoring or drawing.
+MAX_MAGNITUDE = 1e9
+
+
+def check_plan(plan: Plan, sc: Scenario, horizon: int | None = None) -> None:
+    """ValueError, with a one-line reason, unless `plan` is a `Plan` of `sc`'s fleet over `horizon` slots
+    (default: the scenario's) of float arrays whose entries are finite and at most `MAX_MAGNITUDE` in size
+    (delta from slot 1 on: row 0 is unused).  `compare` checks every plan so before anything reads it."""
+    if not isinstance(plan, Plan):
+        raise ValueError(f"not a Plan but a {type(plan).__name__}")
+    T1, N, M = (sc.horizon if horizon is None else horizon) + 1, sc.n, sc.m
+    expect = {"muav": (T1, N, 3), "cuav": (T1, M, 3), "delta": (T1, N), "admission": (T1, N, M),
+              "wpt_power": (T1, N, M)}
+    for name, shape in expect.items():
+        values = getattr(plan, name)
+        if not isinstance(values, np.ndarray) or values.dtype != np.float64 or values.shape != shape:
+            found = f"{values.dtype} array of shape {values.shape}" if isinstance(values, np.ndarray) else \
+                type(values).__name__
+            raise ValueError(f"plan '{plan.method}': {name} is a {found}, expected float64 of shape {shape}")
+        rows = values[1:] if name == "delta" else values
+        bad = ~np.isfinite(rows) | (np.abs(rows) > MAX_MAGNITUDE)
+        if bad.any():
+            where = np.argwhere(bad)[0]
+            slot = int(where[0]) + (name == "delta")
+            value = float(rows[tuple(where)])
+            what = "is not finite" if not np.isfinite(value) else f"exceeds {MAX_MAGNITUDE:g} in size"
+            raise ValueError(f"plan '{plan.method}': {name} {what} ({value:g} in slot {slot})")

@@ -15,6 +15,7 @@ import importlib
 import os
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,11 +137,12 @@ def replica_offset() -> int:
 
 
 def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horizon: int | None = None,
-             replica: int = 0) -> Trace:
+             replica: int = 0, on_slot: Callable[[int], None] | None = None) -> Trace:
     """Run `policy` in closed loop on `realisation` for `horizon` slots (default: the scenario's).
 
     `replica` k starts the EKF at `Realisation.initial_estimate(k)` (0: unperturbed; k >= 1: perturbed by a
-    relative 1e-12), shifted by `replica_offset`.
+    relative 1e-12), shifted by `replica_offset`.  `on_slot(t)`, if given, is called just before the policy
+    decides slot t (`compare.isolation` times each slot's decision with it).
     """
     policy = make_policy(policy, sc) if isinstance(policy, str) else policy
     T = sc.horizon if horizon is None else int(horizon)
@@ -162,6 +164,8 @@ def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horiz
         ekf.predict(F, Q)
         obs = Observation(t, plan.muav[t - 1].copy(), plan.cuav[t - 1].copy(), bm.copy(), bc.copy(),
                           ekf.mean.copy(), ekf.information)
+        if on_slot is not None:
+            on_slot(t)
         t0 = time.perf_counter()
         dec = policy.step(obs)
         dt = time.perf_counter() - t0
@@ -187,6 +191,6 @@ def simulate(sc: Scenario, realisation: Realisation, policy: Policy | str, horiz
 
 
 def run(sc: Scenario, realisation: Realisation, method: Policy | str, horizon: int | None = None,
-        replica: int = 0) -> Plan:
+        replica: int = 0, on_slot: Callable[[int], None] | None = None) -> Plan:
     """The plan of `method` in closed loop on `realisation`, replica `replica` (see `simulate`)."""
-    return simulate(sc, realisation, method, horizon, replica).plan
+    return simulate(sc, realisation, method, horizon, replica, on_slot).plan

@@ -22,10 +22,11 @@ from ocp import Scenario, ScenarioError, model
 BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
 DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
             "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4,
-            "ocp_gap_tol": 0.02, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
+            "ocp_gap_tol": 0.02, "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True,
+            "config": None, "jobs": 1,
             "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
-ALLOWED = ("bound, cache, horizon, information, methods, ocp, ocp_gap_tol, ocp_max_iter, ocp_starts, "
-           "ocp_time_limit, replicas, runs, seed")
+ALLOWED = ("bound, cache, horizon, information, method_time_limit, methods, ocp, ocp_gap_tol, ocp_max_iter, "
+           "ocp_starts, ocp_time_limit, replicas, runs, seed")
 
 
 def test_the_options_and_their_defaults():
@@ -37,13 +38,13 @@ def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own
     values = {k: f"value of {k}" for k in DEFAULTS}
     settings = api.settings_of(argparse.Namespace(**values))
     kept = ["seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "ocp_starts", "ocp_gap_tol",
-            "replicas", "bound", "cache", "jobs"]
+            "method_time_limit", "replicas", "bound", "cache", "jobs"]
     assert list(settings) == kept and settings == {k: f"value of {k}" for k in kept}
 
 
 SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
-            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02, "replicas": 4,
-            "bound": True, "cache": True, "jobs": 1}
+            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02,
+            "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True, "jobs": 1}
 
 
 @pytest.mark.parametrize("changes, sc, command", [

@@ -235,11 +235,13 @@ def test_experiment_record(monkeypatch):
     monkeypatch.setattr(engine, "code_version", lambda: "1.2 sha256:00")
     monkeypatch.setattr(engine, "package_versions", lambda names=engine.VERSIONED: {n: f"v-{n}" for n in names})
     args = argparse.Namespace(methods=("rhao", "b1-static"), ocp="fixed", information="nominal", ocp_time_limit=5.0,
-                              ocp_max_iter=7, bound=False, ocp_starts=2, ocp_gap_tol=0.1, replicas=3, jobs=3, seed=4)
+                              ocp_max_iter=7, bound=False, ocp_starts=2, ocp_gap_tol=0.1, replicas=3, jobs=3, seed=4,
+                              method_time_limit=9.5)
     monkeypatch.setattr(engine, "numerics_record", lambda: {"numpy_simd": "s", "blas": "b", "machine": "m",
                                                             "replica_offset": 0})
     expected = {"methods": ["rhao", "b1-static"], "ocp": "fixed", "information": "nominal", "ocp_time_limit": 5.0,
                 "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.1, "replicas": 3,
+                "method_time_limit": 9.5,
                 "code_version": "1.2 sha256:00", "git_commit": "c0ffee", "version_rhao_bench": "v-rhao-bench",
                 "version_numpy": "v-numpy", "version_scipy": "v-scipy", "version_casadi": "v-casadi",
                 "version_cvxpy": "v-cvxpy", "version_clarabel": "v-clarabel", "version_pandas": "v-pandas",

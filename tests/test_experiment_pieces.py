@@ -1,5 +1,5 @@
 """`compare.experiment`'s pieces: `Task` and `task_of` from parsed `compare` arguments (every field, and the
-fingerprint that covers them), `ocp_modes`, `_fault`, `_bound_columns`, `_best_feasible`, `_concat`,
+fingerprint that covers them), `ocp_modes`, `compare.isolation.fault`, `_bound_columns`, `_best_feasible`, `_concat`,
 `run_tasks`' ordering (a module-level fake task function, in this process and in two worker processes), and
 `run_task` on one-slot scenarios: its rows recomputed from the public pieces (`rhao.run`, `ocp.evaluate`,
 `ocp.lower_bound`), which rows and timings a run shows, how a failing method, a failing evaluation and a
@@ -29,12 +29,12 @@ from compare.experiment import (
     _best_feasible,
     _bound_columns,
     _concat,
-    _fault,
     ocp_modes,
     run_task,
     run_tasks,
     task_of,
 )
+from compare.isolation import fault as _fault
 from compare.options import check
 from compare.tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
 from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
@@ -78,15 +78,16 @@ def test_task_of_parsed_compare_arguments():
     assert task_of(args, sc, 0).methods == ("rhao",)
 
 
-def test_the_fingerprint_covers_every_field_but_the_cache():
+def test_the_fingerprint_covers_every_field_but_the_cache_and_the_time_limit():
     base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1, cache=True)
     changed = {"scenario": SC1.replace(horizon=2), "seed": 2, "run": 1, "methods": ("rhao", "b1-static"),
                "ocp": "both", "information": "nominal", "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False,
                "ocp_starts": 3, "ocp_gap_tol": 0.2, "replicas": 2}
-    assert set(changed) | {"cache"} == {f.name for f in dataclasses.fields(Task)}
+    assert set(changed) | {"cache", "method_time_limit"} == {f.name for f in dataclasses.fields(Task)}
     prints = {task_fingerprint(dataclasses.replace(base, **{k: v})) for k, v in changed.items()}
     assert len(prints) == len(changed) and task_fingerprint(base) not in prints
     assert task_fingerprint(dataclasses.replace(base, cache=False)) == task_fingerprint(base)   # no effect on results
+    assert task_fingerprint(dataclasses.replace(base, method_time_limit=1.0)) == task_fingerprint(base)  # --resume
 
 
 def test_ocp_modes():
@@ -102,6 +103,7 @@ def test_fault_is_one_line():
     assert _fault(ZeroDivisionError("  \n ")) == "error: ZeroDivisionError"
     long = _fault(OSError("x" * 500))
     assert long == "error: OSError: " + "x" * 200
+    assert _fault(SystemExit(3)) == "error: SystemExit: called sys.exit(3)"
 
 
 class FakeBound:
@@ -145,26 +147,17 @@ class Scored:
         self.mean_rho, self.feasible = mean_rho, feasible
 
 
-def test_best_feasible_is_the_lowest_feasible_mean_rho(monkeypatch):
-    scores = {"a": Scored(3.0, True), "b": Scored(1.0, False), "c": Scored(2.0, True), "d": Scored(2.5, True)}
-    calls = []
-
-    def fake_evaluate(plan, target, sc):
-        calls.append((plan, target, sc))
-        return scores[plan]
-
-    monkeypatch.setattr(experiment, "evaluate", fake_evaluate)
-
-    class Real:
-        target_positions = "path"
-
-    plans = {k: k for k in scores}
-    assert _best_feasible(plans, Real, SC1) == ["c"]
-    assert calls == [(k, "path", SC1) for k in scores]
-    scores["e"] = Scored(2.0, True)                               # a tie: the first name in order
-    assert _best_feasible({k: k for k in ("e", "c")}, Real, SC1) == ["c"]
-    assert _best_feasible({"b": "b"}, Real, SC1) == []
-    assert _best_feasible({}, Real, SC1) == []
+def test_best_feasible_is_the_lowest_feasible_mean_rho_of_replica_0(monkeypatch):
+    """From the scores of the run (plan, metrics) or error statuses; nothing is evaluated again."""
+    monkeypatch.setattr(experiment, "evaluate", lambda *a: pytest.fail("evaluated again"))
+    scored = {("a", 0): ("A", Scored(3.0, True)), ("b", 0): ("B", Scored(1.0, False)),
+              ("c", 0): ("C", Scored(2.0, True)), ("c", 1): ("C1", Scored(0.5, True)),
+              ("d", 0): ("D", Scored(2.5, True)), ("x", 0): "error: Boom"}
+    assert _best_feasible(scored) == ["C"]
+    tie = {("e", 0): ("E", Scored(2.0, True)), ("c", 0): ("C", Scored(2.0, True))}   # a tie: the first name in order
+    assert _best_feasible(tie) == ["C"]
+    assert _best_feasible({("b", 0): ("B", Scored(1.0, False)), ("x", 0): "error: Boom"}) == []
+    assert _best_feasible({}) == []
 
 
 def test_best_feasible_on_real_plans():
@@ -172,7 +165,7 @@ def test_best_feasible_on_real_plans():
     plans = {m: run_policy(SC1, real, make_policy(m, SC1)) for m in ("b1-static", "rhao", "b3-greedy")}
     scores = {m: evaluate(p, real.target_positions, SC1) for m, p in plans.items()}
     best = min((s.mean_rho, m) for m, s in scores.items() if s.feasible)[1]
-    assert _best_feasible(plans, real, SC1) == [plans[best]]
+    assert _best_feasible({(m, 0): (plans[m], scores[m]) for m in plans}) == [plans[best]]
 
 
 def test_concat():
@@ -321,7 +314,7 @@ class Boom(Exception):
 
 
 def test_a_method_that_raises_is_a_status_and_the_reference_shares_rhaos(monkeypatch):
-    def failing(sc, real, policy, replica=0):
+    def failing(sc, real, policy, replica=0, **kw):
         if policy.name in ("rhao", "b3-greedy"):
             raise Boom(f"{policy.name}\nbroke")
         return run_policy(sc, real, policy)
@@ -377,11 +370,12 @@ def test_an_evaluation_that_raises_is_a_status(monkeypatch):
     assert runs.loc["rhao", "status"] == "ok" and set(res.per_slot["method"]) == {"rhao"}
 
 
-def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
-    seen = []
+def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch, tmp_path):
+    seen = tmp_path / "seen"                                      # the policy flies in a child process
 
-    def probe(sc, real, policy, replica=0):
-        seen.append(solver_cache.is_enabled())
+    def probe(sc, real, policy, replica=0, **kw):
+        with open(seen, "a") as f:
+            f.write(f"{solver_cache.is_enabled()}\n")
         np.float64(1.0) / np.float64(0.0)                        # would warn
         warnings.warn("runtime", RuntimeWarning, stacklevel=1)    # silenced too
         return run_policy(sc, real, policy)
@@ -391,12 +385,12 @@ def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
         warnings.simplefilter("error")
         a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False, replicas=1))
         b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True, replicas=1))
-    assert seen == [False, True] and solver_cache.is_enabled()
+    assert seen.read_text().split() == ["False", "True"] and solver_cache.is_enabled()
     assert a.runs["status"].tolist() == b.runs["status"].tolist() == ["ok"]
 
 
 def test_run_task_silences_only_runtime_warnings(monkeypatch):
-    def probe(sc, real, policy, replica=0):
+    def probe(sc, real, policy, replica=0, **kw):
         warnings.warn("numpy said so", RuntimeWarning, stacklevel=1)
         warnings.warn("a policy's own warning", UserWarning, stacklevel=1)
         return run_policy(sc, real, policy)
@@ -428,7 +422,7 @@ def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monke
 
 
 def test_a_run_where_every_method_fails_has_empty_tables_with_their_columns(monkeypatch):
-    def failing(sc, real, policy, replica=0):
+    def failing(sc, real, policy, replica=0, **kw):
         raise Boom("no")
 
     monkeypatch.setattr(experiment, "run_policy", failing)

@@ -51,7 +51,8 @@ def test_the_defaults_of_every_common_option():
     assert vars(a) == {
         "horizon": None, "runs": None, "seed": 0, "methods": ",".join(BASELINES), "ocp": "both",
         "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": DEFAULT_STARTS,
-        "ocp_gap_tol": DEFAULT_GAP_TOL, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
+        "ocp_gap_tol": DEFAULT_GAP_TOL, "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True,
+        "config": None, "jobs": 1,
         "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
     assert DEFAULT_GAP_TOL == 0.02 and DEFAULT_STARTS == 4
 
@@ -320,6 +321,9 @@ HELP = {   # what `compare --help` and `compare sweep --help` say of each common
     "--ocp-gap-tol": ("TOL", "stop the reference's multi-starts once a feasible plan is within this fraction above "
                              "the run's certified lower bound (0: solve every start; without --bound every start is "
                              "solved)"),
+    "--method-time-limit": ("S", "wall-time limit of a closed-loop method for its start and for each slot's "
+                                 "decision, s (0: none); a method over it gets an error row for the run "
+                                 "(docs/faults.md)"),
     "--replicas": ("R", "closed-loop trajectories per run and method: replica k >= 1 starts the estimator perturbed "
                         "by a relative 1e-12, so the spread says how much of a trajectory is chance; the reference "
                         "and the bound are shared"),
@@ -353,4 +357,5 @@ def test_the_help_of_every_common_option():
 
 
 def test_the_resumable_options_as_the_help_names_them():
-    assert resumable_flags() == "--jobs, --scheduler, --worker-timeout, --quiet, --yes and --cache"
+    assert resumable_flags() == ("--jobs, --scheduler, --worker-timeout, --quiet, --yes, --cache and "
+                                 "--method-time-limit")
