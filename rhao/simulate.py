@@ -71,7 +71,7 @@ def policy_class(spec: str) -> type[Policy]:
         raise ValueError(f"'{spec}': cannot import module '{exc.name}'") from None
     except AttributeError:
         raise ValueError(f"'{spec}': module '{module}' has no attribute '{attr}'") from None
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:          # a module that calls sys.exit on import is a bad method too
         raise ValueError(f"'{spec}': importing '{module}' raised {type(exc).__name__}: {exc}") from None
     if not (isinstance(found, type) and issubclass(found, Policy)):
         raise ValueError(f"'{spec}' is not a subclass of rhao.Policy")

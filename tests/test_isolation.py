@@ -194,3 +194,12 @@ def test_a_bad_method_time_limit_is_refused_in_one_line(value, tmp_path, capsys)
     assert main(["--method-time-limit", value, "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--method-time-limit" in err and "\n" not in err and not (tmp_path / "o").exists()
+
+
+def test_a_plugin_module_that_calls_sys_exit_on_import_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    (tmp_path / "exits_on_import_for_test.py").write_text("import sys\nsys.exit(0)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "exits_on_import_for_test", raising=False)
+    assert main(["--methods", "b1-static,exits_on_import_for_test:X", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "SystemExit" in err and "\n" not in err and not (tmp_path / "o").exists()
