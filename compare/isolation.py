@@ -133,8 +133,9 @@ def run_isolated(body: Callable[[Channel], None], time_limit: float = 0.0,
         return values, ended
     finally:
         os.close(r)
-        with contextlib.suppress(OSError):
-            os.killpg(pid, signal.SIGKILL)                        # the child and anything it started
+        for kill, target in ((os.killpg, pid), (os.kill, pid)):   # the child and anything it started; the child
+            with contextlib.suppress(OSError):                    # itself if its group could not be made
+                kill(target, signal.SIGKILL)
         with contextlib.suppress(ChildProcessError):
             os.waitpid(pid, 0)
 

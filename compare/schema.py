@@ -70,7 +70,8 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
            "(constraints.csv)"),
         _f("depleted_muav", "integer", "", "the first MUAV whose charge goes below zero; empty if none"),
         _f("depletion_slot", "integer", "", "the slot in which it does; empty if none"),
-        _f("status", "string", "", "solver or method status; 'error: ...' for a method that raised (no scores)"),
+        _f("status", "string", "", "solver or method status; 'error: ...' for a method that failed: it raised, "
+           "ended its process, broke --method-time-limit or returned an invalid plan (no scores)"),
         _f("iterations", "integer", "", "solver iterations (Ipopt for the OCP, SOCPs for RHAO)"),
         _f("max_fractional", "number", FRACTION, "max min(a, 1 - a) over the admission: 0 for a binary schedule"),
         _f("fractional_admissions", "integer", "", "admission entries strictly between 0 and 1 (above tolerance)"),

@@ -154,6 +154,20 @@ def test_a_policy_that_hangs_or_spins_gets_an_error_row_at_the_time_limit(jobs, 
     assert (runs.loc[["b1-static"], "status"] == "ok").all()
 
 
+def test_on_a_dask_worker_a_policy_that_ends_its_process_costs_only_its_rows(tmp_path):
+    """The tasks run in a worker's thread: the child is forked from a process with threads."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                                  host="127.0.0.1", dashboard_address=":0") as lc:
+        code, _ = _compare(tmp_path / "out", ["HardExit", "KillsItself"], "--runs", "2", "--replicas", "1",
+                           "--ocp", "none", "--no-bound", "--scheduler", lc.scheduler_address, "--quiet")
+    assert code == 0
+    runs = pd.read_csv(tmp_path / "out" / "runs.csv").set_index("method")
+    assert runs.loc["hard-exit", "status"].str.contains("exit status 0").all()
+    assert runs.loc["kills-itself", "status"].str.contains("SIGKILL").all()
+    assert runs.loc["b1-static", "mean_rho"].tolist() == [_b1_static_rho(0), _b1_static_rho(1)]
+
+
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_ctrl_c_still_stops_a_comparison_whose_policy_hangs(jobs, tmp_path):
     """A real Ctrl-C while a policy sleeps (no time limit): one message, exit 130, and the policy's process ends."""
