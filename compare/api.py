@@ -179,7 +179,7 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
         Any `compare` option by its Python name, e.g. ``horizon=60, runs=10, seed=0,
         methods="rhao,rhao-mm,mypkg.mymod:MyPolicy"`` (or a list), ``ocp="both"``, ``bound=True``,
         ``ocp_starts=4``, ``ocp_gap_tol=0.02``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``,
-        ``ocp_max_iter=300``.
+        ``ocp_max_iter=3000``.
 
     Raises
     ------

@@ -41,6 +41,10 @@ OCP_CHOICES = ("both", "relaxed", "fixed", "none")
 # --ocp-gap-tol: a multi-start stops once a feasible plan is within this fraction above the run's certified
 # lower bound (`ocp.reference.solve_references`); then any start left could lower it by at most that fraction
 DEFAULT_GAP_TOL = 0.02
+# --ocp-max-iter: Ipopt iterations per OCP solve.  At N = 3 and T = 60 every solve converges in under 70; at
+# N = 2 a solve from the default starts needs 400-1700 (docs/reference.md), and one stopped before converging
+# ends at an iterate that depends on the machine's last bits
+DEFAULT_OCP_MAX_ITER = 3000
 # --replicas: closed-loop trajectories per realisation (`Realisation.initial_estimate`); 4 keeps `make compare`
 # near a minute on 2 cores and gives 40 trajectories per method for the rates' intervals (docs/outputs.md)
 DEFAULT_REPLICAS = 4
@@ -58,7 +62,7 @@ class Task:
     ocp: str = "both"
     information: str = "clairvoyant"
     ocp_time_limit: float = 60.0
-    ocp_max_iter: int = 300
+    ocp_max_iter: int = DEFAULT_OCP_MAX_ITER
     bound: bool = True
     ocp_starts: int = DEFAULT_STARTS
     ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound

@@ -19,7 +19,7 @@ from rhao.simulate import METHOD_NAMES, replica_offset
 
 from . import validate
 from .engine import CLUSTER_HINT, UsageError, check_scheduler
-from .experiment import BASELINES, DEFAULT_GAP_TOL, DEFAULT_REPLICAS, OCP_CHOICES
+from .experiment import BASELINES, DEFAULT_GAP_TOL, DEFAULT_OCP_MAX_ITER, DEFAULT_REPLICAS, OCP_CHOICES
 from .isolation import DEFAULT_TIME_LIMIT, memory_limit
 
 INFORMATION = ("clairvoyant", "nominal")
@@ -71,7 +71,7 @@ def common_parser() -> argparse.ArgumentParser:
                    help="what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0,
                    help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
-    p.add_argument("--ocp-max-iter", type=int, default=300,
+    p.add_argument("--ocp-max-iter", type=int, default=DEFAULT_OCP_MAX_ITER,
                    help="Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such")
     p.add_argument("--ocp-starts", type=int, default=DEFAULT_STARTS, metavar="K",
                    help="diverse formations in the reference's multi-start of fixed-mode solves, besides the pursuit "

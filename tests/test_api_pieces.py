@@ -21,7 +21,7 @@ from ocp import Scenario, ScenarioError, model
 
 BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
 DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
-            "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4,
+            "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": 4,
             "ocp_gap_tol": 0.02, "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True,
             "config": None, "jobs": 1,
             "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
@@ -43,7 +43,7 @@ def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own
 
 
 SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
-            "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02,
+            "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": 4, "ocp_gap_tol": 0.02,
             "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True, "jobs": 1}
 
 

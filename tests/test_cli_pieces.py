@@ -82,7 +82,7 @@ def test_sweep_after_an_option_is_refused():
 def test_settings_are_the_checkpointed_ones():
     ns, _ = cli._parse(["--seed", "3", "--ocp", "fixed", "--no-bound", "--jobs", "2"])
     assert cli._settings(ns) == {"seed": 3, "methods": ns.methods, "ocp": "fixed", "information": "clairvoyant",
-                                 "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False, "ocp_starts": 4,
+                                 "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "bound": False, "ocp_starts": 4,
                                  "ocp_gap_tol": 0.02, "replicas": 4}
     assert list(cli._settings(ns)) == list(checkpoint.SETTINGS)
 

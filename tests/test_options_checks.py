@@ -50,7 +50,7 @@ def test_the_defaults_of_every_common_option():
     a = parse()
     assert vars(a) == {
         "horizon": None, "runs": None, "seed": 0, "methods": ",".join(BASELINES), "ocp": "both",
-        "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": DEFAULT_STARTS,
+        "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": DEFAULT_STARTS,
         "ocp_gap_tol": DEFAULT_GAP_TOL, "method_time_limit": 600.0, "replicas": 4, "bound": True, "cache": True,
         "config": None, "jobs": 1,
         "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
@@ -281,7 +281,7 @@ def test_the_help_shows_a_default_once():
     def shown(dest):
         return fmt._get_help_string(actions[dest]) % vars(actions[dest])
 
-    assert shown("ocp_max_iter").endswith("scored and reported as such (default: 300)")
+    assert shown("ocp_max_iter").endswith("scored and reported as such (default: 3000)")
     assert shown("worker_timeout").endswith("connect, s (default: 120.0)")
     assert shown("ocp").endswith("(default: both)")
     # the help text states it already, or there is no default to show

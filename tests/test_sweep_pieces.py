@@ -215,7 +215,7 @@ def test_the_fingerprint_is_the_task_point_and_values_hashed():
     t = _task(run=1)
     st = sweep.SweepTask(2, (3, 40.0), t)
     doc = {"scenario": scenario_to_dict(SC), "seed": 0, "run": 1, "methods": ["rhao", "b1-static"], "ocp": "none",
-           "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
+           "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": t.ocp_max_iter, "bound": False,
            "ocp_starts": t.ocp_starts, "ocp_gap_tol": 0.02, "replicas": t.replicas, "replica_offset": replica_offset(),
            "point": 2, "values": ["3", "40.0"]}
     expected = hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
@@ -509,7 +509,7 @@ def test_prepare_builds_every_task_and_the_settings(tmp_path):
                                ("rhao", "b1-static"), "none", bound=False)
     assert prep.settings == {"base": scenario_to_dict(base), "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 4,
                              "methods": ["rhao", "b1-static"], "ocp": "none", "information": "clairvoyant",
-                             "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": False,
+                             "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "bound": False,
                              "ocp_starts": prep.args.ocp_starts, "ocp_gap_tol": 0.02, "replicas": 4}
     assert prep.argv == [*ARGS, "--seed", "4", "--out", str(out)]       # --quiet is not the sweep's
     assert prep.work == ""
