@@ -1,5 +1,23 @@
+"""The commands `compare` and `rhao-bench` and ``python -m compare``: `compare.cli.main`, imported here.
+
+The heavy imports (numpy, CasADi, pandas) take a second or two; a Ctrl-C then, or at any other moment outside
+the run itself (whose own messages say what was kept), ends the command with one line and exit status 130,
+never a traceback.
+"""
+
 import sys
 
-from .cli import main
 
-sys.exit(main())
+def main(argv: list[str] | None = None) -> int:
+    prog = "compare sweep" if (sys.argv[1:] if argv is None else argv)[:1] == ["sweep"] else "compare"
+    try:
+        from .cli import main as run
+
+        return run(argv)
+    except KeyboardInterrupt:
+        print(f"\n{prog}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,7 @@ from rhao.mpc import parse_window
 from . import engine, experiment, plots, report, schema, tables, tomlio
 from .engine import UsageError, experiment_record, package_versions
 from .experiment import RunResult
-from .options import check, common_parser
+from .options import apply_config_settings, check, common_parser
 
 OCP_ROWS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
 _CLI_ONLY = ("config", "quiet", "yes", "scheduler", "worker_timeout")   # the API takes a scenario and runs locally
@@ -116,13 +115,12 @@ class Comparison:
         out = Path(folder)
         engine.check_output_folder(out, "folder")
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = engine.new_output_folder(out)
+        output = engine.OutputFolder(out)
         try:
-            self.write_files(tmp)
-            engine.replace_folder(tmp, out)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            self.write_files(output.folder)
+            output.commit()
+        finally:
+            output.discard()
         return out.resolve()
 
     def write_files(self, folder: Path) -> None:
@@ -181,12 +179,18 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
         ``ocp_starts=4``, ``ocp_gap_tol=0.02``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``,
         ``ocp_max_iter=300``.
 
+    A `scenario` file that is an output's ``scenario.toml`` also gives the settings of its ``[experiment]``
+    table that are not passed here (as ``compare --config``), so the comparison is rerun.
+
     Raises
     ------
     TypeError
         An unknown keyword.
     UsageError
-        A value outside its range (the same one-line message as the command line's).
+        A value of the wrong type or outside its range, e.g. ``ocp="bogus"``, ``ocp_starts=2.5``,
+        ``bound="no"``: the command line's one-line message.  It is a `ValueError`, raised before any work.
+    ScenarioError
+        A scenario file that cannot be read or a field out of range (also a `ValueError`).
     """
     known = _options()
     unknown = sorted(set(options) - set(known) | set(options) & set(_CLI_ONLY))
@@ -196,13 +200,15 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
     args = argparse.Namespace(**(known | options | {"jobs": jobs}))
     if isinstance(args.methods, list | tuple):
         args.methods = ",".join(args.methods)
+    plugins = None
     if isinstance(scenario, Scenario):
         base = scenario
     else:
         args.config = None if scenario is None else Path(scenario)
         base = load_scenario(args.config)
-    args.config = None
-    sc = check(args)                             # validates every option; the defaults' scenario is replaced:
+        plugins = apply_config_settings(args, set(options))   # an output's scenario.toml: its experiment's settings
+    source, args.config = f"config {scenario}", None
+    sc = check(args, plugins, source)            # validates every option; the defaults' scenario is replaced:
     sc = base.replace(**{k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None})
     start = time.perf_counter()
     tasks = [experiment.task_of(args, sc, r) for r in range(sc.runs)]

@@ -28,6 +28,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,11 +38,13 @@ import pandas as pd
 
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_from_dict, scenario_to_dict
+from rhao import method_name
 from rhao.simulate import replica_offset
 
-from . import tomlio
-from .engine import FolderLock, UsageError, write_csv
-from .experiment import RunResult, Task
+from . import schema, tomlio
+from .engine import FolderLock, UsageError, plugin_sources, write_csv
+from .experiment import RunResult, Task, ocp_modes
+from .tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
 
 SUFFIX = ".partial"
 FORMAT = 4
@@ -49,6 +52,7 @@ MANIFEST = "checkpoint.json"
 SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
             "ocp_starts", "ocp_gap_tol", "replicas")
 RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing", "constraints")
+TASK_FILES = {"compare": "task.toml", "sweep": "task.json"}       # the one task file of each command
 # pandas >= 3 parses floats exactly by default (and deprecates the option); before, round_trip is needed
 _EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
 
@@ -79,6 +83,14 @@ def task_fingerprint(task: Task, **extra) -> str:
            "ocp_starts": task.ocp_starts, "ocp_gap_tol": task.ocp_gap_tol, "replicas": task.replicas,
            "replica_offset": replica_offset(), **extra}
     return sha256(json.dumps(doc, sort_keys=True, default=repr).encode())
+
+
+def _regular(path: Path) -> bool:
+    """Is `path` a regular file (not a link, FIFO or device, which could block or lead elsewhere)?"""
+    try:
+        return stat.S_ISREG(path.lstat().st_mode)
+    except OSError:
+        return False
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -166,7 +178,7 @@ class Store:
     def create(cls, folder: Path, command: str, task_name: str, task: bytes) -> Store:
         """Make the partial folder (it must not exist), lock it and write its task file and manifest."""
         folder.mkdir()
-        lock = FolderLock(folder).acquire()
+        lock = FolderLock(folder).acquire(create=True)
         (folder / "runs").mkdir()
         atomic_write(folder / task_name, task)
         atomic_write(folder / MANIFEST, json.dumps({"tool": "rhao-bench", "format": FORMAT, "command": command,
@@ -177,6 +189,9 @@ class Store:
     @classmethod
     def open(cls, folder: Path, command: str) -> Store:
         """Lock an existing partial folder and check its manifest and task hash (`CheckpointError` if not)."""
+        if folder.is_symlink():
+            raise CheckpointError(f"{folder} is a symbolic link, not a partial folder of rhao-bench: refusing to "
+                                  "resume through it")
         lock = FolderLock(folder).acquire()
         try:
             name = cls.verify(folder, command)
@@ -201,8 +216,11 @@ class Store:
         if kind != command:
             mine, theirs = (("compare sweep", "a sweep") if kind == "sweep" else ("compare", "a comparison"))
             raise CheckpointError(f"{folder} holds {theirs}: resume it with '{mine} --resume'")
-        path = folder / Path(str(name)).name
-        if not path.is_file() or sha256(path.read_bytes()) != digest:
+        if name != TASK_FILES[kind]:
+            raise CheckpointError(f"{manifest} names the task file {str(name)[:60]!r}, not {TASK_FILES[kind]}: "
+                                  f"damaged; delete {folder} and start afresh")
+        path = folder / TASK_FILES[kind]
+        if not _regular(path) or sha256(path.read_bytes()) != digest:
             raise CheckpointError(f"{path} does not match the hash in {manifest} (edited or damaged): refusing "
                                   "to resume; delete the partial folder and start afresh")
         return path.name
@@ -241,12 +259,14 @@ class Store:
             shutil.rmtree(final)
         tmp.rename(final)
 
-    def load(self, key: str, fingerprint: str) -> tuple[Loaded | None, str]:
+    def load(self, key: str, fingerprint: str, names: tuple[str, ...] | None = None) -> tuple[Loaded | None, str]:
         """The finished task `key` if it is intact and of this task: (result, ""); else (None, why).
 
-        `why` is "" when there is no checkpoint of the task, else a few words for a warning."""
+        A table is read only from a file of the run's own folder: its name must be one of `names` (all of them
+        present), or at least a plain name, never a path.  `why` is "" when there is no checkpoint of the
+        task, else a few words for a warning."""
         folder = self.folder / "runs" / key
-        if not (folder / "manifest.json").is_file():
+        if not _regular(folder / "manifest.json"):
             return None, ""
         try:
             meta = json.loads((folder / "manifest.json").read_text())
@@ -254,7 +274,13 @@ class Store:
                 return None, "damaged"
             if meta["fingerprint"] != fingerprint:
                 return None, "of another task (its scenario or settings differ)"
-            frames = {name: read_frame(folder / f"{name}.csv", spec) for name, spec in meta["frames"].items()}
+            tables = meta["frames"]
+            if not all(isinstance(n, str) and n.isidentifier() for n in tables) or \
+                    (names is not None and sorted(tables) != sorted(names)):
+                return None, "damaged (its manifest names other tables)"
+            if not all(_regular(folder / f"{name}.csv") for name in tables):
+                return None, "damaged"
+            frames = {name: read_frame(folder / f"{name}.csv", spec) for name, spec in tables.items()}
             return Loaded(frames, float(meta["elapsed"])), ""
         except (OSError, ValueError, KeyError, TypeError, pd.errors.ParserError):
             return None, "damaged"
@@ -272,12 +298,15 @@ class Stored:
     command: str
     git_commit: str
     code_version: str       # `compare.engine.code_version` of the code that wrote it
+    plugin_sources: list    # `compare.engine.plugin_sources` of its methods: ``module=sha256``
 
 
 def task_toml(sc: Scenario, settings: dict, command: str, git_commit: str, code_version: str) -> bytes:
-    """`compare`'s task file: the resolved scenario and a [compare] table of the settings."""
+    """`compare`'s task file: the resolved scenario and a [compare] table of the settings, with the source hash
+    of every plug-in among the methods (`compare.engine.plugin_sources`)."""
     doc = scenario_to_dict(sc)
     doc["compare"] = {"command": command, "git_commit": git_commit, "code_version": code_version,
+                      "plugin_sources": plugin_sources(settings["methods"]),
                       **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
     return tomlio.dumps(doc).encode()
 
@@ -289,14 +318,72 @@ def read_task_toml(store: Store) -> Stored:
         doc = tomllib.loads(store.task().decode())
         meta = doc.pop("compare")
         settings = {k: tuple(meta[k]) if isinstance(meta[k], list) else meta[k] for k in SETTINGS}
-        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"], meta["code_version"])
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError) as exc:
+        return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"], meta["code_version"],
+                      meta.get("plugin_sources", []))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, AttributeError) as exc:
         raise ScenarioError(f"{path} cannot be read ({type(exc).__name__}: {exc}); the partial folder is "
                             "damaged: delete it and start afresh") from None
 
 
 def run_key(run: int) -> str:
     return f"run-{run:05d}"
+
+
+def _task_methods(task: Task) -> tuple[list[str], list[str]]:
+    """The closed-loop rows and the OCP rows `task` computes."""
+    modes = ocp_modes(task.ocp)
+    return ([method_name(m) for m in task.methods],
+            [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes))
+
+
+def rows_mismatch(task: Task, runs: pd.DataFrame) -> str:
+    """How a checkpointed ``runs`` table differs from the one `task` computes ("" if it does not): one row per
+    method and replica of the task (the OCP rows replica 0), all of the task's run."""
+    shown, ocp = _task_methods(task)
+    if not {"method", "run", "replica", "status"} <= set(runs.columns):
+        return "damaged (runs: other columns)"
+    if len(runs) and not (runs["run"] == task.run).all():
+        return "damaged (rows of another run)"
+    pairs = list(zip(runs["method"], runs["replica"], strict=True))
+    want = {(m, k) for m in shown for k in range(task.replicas)} | {(m, 0) for m in ocp}
+    if len(pairs) != len(set(pairs)) or set(pairs) != want:
+        extra = sorted({str(m) for m, _ in pairs} - {m for m, _ in want})
+        return "damaged (" + (f"rows of methods the task does not run: {', '.join(extra)[:80]}" if extra
+                              else "not one row per method and replica of the task") + ")"
+    return ""
+
+
+def run_mismatch(task: Task, frames: dict[str, pd.DataFrame]) -> str:
+    """How a checkpointed run's tables differ from what `task` computes ("" if they match): their columns, the
+    run, the methods and replicas of ``runs`` (`rows_mismatch`), and the slots of every method's per-slot and
+    trajectory rows."""
+    sc, T1 = task.scenario, task.scenario.horizon + 1
+    shown, ocp = _task_methods(task)
+    expected = {"trajectories": TRAJECTORY_COLUMNS, "per_slot": PER_SLOT_COLUMNS, "constraints": CONSTRAINT_COLUMNS,
+                "timing": ["method", "run", "wall_time"]}
+    for name, columns in expected.items():
+        if list(frames[name].columns) != columns:
+            return f"damaged ({name}: other columns)"
+    runs = frames["runs"]
+    if not set(runs.columns) <= {f.name for f in schema.TABLES["runs"][1]} or runs.columns.duplicated().any():
+        return "damaged (runs: other columns)"
+    for name, df in frames.items():
+        if len(df) and not (df["run"] == task.run).all():
+            return f"damaged ({name}: rows of another run)"
+    why = rows_mismatch(task, runs)
+    if why:
+        return why
+    first = set(runs.loc[runs["replica"] == 0, "method"])
+    for name, rows in (("per_slot", 1), ("trajectories", 1 + sc.n + sc.m)):
+        for m, slots in frames[name].groupby("method", sort=False)["slot"]:
+            if m not in first or sorted(slots.tolist()) != sorted(list(range(T1)) * rows):
+                return f"damaged ({name}: the rows of {str(m)[:40]} are not slots 0-{T1 - 1} of the task)"
+    checks = set(zip(frames["constraints"]["method"], frames["constraints"]["replica"], strict=True))
+    if set(frames["per_slot"]["method"]) != set(frames["trajectories"]["method"]) or \
+            not checks <= set(zip(runs["method"], runs["replica"], strict=True)) or \
+            not set(frames["timing"]["method"]) <= {*shown, *ocp, "lower-bound"}:
+        return "damaged (its tables do not agree with its methods)"
+    return ""
 
 
 def save_run(store: Store, task: Task, result: RunResult, elapsed: float) -> None:
@@ -308,7 +395,10 @@ def load_runs(store: Store, tasks: list[Task]) -> tuple[dict[int, RunResult], fl
     """The finished runs among `tasks`, the wall time spent on them so far (s), and why others were not reused."""
     done, elapsed, rejected = {}, 0.0, {}
     for task in tasks:
-        loaded, why = store.load(run_key(task.run), task_fingerprint(task))
+        loaded, why = store.load(run_key(task.run), task_fingerprint(task), RUN_FRAMES)
+        if loaded is not None:
+            why = run_mismatch(task, loaded.frames)
+            loaded = None if why else loaded
         if loaded is None:
             if why:
                 rejected[task.run] = why

@@ -27,8 +27,10 @@ from .experiment import RunResult, ocp_modes, task_of
 from .options import (
     RESUMABLE,
     HelpFormatter,
+    apply_config_settings,
     check,
     check_executor,
+    check_settings,
     common_parser,
     first_difference,
     parse_methods,
@@ -130,11 +132,13 @@ def _resume_args(args, given: set[str]) -> tuple[Scenario, str, checkpoint.Store
                 raise UsageError(f"{diff} ({partial / 'task.toml'}): conflicting settings; drop them to resume, "
                                  "or start afresh")
         engine.check_code_version(stored.code_version, f"--resume {args.resume}", partial)
+        for key, value in stored.settings.items():
+            setattr(args, key, value)
+        # the same checks as the command line's; a plug-in is imported only if its source is the recorded one
+        check_settings(args, stored.plugin_sources, f"--resume {args.resume} ({partial / 'task.toml'})")
     except BaseException:
         store.close()
         raise
-    for key, value in stored.settings.items():
-        setattr(args, key, value)
     args.out = out
     return sc, stored.command, store
 
@@ -162,15 +166,19 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume is not None:
             sc, command, store = _resume_args(args, given)
         else:
-            sc = check(args)
+            plugins = apply_config_settings(args, given)          # --config OUT/scenario.toml: its experiment
+            sc = check(args, plugins, f"--config {args.config}")
             _check_out(args)
             command = "compare " + " ".join(argv) if argv else "compare"
             _refuse_partial(checkpoint.partial_folder(args.out.resolve()), args.out)
         size = validate.scenario_work(sc, len(args.methods), bool(ocp_modes(args.ocp)))
         work = validate.confirm_work(size, args.yes, "compare")
-    except (UsageError, ScenarioError) as exc:
+    except (KeyboardInterrupt, UsageError, ScenarioError) as exc:
         if store is not None:
             store.close()
+        if isinstance(exc, KeyboardInterrupt):
+            print("\ncompare: interrupted before any work started; nothing was written", file=sys.stderr)
+            return 130
         print(f"compare: error: {exc}", file=sys.stderr)
         return 2
     if work:

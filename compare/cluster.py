@@ -2,7 +2,8 @@
 
 `open_cluster` connects to the scheduler and checks the workers before anything is submitted:
 
-1. connect within `CONNECT_TIMEOUT` seconds;
+1. find something listening at a tcp or tls address within `PROBE_TIMEOUT` s, then connect within
+   `CONNECT_TIMEOUT` s;
 2. wait (with a message) up to ``--worker-timeout`` seconds for at least one worker;
 3. on every worker, import `compare` and compare the versions of `CHECKED` and the code version
    (`compare.engine.code_version`: package version and content hash of the source) with this client's.
@@ -21,14 +22,17 @@ from __future__ import annotations
 import contextlib
 import logging
 import platform
+import socket
 import sys
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import CancelledError
+from urllib.parse import urlsplit
 
 from .engine import Backend, UsageError, code_version, package_versions
 
 CONNECT_TIMEOUT = 20.0                             # s
+PROBE_TIMEOUT = 5.0                                # s: a TCP connection to the scheduler's address
 # What a worker must have in the same version as the client (matplotlib only draws, on the client).
 CHECKED = ("rhao-bench", "casadi", "numpy", "scipy", "cvxpy", "clarabel", "pandas")
 # Dask's client-side loggers, silenced while the tasks run: a lost scheduler is our one message, not theirs.
@@ -195,6 +199,21 @@ def _quiet_dask() -> Iterator[None]:
             lg.setLevel(level)
 
 
+def probe_address(address: str) -> None:
+    """`UsageError` at once if nothing listens at a tcp/tls `address` (within `PROBE_TIMEOUT` s): a plain
+    socket is tried before Dask's client, which would wait, and wait again while closing."""
+    protocol, sep, rest = address.partition("://")
+    if sep and protocol not in ("tcp", "tls"):
+        return
+    parts = urlsplit(f"tcp://{rest if sep else address}")
+    try:
+        socket.create_connection((parts.hostname, parts.port), timeout=PROBE_TIMEOUT).close()
+    except (OSError, ValueError) as exc:
+        why = " ".join(str(exc).split())[:200]
+        raise UsageError(f"--scheduler {address}: cannot connect ({why}); start it with 'dask scheduler' "
+                         f"({GUIDE})") from None
+
+
 @contextlib.contextmanager
 def open_cluster(address: str, worker_timeout: float, prog: str = "compare") -> Iterator[DaskBackend]:
     """Connect to the scheduler at `address`, wait for a worker, check the workers; the backend.
@@ -202,11 +221,12 @@ def open_cluster(address: str, worker_timeout: float, prog: str = "compare") -> 
     `UsageError` (exit 2, one line, nothing submitted) if the scheduler does not answer within
     `CONNECT_TIMEOUT` s, no worker connects within `worker_timeout` s, or a worker cannot import
     `compare` or differs from this client (`check_workers`)."""
+    probe_address(address)
     import distributed
     with _quiet_dask():
         try:
             client = distributed.Client(address, timeout=f"{CONNECT_TIMEOUT}s", set_as_default=False)
-        except (OSError, TimeoutError) as exc:
+        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, or Dask's ValueError: one line
             why = " ".join(str(exc).split())[:200]
             raise UsageError(f"--scheduler {address}: cannot connect within {CONNECT_TIMEOUT:.0f} s ({why}); "
                              f"start it with 'dask scheduler' ({GUIDE})") from None

@@ -3,10 +3,12 @@
 The run loop that uses these is `compare.runner`; the checkpoint store is `compare.checkpoint`; the
 options both commands share are `compare.options`.  What is guaranteed is in docs/faults.md.
 
-* **Output folders.** Every folder we write carries the marker file ``.rhao-bench-output``; an existing
-  ``--out`` folder is replaced only if it carries the marker (or is empty, or holds nothing but the
-  files of an output written before markers existed).  Anything else is refused with `UsageError`:
-  we never delete what we did not write.
+* **Output folders.** Every folder we write carries the marker file ``.rhao-bench-output``, which lists
+  every file written with its sha256 (`seal_output_folder`).  An existing ``--out`` folder is replaced
+  only if it is empty, or carries this version's marker and holds nothing else (no file the marker does not
+  list, none changed since); anything else is refused with `UsageError`, naming what is not ours: we never
+  delete what we did not write.  The new folder is written aside and swapped into place in one step
+  (`replace_folder`), so ``--out`` is the old folder or the new one at every moment (`OutputFolder`).
 * **Executors.** Tasks run in this process (``jobs = 1``), in a local process pool (``jobs > 1``) or on a
   Dask distributed cluster (``scheduler``, `compare.cluster`), all through one interface, `Backend`
   (`open_executor`, `execute`), which also feeds the progress line (`Progress`: submitted, running,
@@ -18,8 +20,9 @@ options both commands share are `compare.options`.  What is guaranteed is in doc
 * **Signals.** `Signals` turns SIGINT, SIGTERM and SIGHUP into `KeyboardInterrupt` once (unless the
   command was started with them ignored, as by nohup), and re-raises it inside `execute` where CasADi
   swallowed it during an Ipopt solve.
-* **Locks.** `FolderLock` holds an ``fcntl`` lock on the partial folder of a running command; a second
-  command on the same folder is refused, naming the process that holds it.
+* **Locks.** `FolderLock` holds an exclusive lock (an open-file-description ``fcntl`` lock on Linux) on
+  ``lock`` in the partial folder of a running command, opened without following links; a second command on
+  the same folder is refused, naming the process that holds it.  `is_locked` only looks.
 """
 
 from __future__ import annotations
@@ -28,16 +31,18 @@ import argparse
 import contextlib
 import ctypes
 import difflib
+import errno
 import fcntl
-import fnmatch
 import functools
 import hashlib
+import importlib.machinery
 import importlib.util
 import json
 import os
 import select
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -52,19 +57,15 @@ from typing import Any
 import pandas as pd
 
 MARKER = ".rhao-bench-output"
-MARKER_FORMAT = 1
-# What an output folder written before the marker existed may hold (files only): such a folder is ours too.
-LEGACY_OUTPUTS = frozenset({
-    "scenario.toml", "trajectories.csv", "per_slot.csv", "runs.csv", "summary.csv", "timing.csv", "report.md",
-    "rho.png", "pos_bound.png", "battery.png", "gap.png", "paths.png", "gap_vs_window.png",
-    "sweep.toml", "sweep.csv", "sweep_summary.csv", "sweep_timing.csv"})
-LEGACY_PATTERNS = ("gap_vs_*.png",)                 # a sweep's figure per swept field
+MARKER_FORMAT = 2                                  # 2: the marker lists every file written, with its sha256
+MARKER_MAX_BYTES = 1 << 20
 VERSIONED = ("rhao-bench", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "pandas", "matplotlib")
 CLUSTER_HINT = "pip install 'rhao-bench[cluster]'"
 
 
-class UsageError(Exception):
-    """Bad command-line input or a refused folder: reported in one line with exit status 2."""
+class UsageError(ValueError):
+    """Bad command-line input (or `run_comparison` option) or a refused folder: reported in one line with exit
+    status 2."""
 
 
 class FolderInUse(UsageError):
@@ -185,6 +186,44 @@ def code_version() -> str:
     return f"{package_versions(('rhao-bench',))['rhao-bench']} sha256:{code_hash()[:16]}"
 
 
+def _plugin_digest(module: str) -> str | None:
+    """sha256 of the source files importing `module` executes: the ``__init__.py`` of each package above it and
+    the module's own file, found without importing anything; None if it cannot be found."""
+    digest = hashlib.sha256()
+    path: list[str] | None = None
+    parts = module.split(".")
+    for i in range(len(parts)):
+        name = ".".join(parts[: i + 1])
+        try:
+            spec = importlib.util.find_spec(name) if i == 0 else importlib.machinery.PathFinder.find_spec(name, path)
+        except (ImportError, ValueError):
+            return None
+        if spec is None:
+            return None
+        origin = Path(spec.origin) if spec.origin and spec.has_location else None
+        digest.update(f"{name}\0".encode())
+        if origin is not None and origin.is_file():
+            digest.update(origin.read_bytes())
+        digest.update(b"\0")
+        path = list(spec.submodule_search_locations or [])
+        if i < len(parts) - 1 and not path:
+            return None
+    return digest.hexdigest()
+
+
+def plugin_sources(methods: Iterable[str]) -> list[str]:
+    """``module=sha256`` of the source of each ``module:Class`` plug-in among `methods` (`_plugin_digest`),
+    found without importing it; a module that cannot be found is left out.  Recorded in the task file and in
+    ``scenario.toml`` beside `code_version`: a resume (or a rerun from ``--config``) imports a plug-in only if its
+    source is still the recorded one.  Modules the plug-in itself imports are not covered."""
+    out = []
+    for module in dict.fromkeys(m.partition(":")[0] for m in methods if ":" in m):
+        digest = _plugin_digest(module)
+        if digest is not None:
+            out.append(f"{module}={digest}")
+    return out
+
+
 def check_code_version(stored: str | None, resume: str, partial: Path) -> None:
     """`UsageError` unless the code that wrote the checkpoint in `partial` is the code running now."""
     now = code_version()
@@ -200,6 +239,7 @@ def experiment_record(args, executor: dict | None = None) -> dict:
             "ocp_time_limit": args.ocp_time_limit, "ocp_max_iter": args.ocp_max_iter, "bound": args.bound,
             "ocp_starts": args.ocp_starts, "ocp_gap_tol": args.ocp_gap_tol, "replicas": args.replicas,
             "code_version": code_version(),
+            **({"plugin_sources": plugins} if (plugins := plugin_sources(args.methods)) else {}),
             "git_commit": git_commit(),
             **{f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()}, **numerics_record(),
             **(executor or {})}
@@ -211,28 +251,59 @@ def write_csv(df: pd.DataFrame, path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Output folders: written aside, marked, moved into place; only our own folders are ever replaced
+# Output folders: written aside, sealed, swapped into place; only our own files are ever replaced
 # ---------------------------------------------------------------------------------------------
 
-def is_output_folder(folder: Path) -> bool:
-    """Does `folder` carry our output marker (or hold only the files of an output written before it)?"""
+def _sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _read_marker(folder: Path) -> dict | None:
+    """The marker of `folder` as written by this version (tool, format, files), or None."""
     marker = folder / MARKER
-    if marker.is_file() and not marker.is_symlink():
-        try:
-            return json.loads(marker.read_text()).get("tool") == "rhao-bench"
-        except (OSError, ValueError, AttributeError):
-            return False
-    entries = list(folder.iterdir())
-    return bool(entries) and all(_legacy_output(p) for p in entries)
+    try:
+        if not stat.S_ISREG(marker.lstat().st_mode) or marker.lstat().st_size > MARKER_MAX_BYTES:
+            return None
+        doc = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("tool") != "rhao-bench" or doc.get("format") != MARKER_FORMAT:
+        return None
+    files = doc.get("files")
+    if not isinstance(files, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
+        return None
+    return doc
 
 
-def _legacy_output(path: Path) -> bool:
-    named = path.name in LEGACY_OUTPUTS or any(fnmatch.fnmatchcase(path.name, p) for p in LEGACY_PATTERNS)
-    return named and path.is_file() and not path.is_symlink()
+def is_output_folder(folder: Path) -> bool:
+    """Does `folder` carry the output marker of this version of rhao-bench?"""
+    return _read_marker(folder) is not None
+
+
+def foreign_entries(folder: Path) -> list[str]:
+    """The entries of our output folder `folder` that rhao-bench did not write: not named in its marker, not a
+    regular file, or changed since (their sha256 differs).  The marker itself is ours."""
+    files = (_read_marker(folder) or {}).get("files", {})
+    foreign = []
+    for entry in sorted(folder.iterdir()):
+        if entry.name == MARKER:
+            continue
+        info = entry.lstat()
+        if entry.name not in files or not stat.S_ISREG(info.st_mode):
+            foreign.append(entry.name + ("/" if stat.S_ISDIR(info.st_mode) else ""))
+        elif _sha256_file(entry) != files[entry.name]:
+            foreign.append(f"{entry.name} (changed since rhao-bench wrote it)")
+    return foreign
 
 
 def check_output_folder(out: Path, option: str = "--out") -> None:
-    """Refuse (`UsageError`) an `out` that exists and is not ours to replace; a new or empty folder is fine."""
+    """Refuse (`UsageError`) an `out` that exists and is not ours to replace: not a folder, around the current
+    folder, unmarked (or marked by another version), or holding anything rhao-bench did not write (named).
+    A new or empty folder is fine."""
     shown = f"{option} {out}"
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise UsageError(f"{shown}: is not a folder; allowed a new folder or an output folder of rhao-bench")
@@ -241,9 +312,18 @@ def check_output_folder(out: Path, option: str = "--out") -> None:
     if resolved == cwd or resolved in cwd.parents:
         raise UsageError(f"{shown}: is or contains the current folder, and the output folder is replaced as a "
                          "whole; allowed a folder outside it")
-    if out.is_dir() and any(out.iterdir()) and not is_output_folder(out):
-        raise UsageError(f"{shown}: {resolved} exists and is not an output folder of rhao-bench (no {MARKER} file); "
-                         "nothing was changed: choose a new folder, or empty it yourself")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not is_output_folder(out):
+        raise UsageError(f"{shown}: {resolved} exists and is not an output folder of this version of rhao-bench "
+                         f"(no {MARKER} file of format {MARKER_FORMAT}); nothing was changed: choose a new folder, "
+                         "or empty it yourself")
+    foreign = foreign_entries(out)
+    if foreign:
+        more = f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+        raise UsageError(f"{shown}: {resolved} holds what rhao-bench did not write ({', '.join(foreign[:5])}{more}), "
+                         "and the folder is replaced as a whole; nothing was changed: move them out, or choose a new "
+                         "folder")
 
 
 def new_output_folder(out: Path) -> Path:
@@ -252,28 +332,177 @@ def new_output_folder(out: Path) -> Path:
     umask = os.umask(0)
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)                      # mkdtemp makes 0700; an output folder is an ordinary folder
-    (tmp / MARKER).write_text(json.dumps({"tool": "rhao-bench", "format": MARKER_FORMAT}) + "\n")
+    _write_marker(tmp, {})
     return tmp
 
 
+def _write_marker(folder: Path, files: dict[str, str]) -> None:
+    (folder / MARKER).write_text(json.dumps({"tool": "rhao-bench", "format": MARKER_FORMAT, "files": files},
+                                            indent=1, sort_keys=True) + "\n")
+
+
+def seal_output_folder(folder: Path) -> None:
+    """Record in the marker every file now in `folder` with its sha256: what a later run may replace."""
+    _write_marker(folder, {p.name: _sha256_file(p) for p in sorted(folder.iterdir())
+                           if p.name != MARKER and stat.S_ISREG(p.lstat().st_mode)})
+
+
+RENAME_EXCHANGE = 2                                # linux/fs.h
+AT_FDCWD = -100
+
+
+def exchange_folders(a: Path, b: Path) -> bool:
+    """Swap the folders `a` and `b` in one step (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return False
+    if renameat2(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):   # a filesystem or kernel without it
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT, SIGTERM and SIGHUP wait until the block ends, then go to their handlers.  Python runs a handler
+    in the main thread whichever thread the system delivers the signal to, so blocking it in one thread would
+    not do: the handlers are swapped for a recorder instead (in the main thread; elsewhere nothing changes)."""
+    got: list[int] = []
+    previous = {}
+    try:
+        for sig in Signals.HANDLED:
+            if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+                previous[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
+    except ValueError:                             # not the main thread
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in got:
+            handler = previous[sig]
+            if callable(handler):
+                handler(sig, None)
+            else:
+                signal.raise_signal(sig)
+
+
 def replace_folder(tmp: Path, out: Path) -> None:
-    """Move the complete `tmp` into place as `out`; an existing `out` is replaced only if it is ours."""
+    """Move the complete `tmp` into place as `out`; an existing `out` is replaced only if it is ours.
+
+    The swap is one step: `out` is the old folder or the new one at every moment, even if a signal or a crash
+    comes in between.  Where renameat2's exchange is missing, the two renames run with the signals held, so
+    only SIGKILL (or a power cut) between them can leave `out` missing (the old folder is then at `tmp`'s
+    name, ``.OUT.old-*``).  The old folder ends at `tmp`'s path and is deleted; what cannot be deleted stays
+    there.  Whether `out` is the new folder after an interruption: `OutputFolder.in_place`."""
     check_output_folder(out)
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        out.rename(old / out.name)
+    seal_output_folder(tmp)
+    if not out.exists():
         tmp.rename(out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.rename(out)
+        return
+    if not exchange_folders(tmp, out):
+        aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        with _signals_held():
+            try:
+                out.rename(aside / out.name)
+            except BaseException:
+                aside.rmdir()
+                raise
+            try:
+                tmp.rename(out)
+            except BaseException:
+                (aside / out.name).rename(out)
+                aside.rmdir()
+                raise
+            aside.rename(tmp)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+class OutputFolder:
+    """The new output folder of `out`: written aside in `folder`, moved into place by `commit`.
+
+    `in_place` says, from the files themselves, whether `out` is now the new folder (after an interruption at
+    any moment); `discard` removes what is left aside (the unfinished new folder, or the old one)."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.folder = new_output_folder(out)
+        info = self.folder.stat()
+        self._id = (info.st_dev, info.st_ino)
+
+    def commit(self) -> None:
+        replace_folder(self.folder, self.out)
+
+    @property
+    def in_place(self) -> bool:
+        try:
+            info = self.out.lstat()
+        except OSError:
+            return False
+        return (info.st_dev, info.st_ino) == self._id
+
+    def discard(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 # ---------------------------------------------------------------------------------------------
 # Locks
 # ---------------------------------------------------------------------------------------------
 
+class _Flock(ctypes.Structure):
+    """struct flock (Linux): the whole-file record lock of `fcntl` F_OFD_SETLK / F_OFD_GETLK."""
+    _fields_ = [("l_type", ctypes.c_short), ("l_whence", ctypes.c_short), ("l_start", ctypes.c_int64),
+                ("l_len", ctypes.c_int64), ("l_pid", ctypes.c_int32)]
+
+
+_OFD = hasattr(fcntl, "F_OFD_SETLK")              # open-file-description locks: Linux >= 3.15
+
+
+def _lock(fd: int) -> bool:
+    """Take the exclusive lock of the open file `fd` without waiting; False if another holds it."""
+    try:
+        if _OFD:
+            fcntl.fcntl(fd, fcntl.F_OFD_SETLK, bytes(_Flock(fcntl.F_WRLCK, os.SEEK_SET, 0, 0, 0)))
+        else:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+            return False
+        raise
+    return True
+
+
+def _held(fd: int) -> bool:
+    """Does another open file hold the lock of `fd`'s file?  Asked without taking it where the system can
+    (F_OFD_GETLK); elsewhere by a shared lock taken and dropped at once, which writes nothing."""
+    if _OFD:
+        got = _Flock.from_buffer_copy(fcntl.fcntl(fd, fcntl.F_OFD_GETLK,
+                                                  bytes(_Flock(fcntl.F_WRLCK, os.SEEK_SET, 0, 0, 0))))
+        return got.l_type != fcntl.F_UNLCK
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    fcntl.flock(fd, fcntl.LOCK_UN)
+    return False
+
+
+_LOCK_FLAGS = os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+
+
+def _owner(fd: int) -> str:
+    return os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+
+
 class FolderLock:
-    """An exclusive ``fcntl`` lock on ``folder/lock``, which holds the owner's PID; `UsageError` if held."""
+    """An exclusive lock on ``folder/lock``, which holds the owner's PID; `UsageError` if held.
+
+    The file is opened without following a symbolic link and must be a plain file of its own (one link), so
+    that no lock ever writes into another file; ``create`` (a new partial folder) makes it with O_EXCL."""
 
     NAME = "lock"
 
@@ -281,22 +510,39 @@ class FolderLock:
         self.path = folder / self.NAME
         self.fd: int | None = None
 
-    def acquire(self) -> FolderLock:
+    def acquire(self, create: bool = False) -> FolderLock:
+        fd = self._open(create)
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise UsageError(f"{self.path} cannot be opened to lock the folder ({exc.strerror})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            owner = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            info = os.fstat(fd)
+            if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+                raise UsageError(f"{self.path} is not a plain file of its own (a device, FIFO or hard link): "
+                                 "refusing to lock the folder with it; delete it if the folder is yours")
+            if not _lock(fd):
+                owner = _owner(fd)
+                raise FolderInUse(f"{self.path.parent} is in use by another compare process (PID {owner}); wait "
+                                  "for it to finish, or stop it first", owner)
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+        except BaseException:
             os.close(fd)
-            raise FolderInUse(f"{self.path.parent} is in use by another compare process (PID {owner}); wait for "
-                              "it to finish, or stop it first", owner) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
+            raise
         self.fd = fd
         return self
+
+    def _open(self, create: bool) -> int:
+        flags = os.O_RDWR | _LOCK_FLAGS
+        try:
+            if not create:
+                try:
+                    return os.open(self.path, flags)
+                except FileNotFoundError:          # a partial folder whose lock file was deleted
+                    pass
+            return os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o644)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP or self.path.is_symlink():
+                raise UsageError(f"{self.path} is a symbolic link: refusing to follow it to lock the folder; delete "
+                                 "it if the folder is yours") from None
+            raise UsageError(f"{self.path} cannot be opened to lock the folder ({exc.strerror})") from None
 
     def release(self) -> None:
         if self.fd is not None:
@@ -305,15 +551,20 @@ class FolderLock:
 
 
 def is_locked(folder: Path) -> str | None:
-    """The PID holding `folder`'s lock, or None if no live process holds it."""
+    """The PID holding `folder`'s lock ("unknown" if it wrote none), or None if no live process holds it.
+    Only looks: the lock is not taken, nothing is created or written, and a link is not followed."""
     try:
-        lock = FolderLock(folder).acquire()
-    except FolderInUse as exc:
-        return exc.pid
+        fd = os.open(folder / FolderLock.NAME, os.O_RDONLY | _LOCK_FLAGS)
     except OSError:
         return None
-    lock.release()
-    return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode) or not _held(fd):
+            return None
+        return _owner(fd)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -564,6 +815,38 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM or SIGHUP, handled like Ctrl-C."""
 
 
+class _DropInterruptWarnings:
+    """`sys.stderr` once a signal stops the command: CasADi's line 'CasADi - ... WARNING("KeyboardInterruptException")'
+    for each solve it stops is dropped (our message says it all); everything else is written as it comes."""
+
+    PREFIX = "CasADi - "
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.held = ""
+
+    def write(self, text: str) -> int:
+        if not self.held and not text.startswith(self.PREFIX[: len(text)]):
+            return self.stream.write(text)
+        self.held += text
+        if not self.held.startswith(self.PREFIX[: len(self.held)]):         # not CasADi's after all
+            self.flush()
+        while "\n" in self.held:
+            line, self.held = self.held.split("\n", 1)
+            if "KeyboardInterrupt" not in line:
+                self.stream.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        if self.held:
+            self.stream.write(self.held)
+            self.held = ""
+        self.stream.flush()
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
 class Signals:
     """SIGINT, SIGTERM and SIGHUP handlers that raise once and *remember* the signal.
 
@@ -603,6 +886,9 @@ class Signals:
             signal.setitimer(signal.ITIMER_REAL, 0)
         for sig, handler in self.previous.items():
             signal.signal(sig, handler)
+        if isinstance(sys.stderr, _DropInterruptWarnings):
+            sys.stderr.flush()
+            sys.stderr = sys.stderr.stream
 
     def _handle(self, signum, frame):
         self.received.append(signum)
@@ -610,6 +896,8 @@ class Signals:
             return
         if self.in_process and signal.SIGALRM in self.previous:
             signal.setitimer(signal.ITIMER_REAL, self.NUDGE, self.NUDGE)
+            if not isinstance(sys.stderr, _DropInterruptWarnings):
+                sys.stderr = _DropInterruptWarnings(sys.stderr)
         self.raise_if_signalled()
 
     def _nudge(self, signum, frame):

@@ -12,13 +12,15 @@ import os
 import sys
 from pathlib import Path
 
-from ocp import Scenario, load_scenario
+from ocp import Scenario, load_scenario, solver_cache
 from ocp.reference import DEFAULT_STARTS
+from ocp.scenario import read_config
 from rhao import method_name
 from rhao.simulate import METHOD_NAMES, replica_offset
 
 from . import validate
-from .engine import CLUSTER_HINT, UsageError, check_scheduler
+from .checkpoint import SETTINGS
+from .engine import CLUSTER_HINT, UsageError, check_scheduler, plugin_sources
 from .experiment import BASELINES, DEFAULT_GAP_TOL, DEFAULT_REPLICAS, OCP_CHOICES
 
 INFORMATION = ("clairvoyant", "nominal")
@@ -61,10 +63,10 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", default=",".join(BASELINES),
                    help=f"comma list of closed-loop methods, of {METHOD_NAMES}: e.g. mpc-5, or mypkg.mymod:MyPolicy "
                         "for any importable rhao.Policy subclass (docs/methods.md)")
-    p.add_argument("--ocp", default="both", choices=OCP_CHOICES,
+    p.add_argument("--ocp", default="both", metavar="{" + ",".join(OCP_CHOICES) + "}",
                    help="whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair); "
                         "none: no gaps (a sweep plots the ratio to each run's best method instead)")
-    p.add_argument("--information", default="clairvoyant", choices=INFORMATION,
+    p.add_argument("--information", default="clairvoyant", metavar="{" + ",".join(INFORMATION) + "}",
                    help="what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path")
     p.add_argument("--ocp-time-limit", type=float, default=60.0,
                    help="Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as such")
@@ -106,33 +108,76 @@ def parse_methods(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
 
 
-def check(args) -> Scenario:
-    """Validate the common options (normalising ``args.methods``); the scenario they select.  The output
-    folder and the work size are each command's (`compare.validate.output_folder`, `confirm_work`)."""
-    if args.horizon is not None and args.horizon < 1:
-        raise UsageError(f"--horizon = {args.horizon}: allowed an integer >= 1")
-    if args.runs is not None and args.runs < 1:
-        raise UsageError(f"--runs = {args.runs}: allowed an integer >= 1")
+def check(args, plugins: list[str] | None = None, source: str = "") -> Scenario:
+    """Validate the common options (`check_settings`); the scenario they select (``--config``, ``--horizon``,
+    ``--runs``).  The output folder and the work size are each command's (`compare.validate.output_folder`,
+    `confirm_work`)."""
+    check_settings(args, plugins, source)
+    sc = load_scenario(args.config)
+    overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
+    return sc.replace(**overrides) if overrides else sc
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def check_settings(args, plugins: list[str] | None = None, source: str = "") -> None:
+    """Validate every common option's type and range (normalising ``args.methods`` to a tuple), with the same
+    one-line `UsageError` whether the value comes from the command line, `run_comparison`, a resumed task file
+    or a ``--config`` file's [experiment] table.
+
+    A ``module:Class`` method is imported to check it.  With `plugins` (the methods come from a file named by
+    `source`, not from the user) it is imported only if its module's source has the sha256 recorded there
+    (`compare.engine.plugin_sources`): nothing a file merely names is executed, and a changed plug-in is
+    refused."""
+    for flag in ("horizon", "runs"):
+        value = getattr(args, flag)
+        if value is not None and not (_is_int(value) and value >= 1):
+            raise UsageError(f"--{flag} = {value}: allowed an integer >= 1")
     validate.integer_option("--seed", args.seed, 0, validate.TOML_INT_MAX, "a TOML integer, written to scenario.toml")
-    if not args.ocp_time_limit > 0:
+    for flag, value in (("--ocp", args.ocp), ("--information", args.information)):
+        choices = OCP_CHOICES if flag == "--ocp" else INFORMATION
+        if not isinstance(value, str) or value not in choices:
+            raise UsageError(f"{flag} = {value!r}: allowed one of {', '.join(choices)}")
+    if not (_is_number(args.ocp_time_limit) and args.ocp_time_limit > 0):
         raise UsageError(f"--ocp-time-limit = {args.ocp_time_limit}: allowed a number > 0 (seconds)")
     validate.integer_option("--ocp-max-iter", args.ocp_max_iter, 1, validate.INT_MAX, "Ipopt's int")
     check_executor(args)
-    if not 0 <= args.ocp_starts <= MAX_STARTS:
-        raise UsageError(f"--ocp-starts = {args.ocp_starts}: allowed an integer from 0 to {MAX_STARTS}")
-    if not 1 <= args.replicas <= MAX_REPLICAS:
-        raise UsageError(f"--replicas = {args.replicas}: allowed an integer from 1 to {MAX_REPLICAS}")
+    validate.integer_option("--ocp-starts", args.ocp_starts, 0, MAX_STARTS)
+    validate.integer_option("--replicas", args.replicas, 1, MAX_REPLICAS)
+    for flag in ("bound", "cache"):
+        value = getattr(args, flag)
+        if not isinstance(value, bool):
+            raise UsageError(f"--{flag} = {value!r}: allowed true or false (--{flag} or --no-{flag})")
     try:
         replica_offset()
+        solver_cache.max_bytes()                   # the environment's settings, before any work
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if not 0 <= args.ocp_gap_tol < math.inf:
+    if not (_is_number(args.ocp_gap_tol) and 0 <= args.ocp_gap_tol < math.inf):
         raise UsageError(f"--ocp-gap-tol = {args.ocp_gap_tol}: allowed a finite number >= 0 (a fraction of the bound)")
-    methods = parse_methods(args.methods) if isinstance(args.methods, str) else tuple(args.methods)
+    args.methods = _methods(args.methods, plugins, source)
+
+
+def _methods(given, plugins: list[str] | None, source: str) -> tuple[str, ...]:
+    """The checked methods: every one known or an importable, verified ``module:Class`` plug-in."""
+    if isinstance(given, str):
+        methods = parse_methods(given)
+    elif isinstance(given, list | tuple) and all(isinstance(m, str) for m in given):
+        methods = tuple(dict.fromkeys(m.strip() for m in given if m.strip()))
+    else:
+        raise UsageError(f"--methods = {given!r}: allowed a comma list of {METHOD_NAMES}")
     if not methods:
         raise UsageError(f"--methods: empty; allowed a comma list of {METHOD_NAMES}")
     if any(":" in m for m in methods) and os.getcwd() not in sys.path:
         sys.path.insert(1, os.getcwd())   # `module:Class` may name a module in the current folder, as for `python -m`
+    if plugins is not None:
+        _check_plugins(methods, plugins, source)
     names = {}
     for m in methods:
         try:
@@ -142,17 +187,55 @@ def check(args) -> Scenario:
         if name in names:
             raise UsageError(f"--methods: '{m}' and '{names[name]}' are both named '{name}'")
         names[name] = m
-    args.methods = methods
-    sc = load_scenario(args.config)
-    overrides = {k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None}
-    return sc.replace(**overrides) if overrides else sc
+    return methods
+
+
+def _check_plugins(methods: tuple[str, ...], plugins: list[str], source: str) -> None:
+    """Every ``module:Class`` of `methods` (read from `source`) must be a plug-in `source` recorded, whose source
+    is the same now (`compare.engine.plugin_sources`); checked before anything is imported."""
+    recorded = dict(p.split("=", 1) for p in plugins if isinstance(p, str) and "=" in p) \
+        if isinstance(plugins, list | tuple) else {}
+    for m in methods:
+        if ":" not in m:
+            continue
+        module = m.partition(":")[0]
+        if module not in recorded:
+            raise UsageError(f"{source}: names the plug-in method '{m}' but records no source of module '{module}': "
+                             "refusing to import what a file names; give it with --methods to run it")
+        now = plugin_sources([m])
+        if not now:
+            raise UsageError(f"{source}: the plug-in module '{module}' of '{m}' cannot be found from {os.getcwd()}; "
+                             "run from the folder where the run started")
+        if now[0] != f"{module}={recorded[module]}":
+            raise UsageError(f"{source}: the plug-in module '{module}' of '{m}' changed since it was recorded; its "
+                             "results would mix two versions: start afresh")
+
+
+# the settings an output's scenario.toml records in its [experiment] table and `--config` takes back from it
+RERUN = SETTINGS
+
+
+def apply_config_settings(args, given: set[str]) -> list[str] | None:
+    """Take the settings of `RERUN` not in `given` from the ``[experiment]`` table of ``args.config`` (the
+    ``scenario.toml`` of an output folder), so that ``compare --config OUT/scenario.toml`` reruns that
+    comparison; a config without the table changes nothing.  Returns the plug-in record to check the methods
+    against when they come from the file (`check_settings`), else None."""
+    if args.config is None:
+        return None
+    experiment = read_config(args.config).get("experiment")
+    if not isinstance(experiment, dict):
+        return None
+    for key in RERUN:
+        if key not in given and key in experiment:
+            setattr(args, key, experiment[key])
+    return experiment.get("plugin_sources", []) if "methods" not in given and "methods" in experiment else None
 
 
 def check_executor(args) -> None:
     """Validate the options that choose the executor (``--jobs``, ``--scheduler``, ``--worker-timeout``),
     which a resumed command may change."""
     validate.integer_option("--jobs", args.jobs, 1, validate.MAX_JOBS)
-    if not 0 < args.worker_timeout <= MAX_WORKER_TIMEOUT:
+    if not (_is_number(args.worker_timeout) and 0 < args.worker_timeout <= MAX_WORKER_TIMEOUT):
         raise UsageError(f"--worker-timeout = {args.worker_timeout}: allowed a number of seconds > 0 and "
                          f"<= {MAX_WORKER_TIMEOUT:g}")
     if args.scheduler is not None:

@@ -12,7 +12,6 @@ signal), with the finished tasks kept for ``--resume`` whenever there are any.
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
 from collections.abc import Callable, Hashable
@@ -52,7 +51,7 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
     created = store is None
     done: dict = {}
     total = len(job.tasks)
-    tmp = None
+    output = None                                    # the new output folder, written aside (engine.OutputFolder)
     written = None
     resume = f"'{prog} --resume {out}'"
     try:
@@ -87,15 +86,18 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
                 progress.stop()
             executor = backend.record()
         results = [done[job.key(t)] for t in job.tasks]
-        tmp = engine.new_output_folder(out)
-        written = job.write(tmp, results, before + time.perf_counter() - clock, executor)
-        engine.replace_folder(tmp, out)
-        tmp = None
+        output = engine.OutputFolder(out)
+        written = job.write(output.folder, results, before + time.perf_counter() - clock, executor)
+        output.commit()
         store.remove()
     except KeyboardInterrupt as exc:
         signals.stop_nudging()
         what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
-        if partial.is_dir() and (done or not created):
+        if output is not None and output.in_place:   # the signal came after the swap: the results are complete
+            store.remove()
+            print(f"\n{prog}: {what} after the results were complete: {out} holds the new results of all {total} "
+                  f"{unit}s", file=sys.stderr)
+        elif partial.is_dir() and (done or not created):
             print(f"\n{prog}: {what} after {len(done)} of {total} {unit}s; {out} was left as it was. The finished "
                   f"{unit}s are kept in {partial}: complete them with {resume}", file=sys.stderr)
         else:
@@ -128,8 +130,8 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
               f"{unit}s{_kept(partial, done, unit, resume)}", file=sys.stderr)
         return 1, None
     finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+        if output is not None:
+            output.discard()
         if store is not None:
             store.close()
     return 0, written

@@ -245,7 +245,8 @@ def open_checkpoint(partial: Path, settings: dict, resume: bool) -> checkpoint.S
 def task_json(settings: dict, argv: list[str]) -> bytes:
     """A sweep's task file: the settings a resume must match and the arguments to reuse."""
     return json.dumps({"settings": settings, "argv": argv, "git_commit": git_commit(),
-                       "code_version": engine.code_version()}, indent=1).encode()
+                       "code_version": engine.code_version(),
+                       "plugin_sources": engine.plugin_sources(settings.get("methods", []))}, indent=1).encode()
 
 
 def save_result(store: checkpoint.Store, st: SweepTask, res: SweepResult, elapsed: float) -> None:
@@ -258,7 +259,13 @@ def load_results(store: checkpoint.Store, tasks: list[SweepTask]) -> tuple[dict,
     others were not reused {(point, run): why}."""
     done, elapsed, rejected = {}, 0.0, {}
     for st in tasks:
-        loaded, why = store.load(sweep_key(*st.key), sweep_fingerprint(st))
+        loaded, why = store.load(sweep_key(*st.key), sweep_fingerprint(st), ("rows", "timing"))
+        if loaded is not None:
+            rows = loaded.frames["rows"]
+            why = checkpoint.rows_mismatch(st.task, rows) or \
+                ("damaged (rows of another grid point)" if "point" not in rows or (rows["point"] != st.point).any()
+                 else "")
+            loaded = None if why else loaded
         if loaded is not None:
             done[st.key] = SweepResult(st.point, st.task.run, loaded.frames["rows"], loaded.frames["timing"])
             elapsed = max(elapsed, loaded.elapsed)
@@ -396,11 +403,15 @@ def prepare(argv: list[str]) -> Prepared:
     """Parse and validate everything (every grid point's Scenario included); nothing is run or written."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    plugins, source = None, ""
     if args.resume is not None:
         validate.output_folder(checkpoint.output_folder(args.resume), "--resume")
+        partial = partial_dir(checkpoint.output_folder(args.resume).resolve())
+        if partial.exists() or not args.grid:   # a plug-in is imported only if its source is the recorded one
+            plugins, source = read_task(partial).get("plugin_sources", []), f"--resume {args.resume}"
     if args.resume is not None and not args.grid:
         # `compare sweep --resume DIR [--jobs J | --scheduler A]`: the sweep's own arguments, a new executor
-        stored = read_checkpoint_argv(partial_dir(checkpoint.output_folder(args.resume).resolve()))
+        stored = read_checkpoint_argv(partial)
         new = args
         args = parser.parse_args(stored)
         for name in RESUMABLE:                    # the executor, the cache, the prompts: no effect on results
@@ -415,7 +426,7 @@ def prepare(argv: list[str]) -> Prepared:
     grid = parse_grid(args.grid)
     if "horizon" in grid and args.horizon is not None:
         raise UsageError("--horizon and the sweep field 'horizon': allowed one of them")
-    base = check(args)
+    base = check(args, plugins, source)
     validate.output_folder(args.out, "--out")
     # the size of the work before its million scenarios are built (the grid is a full product)
     size = validate.grid_work(base, grid, len(args.methods), bool(ocp_modes(args.ocp)))
@@ -441,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out.resolve()
         partial = partial_dir(out)
         store = open_checkpoint(partial, prep.settings, args.resume is not None)
+    except KeyboardInterrupt:
+        print("\ncompare sweep: interrupted before any work started; nothing was written", file=sys.stderr)
+        return 130
     except (UsageError, ScenarioError) as exc:
         print(f"compare sweep: error: {exc}", file=sys.stderr)
         return 2

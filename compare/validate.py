@@ -37,8 +37,9 @@ __all__ = ["UsageError", "confirm_work", "grid_work", "integer_option", "output_
 
 
 def integer_option(flag: str, value: int, lo: int, hi: int, why: str = "") -> None:
-    """`lo <= value <= hi`, else a UsageError naming the flag, the allowed range and why the limit exists."""
-    if not lo <= value <= hi:
+    """`value` is an integer with `lo <= value <= hi`, else a UsageError naming the flag, the allowed range and
+    why the limit exists."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
         reason = f" ({why})" if why else ""
         raise UsageError(f"{flag} = {value}: allowed an integer from {lo} to {hi}{reason}")
 
@@ -114,6 +115,8 @@ def scheduler_address(address: str) -> None:
         raise UsageError(f"--scheduler '{address}': not an address ({exc}); {example}") from None
     if not host or parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
         raise UsageError(f"--scheduler '{address}': not an address (expected HOST[:PORT]); {example}")
+    if parts.port is None:                 # Dask has no default port for a client: it would fail after a wait
+        raise UsageError(f"--scheduler '{address}': no port (expected HOST:PORT, e.g. 8786); {example}")
 
 
 @dataclass(frozen=True)

@@ -418,33 +418,37 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
 RECORDS = ("derived", "experiment")        # tables of an output's scenario.toml that are records, not fields
 
 
+def read_config(path: str | Path) -> dict[str, Any]:
+    """The TOML document of a config file, read with the checks of `load_scenario` (a regular file of at most
+    `MAX_CONFIG_BYTES`, valid TOML); `ScenarioError` (one line) otherwise."""
+    p = Path(path)
+    try:
+        info = p.stat()
+        if not stat.S_ISREG(info.st_mode):          # a folder, /dev/zero, a FIFO: never read
+            raise ScenarioError(f"config file '{p}' cannot be read: not a regular file")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise ScenarioError(f"config file '{p}' cannot be read: {info.st_size} bytes, allowed at most "
+                                f"{MAX_CONFIG_BYTES} (a scenario is a few hundred bytes)")
+        with p.open("rb") as fh:
+            text = fh.read(MAX_CONFIG_BYTES + 1)
+        if len(text) > MAX_CONFIG_BYTES:
+            raise ScenarioError(f"config file '{p}' cannot be read: more than {MAX_CONFIG_BYTES} bytes")
+        return tomllib.loads(text.decode())
+    except FileNotFoundError:
+        raise ScenarioError(f"config file '{p}' does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"config file '{p}' is not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"config file '{p}' cannot be read: {exc.strerror or exc}") from None
+
+
 def load_scenario(path: str | Path | None = None, **overrides) -> Scenario:
     """Read a TOML file of overrides (sections as in `SECTIONS`) on top of the defaults.
 
     A comparison's own ``scenario.toml`` is such a file: its ``[derived]`` and ``[experiment]`` tables, which
     record what the scenario implies and how it was run, are not scenario fields and are skipped.
     """
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            info = p.stat()
-            if not stat.S_ISREG(info.st_mode):          # a folder, /dev/zero, a FIFO: never read
-                raise ScenarioError(f"config file '{p}' cannot be read: not a regular file")
-            if info.st_size > MAX_CONFIG_BYTES:
-                raise ScenarioError(f"config file '{p}' cannot be read: {info.st_size} bytes, allowed at most "
-                                    f"{MAX_CONFIG_BYTES} (a scenario is a few hundred bytes)")
-            with p.open("rb") as fh:
-                text = fh.read(MAX_CONFIG_BYTES + 1)
-            if len(text) > MAX_CONFIG_BYTES:
-                raise ScenarioError(f"config file '{p}' cannot be read: more than {MAX_CONFIG_BYTES} bytes")
-            data = tomllib.loads(text.decode())
-        except FileNotFoundError:
-            raise ScenarioError(f"config file '{p}' does not exist") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ScenarioError(f"config file '{p}' is not valid TOML: {exc}") from None
-        except OSError as exc:
-            raise ScenarioError(f"config file '{p}' cannot be read: {exc.strerror or exc}") from None
+    data = read_config(path) if path is not None else {}
     data = {k: v for k, v in data.items() if k not in RECORDS}
     return scenario_from_dict(_merge(data, _undot(overrides)))
 

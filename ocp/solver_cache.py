@@ -28,7 +28,7 @@ The stored key text is compared on load as well, so a hash collision cannot retu
 Writers are safe against each other: each writes a temporary file in the cache folder and renames it
 into place (`os.replace`, atomic on one file system).  An entry that cannot be read (truncated,
 corrupt, from another format) counts as a miss and is rebuilt and overwritten; a cache folder that
-cannot be written is skipped.  The folder is kept under `MAX_BYTES` by deleting the least recently
+cannot be written is skipped.  The folder is kept under `max_bytes()` by deleting the least recently
 used entries after each write.
 """
 
@@ -40,6 +40,7 @@ import hashlib
 import json
 import os
 import re
+import stat
 import tempfile
 import time
 import zlib
@@ -49,7 +50,8 @@ import casadi as ca
 import numpy as np
 
 FORMAT = 1
-MAX_BYTES = int(os.environ.get("RHAO_BENCH_CACHE_MAX_MB", "2000")) * 2 ** 20
+MAX_MB_VARIABLE = "RHAO_BENCH_CACHE_MAX_MB"
+MAX_BYTES: int | None = None             # the folder's limit; None: $RHAO_BENCH_CACHE_MAX_MB (default 2000) MB
 # `OCPOptions` fields that only set Ipopt or the solve loop, never the NLP's functions or bounds
 SOLVE_ONLY_OPTIONS = frozenset({"tol", "constr_viol_tol", "acceptable_constr_viol_tol", "max_iter", "max_wall_time",
                                 "trust_radius", "mu_init", "bound_push", "admission_snap", "jit", "print_level",
@@ -77,6 +79,17 @@ def enabled(on: bool):
 def is_enabled() -> bool:
     """False inside ``enabled(False)``."""
     return _ENABLED[0]
+
+
+def max_bytes() -> int:
+    """The cache folder's size limit, bytes: `MAX_BYTES`, or ``$RHAO_BENCH_CACHE_MAX_MB`` megabytes (default
+    2000); ValueError (one line) for a value that is not a whole number >= 0."""
+    if MAX_BYTES is not None:
+        return MAX_BYTES
+    text = os.environ.get(MAX_MB_VARIABLE, "2000")
+    if not text.strip().isdigit():
+        raise ValueError(f"{MAX_MB_VARIABLE} = {text!r}: allowed a whole number of megabytes >= 0 (default 2000)")
+    return int(text) * 2 ** 20
 
 
 def cache_dir() -> Path:
@@ -113,7 +126,11 @@ def load(material: str) -> tuple[dict[str, ca.Function], dict[str, np.ndarray]] 
     """(functions, arrays) of the entry keyed by `material`, or None if there is none or it cannot be read."""
     path = entry_path(material)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)     # a FIFO or device is never read (it could block)
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                return None
+            data = np.load(fh, allow_pickle=False)
             if str(data["material"]) != material:
                 return None
             names = [str(n) for n in data["function_names"]]
@@ -166,8 +183,9 @@ def _evict(folder: Path, keep: Path) -> None:
             elif p.name.startswith(_TEMP_PREFIX) and now - st.st_mtime > _STALE_TEMP_S:
                 p.unlink()
     total = sum(size for _, size, _ in entries)
+    limit = max_bytes()
     for _, size, p in sorted(entries, key=lambda e: e[0]):
-        if total <= MAX_BYTES:
+        if total <= limit:
             break
         if p != keep:
             with _quiet():
@@ -206,6 +224,11 @@ if __name__ == "__main__":                                  # python -m ocp.solv
         print("usage: python -m ocp.solver_cache [--clear]", file=sys.stderr)
         sys.exit(2)
     else:
+        try:
+            max_bytes()
+        except ValueError as exc:
+            print(f"python -m ocp.solver_cache: error: {exc}", file=sys.stderr)
+            sys.exit(2)
         entries = [p for p in cache_dir().glob("nlp-*.npz") if _ENTRY.fullmatch(p.name)]
         size = sum(p.stat().st_size for p in entries)
-        print(f"{cache_dir()}: {len(entries)} entries, {size / 2 ** 20:.1f} MB (limit {MAX_BYTES / 2 ** 20:.0f} MB)")
+        print(f"{cache_dir()}: {len(entries)} entries, {size / 2 ** 20:.1f} MB (limit {max_bytes() / 2 ** 20:.0f} MB)")

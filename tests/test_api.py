@@ -98,7 +98,7 @@ def test_write_refuses_a_folder_it_did_not_write(comparison, tmp_path):
     mine = tmp_path / "theirs"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
-    with pytest.raises(UsageError, match="is not an output folder of rhao-bench"):
+    with pytest.raises(UsageError, match="is not an output folder of this version of rhao-bench"):
         comparison.write(mine)
     assert [p.name for p in mine.iterdir()] == ["notes.txt"]
 

@@ -108,12 +108,32 @@ def _cli_error(argv, tmp_path, capsys) -> str:
     ({"methods": ["rhao", "b9"]}, ["--methods", "rhao,b9"]),
     ({"methods": ("b9",)}, ["--methods", "b9"]),
     ({"jobs": 0}, ["--jobs", "0"]),
+    ({"ocp": "bogus"}, ["--ocp", "bogus"]),
+    ({"information": "bogus"}, ["--information", "bogus"]),
+    ({"ocp_starts": -1}, ["--ocp-starts", "-1"]),
 ])
 def test_a_bad_value_is_refused_with_the_command_lines_message(options, argv, tmp_path, capsys):
     with pytest.raises(UsageError) as info:
         run_comparison(**options)
     assert str(info.value) == _cli_error(argv, tmp_path, capsys)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("options, says", [
+    ({"ocp_starts": 2.5}, "--ocp-starts = 2.5: allowed an integer from 0 to 1000"),
+    ({"bound": "no"}, "--bound = 'no': allowed true or false (--bound or --no-bound)"),
+    ({"replicas": True}, "--replicas = True: allowed an integer from 1 to 1000"),
+    ({"ocp_time_limit": "60"}, "--ocp-time-limit = 60: allowed a number > 0 (seconds)"),
+    ({"methods": 3}, "--methods = 3: allowed a comma list of"),
+])
+def test_a_value_of_the_wrong_type_is_refused_before_any_work(options, says, monkeypatch):
+    """What only Python can pass (the command line parses types): a ValueError with the command line's wording,
+    before a single task runs."""
+    ran = []
+    monkeypatch.setattr(experiment, "run_tasks", lambda *a, **k: ran.append(a) or [])
+    with pytest.raises(ValueError) as info:
+        run_comparison(horizon=2, runs=1, **options)
+    assert isinstance(info.value, UsageError) and str(info.value).startswith(says) and ran == []
 
 
 def test_a_missing_config_file_is_a_scenario_error(tmp_path):
@@ -322,6 +342,10 @@ def test_write_replaces_only_its_own_folder_and_cleans_up_a_failure(tmp_path, mo
     assert (out / engine.MARKER).is_file() and (out / "runs.csv").is_file()
     assert sorted(p.name for p in out.parent.iterdir()) == ["out"]
     (out / "runs.csv").write_text("old")
+    with pytest.raises(UsageError, match=r"runs.csv \(changed since rhao-bench wrote it\)"):
+        c.write(out)                                                 # one of ours, edited since: not replaced
+    assert (out / "runs.csv").read_text() == "old"
+    (out / "runs.csv").unlink()
     assert c.write(str(out)) == out.resolve()                        # ours: replaced as a whole
     assert (out / "runs.csv").read_text() != "old" and sorted(p.name for p in out.parent.iterdir()) == ["out"]
 
@@ -339,7 +363,7 @@ def test_write_replaces_only_its_own_folder_and_cleans_up_a_failure(tmp_path, mo
     (mine / "notes.txt").write_text("keep")
     with pytest.raises(UsageError) as info:
         c.write(mine)
-    assert str(info.value).startswith(f"folder {mine}: ") and "not an output folder of rhao-bench" in str(info.value)
+    assert str(info.value).startswith(f"folder {mine}: ") and "not an output folder of this version" in str(info.value)
     assert [p.name for p in mine.iterdir()] == ["notes.txt"]
 
 

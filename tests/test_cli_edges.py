@@ -79,7 +79,7 @@ def test_a_malformed_scheduler_address(address, says, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "10.0.0.5:8786", "tls://[::1]:8786", "inproc://x/1/2",
-                                     "scheduler.example.org"])
+                                     "scheduler.example.org:8786"])
 def test_well_formed_scheduler_addresses(address):
     validate.scheduler_address(address)                # no UsageError
 
@@ -177,3 +177,115 @@ def test_yes_may_differ_on_resume(tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     assert main(["--resume", str(out), "--yes", "--quiet"]) == 0
     assert (out / "runs.csv").is_file()
+
+
+# ---------------------------------------------------------------------------------------------
+# Files: the lock, folders that are not ours, the environment, a bad scheduler, Ctrl-C at start-up
+# ---------------------------------------------------------------------------------------------
+
+def _interrupted(out, monkeypatch, capsys):
+    from interrupts import counting_runs
+    counting_runs(monkeypatch, interrupt_at=2)
+    assert main([*SMALL[:2], "--runs", "2", *SMALL[4:], "--out", str(out)]) == 130
+    monkeypatch.undo()
+    capsys.readouterr()
+
+
+def test_a_symlink_planted_as_the_lock_never_touches_its_target(tmp_path, monkeypatch, capsys):
+    """`compare --out OUT` (refused: OUT.partial exists) and `--resume OUT` neither follow nor write the link."""
+    out = tmp_path / "r"
+    _interrupted(out, monkeypatch, capsys)
+    precious = tmp_path / "precious.txt"
+    precious.write_text("keep me")
+    lock = tmp_path / "r.partial" / "lock"
+    lock.unlink()
+    lock.symlink_to(precious)
+    assert main([*SMALL, "--out", str(out)]) == 2
+    assert "holds an interrupted comparison" in _one_line_error(capsys)
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    assert "is a symbolic link" in _one_line_error(capsys)
+    assert precious.read_text() == "keep me" and lock.is_symlink() and not out.exists()
+
+
+def test_an_unmarked_folder_holding_a_report_and_a_scenario_is_not_replaced(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_text("my report")
+    (mine / "scenario.toml").write_text("horizon = 5\n")
+    assert main([*SMALL, "--out", str(mine)]) == 2
+    assert "is not an output folder of this version of rhao-bench" in _one_line_error(capsys)
+    assert (mine / "report.md").read_text() == "my report" and sorted(os.listdir(tmp_path)) == ["mine"]
+
+
+def test_an_output_into_which_the_user_put_a_thesis_is_not_replaced(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main([*SMALL, "--out", str(out)]) == 0
+    (out / "thesis.tex").write_text("\\documentclass{article}")
+    assert main([*SMALL, "--out", str(out)]) == 2
+    err = _one_line_error(capsys)
+    assert "thesis.tex" in err and "nothing was changed" in err
+    assert (out / "thesis.tex").exists() and sorted(os.listdir(tmp_path)) == ["r"]
+
+
+def test_a_bad_cache_size_in_the_environment_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RHAO_BENCH_CACHE_MAX_MB", "abc")
+    assert main([*SMALL, "--out", str(tmp_path / "r")]) == 2
+    assert "RHAO_BENCH_CACHE_MAX_MB = 'abc': allowed a whole number of megabytes" in _one_line_error(capsys)
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_scheduler_address_without_a_port_is_refused_at_once(tmp_path, capsys):
+    import time
+    start = time.perf_counter()
+    assert main([*SMALL, "--out", str(tmp_path / "r"), "--scheduler", "garbage"]) == 2
+    assert "no port" in _one_line_error(capsys)
+    assert time.perf_counter() - start < 5 and not any(tmp_path.iterdir())
+
+
+def test_ctrl_c_while_compare_starts_is_one_line(tmp_path):
+    """SIGINT a fraction of a second after start (the imports of numpy, CasADi, pandas): one line, exit 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root)
+    proc = subprocess.Popen([sys.executable, "-m", "compare", *SMALL, "--out", str(tmp_path / "r")], env=env,
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_compare_config_of_an_output_scenario_reruns_that_experiment(tmp_path, capsys):
+    """seed, methods, ocp, bound, replicas ... come from the [experiment] table; an option given wins."""
+    first = tmp_path / "first"
+    argv = ["--horizon", "2", "--runs", "1", "--seed", "5", "--ocp", "fixed", "--ocp-starts", "0", "--no-bound",
+            "--methods", "b1-static,b4-random", "--replicas", "2", "--quiet"]
+    assert main([*argv, "--out", str(first)]) == 0
+    again = tmp_path / "again"
+    assert main(["--config", str(first / "scenario.toml"), "--quiet", "--out", str(again)]) == 0
+    for name in ("runs.csv", "per_slot.csv", "muavs.csv", "constraints.csv"):
+        assert (again / name).read_bytes() == (first / name).read_bytes(), name
+    other = tmp_path / "other"
+    assert main(["--config", str(first / "scenario.toml"), "--seed", "6", "--quiet", "--out", str(other)]) == 0
+    runs = __import__("pandas").read_csv(other / "runs.csv")
+    assert set(runs["method"]) == {"b1-static", "b4-random", "ocp-fixed"} and set(runs["replica"]) == {0, 1}
+    assert (other / "runs.csv").read_bytes() != (first / "runs.csv").read_bytes()     # another seed
+    capsys.readouterr()
+
+
+def test_compare_config_never_imports_a_plugin_the_file_merely_names(tmp_path, capsys):
+    import sys
+    cfg = tmp_path / "scenario.toml"
+    cfg.write_text('horizon = 2\n\n[experiment]\nmethods = ["b1-static", "this:X"]\n')
+    sys.modules.pop("this", None)
+    assert main(["--config", str(cfg), "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert "records no source of module 'this'" in _one_line_error(capsys)
+    assert "this" not in sys.modules
+    assert main(["--config", str(cfg), "--methods", "b1-static", "--quiet", "--out", str(tmp_path / "r"),
+                 "--runs", "1", "--ocp", "none", "--no-bound", "--replicas", "1"]) == 0      # given: the user's

@@ -93,9 +93,11 @@ def test_settings_are_the_checkpointed_ones():
 
 def test_check_out_refuses_a_config_inside_the_folder_it_replaces(tmp_path):
     ours = tmp_path / "x"
-    engine.new_output_folder(ours).rename(ours)             # an output folder of ours: its marker inside
+    written = engine.new_output_folder(ours)               # an output folder of ours: its marker inside
     cfg = ours / "scenario.toml"
-    cfg.write_text("horizon = 2\n")
+    (written / "scenario.toml").write_text("horizon = 2\n")
+    engine.seal_output_folder(written)
+    written.rename(ours)
     ns, _ = cli._parse(["--out", str(ours), "--config", str(cfg)])
     assert _usage(cli._check_out, ns) == (f"--config {cfg} is inside --out {ours}, which is replaced when complete; "
                                           "move the config or choose another --out")
@@ -103,7 +105,8 @@ def test_check_out_refuses_a_config_inside_the_folder_it_replaces(tmp_path):
     deeper.parent.mkdir()
     deeper.write_text("")
     ns, _ = cli._parse(["--out", str(ours), "--config", str(deeper)])
-    assert "is inside --out" in _usage(cli._check_out, ns)
+    assert "did not write (a/)" in _usage(cli._check_out, ns)             # not ours: refused whatever it holds
+    shutil.rmtree(ours / "a")
     for argv in (["--out", str(ours)], ["--out", str(tmp_path / "new"), "--config", str(cfg)],
                  ["--out", str(ours), "--config", str(tmp_path / "c.toml")]):
         ns, _ = cli._parse(argv)
@@ -120,7 +123,7 @@ def test_check_out_refuses_a_folder_that_is_not_ours(tmp_path):
     (mine / "notes.txt").write_text("keep")
     ns, _ = cli._parse(["--out", str(mine)])
     text = _usage(cli._check_out, ns)
-    assert text.startswith(f"--out {mine}: ") and "not an output folder of rhao-bench" in text
+    assert text.startswith(f"--out {mine}: ") and "not an output folder of this version of rhao-bench" in text
 
 
 def test_refuse_partial(tmp_path):
@@ -283,8 +286,7 @@ def test_main_refuses_bad_input_with_exit_2_and_one_line(argv, message, tmp_path
 def test_main_refuses_a_bad_choice_in_one_line(tmp_path, capsys):
     assert cli.main(["--ocp", "maybe", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("compare: error: argument --ocp: invalid choice: 'maybe' (choose from ") and \
-        err.count("\n") == 1 and "relaxed" in err
+    assert err == "compare: error: --ocp = 'maybe': allowed one of both, relaxed, fixed, none\n"
     assert list(tmp_path.iterdir()) == []
 
 

@@ -202,10 +202,12 @@ def test_no_worker_is_a_message_then_a_timeout(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_an_unreachable_scheduler_is_one_line(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT", 1.0)
+def test_an_unreachable_scheduler_is_one_line_at_once(tmp_path, capsys):
+    """Nothing listens on port 9: refused by a plain socket before Dask's client would wait 20 s (and 40 more)."""
+    start = time.perf_counter()
     assert main([*SWEEP, "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o")]) == 2
-    _one_line_error(capsys, "--scheduler tcp://127.0.0.1:9: cannot connect within 1 s", "dask scheduler")
+    assert time.perf_counter() - start < cluster.PROBE_TIMEOUT + 2
+    _one_line_error(capsys, "--scheduler tcp://127.0.0.1:9: cannot connect (", "dask scheduler")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -347,6 +347,7 @@ def _connect(monkeypatch, client=None, error=None):
             raise error
         return client
     monkeypatch.setattr(distributed, "Client", factory)
+    monkeypatch.setattr(cluster, "probe_address", lambda address: None)     # no real socket to the fake scheduler
     monkeypatch.setattr(cluster, "worker_identity", lambda: dict(MINE))
     monkeypatch.setattr(cluster, "identity", lambda: dict(MINE))
     return made

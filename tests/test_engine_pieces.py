@@ -268,17 +268,24 @@ def test_write_csv_reads_back_exactly(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 
-def marked(folder: Path, text=None) -> Path:
+def marked(folder: Path, text=None, files=None) -> Path:
+    """A folder marked as our output; `files` (name -> content) are written first and listed in the marker."""
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / MARKER).write_text(json.dumps({"tool": "rhao-bench", "format": 1}) if text is None else text)
+    for name, content in (files or {}).items():
+        (folder / name).write_text(content)
+    listed = {name: hashlib.sha256(content.encode()).hexdigest() for name, content in (files or {}).items()}
+    (folder / MARKER).write_text(json.dumps({"tool": "rhao-bench", "format": 2, "files": listed}) if text is None
+                                 else text)
     return folder
 
 
 def test_is_output_folder_by_its_marker(tmp_path):
     assert MARKER == ".rhao-bench-output"
     assert engine.is_output_folder(marked(tmp_path / "a"))
-    assert engine.is_output_folder(marked(tmp_path / "a2", '{"tool": "rhao-bench"}'))
-    assert not engine.is_output_folder(marked(tmp_path / "b", '{"tool": "other"}'))
+    assert engine.is_output_folder(marked(tmp_path / "a2", '{"tool": "rhao-bench", "format": 2, "files": {}}'))
+    assert not engine.is_output_folder(marked(tmp_path / "a3", '{"tool": "rhao-bench", "format": 1}'))   # older
+    assert not engine.is_output_folder(marked(tmp_path / "a4", '{"tool": "rhao-bench", "format": 2}'))   # no list
+    assert not engine.is_output_folder(marked(tmp_path / "b", '{"tool": "other", "format": 2, "files": {}}'))
     assert not engine.is_output_folder(marked(tmp_path / "c", "not json"))
     assert not engine.is_output_folder(marked(tmp_path / "d", '["tool", "rhao-bench"]'))    # not an object
     assert not engine.is_output_folder(marked(tmp_path / "e", ""))
@@ -292,28 +299,31 @@ def test_is_output_folder_by_its_marker(tmp_path):
     assert not engine.is_output_folder(tmp_path / "i")
 
 
-def test_a_folder_of_only_legacy_outputs_is_ours(tmp_path):
-    old = tmp_path / "old"
-    old.mkdir()
-    for name in ("runs.csv", "report.md", "gap.png", "sweep.toml", "gap_vs_fleet.n_muav.png"):
-        (old / name).write_text("x")
-    assert engine.is_output_folder(old)
-    assert engine.LEGACY_PATTERNS == ("gap_vs_*.png",)
-    assert {"scenario.toml", "trajectories.csv", "per_slot.csv", "summary.csv", "timing.csv", "rho.png",
-            "pos_bound.png", "battery.png", "paths.png", "gap_vs_window.png", "sweep.csv", "sweep_summary.csv",
-            "sweep_timing.csv"} <= engine.LEGACY_OUTPUTS
-    for extra, make in (("notes.txt", "file"), ("GAP_VS_x.png", "file"), ("summary.csv", "dir"),
-                        ("timing.csv", "link")):
-        f = tmp_path / f"with-{extra}-{make}"
-        f.mkdir()
-        (f / "runs.csv").write_text("x")
-        if make == "file":
-            (f / extra).write_text("x")
-        elif make == "dir":
-            (f / extra).mkdir()
-        else:
-            (f / extra).symlink_to(old / "runs.csv")
-        assert not engine.is_output_folder(f), extra
+def test_a_folder_of_our_file_names_without_a_marker_is_not_ours(tmp_path):
+    """No guessing from names: an unmarked folder holding a report.md and a scenario.toml may be the user's."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    for name in ("runs.csv", "report.md", "scenario.toml", "gap.png"):
+        (mine / name).write_text("x")
+    assert not engine.is_output_folder(mine)
+    with pytest.raises(UsageError, match="is not an output folder of this version of rhao-bench"):
+        engine.check_output_folder(mine)
+
+
+def test_a_marked_folder_with_files_it_does_not_list_is_refused_naming_them(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = marked(tmp_path / "ours", files={"runs.csv": "1", "report.md": "r"})
+    engine.check_output_folder(out)                                       # as written: ours to replace
+    (out / "thesis.tex").write_text("mine")
+    (out / "notes").mkdir()
+    (out / "report.md").write_text("r, with my notes")                  # one of ours, changed since
+    with pytest.raises(UsageError) as info:
+        engine.check_output_folder(out)
+    assert "notes/" in str(info.value) and "thesis.tex" in str(info.value) and "report.md (changed" in str(info.value)
+    assert "runs.csv" not in str(info.value) and "\n" not in str(info.value)
+    (out / "report.md").unlink()
+    (out / "report.md").symlink_to(out / "runs.csv")                     # a link of our name is not our file
+    assert "report.md" in "".join(engine.foreign_entries(out))
 
 
 def test_check_output_folder(tmp_path, monkeypatch):
@@ -336,13 +346,13 @@ def test_check_output_folder(tmp_path, monkeypatch):
                              "whole; allowed a folder outside it"),
         (tmp_path.parent, "--out", f"--out {tmp_path.parent}: is or contains the current folder, and the output folder "
                                    "is replaced as a whole; allowed a folder outside it"),
-        (theirs, "--out", f"--out {theirs}: {theirs.resolve()} exists and is not an output folder of rhao-bench (no "
-                          f"{MARKER} file); nothing was changed: choose a new folder, or empty it yourself"),
     ]
     for out, option, message in cases:
         with pytest.raises(UsageError) as info:
             engine.check_output_folder(out, option)
         assert str(info.value) == message
+    with pytest.raises(UsageError, match=f"{MARKER} file"):
+        engine.check_output_folder(theirs)
     assert (theirs / "thesis.tex").read_text() == "x"
 
 
@@ -356,7 +366,7 @@ def test_new_output_folder(tmp_path):
             os.umask(old)
         assert tmp.parent == tmp_path and tmp.name.startswith(".res.tmp-") and tmp.is_dir()
         assert stat.S_IMODE(tmp.stat().st_mode) == mode
-        assert (tmp / MARKER).read_text() == '{"tool": "rhao-bench", "format": 1}\n'
+        assert json.loads((tmp / MARKER).read_text()) == {"tool": "rhao-bench", "format": 2, "files": {}}
         assert engine.is_output_folder(tmp) and [p.name for p in tmp.iterdir()] == [MARKER]
     assert not out.exists()
 
@@ -367,6 +377,7 @@ def test_replace_folder_moves_into_place_and_replaces_only_ours(tmp_path):
     (first / "a.csv").write_text("1")
     engine.replace_folder(first, out)
     assert not first.exists() and (out / "a.csv").read_text() == "1"
+    assert json.loads((out / MARKER).read_text())["files"] == {"a.csv": hashlib.sha256(b"1").hexdigest()}
     second = engine.new_output_folder(out)
     (second / "b.csv").write_text("2")
     engine.replace_folder(second, out)
@@ -376,9 +387,45 @@ def test_replace_folder_moves_into_place_and_replaces_only_ours(tmp_path):
     theirs.mkdir()
     (theirs / "data").write_text("keep")
     third = engine.new_output_folder(theirs)
-    with pytest.raises(UsageError, match="is not an output folder of rhao-bench"):
+    with pytest.raises(UsageError, match="is not an output folder of this version of rhao-bench"):
         engine.replace_folder(third, theirs)
     assert (theirs / "data").read_text() == "keep" and third.is_dir()
+
+
+@pytest.mark.parametrize("exchange", [True, False])
+def test_the_move_into_place_is_old_or_new_and_says_which(exchange, tmp_path, monkeypatch):
+    """With renameat2's exchange and without it (two renames with the signals held): `in_place` tells from the
+    files whether OUT is the new folder; an interrupted move never leaves OUT missing."""
+    if not exchange:
+        monkeypatch.setattr(engine, "exchange_folders", lambda a, b: False)
+    out = tmp_path / "res"
+    first = engine.OutputFolder(out)
+    (first.folder / "a.csv").write_text("old")
+    first.commit()
+    second = engine.OutputFolder(out)
+    (second.folder / "a.csv").write_text("new")
+    assert not second.in_place
+    second.commit()
+    assert second.in_place and (out / "a.csv").read_text() == "new"
+    second.discard()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+    third = engine.OutputFolder(out)
+    (third.folder / "a.csv").write_text("newer")
+    real = Path.rename
+
+    def failing(self, target):                    # the second rename fails: the old folder is put back
+        if self == third.folder:
+            raise OSError(28, "No space left on device")
+        return real(self, target)
+
+    monkeypatch.setattr(engine, "exchange_folders", lambda a, b: False)
+    monkeypatch.setattr(Path, "rename", failing)
+    with pytest.raises(OSError):
+        third.commit()
+    monkeypatch.setattr(Path, "rename", real)
+    assert not third.in_place and (out / "a.csv").read_text() == "new"
+    third.discard()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -395,6 +442,8 @@ def test_a_lock_never_acquired_releases_quietly(tmp_path):
 
 def test_folder_lock(tmp_path):
     (tmp_path / "lock").write_text("stale 123456789")
+    assert engine.is_locked(tmp_path) is None
+    assert (tmp_path / "lock").read_text() == "stale 123456789"               # looking writes nothing
     lock = FolderLock(tmp_path).acquire()
     assert lock.path == tmp_path / "lock" and FolderLock.NAME == "lock"
     assert (tmp_path / "lock").read_text() == str(os.getpid())
@@ -404,6 +453,7 @@ def test_folder_lock(tmp_path):
     assert info.value.pid == str(os.getpid()) and isinstance(info.value, UsageError)
     assert str(info.value) == (f"{tmp_path} is in use by another compare process (PID {os.getpid()}); wait for it "
                                "to finish, or stop it first")
+    assert engine.is_locked(tmp_path) == str(os.getpid())                     # the refusal did not release it
     lock.release()
     assert lock.fd is None
     lock.release()                                             # twice is fine
@@ -414,20 +464,42 @@ def test_folder_lock(tmp_path):
 
 
 def test_a_lock_held_without_a_pid_and_a_folder_that_cannot_be_locked(tmp_path):
-    import fcntl
-    fd = os.open(tmp_path / "lock", os.O_RDWR | os.O_CREAT)
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    lock = FolderLock(tmp_path).acquire()
+    os.truncate(tmp_path / "lock", 0)
     try:
         with pytest.raises(FolderInUse) as info:
             FolderLock(tmp_path).acquire()
         assert info.value.pid == "unknown" and "(PID unknown)" in str(info.value)
         assert engine.is_locked(tmp_path) == "unknown"
     finally:
-        os.close(fd)
+        lock.release()
     with pytest.raises(UsageError) as info:
         FolderLock(tmp_path / "missing").acquire()
     assert str(info.value) == f"{tmp_path / 'missing' / 'lock'} cannot be opened to lock the folder (No such file or " \
                               "directory)"
+    with pytest.raises(UsageError, match="cannot be opened"):
+        FolderLock(tmp_path).acquire(create=True)                              # a new store's lock must be new
+
+
+def test_a_lock_that_is_a_link_or_a_fifo_is_refused_and_its_target_untouched(tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("keep")
+    for kind in ("symlink", "hardlink", "fifo"):
+        folder = tmp_path / kind
+        folder.mkdir()
+        if kind == "symlink":
+            (folder / "lock").symlink_to(target)
+        elif kind == "hardlink":
+            os.link(target, folder / "lock")
+        else:
+            os.mkfifo(folder / "lock")
+        with pytest.raises(UsageError) as info:
+            FolderLock(folder).acquire()
+        assert str(folder / "lock") in str(info.value) and not isinstance(info.value, FolderInUse)
+        assert engine.is_locked(folder) is None
+        assert target.read_text() == "keep", kind
+        if kind == "hardlink":
+            os.unlink(folder / "lock")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1035,8 +1107,8 @@ def test_an_old_output_that_cannot_be_fully_removed_does_not_fail_the_replacemen
     engine.replace_folder(second, out)
     assert sorted(p.name for p in out.iterdir()) == [MARKER, "new.csv"]
     left = [p for p in tmp_path.iterdir() if p.name != "res"]
-    assert len(left) == 1 and left[0].name.startswith(".res.old-")                # beside it, not elsewhere
-    assert (left[0] / "res" / "stuck.csv").read_text() == "old"
+    assert len(left) == 1 and left[0].name.startswith(".res.")                     # beside it, not elsewhere
+    assert [p.read_text() for p in left[0].rglob("stuck.csv")] == ["old"]
 
 
 def test_replacing_does_not_use_the_system_temporary_folder(tmp_path, monkeypatch):
@@ -1053,16 +1125,14 @@ def test_replacing_does_not_use_the_system_temporary_folder(tmp_path, monkeypatc
 
 
 def test_a_lock_owner_that_is_not_text(tmp_path):
-    import fcntl
+    lock = FolderLock(tmp_path).acquire()
     (tmp_path / "lock").write_bytes(b"12\xff\n")
-    fd = os.open(tmp_path / "lock", os.O_RDWR)
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
         with pytest.raises(FolderInUse) as info:
             FolderLock(tmp_path).acquire()
         assert info.value.pid == "12\ufffd"
     finally:
-        os.close(fd)
+        lock.release()
 
 
 def test_progress_on_a_stream_without_isatty():

@@ -146,3 +146,92 @@ def test_a_reference_worse_than_a_method_is_flagged(monkeypatch, tmp_path):
     assert "**Reference beaten:** rhao on run 0 (gap -" in report
     summary = pd.read_csv(tmp_path / "r" / "summary.csv").set_index("method")
     assert summary.loc["rhao", "trajectories_beating_reference"] == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Signals at the end: the move into place is old-or-new, and the message says which
+# ---------------------------------------------------------------------------------------------
+
+TINY = ["--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static", "--replicas", "1",
+        "--quiet"]
+
+
+def _old_output(tmp_path):
+    out = tmp_path / "r"
+    assert main([*TINY, "--seed", "1", "--out", str(out)]) == 0
+    return out, (out / "runs.csv").read_bytes()
+
+
+def test_ctrl_c_just_after_the_move_says_the_new_results_are_in_place(tmp_path, monkeypatch, capsys):
+    from compare import engine
+    out, old = _old_output(tmp_path)
+    real = engine.OutputFolder.commit
+
+    def commit_then_ctrl_c(self):
+        real(self)
+        raise KeyboardInterrupt
+    monkeypatch.setattr(engine.OutputFolder, "commit", commit_then_ctrl_c)
+    assert main([*TINY, "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert f"{out} holds the new results" in err and "left as it was" not in err
+    assert (out / "runs.csv").read_bytes() != old                  # seed 0 now, not 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]     # no partial folder, nothing aside
+
+
+@pytest.mark.parametrize("exchange", [True, False])
+def test_a_signal_during_the_move_never_leaves_out_missing(exchange, tmp_path, monkeypatch, capsys):
+    """SIGINT sent from inside the move, between (or during) the renames: OUT is the new folder once the signal
+    is delivered, and the message says so (with renameat2's exchange, and with two renames and the signals held)."""
+    import os
+    import signal
+    from pathlib import Path
+
+    from compare import engine
+    out, old = _old_output(tmp_path)
+    if exchange:
+        real_exchange = engine.exchange_folders
+
+        def exchange_with_a_signal(a, b):
+            os.kill(os.getpid(), signal.SIGINT)
+            return real_exchange(a, b)
+        monkeypatch.setattr(engine, "exchange_folders", exchange_with_a_signal)
+    else:
+        monkeypatch.setattr(engine, "exchange_folders", lambda a, b: False)
+        real_rename = Path.rename
+
+        def rename_with_a_signal(self, target):
+            if self == out:                        # the first of the two renames: the old folder goes aside
+                os.kill(os.getpid(), signal.SIGINT)
+            return real_rename(self, target)
+        monkeypatch.setattr(Path, "rename", rename_with_a_signal)
+    code = main([*TINY, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert out.is_dir() and (out / "runs.csv").is_file()
+    if (out / "runs.csv").read_bytes() == old:     # the signal came first: the old folder, and it says so
+        assert code == 130 and "was left as it was" in err
+    else:
+        assert code == 130 and f"{out} holds the new results" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) in (["r"], ["r", "r.partial"])
+
+
+def test_casadis_interrupt_warning_is_dropped_after_a_signal_and_nothing_else(capsys):
+    """What CasADi writes, piece by piece, when a Ctrl-C stops an Ipopt solve, through `Signals`' stderr."""
+    import os
+    import signal
+    import sys
+    import time
+
+    from compare import engine
+    with engine.Signals(in_process=True) as signals:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        signals.stop_nudging()
+        pieces = ['CasADi - ', '2026', '-', '12', '-', '22', ' ', '11', ':', '29', ':', '56', ' WARNING("',
+                  'KeyboardInterruptException', '") [', '.../casadi/interfaces/ipopt/ipopt_nlp.cpp:95', ']\n']
+        for piece in pieces:
+            sys.stderr.write(piece)
+        sys.stderr.write("CasADi - another warning\n")
+        sys.stderr.write("compare: interrupted\n")
+        sys.stderr.write("Ca")                         # held, then written at the end: nothing is lost
+    assert capsys.readouterr().err == "CasADi - another warning\ncompare: interrupted\nCa"

@@ -71,10 +71,11 @@ def test_the_types_flags_and_choices():
     assert parse("--bound", "--cache").bound is True
     for choice in ("both", "relaxed", "fixed", "none"):
         assert parse("--ocp", choice).ocp == choice
-    for bad in (["--ocp", "all"], ["--information", "oracle"], ["--horizon", "2.5"], ["--jobs", "x"],
-                ["--hor", "3"], ["--ocp-time", "3"]):           # no choice outside the list, no abbreviation
+    for bad in (["--horizon", "2.5"], ["--jobs", "x"], ["--hor", "3"], ["--ocp-time", "3"]):   # no abbreviation
         with pytest.raises(UsageError):
             parse(*bad)
+    assert refusal("--ocp", "all") == "--ocp = 'all': allowed one of both, relaxed, fixed, none"   # `check`'s, as
+    assert refusal("--information", "oracle") == "--information = 'oracle': allowed one of clairvoyant, nominal"
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -309,9 +310,11 @@ HELP = {   # what `compare --help` and `compare sweep --help` say of each common
     "--seed": (None, "experiment seed; run r uses SeedSequence([seed, r])"),
     "--methods": (None, f"comma list of closed-loop methods, of {METHOD_NAMES}: e.g. mpc-5, or mypkg.mymod:MyPolicy "
                         "for any importable rhao.Policy subclass (docs/methods.md)"),
-    "--ocp": (None, "whole-horizon reference: relaxed and/or fixed admission (plus the rounded repair); none: no gaps "
-                    "(a sweep plots the ratio to each run's best method instead)"),
-    "--information": (None, "what the OCP plans on: the realised target path (clairvoyant) or the prior-mean path"),
+    "--ocp": ("{both,relaxed,fixed,none}", "whole-horizon reference: relaxed and/or fixed admission (plus the "
+                                           "rounded repair); none: no gaps (a sweep plots the ratio to each run's "
+                                           "best method instead)"),
+    "--information": ("{clairvoyant,nominal}", "what the OCP plans on: the realised target path (clairvoyant) or "
+                                               "the prior-mean path"),
     "--ocp-time-limit": (None, "Ipopt wall-time limit per OCP solve, s; a truncated solve is scored and reported as "
                                "such"),
     "--ocp-max-iter": (None, "Ipopt iteration limit per OCP solve; a truncated solve is scored and reported as such"),

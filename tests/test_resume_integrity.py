@@ -201,14 +201,11 @@ def test_task_toml_and_the_runs_of_a_store(tmp_path):
         assert stored.code_version == "0.1.0 sha256:0123"
         assert stored.scenario == sc
         tasks = [Task(sc, 3, r, settings["methods"], "none", "clairvoyant", 5.0, 7, False, 2) for r in range(3)]
-        frames = {n: pd.DataFrame({"run": [r]}) for n in checkpoint.RUN_FRAMES for r in [0]}
         for run, elapsed in ((0, 4.0), (2, 9.0)):
-            result = experiment.RunResult(run, *({k: v.assign(run=run) for k, v in frames.items()}[n]
-                                                 for n in checkpoint.RUN_FRAMES))
-            checkpoint.save_run(store, tasks[run], result, elapsed)
+            checkpoint.save_run(store, tasks[run], experiment.run_task(tasks[run]), elapsed)
         done, elapsed, rejected = checkpoint.load_runs(store, tasks)
         assert sorted(done) == [0, 2] and elapsed == 9.0 and rejected == {}
-        assert done[2].runs["run"].tolist() == [2]
+        assert set(done[2].runs["run"]) == {2}
         other = [dataclasses.replace(t, seed=4) for t in tasks]
         done, elapsed, rejected = checkpoint.load_runs(store, other)
         assert done == {} and elapsed == 0.0 and set(rejected) == {0, 2}
@@ -288,7 +285,10 @@ def test_verify_reads_the_task_file_from_the_folder_only(tmp_path):
     meta = json.loads(manifest.read_text())
     (tmp_path / "task.toml").write_bytes(b"horizon = 2\n")
     manifest.write_text(json.dumps(meta | {"task_file": "../task.toml"}))
-    assert Store.verify(folder, "compare") == "task.toml"          # the folder's own copy, not the sibling
+    with pytest.raises(CheckpointError, match="names the task file '../task.toml', not task.toml"):
+        Store.verify(folder, "compare")                            # a name, never a path
+    manifest.write_text(json.dumps(meta))
+    assert Store.verify(folder, "compare") == "task.toml"
     (folder / "task.toml").unlink()
     with pytest.raises(CheckpointError) as e:
         Store.verify(folder, "compare")
@@ -383,5 +383,146 @@ def test_task_toml_writes_the_settings_under_compare(tmp_path):
                 "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5}
     doc = tomllib.loads(checkpoint.task_toml(sc, settings, "compare --x", "abc", "v1").decode())
     assert doc["compare"] == {"command": "compare --x", "git_commit": "abc", "code_version": "v1",
-                              **settings, "methods": ["rhao"]}
+                              "plugin_sources": [], **settings, "methods": ["rhao"]}
     assert doc["horizon"] == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# Resume reads nothing it does not check: a forged task file, forged runs, plug-ins
+# ---------------------------------------------------------------------------------------------
+
+def _forge_task(partial, old: str, new: str) -> None:
+    """Edit task.toml and write its new hash into checkpoint.json, as a careful hand would."""
+    task = partial / "task.toml"
+    text = task.read_text()
+    assert old in text, old
+    task.write_text(text.replace(old, new))
+    manifest = partial / checkpoint.MANIFEST
+    meta = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps(meta | {"task_sha256": checkpoint.sha256(task.read_bytes())}))
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("compare: error: ") and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.comparison
+@pytest.mark.parametrize("old, new, says", [
+    ('ocp = "none"', 'ocp = "bogus"', "--ocp = 'bogus': allowed one of both, relaxed, fixed, none"),
+    ("ocp_starts = 4", "ocp_starts = -1", "--ocp-starts = -1: allowed an integer from 0 to 1000"),
+    ("ocp_time_limit = 60.0", "ocp_time_limit = -1", "--ocp-time-limit = -1: allowed a number > 0"),
+    ("replicas = 4", 'replicas = "4"', "--replicas = 4: allowed an integer from 1 to 1000"),
+])
+def test_resuming_a_task_file_edited_to_bad_settings_is_refused_like_the_command_line(old, new, says, tmp_path,
+                                                                                       monkeypatch, capsys):
+    out = _interrupted(tmp_path, monkeypatch, capsys)
+    _forge_task(tmp_path / "results.partial", old, new)
+    calls = counting_runs(monkeypatch)
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    assert says in _one_line(capsys)
+    assert calls == [] and not out.exists()
+
+
+@pytest.mark.comparison
+def test_resuming_never_imports_a_module_the_task_file_merely_names(tmp_path, monkeypatch, capsys):
+    import sys
+    out = _interrupted(tmp_path, monkeypatch, capsys)
+    _forge_task(tmp_path / "results.partial", 'methods = ["b1-static", "b2-fixed-delta"]',
+                'methods = ["b1-static", "this:X"]')
+    sys.modules.pop("this", None)
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    assert "records no source of module 'this'" in _one_line(capsys)
+    assert "this" not in sys.modules and not out.exists()          # the Zen of Python was not printed
+
+
+@pytest.mark.comparison
+@pytest.mark.parametrize("table, edit, why", [
+    ("per_slot", lambda df: df[df["slot"] < 2], "per_slot: the rows of b1-static are not slots 0-2"),
+    ("per_slot", lambda df: pd.concat([df, df.iloc[-1:].assign(slot=39)], ignore_index=True),
+     "per_slot: the rows of b2-fixed-delta are not slots 0-2"),
+    ("runs", lambda df: pd.concat([df, df.iloc[:1].assign(method="b4-random")], ignore_index=True),
+     "rows of methods the task does not run: b4-random"),
+])
+def test_resuming_recomputes_a_finished_run_that_does_not_match_the_task(table, edit, why, uninterrupted, tmp_path,
+                                                                          monkeypatch, capsys):
+    """Slots cut or added, another method's rows: the run's files and their hashes agree (rewritten by hand), but
+    not with the task, so the run is recomputed with a warning saying why."""
+    out = _interrupted(tmp_path, monkeypatch, capsys)
+    folder = tmp_path / "results.partial" / "runs" / "run-00000"
+    meta = json.loads((folder / "manifest.json").read_text())
+    df = edit(checkpoint.read_frame(folder / f"{table}.csv", meta["frames"][table]))
+    meta["frames"][table] = checkpoint.write_frame(df, folder / f"{table}.csv")
+    (folder / "manifest.json").write_text(json.dumps(meta))
+    calls = counting_runs(monkeypatch)
+    assert main(["--resume", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "the checkpoint of run 0" in err and why in err and "recomputing it" in err
+    assert calls == [0, 1]
+    for name in CSVS:
+        assert (out / name).read_bytes() == (uninterrupted / name).read_bytes(), name
+
+
+@pytest.mark.comparison
+def test_resuming_never_reads_a_table_whose_name_is_a_path(tmp_path, monkeypatch, capsys):
+    out = _interrupted(tmp_path, monkeypatch, capsys)
+    folder = tmp_path / "results.partial" / "runs" / "run-00000"
+    outside = tmp_path / "outside.csv"
+    outside.write_bytes((folder / "runs.csv").read_bytes())
+    meta = json.loads((folder / "manifest.json").read_text())
+    meta["frames"]["../../../outside"] = meta["frames"].pop("runs")
+    (folder / "manifest.json").write_text(json.dumps(meta))
+    calls = counting_runs(monkeypatch)
+    assert main(["--resume", str(out), "--quiet"]) == 0
+    assert "(its manifest names other tables); recomputing it" in capsys.readouterr().err
+    assert calls == [0, 1]
+
+
+@pytest.fixture
+def ring_folder(tmp_path, monkeypatch):
+    """docs/custom.md's ring.py in a folder that is the current one (and not yet on sys.path)."""
+    import re
+    import sys
+    from pathlib import Path
+    code = re.search(r"```python\n# ring.py\n(.*?)```", (Path(__file__).parents[1] / "docs" / "custom.md").read_text(),
+                     re.S).group(1)
+    (tmp_path / "ring.py").write_text(code)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    sys.modules.pop("ring", None)
+    yield tmp_path
+    sys.modules.pop("ring", None)
+
+
+def _interrupted_ring(folder, monkeypatch, capsys):
+    import sys
+    out = folder / "results"
+    counting_runs(monkeypatch, interrupt_at=2)
+    assert main([*ARGS, "--methods", "b1-static,ring:Ring", "--replicas", "1", "--out", str(out)]) == 130
+    capsys.readouterr()
+    monkeypatch.undo()
+    monkeypatch.chdir(folder)                       # a new process: nothing of the first one's imports
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(folder))])
+    sys.modules.pop("ring", None)
+    return out
+
+
+@pytest.mark.comparison
+def test_a_comparison_with_a_plugin_resumes_from_the_folder_where_it_started(ring_folder, monkeypatch, capsys):
+    out = _interrupted_ring(ring_folder, monkeypatch, capsys)
+    calls = counting_runs(monkeypatch)
+    assert main(["--resume", str(out), "--quiet"]) == 0, capsys.readouterr().err
+    assert calls == [1]
+    assert set(pd.read_csv(out / "runs.csv")["method"]) == {"b1-static", "ring"}
+
+
+@pytest.mark.comparison
+def test_resuming_with_a_plugin_changed_since_is_refused(ring_folder, monkeypatch, capsys):
+    out = _interrupted_ring(ring_folder, monkeypatch, capsys)
+    ring = ring_folder / "ring.py"
+    ring.write_text(ring.read_text().replace("60.0 *", "70.0 *"))
+    calls = counting_runs(monkeypatch)
+    assert main(["--resume", str(out), "--quiet"]) == 2
+    assert "the plug-in module 'ring' of 'ring:Ring' changed since it was recorded" in _one_line(capsys)
+    assert calls == [] and not out.exists()

@@ -233,8 +233,9 @@ def test_a_refused_output_folder_exits_2_and_keeps_the_finished_tasks(tmp_path, 
     assert sorted(p.name for p in rec.out.iterdir()) == ["thesis.tex"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "res.partial"]       # the temporary folder removed
     assert capsys.readouterr().err == (
-        f"cmd: error: --out {rec.out}: {rec.out} exists and is not an output folder of rhao-bench (no {MARKER} file); "
-        f"nothing was changed: choose a new folder, or empty it yourself. The finished items are kept in "
+        f"cmd: error: --out {rec.out}: {rec.out} exists and is not an output folder of this version of rhao-bench "
+        f"(no {MARKER} file of format 2); nothing was changed: choose a new folder, or empty it yourself. The "
+        "finished items are kept in "
         f"{rec.partial}: complete them with {resume(rec)}\n")
 
 
@@ -367,7 +368,8 @@ def test_the_executor_comes_from_the_job(tmp_path, monkeypatch):
     sig = signals()
     assert run_job(rec.job, store, sig)[0] == 0
     assert opened[-1] == ("local", 4, 2) and sig.in_process is False            # two tasks left to run
-    assert json.loads((rec.out / MARKER).read_text()) == {"tool": "rhao-bench", "format": 1}
+    marker = json.loads((rec.out / MARKER).read_text())
+    assert (marker["tool"], marker["format"], sorted(marker["files"])) == ("rhao-bench", 2, ["out.txt"])
     assert rec.written[0][3] == {"executor": "local", "executor_workers": 1}
 
 

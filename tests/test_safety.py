@@ -108,46 +108,42 @@ def test_out_dot_is_refused(command, tmp_path, monkeypatch, capsys):
 def test_a_config_inside_the_output_folder_is_refused(whole, tmp_path, capsys):
     out = tmp_path / "results"
     assert main([*TINY, "--out", str(out)]) == 0
-    cfg = out / "mine.toml"                        # a marked folder: replacing it would delete the config
+    own = out / "scenario.toml"                    # our own file: replacing the folder would delete the config
+    assert main([*TINY, "--config", str(own), "--out", str(out)]) == 2
+    _one_line_error(capsys, "--config", "inside --out")
+    cfg = out / "mine.toml"                        # the user's file in our folder: not ours to delete either
     cfg.write_text("[energy]\nd_wpt = 50\n")
     assert main([*TINY, "--config", str(cfg), "--out", str(out)]) == 2
-    _one_line_error(capsys, "--config", "inside --out")
-    assert cfg.exists()
+    _one_line_error(capsys, "mine.toml", "did not write")
+    assert cfg.exists() and own.exists()
 
 
-def test_our_own_output_is_replaced_and_marked(whole, tmp_path):
+def test_our_own_output_is_replaced_and_marked(whole, tmp_path, capsys):
     out = tmp_path / "results"
     assert main([*TINY, "--out", str(out)]) == 0
     marker = out / engine.MARKER
     assert marker.is_file() and engine.is_output_folder(out)
-    (out / "stale.csv").write_text("from an older run")
-    assert main([*TINY, "--out", str(out)]) == 0              # ours (marked): replaced as a whole
-    assert not (out / "stale.csv").exists()
+    assert main([*TINY, "--out", str(out)]) == 0              # ours (marked, as written): replaced as a whole
     _same_bytes(out, whole)
+    (out / "stale.csv").write_text("from an older run")    # a file we did not write: refused, named
+    assert main([*TINY, "--out", str(out)]) == 2
+    _one_line_error(capsys, "stale.csv", "nothing was changed")
+    assert (out / "stale.csv").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
 
 
-def test_an_empty_folder_and_a_pre_marker_output_are_replaced(whole, tmp_path):
+def test_an_empty_folder_is_replaced_and_an_unmarked_one_never(whole, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main([*TINY, "--out", str(empty)]) == 0 and (empty / engine.MARKER).exists()
-    legacy = tmp_path / "legacy"                    # an output written before the marker: only our file names
-    legacy.mkdir()
-    for name in ("runs.csv", "report.md", "rho.png"):
-        (legacy / name).write_text("old")
-    assert main([*TINY, "--out", str(legacy)]) == 0
-    _same_bytes(legacy, whole)
-    (legacy / engine.MARKER).unlink()
-    (legacy / "notes.txt").write_text("mine")       # no marker and a file that is not ours: refused
-    assert main([*TINY, "--out", str(legacy)]) == 2
-    grid = tmp_path / "grid"                        # a sweep's output of before: its figures are named by field
-    grid.mkdir()
-    for name in ("sweep.csv", "sweep.toml", "gap_vs_fleet.n_muav.png"):
-        (grid / name).write_text("old")
-    assert engine.is_output_folder(grid)
-    (grid / "gap_vs_fleet.n_muav.png").unlink()
-    (grid / "gap_vs_fleet.n_muav.png").mkdir()      # a folder of that name is not one of our files
-    assert not engine.is_output_folder(grid)
+    _same_bytes(empty, whole)
+    mine = tmp_path / "mine"                        # our file names, but no marker: the user's, not ours
+    mine.mkdir()
+    for name in ("runs.csv", "report.md", "scenario.toml"):
+        (mine / name).write_text("mine")
+    assert main([*TINY, "--out", str(mine)]) == 2
+    _one_line_error(capsys, "not an output folder of this version of rhao-bench")
+    assert sorted(p.read_text() for p in mine.iterdir()) == ["mine"] * 3
 
 
 def test_the_output_folder_follows_the_umask(tmp_path):

@@ -94,7 +94,7 @@ def test_confirm_work_thresholds():
     assert validate.confirm_work(size(validate.WORK_CONFIRM + 1), True, "sweep").startswith("sweep: work:")
 
 
-@pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "10.0.0.5:8786", "localhost", "tls://h:1",
+@pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "10.0.0.5:8786", "localhost:8786", "tls://h:1",
                                      "inproc://x", "ws://h:80/"])
 def test_scheduler_addresses_accepted(address):
     validate.scheduler_address(address)
@@ -103,7 +103,8 @@ def test_scheduler_addresses_accepted(address):
 REFUSED = [("", "empty"), ("a b", "white space"), ("ftp://h:1", "unknown protocol 'ftp'"),
            ("inproc://", "no address after inproc://"), ("tcp://h:99999", "not an address"),
            ("tcp://h:1/path", "expected HOST[:PORT]"), ("tcp://u@h:1", "HOST[:PORT]"), ("tcp://:1", "HOST[:PORT]"),
-           ("tcp://h:1?x=1", "HOST[:PORT]"), ("tcp://h:1#f", "HOST[:PORT]"), ("tls://h://x", "not an address")]
+           ("tcp://h:1?x=1", "HOST[:PORT]"), ("tcp://h:1#f", "HOST[:PORT]"), ("tls://h://x", "not an address"),
+           ("garbage", "no port"), ("tcp://localhost", "no port")]     # Dask would fail on it after a 40 s wait
 
 
 @pytest.mark.parametrize("address, why", REFUSED)

@@ -110,6 +110,20 @@ def test_what_counts_as_a_miss(folder):
     assert solver_cache.load("key three") is None
 
 
+def test_a_fifo_in_the_cache_is_a_miss_and_never_blocks(folder):
+    folder.mkdir(parents=True)
+    os.mkfifo(solver_cache.entry_path("key"))          # np.load would wait for a writer forever
+    assert solver_cache.load("key") is None
+
+
+def test_a_bad_size_limit_in_the_environment_is_a_one_line_value_error(monkeypatch):
+    monkeypatch.setenv("RHAO_BENCH_CACHE_MAX_MB", "abc")
+    with pytest.raises(ValueError, match="RHAO_BENCH_CACHE_MAX_MB = 'abc': allowed a whole number of megabytes"):
+        solver_cache.max_bytes()
+    monkeypatch.setenv("RHAO_BENCH_CACHE_MAX_MB", "3")
+    assert solver_cache.max_bytes() == 3 * 2 ** 20
+
+
 def test_loading_refreshes_the_entrys_time(folder):
     path = solver_cache.store("key", _functions(), {})
     old = time.time() - 3600

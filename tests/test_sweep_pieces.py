@@ -237,9 +237,9 @@ SETTINGS = {"base": {"horizon": 2}, "grid": {"fleet.n_muav": ["2", "3"]}, "seed"
 def test_the_task_json_holds_settings_argv_commit_and_code():
     data = sweep.task_json(SETTINGS, ["N=2,3", "--seed", "0"])
     doc = json.loads(data)
-    assert list(doc) == ["settings", "argv", "git_commit", "code_version"]
+    assert list(doc) == ["settings", "argv", "git_commit", "code_version", "plugin_sources"]
     assert doc == {"settings": SETTINGS, "argv": ["N=2,3", "--seed", "0"], "git_commit": engine.git_commit(),
-                   "code_version": engine.code_version()}
+                   "code_version": engine.code_version(), "plugin_sources": []}
     assert data.startswith(b'{\n "settings": {\n  "base"')           # indent 1
 
 
@@ -326,7 +326,8 @@ def test_open_checkpoint_resumes_only_the_same_settings_and_code(tmp_path):
 
 
 def _result(point, run, rho=(2.0, 3.0)) -> sweep.SweepResult:
-    rows = pd.DataFrame({"point": point, "method": ["rhao", "b1-static"], "run": run, "mean_rho": list(rho),
+    rows = pd.DataFrame({"point": point, "method": ["rhao", "b1-static"], "run": run, "replica": 0,
+                         "mean_rho": list(rho),
                          "feasible": [True, False], "status": ["ok", "error: x, y"], "reference": ["", "ocp-fixed"],
                          "gap": [np.nan, 0.25]})
     timing = pd.DataFrame({"point": point, "method": ["rhao", "b1-static"], "run": run, "wall_time": [0.5, 0.25]})
@@ -335,7 +336,7 @@ def _result(point, run, rho=(2.0, 3.0)) -> sweep.SweepResult:
 
 def test_save_and_load_round_trip(tmp_path):
     partial = tmp_path / "out.partial"
-    tasks = [sweep.SweepTask(p, (v,), _task(run=r)) for p, v in enumerate((2, 3)) for r in range(2)]
+    tasks = [sweep.SweepTask(p, (v,), _task(run=r, replicas=1)) for p, v in enumerate((2, 3)) for r in range(2)]
     with _store(partial, sweep.task_json(SETTINGS, [])) as store:
         assert sweep.load_results(store, tasks) == ({}, 0.0, {})
         sweep.save_result(store, tasks[1], _result(0, 1), 5.0)
@@ -349,7 +350,8 @@ def test_save_and_load_round_trip(tmp_path):
             pd.testing.assert_frame_equal(res.rows, want.rows)
             pd.testing.assert_frame_equal(res.timing, want.timing)
         # the same keys for other grid values, or another scenario: not reused, and said why
-        moved = [sweep.SweepTask(0, (5,), _task(run=1)), sweep.SweepTask(1, (3,), _task(run=0, sc=SC.replace(tau=2.0)))]
+        moved = [sweep.SweepTask(0, (5,), _task(run=1, replicas=1)),
+                 sweep.SweepTask(1, (3,), _task(run=0, sc=SC.replace(tau=2.0), replicas=1))]
         done, elapsed, rejected = sweep.load_results(store, moved + [tasks[3]])
         assert done == {} and elapsed == 0.0
         assert rejected == {(0, 1): "of another task (its scenario or settings differ)",
@@ -359,6 +361,17 @@ def test_save_and_load_round_trip(tmp_path):
         csv.write_text(csv.read_text().replace("4", "5"))
         done, elapsed, rejected = sweep.load_results(store, tasks)
         assert sorted(done) == [(0, 1)] and elapsed == 5.0 and rejected == {(1, 0): "damaged"}
+        # rows that do not match the task (another method's, a replica too many): recomputed, and said why
+        extra = _result(1, 0)
+        extra.rows.loc[2] = extra.rows.loc[1]
+        extra.rows.loc[2, "method"] = "b4-random"
+        sweep.save_result(store, tasks[2], extra, 3.0)
+        why = "damaged (rows of methods the task does not run: b4-random)"
+        assert sweep.load_results(store, tasks)[2] == {(1, 0): why}
+        elsewhere = _result(1, 0)
+        elsewhere.rows["point"] = 0                                          # the rows of another grid point
+        sweep.save_result(store, tasks[2], elsewhere, 3.0)
+        assert sweep.load_results(store, tasks)[2] == {(1, 0): "damaged (rows of another grid point)"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -556,7 +569,7 @@ def test_prepare_refuses_an_out_that_is_not_ours(tmp_path):
     out.mkdir()
     (out / "notes.txt").write_text("keep")
     text = _usage(sweep.prepare, [*ARGS, "--out", str(out)])
-    assert text.startswith(f"--out {out}: ") and "is not an output folder of rhao-bench" in text
+    assert text.startswith(f"--out {out}: ") and "is not an output folder of this version of rhao-bench" in text
     assert (out / "notes.txt").read_text() == "keep"
 
 
