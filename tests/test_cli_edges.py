@@ -256,15 +256,19 @@ def test_ctrl_c_while_compare_starts_is_one_line(tmp_path):
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    # 130, or killed by SIGINT itself: Python ends so when the interrupt passed through code an extension ran
+    # with PyRun_String during its import (CasADi's), though our handler caught it; a shell shows 130 for both
+    assert proc.returncode in (130, -signal.SIGINT), err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "interrupted" in err, err
     assert not (tmp_path / "r").exists()
 
 
 def test_compare_config_of_an_output_scenario_reruns_that_experiment(tmp_path, capsys):
-    """seed, methods, ocp, bound, replicas ... come from the [experiment] table; an option given wins."""
+    """seed, methods, ocp, bound, replicas ... come from the [experiment] table (the defaults would run the OCP
+    and the bound); an option given wins."""
+    import pandas as pd
     first = tmp_path / "first"
-    argv = ["--horizon", "2", "--runs", "1", "--seed", "5", "--ocp", "fixed", "--ocp-starts", "0", "--no-bound",
+    argv = ["--horizon", "2", "--runs", "1", "--seed", "5", "--ocp", "none", "--no-bound",
             "--methods", "b1-static,b4-random", "--replicas", "2", "--quiet"]
     assert main([*argv, "--out", str(first)]) == 0
     again = tmp_path / "again"
@@ -273,8 +277,8 @@ def test_compare_config_of_an_output_scenario_reruns_that_experiment(tmp_path, c
         assert (again / name).read_bytes() == (first / name).read_bytes(), name
     other = tmp_path / "other"
     assert main(["--config", str(first / "scenario.toml"), "--seed", "6", "--quiet", "--out", str(other)]) == 0
-    runs = __import__("pandas").read_csv(other / "runs.csv")
-    assert set(runs["method"]) == {"b1-static", "b4-random", "ocp-fixed"} and set(runs["replica"]) == {0, 1}
+    runs = pd.read_csv(other / "runs.csv")
+    assert set(runs["method"]) == {"b1-static", "b4-random"} and set(runs["replica"]) == {0, 1}
     assert (other / "runs.csv").read_bytes() != (first / "runs.csv").read_bytes()     # another seed
     capsys.readouterr()
 

@@ -391,6 +391,23 @@ def test_task_toml_writes_the_settings_under_compare(tmp_path):
 # Resume reads nothing it does not check: a forged task file, forged runs, plug-ins
 # ---------------------------------------------------------------------------------------------
 
+@pytest.fixture(scope="module")
+def interrupted_once(tmp_path_factory):
+    """One interrupted comparison (run 0 checkpointed, run 1 not), copied by `_interrupted_copy` for each test."""
+    folder = tmp_path_factory.mktemp("interrupted")
+    with pytest.MonkeyPatch.context() as mp:
+        counting_runs(mp, interrupt_at=2)
+        assert main([*ARGS, "--out", str(folder / "results")]) == 130
+    return folder
+
+
+def _interrupted_copy(interrupted_once, tmp_path, capsys):
+    shutil.copytree(interrupted_once / "results.partial", tmp_path / "results.partial")
+    (tmp_path / "results.partial" / "lock").unlink()
+    capsys.readouterr()
+    return tmp_path / "results"
+
+
 def _forge_task(partial, old: str, new: str) -> None:
     """Edit task.toml and write its new hash into checkpoint.json, as a careful hand would."""
     task = partial / "task.toml"
@@ -415,9 +432,9 @@ def _one_line(capsys) -> str:
     ("ocp_time_limit = 60.0", "ocp_time_limit = -1", "--ocp-time-limit = -1: allowed a number > 0"),
     ("replicas = 4", 'replicas = "4"', "--replicas = 4: allowed an integer from 1 to 1000"),
 ])
-def test_resuming_a_task_file_edited_to_bad_settings_is_refused_like_the_command_line(old, new, says, tmp_path,
-                                                                                       monkeypatch, capsys):
-    out = _interrupted(tmp_path, monkeypatch, capsys)
+def test_resuming_a_task_file_edited_to_bad_settings_is_refused_like_the_command_line(old, new, says, interrupted_once,
+        tmp_path, monkeypatch, capsys):
+    out = _interrupted_copy(interrupted_once, tmp_path, capsys)
     _forge_task(tmp_path / "results.partial", old, new)
     calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 2
@@ -426,9 +443,9 @@ def test_resuming_a_task_file_edited_to_bad_settings_is_refused_like_the_command
 
 
 @pytest.mark.comparison
-def test_resuming_never_imports_a_module_the_task_file_merely_names(tmp_path, monkeypatch, capsys):
+def test_resuming_never_imports_a_module_the_task_file_merely_names(interrupted_once, tmp_path, monkeypatch, capsys):
     import sys
-    out = _interrupted(tmp_path, monkeypatch, capsys)
+    out = _interrupted_copy(interrupted_once, tmp_path, capsys)
     _forge_task(tmp_path / "results.partial", 'methods = ["b1-static", "b2-fixed-delta"]',
                 'methods = ["b1-static", "this:X"]')
     sys.modules.pop("this", None)
@@ -445,11 +462,11 @@ def test_resuming_never_imports_a_module_the_task_file_merely_names(tmp_path, mo
     ("runs", lambda df: pd.concat([df, df.iloc[:1].assign(method="b4-random")], ignore_index=True),
      "rows of methods the task does not run: b4-random"),
 ])
-def test_resuming_recomputes_a_finished_run_that_does_not_match_the_task(table, edit, why, uninterrupted, tmp_path,
-                                                                          monkeypatch, capsys):
+def test_resuming_recomputes_a_finished_run_that_does_not_match_the_task(table, edit, why, uninterrupted,
+        interrupted_once, tmp_path, monkeypatch, capsys):
     """Slots cut or added, another method's rows: the run's files and their hashes agree (rewritten by hand), but
     not with the task, so the run is recomputed with a warning saying why."""
-    out = _interrupted(tmp_path, monkeypatch, capsys)
+    out = _interrupted_copy(interrupted_once, tmp_path, capsys)
     folder = tmp_path / "results.partial" / "runs" / "run-00000"
     meta = json.loads((folder / "manifest.json").read_text())
     df = edit(checkpoint.read_frame(folder / f"{table}.csv", meta["frames"][table]))
@@ -465,8 +482,8 @@ def test_resuming_recomputes_a_finished_run_that_does_not_match_the_task(table, 
 
 
 @pytest.mark.comparison
-def test_resuming_never_reads_a_table_whose_name_is_a_path(tmp_path, monkeypatch, capsys):
-    out = _interrupted(tmp_path, monkeypatch, capsys)
+def test_resuming_never_reads_a_table_whose_name_is_a_path(interrupted_once, tmp_path, monkeypatch, capsys):
+    out = _interrupted_copy(interrupted_once, tmp_path, capsys)
     folder = tmp_path / "results.partial" / "runs" / "run-00000"
     outside = tmp_path / "outside.csv"
     outside.write_bytes((folder / "runs.csv").read_bytes())
