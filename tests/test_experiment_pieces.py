@@ -56,7 +56,7 @@ def test_the_constants():
 def test_task_defaults_and_pickling():
     t = Task(SC1, 3, 1, ("rhao",))
     assert (t.ocp, t.information, t.ocp_time_limit, t.ocp_max_iter, t.bound, t.ocp_starts, t.ocp_gap_tol,
-            t.cache) == ("both", "clairvoyant", 60.0, 300, True, DEFAULT_STARTS, 0.02, True)
+            t.cache) == ("both", "clairvoyant", 60.0, 3000, True, DEFAULT_STARTS, 0.02, True)
     assert pickle.loads(pickle.dumps(t)) == t
     with pytest.raises(dataclasses.FrozenInstanceError):
         t.run = 2
