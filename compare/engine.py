@@ -492,6 +492,20 @@ def _held(fd: int) -> bool:
 
 
 _LOCK_FLAGS = os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+# The open lock files of this process.  A lock belongs to its open file, which a forked process shares (a method's
+# process, a pool's worker): each child closes these at once, so that no child, alive or dying, holds a folder
+# that its parent has released (`os.register_at_fork`)
+_HELD: set[int] = set()
+
+
+def _forget_locks() -> None:
+    for fd in _HELD:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_forget_locks)
 
 
 def _owner(fd: int) -> str:
@@ -527,6 +541,7 @@ class FolderLock:
             os.close(fd)
             raise
         self.fd = fd
+        _HELD.add(fd)
         return self
 
     def _open(self, create: bool) -> int:
@@ -546,6 +561,7 @@ class FolderLock:
 
     def release(self) -> None:
         if self.fd is not None:
+            _HELD.discard(self.fd)
             os.close(self.fd)
             self.fd = None
 

@@ -137,7 +137,9 @@ class Plan:
         """The arrays as nested lists, and of the info what a comparison reads: status, iterations, wall time
         and each slot's SOCP failures (`from_record` restores them exactly)."""
         info = self.info
-        return {**{name: getattr(self, name).tolist() for name in self.ARRAYS}, "status": str(info.status),
+        # the shapes too: nested lists lose an empty axis (no CUAVs: cuav (T + 1, 0, 3) reads back as (T + 1, 0))
+        return {**{name: getattr(self, name).tolist() for name in self.ARRAYS},
+                "shapes": {name: list(getattr(self, name).shape) for name in self.ARRAYS}, "status": str(info.status),
                 "iterations": int(info.iterations), "wall_time": float(info.wall_time),
                 "socp_failures": [int(s.get("socp_failures", 0)) for s in info.slots]}
 
@@ -152,8 +154,12 @@ class Plan:
         if not (isinstance(status, str) and type(iterations) is int and iterations >= 0 and counts
                 and isinstance(wall, float | int) and 0 <= wall < np.inf):
             raise ValueError("the plan record's status, iterations, wall_time or socp_failures are malformed")
+        shapes = record.get("shapes")
+        if not (isinstance(shapes, dict) and set(shapes) == set(cls.ARRAYS) and all(
+                isinstance(v, list) and all(type(n) is int and n >= 0 for n in v) for v in shapes.values())):
+            raise ValueError("the plan record's shapes are malformed")
         try:
-            arrays = {name: np.array(record[name], dtype=float) for name in cls.ARRAYS}
+            arrays = {name: np.array(record[name], dtype=float).reshape(shapes[name]) for name in cls.ARRAYS}
             plan = cls(method, **arrays)
         except (TypeError, ValueError, IndexError, OverflowError) as exc:
             raise ValueError(f"the plan record's arrays are malformed ({' '.join(str(exc).split())[:100]})") from None

@@ -217,3 +217,34 @@ def test_a_plugin_module_that_calls_sys_exit_on_import_is_refused_in_one_line(tm
     assert main(["--methods", "b1-static,exits_on_import_for_test:X", "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "SystemExit" in err and "\n" not in err and not (tmp_path / "o").exists()
+
+
+def test_a_forked_process_holds_no_folder_lock(tmp_path):
+    """A method's process (and any other fork) closes the folder locks it inherits, so a folder its parent has
+    released is free at once, even while the child still runs."""
+    from compare.engine import FolderLock, is_locked
+
+    folder = tmp_path / "out.partial"
+    folder.mkdir()
+    lock = FolderLock(folder).acquire(create=True)
+    r, w = os.pipe()
+    ready_r, ready_w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                              # the child: says it runs, stays until told to end
+        try:
+            os.write(ready_w, b"r")
+            os.read(r, 1)
+        finally:
+            os._exit(0)
+    os.close(r)
+    os.close(ready_w)
+    try:
+        assert os.read(ready_r, 1) == b"r"                    # the child runs (its fork hooks have run)
+        lock.release()
+        assert is_locked(folder) is None
+        FolderLock(folder).acquire().release()                # and the folder can be locked again
+    finally:
+        os.write(w, b"x")
+        os.close(w)
+        os.close(ready_r)
+        os.waitpid(pid, 0)

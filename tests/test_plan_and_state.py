@@ -126,3 +126,22 @@ def test_replace_refuses_a_table_for_a_value_and_a_value_for_a_table():
         Scenario().replace(**{"tau.x": 1.0})
     with pytest.raises(ScenarioError, match=r"\[fleet\] table"):
         Scenario().replace(fleet=3)
+
+
+@pytest.mark.parametrize("n_cuav", [0, 2])
+def test_a_plan_record_gives_back_the_same_plan_even_without_cuavs(n_cuav):
+    """The JSON record a method's process sends (`Plan.to_record`) restores every array with its shape and value,
+    also the empty CUAV arrays of a fleet without CUAVs; a record whose shapes do not fit its arrays is refused."""
+    import json
+
+    sc = Scenario().replace(horizon=3, **{"fleet.n_cuav": n_cuav})
+    plan = static_plan(sc)
+    plan.muav[1:, 0, 0] += np.pi                                  # values that a decimal round trip would change
+    record = json.loads(json.dumps(plan.to_record()))
+    back = Plan.from_record(record, plan.method)
+    for name in Plan.ARRAYS:
+        assert getattr(back, name).shape == getattr(plan, name).shape
+        np.testing.assert_array_equal(getattr(back, name), getattr(plan, name))
+    record["shapes"]["muav"] = [4, 3, 2]
+    with pytest.raises(ValueError, match="malformed"):
+        Plan.from_record(record, plan.method)
