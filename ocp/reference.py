@@ -24,7 +24,8 @@ from .evaluate import evaluate
 from .plan import Plan, SolveInfo
 from .realisation import Realisation
 from .scenario import Scenario
-from .transcription import OCPOptions, OCPSolution, WholeHorizonOCP, admission_fractionality, target_path
+from .transcription import OCPOptions, admission_fractionality, target_path
+from .whole_horizon import OCPSolution, WholeHorizonOCP
 
 DEFAULT_STARTS = 4          # diverse formations in the base's multi-start (`solve_references`)
 
@@ -235,7 +236,7 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
             continue
         kept = _kept_start(start, truth, path, sc, method or f"ocp-{ocp.mode}", best.plan.info)
         # a solve may end up to 1e-6 relative above a start that meets the constraints only within
-        # tolerance (`WholeHorizonOCP._trust_region`); the start replaces it only if clearly better
+        # tolerance (`ocp.whole_horizon.trust_region`); the start replaces it only if clearly better
         kept_rank, best_rank = rank(kept), rank(best)
         if kept.feasible(ignore) and (best_rank[0] or kept_rank[1] < best_rank[1] * (1 - 1e-6)):
             best = kept

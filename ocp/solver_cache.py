@@ -53,7 +53,7 @@ MAX_BYTES = int(os.environ.get("RHAO_BENCH_CACHE_MAX_MB", "2000")) * 2 ** 20
 # `OCPOptions` fields that only set Ipopt or the solve loop, never the NLP's functions or bounds
 SOLVE_ONLY_OPTIONS = frozenset({"tol", "constr_viol_tol", "acceptable_constr_viol_tol", "max_iter", "max_wall_time",
                                 "trust_radius", "mu_init", "bound_push", "admission_snap", "jit", "print_level",
-                                "ipopt", "cache"})
+                                "linear_solver", "ipopt"})
 _ENTRY = re.compile(r"nlp-[0-9a-f]{64}\.npz")
 _TEMP_PREFIX = ".tmp-nlp-"
 _STALE_TEMP_S = 24 * 3600.0

@@ -3,7 +3,7 @@
 At slot t the controller solves (P) over the next L = min(W, T - t + 1) slots -- the window
 shrinks at the end of the mission, so ``mpc-T`` plans the whole remaining horizon and ``mpc-1`` is
 the exact one-slot problem -- with the same CasADi transcription as the whole-horizon reference
-(`ocp.transcription.WholeHorizonOCP`, built once per window length L, lazily, and re-solved with
+(`ocp.whole_horizon.WholeHorizonOCP`, built once per window length L, lazily, and re-solved with
 new parameters), applies the first slot and moves on, in the same closed loop as RHAO.
 
 What the window NLP is given (everything causal, from the `Observation`):
@@ -62,7 +62,8 @@ import numpy as np
 from ocp import Plan, evaluate, model
 from ocp.evaluate import InitialState, Metrics
 from ocp.scenario import Scenario
-from ocp.transcription import OCPOptions, WholeHorizonOCP, prior_mean_path
+from ocp.transcription import OCPOptions, prior_mean_path
+from ocp.whole_horizon import WholeHorizonOCP
 
 from .policy import RHAO, Decision, Observation, Policy, RHAOMonotone
 
@@ -76,10 +77,9 @@ def parse_window(name: str) -> int | None:
 
 
 def mpc_options(**changes) -> OCPOptions:
-    """The window NLP's settings: the initial state as parameters, the warm start's covariance scale,
-    a 200-iteration and 30 s cap per solve (a truncated solve falls back, see the module docstring)."""
-    return OCPOptions(**({"parametric_initial": True, "cov_scale": "warm-start", "max_iter": 200,
-                          "max_wall_time": 30.0} | changes))
+    """The window NLP's settings: the warm start's covariance scale, a 200-iteration and 30 s cap per solve
+    (a truncated solve falls back, see the module docstring)."""
+    return OCPOptions(**({"cov_scale": "warm-start", "max_iter": 200, "max_wall_time": 30.0} | changes))
 
 
 def prior_covariance(j_pred: np.ndarray, F: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -108,7 +108,7 @@ class MPC(Policy):
     window : int
         W >= 1.
     options : OCPOptions, optional
-        The window NLP's settings (default `mpc_options()`); must have ``parametric_initial``.
+        The window NLP's settings (default `mpc_options()`).
     """
 
     def __init__(self, sc: Scenario, window: int = 1, options: OCPOptions | None = None):
@@ -118,8 +118,6 @@ class MPC(Policy):
         self.window = int(window)
         self.name = f"mpc-{self.window}"
         self.options = mpc_options() if options is None else options
-        if not self.options.parametric_initial:
-            raise ValueError("mpc-W needs OCPOptions(parametric_initial=True)")
         self.rhao, self.rhao_mm = RHAO(sc), RHAOMonotone(sc)
         self._ocps: dict[int, WholeHorizonOCP] = {}
         self._F, self._Q, _ = model.dynamics(sc)

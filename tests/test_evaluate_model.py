@@ -19,7 +19,7 @@ from compare.experiment import BASELINES
 from ocp import CONSTRAINTS, Scenario, draw_realisation, evaluate, lower_bound, static_plan
 from ocp.evaluate import DEFAULT_TOL, START_TOL, InitialState
 from ocp.reference import pursuit_plan
-from ocp.transcription import WholeHorizonOCP
+from ocp.whole_horizon import WholeHorizonOCP
 from rhao.simulate import run
 
 ALTITUDE = ("Ha", "Hb")

@@ -10,7 +10,7 @@ import pytest
 import compare.experiment as experiment
 from compare.cli import main
 from ocp import Scenario, draw_realisation, evaluate, static_plan
-from ocp.transcription import WholeHorizonOCP
+from ocp.whole_horizon import WholeHorizonOCP
 from rhao import RHAO, RHAOSettings, simulate
 from rhao.baselines import B4Random
 from rhao.blocks import ClarabelTrajectorySOCP, delta_star

@@ -1,18 +1,19 @@
 """The OCP's globalisation on scripted iterates: the acceptance rule, the best-iterate record and the trust
-region's radius updates and stopping rules (`ocp.transcription`), with Ipopt replaced by a script."""
+region's radius updates and stopping rules (`ocp.whole_horizon`), with Ipopt replaced by a script."""
 
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from ocp.transcription import LENGTH, OCPOptions, WholeHorizonOCP, _BestIterate, _Iterate
+from ocp.transcription import LENGTH, OCPOptions
+from ocp.whole_horizon import Iterate, _BestIterate, trust_region
 
 TOL = 1e-6
 
 
 def _it(f, violation=0.0, x=(0.0, 0.0, 0.0, 0.0), success=False, iterations=5, status="Solve_Succeeded"):
-    return _Iterate(np.array(x, float), None, None, f, violation, status, success, iterations)
+    return Iterate(np.array(x, float), None, None, f, violation, status, success, iterations)
 
 
 # --- the acceptance rule -----------------------------------------------------------------------------------
@@ -66,26 +67,24 @@ def test_the_callback_keeps_the_lowest_feasible_iterate_and_stops_at_the_limit()
 # --- the trust region ---------------------------------------------------------------------------------------
 
 def _fake(script, radius_m=LENGTH, max_iter=1000, start=None, max_wall_time=600.0):
-    """An object with what `WholeHorizonOCP._trust_region` uses; `_ipopt` returns the scripted iterates in
-    turn and records the box it was given."""
+    """What `trust_region` takes: a box solve that returns the scripted iterates in turn and records the box it
+    was given, the start, the options and a trace; positions are x[0:3]."""
     start = start or _it(10.0, iterations=0, status="")
     boxes = []
     queue = list(script)
 
-    def ipopt(current, p, lbx, box_ubx, ubx, ubg, deadline, budget):
-        boxes.append((lbx[:3].copy(), box_ubx[:3].copy(), current.x[:3].copy(), budget))
+    def solve(current, box_lbx, box_ubx, deadline, budget):
+        boxes.append((box_lbx[:3].copy(), box_ubx[:3].copy(), current.x[:3].copy(), budget))
         return queue.pop(0)
 
-    fake = SimpleNamespace(
-        options=OCPOptions(trust_radius=radius_m, max_iter=max_iter, max_wall_time=max_wall_time),
-        layout=SimpleNamespace(index={"q": np.array([[0, 1]]), "u": np.array([[2]])}),
-        _lbx=np.full(4, -np.inf), _ipopt=ipopt,
-        _iterate=lambda x, lam_x, lam_g, p, ubx, ubg: start)
+    fake = SimpleNamespace(solve=solve, start=start, trace=[],
+                           options=OCPOptions(trust_radius=radius_m, max_iter=max_iter, max_wall_time=max_wall_time))
     return fake, boxes
 
 
 def _run(fake):
-    return WholeHorizonOCP._trust_region(fake, np.zeros(4), None, np.full(4, np.inf), np.zeros(0), None)
+    return trust_region(fake.solve, fake.start, np.full(4, -np.inf), np.full(4, np.inf), np.arange(3), fake.options,
+                        fake.trace)
 
 
 def test_a_rejected_solve_quarters_the_radius_and_a_touching_one_doubles_it():

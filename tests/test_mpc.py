@@ -7,7 +7,7 @@ import pytest
 from ocp import Scenario, draw_realisation, evaluate, model
 from ocp.evaluate import InitialState
 from ocp.reference import pursuit_plan
-from ocp.transcription import OCPOptions, WholeHorizonOCP
+from ocp.whole_horizon import WholeHorizonOCP
 from rhao import POLICIES, RHAO, Observation, Policy, make_policy, simulate
 from rhao.blocks import slot_rho
 from rhao.mpc import MPC, mpc_options, predicted_path, prior_covariance
@@ -54,13 +54,6 @@ def test_default_initial_state_reproduces_the_default_solve_exactly():
     for field in ("muav", "cuav", "delta", "admission", "wpt_power"):
         np.testing.assert_array_equal(getattr(a.plan, field), getattr(b.plan, field))
     assert a.objective == b.objective and a.plan.info.iterations == b.plan.info.iterations
-    # the parametric build from the same state solves the same problem (rounding aside)
-    par = WholeHorizonOCP(sc, 4, "fixed", OCPOptions(parametric_initial=True))
-    c = par.solve(start, truth, initial=InitialState.default(sc))
-    assert c.success and c.objective == pytest.approx(a.objective, rel=1e-8)
-    with pytest.raises(ValueError, match="parametric_initial"):
-        ocp.solve(start, truth, initial=InitialState(sc.muav_initial + 1.0, sc.cuav_initial,
-                                                        np.full(sc.n, 9e3), np.full(sc.m, 5e4), np.eye(6)))
 
 
 def test_objective_is_the_pcrb_trace_from_a_non_default_prior(observations):

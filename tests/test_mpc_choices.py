@@ -106,18 +106,16 @@ def test_prepare_builds_every_window_length_the_mission_uses():
 
 
 def test_the_window_nlp_settings_and_window_names():
-    """mpc_options: the initial state as parameters, the warm start's covariance scale, 200 iterations and 30 s
+    """mpc_options: the warm start's covariance scale, 200 iterations and 30 s
     per solve (the module's docstring); a caller's changes override them."""
     from rhao.mpc import parse_window
     o = mpc_options()
-    assert (o.parametric_initial, o.cov_scale, o.max_iter, o.max_wall_time) == (True, "warm-start", 200, 30.0)
+    assert (o.cov_scale, o.max_iter, o.max_wall_time) == ("warm-start", 200, 30.0)
     assert mpc_options(max_iter=5).max_iter == 5 and mpc_options(max_iter=5).max_wall_time == 30.0
     assert [parse_window(n) for n in ("mpc-1", "mpc-25", "mpc-0", "mpc-01", "mpc-2x", "rhao", "xmpc-2")] == [
         1, 25, None, None, None, None, None]
     with pytest.raises(ValueError, match="window = 0: allowed an integer >= 1"):
         MPC(SC, 0)
-    with pytest.raises(ValueError, match="parametric_initial"):
-        MPC(SC, 2, mpc_options(parametric_initial=False))
     assert MPC(SC, 2).options == mpc_options() and MPC(SC, 2).name == "mpc-2"
 
 

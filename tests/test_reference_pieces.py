@@ -11,7 +11,7 @@ import pytest
 from ocp import Plan, Scenario, evaluate, model, static_plan
 from ocp import reference as ref
 from ocp.plan import SolveInfo
-from ocp.transcription import OCPSolution
+from ocp.whole_horizon import OCPSolution
 
 SC1 = Scenario().replace(horizon=10, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
 
@@ -435,7 +435,7 @@ SCR = Scenario().replace(horizon=2, **{"fleet.n_muav": 1, "fleet.n_cuav": 1})
 @pytest.fixture
 def solves(monkeypatch):
     """Record every `WholeHorizonOCP.solve` (mode, start, arguments, result); NLPs built afresh."""
-    from ocp.transcription import WholeHorizonOCP
+    from ocp.whole_horizon import WholeHorizonOCP
 
     calls = []
     real = WholeHorizonOCP.solve

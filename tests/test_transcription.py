@@ -10,7 +10,8 @@ from scipy.optimize import minimize
 from ocp import Plan, Scenario, draw_realisation, evaluate, model, static_plan
 from ocp.evaluate import pcrb_trajectory
 from ocp.reference import best_of, diverse_starts, needs_wpt, pursuit_plan, round_admission, solve_references
-from ocp.transcription import OCPOptions, WholeHorizonOCP, posterior_residual, predict_covariance, target_path
+from ocp.transcription import OCPOptions, posterior_residual, predict_covariance, target_path
+from ocp.whole_horizon import WholeHorizonOCP
 from rhao.simulate import run as run_policy
 
 T = 6

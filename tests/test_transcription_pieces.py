@@ -1,7 +1,7 @@
-"""The pieces of the whole-horizon transcription (`ocp.transcription`), on tiny horizons (T = 2-3, NLPs built
-in a fraction of a second, without the disk cache): the lifted recursion's algebra, the target paths, the
-decision-vector layout and bounds, the plan <-> vector round trip, and the NLP's objective and every
-constraint row at a known plan against the evaluator and hand formulas."""
+"""The pieces of the whole-horizon transcription (`ocp.transcription`, `ocp.plan_vector`, `ocp.whole_horizon`),
+on tiny horizons (T = 2-3): the lifted recursion's algebra, the target paths, the decision-vector layout and
+bounds, the plan <-> vector round trip, and the NLP's objective and every constraint row at a known plan
+against the evaluator and hand formulas."""
 
 import dataclasses
 import os
@@ -10,29 +10,25 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ocp import Scenario, draw_realisation, evaluate, model, solver_cache, static_plan
+from ocp import Scenario, draw_realisation, evaluate, model, plan_vector, static_plan, whole_horizon
 from ocp.evaluate import InitialState, pcrb_trajectory
 from ocp.reference import pursuit_plan
 from ocp.transcription import (
     ENERGY,
     LENGTH,
+    Layout,
     OCPOptions,
-    OCPSolution,
-    WholeHorizonOCP,
-    _from_tril,
-    _Layout,
-    _positive,
-    _same_state,
-    _slot_records,
-    _worst_residual,
     admission_fractionality,
+    from_tril,
+    positive,
     posterior_residual,
     predict_covariance,
     prior_mean_path,
     target_path,
 )
+from ocp.whole_horizon import OCPSolution, WholeHorizonOCP, _same_state, _slot_records, worst_residual
 
-NOCACHE = OCPOptions(cache=False)
+NOCACHE = OCPOptions()
 
 
 def _random_spd(rng, n=6, scale=1.0):
@@ -72,9 +68,9 @@ def test_posterior_residual_is_its_formula_and_vanishes_only_at_the_posterior():
 
 
 @pytest.mark.parametrize("symmetric", [False, True])
-def test_from_tril_places_the_entries_in_numpys_tril_order(symmetric):
+def testfrom_tril_places_the_entries_in_numpys_tril_order(symmetric):
     v = ca.DM(np.arange(1.0, 22.0))
-    m = np.array(_from_tril(v, symmetric))
+    m = np.array(from_tril(v, symmetric))
     expect = np.zeros((6, 6))
     expect[np.tril_indices(6)] = np.arange(1.0, 22.0)
     if symmetric:
@@ -131,7 +127,7 @@ def test_admission_fractionality_by_hand():
 
 
 def test_layout_is_slot_major_with_blocks_in_insertion_order():
-    lay = _Layout(3, {"a": 2, "b": 1, "c": 3})
+    lay = Layout(3, {"a": 2, "b": 1, "c": 3})
     assert lay.size == 18
     np.testing.assert_array_equal(lay.index["a"], [[0, 1], [6, 7], [12, 13]])
     np.testing.assert_array_equal(lay.index["b"], [[2], [8], [14]])
@@ -143,19 +139,19 @@ def test_layout_is_slot_major_with_blocks_in_insertion_order():
     assert not lay.get(x, "a").any() and lay.get(x, "b").shape == (3, 1)
 
 
-def test_worst_residual_takes_the_largest_violation_of_any_bound():
+def testworst_residual_takes_the_largest_violation_of_any_bound():
     lbx, ubx, lbg, ubg = np.array([0.0, -1.0]), np.array([1.0, 1.0]), np.array([0.0]), np.array([2.0])
-    assert _worst_residual(np.array([0.5, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.0
-    assert _worst_residual(np.array([-0.25, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.25
-    assert _worst_residual(np.array([0.5, 1.5]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.5
-    assert _worst_residual(np.array([0.5, 0.0]), np.array([-0.75]), lbx, ubx, lbg, ubg) == 0.75
-    assert _worst_residual(np.array([0.5, 0.0]), np.array([3.0]), lbx, ubx, lbg, ubg) == 1.0
-    assert _worst_residual(np.array([2.0, -3.0]), np.array([2.5]), lbx, ubx, lbg, ubg) == 2.0
-    assert _worst_residual(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)) == 0.0
+    assert worst_residual(np.array([0.5, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.0
+    assert worst_residual(np.array([-0.25, 0.0]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.25
+    assert worst_residual(np.array([0.5, 1.5]), np.array([1.0]), lbx, ubx, lbg, ubg) == 0.5
+    assert worst_residual(np.array([0.5, 0.0]), np.array([-0.75]), lbx, ubx, lbg, ubg) == 0.75
+    assert worst_residual(np.array([0.5, 0.0]), np.array([3.0]), lbx, ubx, lbg, ubg) == 1.0
+    assert worst_residual(np.array([2.0, -3.0]), np.array([2.5]), lbx, ubx, lbg, ubg) == 2.0
+    assert worst_residual(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)) == 0.0
 
 
 def test_positive_falls_back_to_the_unit_only_at_zero():
-    assert _positive(3.0, 100.0) == 3.0 and _positive(0.0, 100.0) == 100.0 and _positive(1e-300, 7.0) == 1e-300
+    assert positive(3.0, 100.0) == 3.0 and positive(0.0, 100.0) == 100.0 and positive(1e-300, 7.0) == 1e-300
 
 
 def test_same_state_compares_every_field():
@@ -210,8 +206,6 @@ T = 3
 
 
 def _ocp(mode, flow="product"):
-    """Built afresh in each test (a cached build would credit only the first test that made it with calling
-    the NLP's construction)."""
     return WholeHorizonOCP(SC, T, mode, dataclasses.replace(NOCACHE, relaxed_flow=flow))
 
 
@@ -233,11 +227,18 @@ def _charging_plan(sc=SC, horizon=T, fractional=False):
     return plan, truth
 
 
-def _params(ocp, path, admission=None):
-    p = [np.asarray(path)[1: ocp.horizon + 1].ravel()]
-    if ocp.mode == "fixed":
-        p.append(admission[1:].ravel())
-    return np.concatenate(p)
+def _params(ocp, path, admission=None, initial=None):
+    """The NLP's parameters of a solve on `path` with the nominal scale from `initial` (default the scenario's)."""
+    nlp = ocp.nlp
+    initial = InitialState.default(nlp.sc) if initial is None else initial
+    return nlp.parameters(path, admission, nlp.scale, plan_vector.slot_zero(nlp, initial))
+
+
+def _rows(ocp, x, p, admission=None):
+    """(objective, f, g, kinds of g) of the solver of `admission`'s rows at (x, p)."""
+    solver = ocp.solver(admission)
+    f, g = (np.asarray(v).ravel() for v in solver.merit(x, p))
+    return float(solver.objective(x, p)), f, g, ocp.nlp.kinds[solver.rows]
 
 
 def test_wrong_mode_or_flow_is_refused():
@@ -249,17 +250,17 @@ def test_wrong_mode_or_flow_is_refused():
 
 def test_sizes_and_bounds_of_the_decision_vector():
     fixed, relaxed = _ocp("fixed"), _ocp("relaxed")
-    assert fixed.horizon == T and fixed.mode == "fixed" and not fixed.cache_hit
-    assert list(fixed.layout.index) == ["q", "u", "delta", "p", "bm", "bc", "cov"]
-    assert list(relaxed.layout.index) == ["q", "u", "delta", "p", "a", "bm", "bc", "cov"]
+    assert fixed.horizon == T and fixed.mode == "fixed"
+    assert list(fixed.nlp.layout.index) == ["q", "u", "delta", "p", "bm", "bc", "cov"]
+    assert list(relaxed.nlp.layout.index) == ["q", "u", "delta", "p", "a", "bm", "bc", "cov"]
     per_slot = {"q": 4, "u": 4, "delta": 2, "p": 4, "a": 4, "bm": 2, "bc": 2, "cov": 21}
     for ocp in (fixed, relaxed):
-        for name, idx in ocp.layout.index.items():
+        for name, idx in ocp.nlp.layout.index.items():
             assert idx.shape == (T, per_slot[name]), name
-        assert ocp.layout.size == T * sum(per_slot[n] for n in ocp.layout.index)
+        assert ocp.nlp.layout.size == T * sum(per_slot[n] for n in ocp.nlp.layout.index)
     e = SC.energy
-    lbx, ubx = relaxed._lbx, relaxed._ubx
-    lay = relaxed.layout
+    lbx, ubx = relaxed.nlp.lbx, relaxed.nlp.ubx
+    lay = relaxed.nlp.layout
     for name, lo, hi in (("delta", 0, 1), ("p", 0, 1), ("a", 0, 1), ("bm", 0, e.muav_battery_max / 1e3),
                          ("bc", 0, e.cuav_battery_max / 1e3), ("q", -np.inf, np.inf), ("u", -np.inf, np.inf)):
         assert np.all(lbx[lay.index[name]] == lo) and np.all(ubx[lay.index[name]] == hi), name
@@ -274,15 +275,15 @@ def test_sizes_and_bounds_of_the_decision_vector():
 def test_a_plan_survives_the_round_trip_through_the_decision_vector(key):
     ocp = _ocp(*key)
     plan, truth = _charging_plan(fractional=key[0] == "relaxed")
-    x = ocp.initial_guess(plan, truth)
-    lay = ocp.layout
+    x = plan_vector.initial_guess(ocp.nlp, plan, truth)
+    lay = ocp.nlp.layout
     np.testing.assert_allclose(lay.get(x, "q"), plan.muav[1:, :, :2].reshape(T, -1) / LENGTH, rtol=1e-15)
     np.testing.assert_allclose(lay.get(x, "bm") * ENERGY, evaluate(plan, truth, SC).muav_battery[1:], rtol=1e-12)
     np.testing.assert_allclose(lay.get(x, "bc") * ENERGY, evaluate(plan, truth, SC).cuav_battery[1:], rtol=1e-12)
     power = (plan.wpt_power[1:] / SC.energy.p_wpt_max).reshape(T, -1)
     flow = (plan.wpt_power[1:] * plan.admission[1:] / SC.energy.p_wpt_max).reshape(T, -1)
     np.testing.assert_allclose(lay.get(x, "p"), flow if key[1] == "linear" else power, rtol=1e-15)
-    back = ocp._plan(x, plan.admission if key[0] == "fixed" else None, "back")
+    back = plan_vector.plan_of(ocp.nlp, x, plan.admission if key[0] == "fixed" else None, "back")
     assert back.method == "back"
     for field in ("muav", "cuav", "admission", "wpt_power"):
         np.testing.assert_allclose(getattr(back, field), getattr(plan, field), rtol=1e-14, atol=1e-12, err_msg=field)
@@ -293,8 +294,8 @@ def test_a_plan_survives_the_round_trip_through_the_decision_vector(key):
 def test_the_plan_of_a_vector_clips_to_the_bounds_and_snaps_small_admissions():
     ocp = _ocp("relaxed")
     plan, truth = _charging_plan(fractional=True)
-    x = ocp.initial_guess(plan, truth)
-    lay = ocp.layout
+    x = plan_vector.initial_guess(ocp.nlp, plan, truth)
+    lay = ocp.nlp.layout
     d = lay.get(x, "delta").copy()
     d[0, 0], d[1, 1] = -1e-8, 1 + 1e-8
     lay.put(x, "delta", d)
@@ -302,15 +303,15 @@ def test_the_plan_of_a_vector_clips_to_the_bounds_and_snaps_small_admissions():
     a[2, 1] = 0.99 * ocp.options.admission_snap                                 # slot 3, pair (0, 1): snapped
     a[1, 2] = 1.5                                                               # clipped to 1
     lay.put(x, "a", a)
-    back = ocp._plan(x, None, "clipped")
+    back = plan_vector.plan_of(ocp.nlp, x, None, "clipped")
     assert back.delta[1, 0] == 0.0 and back.delta[2, 1] == 1.0
     assert back.admission[3, 0, 1] == 0.0 and back.wpt_power[3, 0, 1] == 0.0
     assert back.admission[2, 1, 0] == 1.0
     assert np.all(back.wpt_power <= back.admission * SC.energy.p_wpt_max + 1e-12)
     # the linear flow returns p = w / a, and no power where a = 0
     lin = _ocp("relaxed", "linear")
-    x = lin.initial_guess(plan, truth)
-    back = lin._plan(x, None, "linear")
+    x = plan_vector.initial_guess(lin.nlp, plan, truth)
+    back = plan_vector.plan_of(lin.nlp, x, None, "linear")
     np.testing.assert_allclose(back.wpt_power[3, 0, 1], 100.0, rtol=1e-12)
     assert back.wpt_power[1, 1, 0] == 0.0
 
@@ -318,7 +319,7 @@ def test_the_plan_of_a_vector_clips_to_the_bounds_and_snaps_small_admissions():
 def test_the_initial_guess_refuses_another_horizon():
     plan, truth = _charging_plan(horizon=T + 1)
     with pytest.raises(ValueError, match=f"^plan 'pursuit' has horizon {T + 1}, the OCP {T}$"):
-        _ocp("fixed").initial_guess(plan, truth)
+        plan_vector.initial_guess(_ocp("fixed").nlp, plan, truth)
 
 
 @pytest.mark.parametrize("key", [("fixed", "product"), ("relaxed", "product"), ("relaxed", "linear")])
@@ -329,12 +330,13 @@ def test_every_constraint_row_at_a_known_plan(key):
     relaxed = key[0] == "relaxed"
     plan, truth = _charging_plan(fractional=relaxed)
     path = truth + [0.0, 0.0, 3.0]                                             # the FIM path need not be the truth
-    x = ocp.initial_guess(plan, path)
-    p = _params(ocp, path, plan.admission)
+    x = plan_vector.initial_guess(ocp.nlp, plan, path)
+    adm = None if relaxed else plan.admission
+    p = _params(ocp, path, adm)
     m = evaluate(plan, path, SC)
-    assert float(ocp._objective(x, p)) == pytest.approx(m.mean_rho, rel=1e-10)
-    f, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
-    kinds, e, fl = ocp.kinds, SC.energy, SC.fleet
+    objective, f, g, kinds = _rows(ocp, x, p, adm)
+    assert objective == pytest.approx(m.mean_rho, rel=1e-10)
+    e, fl = SC.energy, SC.fleet
     u_steps = np.sum(np.diff(plan.cuav[:, :, :2], axis=0) ** 2, axis=-1)
     tie = ocp.options.cuav_motion_weight * u_steps.sum() / LENGTH ** 2 / T
     if relaxed:
@@ -358,23 +360,26 @@ def test_every_constraint_row_at_a_known_plan(key):
         np.testing.assert_allclose(g[kinds == "C5a"], lhs, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(g[kinds == "C4b"], a.sum(axis=1).ravel(), rtol=1e-12)
         np.testing.assert_allclose(g[kinds == "C4c"], a.sum(axis=2).ravel(), rtol=1e-12)
-    else:
-        np.testing.assert_allclose(g[kinds == "C5b"], gap.ravel(), rtol=1e-10)
+    else:                                          # C5b rows of the admitted pairs only
+        np.testing.assert_allclose(g[kinds == "C5b"], gap[a > 0], rtol=1e-10)
+        assert np.sum(kinds == "C5b") == np.sum(a > 0) > 0
         assert not np.isin(["C4b", "C4c", "C5a"], kinds).any()
-        np.testing.assert_array_equal(ocp._c5b_rows, np.flatnonzero(kinds == "C5b"))
+        _, _, g_none, kinds_none = _rows(ocp, x, _params(ocp, path, 0 * plan.admission), 0 * plan.admission)
+        assert "C5b" not in kinds_none and g_none.size == g.size - np.sum(a > 0)
     # the bounds of each kind
     bounds = {"pcrb": (0, 0), "battery": (0, 0), "C1": (1, np.inf), "C6a": (-np.inf, 1), "C6b": (-np.inf, 1),
               "C7a": (1, np.inf), "C7b": (1, np.inf), "C5b": (-np.inf, ocp.options.c5b_relaxation if relaxed else 0),
               "C5a": (-np.inf, 0), "C4b": (-np.inf, 1), "C4c": (-np.inf, 1)}
     assert set(kinds) == set(bounds) - (set() if relaxed else {"C5a", "C4b", "C4c"})
+    solver = ocp.solver(adm)
     for kind, (lo, hi) in bounds.items():
         rows = kinds == kind
-        assert np.all(ocp._lbg[rows] == lo) and np.all(ocp._ubg[rows] == hi), kind
-    if not relaxed:                         # the plan meets every row once C5b is lifted where a = 0, as a solve does
-        ubg = ocp._ubg.copy()
-        ubg[ocp._c5b_rows] = np.where(a.ravel() > 0, 0.0, np.inf)
-        assert ocp._iterate(x, None, None, p, ocp._ubx, ubg).violation <= 1e-9
-        assert ocp._iterate(x, None, None, p, ocp._ubx, ocp._ubg).violation == pytest.approx(gap.max())
+        assert np.all(solver.lbg[rows] == lo) and np.all(solver.ubg[rows] == hi), kind
+    if not relaxed:                         # the plan meets every row of its schedule; every pair's row it does not
+        assert worst_residual(x, g, ocp.nlp.lbx, ocp.nlp.ubx, solver.lbg, solver.ubg) <= 1e-9
+        every = ocp.nlp.functions(np.arange(ocp.nlp.kinds.size))["nlp"]
+        g_all = np.asarray(every(x, p)[1]).ravel()
+        assert worst_residual(x, g_all, ocp.nlp.lbx, ocp.nlp.ubx, ocp.nlp.lbg, ocp.nlp.ubg) == pytest.approx(gap.max())
 
 
 def test_a_broken_plan_shows_in_its_rows():
@@ -383,12 +388,11 @@ def test_a_broken_plan_shows_in_its_rows():
     ocp = _ocp("fixed")
     plan, truth = _charging_plan()
     plan.muav[2, 0, 0] += 40.0
-    x = ocp.initial_guess(plan, truth)
-    p = _params(ocp, truth, plan.admission)
-    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
-    c6a = g[ocp.kinds == "C6a"].reshape(T, SC.n)
+    x = plan_vector.initial_guess(ocp.nlp, plan, truth)
+    _, _, g, kinds = _rows(ocp, x, _params(ocp, truth, plan.admission), plan.admission)
+    c6a = g[kinds == "C6a"].reshape(T, SC.n)
     assert c6a[1, 0] > 1 and c6a[2, 0] > 1 and c6a[0, 0] <= 1
-    assert np.abs(g[ocp.kinds == "pcrb"]).max() <= 1e-9
+    assert np.abs(g[kinds == "pcrb"]).max() <= 1e-9
 
 
 def test_the_nominal_scale_makes_the_formation_covariances_unit_diagonal():
@@ -402,9 +406,10 @@ def test_the_nominal_scale_makes_the_formation_covariances_unit_diagonal():
     for cholesky in (True, False):
         ocp = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, cholesky=cholesky))
         cov = np.linalg.inv(pcrb_trajectory(sc, plan.muav, plan.delta, path))[1:]
-        np.testing.assert_allclose(ocp.covariance_scale(plan, path), np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
-        x = ocp.initial_guess(plan, path)
-        v = ocp.layout.get(x, "cov")
+        np.testing.assert_allclose(plan_vector.covariance_scale(ocp.nlp, plan, path),
+                                   np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
+        x = plan_vector.initial_guess(ocp.nlp, plan, path)
+        v = ocp.nlp.layout.get(x, "cov")
         full = np.zeros((3, 6, 6))
         full[:, np.tril_indices(6)[0], np.tril_indices(6)[1]] = v
         scaled = full @ np.swapaxes(full, 1, 2) if cholesky else full + np.swapaxes(np.tril(full, -1), 1, 2)
@@ -412,8 +417,9 @@ def test_the_nominal_scale_makes_the_formation_covariances_unit_diagonal():
     warm = WholeHorizonOCP(sc, 3, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
     other = static_plan(sc, 3)
     cov = np.linalg.inv(pcrb_trajectory(sc, other.muav, other.delta, path))[1:]
-    np.testing.assert_allclose(warm.covariance_scale(other, path), np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
-    assert not np.allclose(ocp.covariance_scale(other, path), warm.covariance_scale(other, path))
+    warm_scale = plan_vector.covariance_scale(warm.nlp, other, path)
+    np.testing.assert_allclose(warm_scale, np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
+    assert not np.allclose(plan_vector.covariance_scale(ocp.nlp, other, path), warm_scale)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -436,33 +442,32 @@ def test_a_tiny_solve_is_scored_by_the_evaluator_and_beats_its_start():
     assert sol.plan.info.iterations == sum(r["iterations"] for r in ocp.trace) > 0
     assert [r["slot"] for r in sol.plan.info.slots] == [1, 2]
     lam_x, lam_g = sol.duals
-    assert lam_x.shape == (ocp.layout.size,) and lam_g.shape == ocp._lbg.shape
+    assert lam_x.shape == (ocp.nlp.layout.size,) and lam_g.shape == ocp.solver(np.zeros((3, 1, 1))).lbg.shape
     assert (sol.max_fractional, sol.n_fractional) == (0.0, 0)
     # C1 is tight at the optimum of a one-MUAV plan: delta = delta*
     star = [float(model.delta_opt(q, SC1.radio)) for q in sol.plan.muav[1:, 0]]
     np.testing.assert_allclose(sol.plan.delta[1:, 0], star, atol=1e-6)
 
 
-def test_a_fixed_solve_checks_its_schedule_and_its_initial_state():
+def test_a_fixed_solve_checks_its_schedule_and_its_duals():
     truth = draw_realisation(SC1, 0, 0).target_positions[:3]
     ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
     start = static_plan(SC1, 2)
     for bad in (np.zeros((2, 1, 1)), np.full((3, 1, 1), 1.5), np.full((3, 1, 1), -0.5)):
         with pytest.raises(ValueError, match=r"^admission must have shape \(3, 1, 1\) with entries in \[0, 1\]$"):
             ocp.solve(start, truth, admission=bad)
-    moved = dataclasses.replace(InitialState.default(SC1), muav=SC1.muav_initial + [5.0, 0.0, 0.0])
-    folded = ("^this OCP was built with the scenario's initial state folded in; build it with "
-              r"OCPOptions\(parametric_initial=True\) to solve from another one$")
-    with pytest.raises(ValueError, match=folded):
-        ocp.solve(start, truth, initial=moved)
-    # the scenario's own state is accepted as it is
     sol = ocp.solve(start, truth, admission=np.zeros((3, 1, 1)), initial=InitialState.default(SC1))
     assert sol.success
+    # multipliers of another schedule's rows do not fit
+    with pytest.raises(ValueError, match="^duals must be"):
+        ocp.solve(start, truth, admission=np.ones((3, 1, 1)), duals=sol.duals)
+    again = ocp.solve(sol.plan, truth, admission=np.zeros((3, 1, 1)), duals=sol.duals)
+    assert again.success and again.objective == pytest.approx(sol.objective, rel=1e-8)
 
 
-def test_a_parametric_solve_starts_from_the_given_state():
+def test_a_solve_starts_from_the_given_state():
     truth = draw_realisation(SC1, 0, 0).target_positions[:3]
-    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True))
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
     d = InitialState.default(SC1)
     moved = dataclasses.replace(d, muav=d.muav + [10.0, -5.0, 0.0], muav_battery=d.muav_battery - 2000.0,
                                 covariance=d.covariance * 0.5)
@@ -474,32 +479,35 @@ def test_a_parametric_solve_starts_from_the_given_state():
     m = evaluate(sol.plan, truth, SC1, initial=moved)
     assert sol.metrics.mean_rho == m.mean_rho and sol.objective == pytest.approx(m.mean_rho, rel=1e-8)
     assert m.muav_battery[0] == d.muav_battery[0] - 2000.0
-    params = ocp._initial_params(moved)
-    np.testing.assert_array_equal(params, np.concatenate([moved.muav[:, :2].ravel(), moved.cuav[:, :2].ravel(),
-                                                          moved.muav_battery / 1e3, moved.cuav_battery / 1e3,
-                                                          moved.covariance[np.tril_indices(6)]]))
+    x0 = plan_vector.slot_zero(ocp.nlp, moved)            # slot 0's block: q, u, delta, p, bm, bc, cov
+    np.testing.assert_array_equal(x0[:6], np.concatenate([moved.muav[0, :2] / LENGTH, moved.cuav[0, :2] / LENGTH,
+                                                          [0.0, 0.0]]))
+    np.testing.assert_array_equal(x0[6:8], [moved.muav_battery[0] / ENERGY, moved.cuav_battery[0] / ENERGY])
+    chol = np.zeros((6, 6))
+    chol[np.tril_indices(6)] = x0[8:]
+    np.testing.assert_allclose(chol @ chol.T, moved.covariance, rtol=1e-14)
     shapes = r"^initial state: positions must be \(1, 3\) and \(1, 3\), the covariance \(6, 6\)$"
     with pytest.raises(ValueError, match=shapes):
-        ocp._initial_params(dataclasses.replace(moved, covariance=np.eye(3)))
+        plan_vector.slot_zero(ocp.nlp, dataclasses.replace(moved, covariance=np.eye(3)))
 
 
 def test_the_horizon_argument_overrides_the_scenarios():
     sc = Scenario().replace(**{"fleet.n_muav": 1, "fleet.n_cuav": 1})          # horizon 60
     ocp = WholeHorizonOCP(sc, np.int64(2), "fixed", NOCACHE)
     assert ocp.horizon == 2 and isinstance(ocp.horizon, int)
-    assert ocp.layout.index["cov"].shape == (2, 21) and ocp._cov_scale.shape == (2, 6)
+    assert ocp.nlp.layout.index["cov"].shape == (2, 21) and ocp.nlp.scale.shape == (2, 6)
     plan = static_plan(sc, 2)
-    back = ocp._plan(ocp.initial_guess(plan, np.tile(sc.target.initial_position, (3, 1))), plan.admission, "back")
+    x = plan_vector.initial_guess(ocp.nlp, plan, np.tile(sc.target.initial_position, (3, 1)))
+    back = plan_vector.plan_of(ocp.nlp, x, plan.admission, "back")
     assert back.horizon == 2
     np.testing.assert_allclose(back.muav, plan.muav, rtol=1e-15)
 
 
 def test_a_warm_start_scaled_solve_from_another_state():
-    """cov_scale = "warm-start" with a parametric initial state: the scale is the start's own, a parameter, and
+    """cov_scale = "warm-start" from another initial state: the scale is the start's own, a parameter, and
     the solve is scored from the given state; a start whose row 0 is elsewhere is moved there."""
     truth = draw_realisation(SC1, 0, 0).target_positions[:3]
-    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start",
-                                                                parametric_initial=True))
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
     d = InitialState.default(SC1)
     moved = dataclasses.replace(d, muav=d.muav + [20.0, 0.0, 0.0], covariance=d.covariance * 0.25)
     start = static_plan(SC1, 2)                                                  # row 0 at the scenario's start
@@ -512,8 +520,8 @@ def test_a_warm_start_scaled_solve_from_another_state():
     shifted = dataclasses.replace(start, muav=start.muav.copy())
     shifted.muav[0] = moved.muav
     cov = np.linalg.inv(pcrb_trajectory(SC1, shifted.muav, shifted.delta, truth, np.linalg.inv(moved.covariance)))[1:]
-    np.testing.assert_allclose(ocp.covariance_scale(start, truth, moved), np.sqrt(np.einsum("tii->ti", cov)),
-                               rtol=1e-12)
+    np.testing.assert_allclose(plan_vector.covariance_scale(ocp.nlp, start, truth, moved),
+                               np.sqrt(np.einsum("tii->ti", cov)), rtol=1e-12)
 
 
 def test_the_iteration_budget_spans_the_trust_region_solves():
@@ -535,69 +543,49 @@ def test_the_iteration_budget_spans_the_trust_region_solves():
     assert np.isfinite(sol.metrics.mean_rho)
 
 
-def test_a_built_nlp_is_stored_and_found_in_the_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
-    zero = np.zeros((3, 1, 1))
-    first = WholeHorizonOCP(SC1, 2, "fixed")
-    assert not first.cache_hit and len(list(tmp_path.rglob("nlp-*.npz"))) == 1
-    second = WholeHorizonOCP(SC1, 2, "fixed")
-    assert second.cache_hit
-    functions, arrays = solver_cache.load(solver_cache.key_material(SC1, 2, "fixed", OCPOptions()))
-    assert set(functions) == {"nlp", "objective", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"}   # derivatives kept
-    assert set(arrays) == {"lbg", "ubg", "kinds"}
-    a, b = first.solve(static_plan(SC1, 2), truth, admission=zero), second.solve(static_plan(SC1, 2), truth,
-                                                                                  admission=zero)
-    np.testing.assert_array_equal(a.plan.muav, b.plan.muav)
-    assert a.objective == b.objective and a.plan.info.iterations == b.plan.info.iterations
-    np.testing.assert_array_equal(second.kinds, first.kinds)
-    with solver_cache.enabled(False):
-        assert not WholeHorizonOCP(SC1, 2, "fixed").cache_hit
-    assert not WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).cache_hit
-
-
-def test_a_jit_build_compiles_in_a_temporary_folder(monkeypatch, tmp_path):
-    """With jit, Ipopt's functions are compiled (gcc, -O1) in a fresh temporary folder, removed afterwards, so
-    nothing is written next to the current directory; without, the solver is made where the process is."""
+def test_a_jit_build_compiles_the_slot_functions_in_a_temporary_folder(monkeypatch, tmp_path):
+    """With jit, the per-slot functions are compiled (gcc, -O1) in a fresh temporary folder, removed afterwards,
+    so nothing is written next to the current directory; the compiled NLP is the same."""
     made = []
-    real = ca.nlpsol
+    real = ca.Function
 
-    def spy(name, plugin, nlp, opts):
-        made.append((os.getcwd(), opts))
-        return real(name, plugin, nlp, {k: v for k, v in opts.items()
-                                        if k not in ("jit", "compiler", "jit_cleanup", "jit_options")})
+    def spy(*args):
+        if len(args) == 6 and isinstance(args[5], dict) and args[5].get("jit"):
+            made.append((os.getcwd(), args[5]))
+        return real(*args)
 
-    monkeypatch.setattr(ca, "nlpsol", spy)
+    monkeypatch.setattr(ca, "Function", spy)
     monkeypatch.chdir(tmp_path)
-    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, jit=True))
-    (folder, opts), = made
-    assert opts["jit"] is True and opts["compiler"] == "shell" and opts["jit_cleanup"] is True
-    assert opts["jit_options"] == {"flags": ["-O1"], "verbose": False}
+    compiled = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, jit=True))
+    assert {opts["jit_options"]["flags"][0] for _, opts in made} == {"-O1"} and len(made) == 4
+    folder = made[0][0]
     assert os.path.basename(folder).startswith("rhao-bench-jit-") and folder != str(tmp_path)
     assert not os.path.exists(folder) and os.getcwd() == str(tmp_path) and list(tmp_path.iterdir()) == []
-    assert ocp.solver_options is opts and not ocp.cache_hit
-    WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
-    assert made[1][0] == str(tmp_path) and "jit" not in made[1][1]
+    monkeypatch.setattr(ca, "Function", real)
+    plain = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
+    truth = draw_realisation(SC1, 0, 0).target_positions[:3]
+    zero = np.zeros((3, 1, 1))
+    a, b = (o.solve(static_plan(SC1, 2), truth, admission=zero) for o in (compiled, plain))
+    assert a.success and a.objective == pytest.approx(b.objective, rel=1e-9)
 
 
 def test_the_initial_guess_from_another_state():
     """From a given initial state the batteries and covariances of the guess are those of the start moved to
     that state; with the warm-start scale its scaled covariances have unit diagonal."""
     truth = draw_realisation(SC1, 0, 0).target_positions[:3]
-    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start",
-                                                                parametric_initial=True))
+    ocp = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
     d = InitialState.default(SC1)
     moved = dataclasses.replace(d, muav=d.muav + [0.0, 20.0, 0.0], cuav=d.cuav + [-15.0, 0.0, 0.0],
                                 muav_battery=d.muav_battery - 500.0, covariance=d.covariance * 0.5)
     start = static_plan(SC1, 2)
     start.muav[1:, 0, 0] += 10.0
-    x = ocp.initial_guess(start, truth, moved)
+    x = plan_vector.initial_guess(ocp.nlp, start, truth, moved)
     shifted = dataclasses.replace(start, muav=start.muav.copy(), cuav=start.cuav.copy())
     shifted.muav[0], shifted.cuav[0] = moved.muav, moved.cuav
     m = evaluate(shifted, truth, SC1, initial=moved)
-    np.testing.assert_allclose(ocp.layout.get(x, "bm").ravel() * ENERGY, m.muav_battery[1:, 0], rtol=1e-12)
-    np.testing.assert_allclose(ocp.layout.get(x, "bc").ravel() * ENERGY, m.cuav_battery[1:, 0], rtol=1e-12)
-    v = ocp.layout.get(x, "cov")
+    np.testing.assert_allclose(ocp.nlp.layout.get(x, "bm").ravel() * ENERGY, m.muav_battery[1:, 0], rtol=1e-12)
+    np.testing.assert_allclose(ocp.nlp.layout.get(x, "bc").ravel() * ENERGY, m.cuav_battery[1:, 0], rtol=1e-12)
+    v = ocp.nlp.layout.get(x, "cov")
     chol = np.zeros((2, 6, 6))
     chol[:, np.tril_indices(6)[0], np.tril_indices(6)[1]] = v
     np.testing.assert_allclose(np.einsum("tij,tij->ti", chol, chol), 1.0, rtol=1e-10)   # rows of unit norm
@@ -607,14 +595,14 @@ def test_a_scenario_without_wpt_power_builds_and_guesses():
     sc = SC1.replace(**{"energy.p_wpt_max": 0.0})
     ocp = WholeHorizonOCP(sc, 2, "relaxed", NOCACHE)
     plan = static_plan(sc, 2)
-    x = ocp.initial_guess(plan, np.tile(sc.target.initial_position, (3, 1)))
-    assert not ocp.layout.get(x, "p").any() and np.all(np.isfinite(x))
+    x = plan_vector.initial_guess(ocp.nlp, plan, np.tile(sc.target.initial_position, (3, 1)))
+    assert not ocp.nlp.layout.get(x, "p").any() and np.all(np.isfinite(x))
 
 
-def test_a_parametric_nlp_reads_its_initial_state_from_the_parameters():
-    """Two MUAVs, two CUAVs, a full prior covariance: at a plan's vector the parametric NLP's objective is the
-    evaluator's mean rho from that state, and the lifted recursion and batteries hold."""
-    ocp = WholeHorizonOCP(SC, T, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True))
+def test_the_nlp_reads_its_initial_state_from_the_parameters():
+    """Two MUAVs, two CUAVs, a full prior covariance: at a plan's vector the NLP's objective is the evaluator's
+    mean rho from that state, and the lifted recursion and batteries hold."""
+    ocp = WholeHorizonOCP(SC, T, "fixed", NOCACHE)
     plan, truth = _charging_plan()
     d = InitialState.default(SC)
     rng = np.random.default_rng(7)
@@ -623,12 +611,14 @@ def test_a_parametric_nlp_reads_its_initial_state_from_the_parameters():
                                 muav_battery=d.muav_battery - [100.0, 300.0], cuav_battery=d.cuav_battery - [50.0, 0.0],
                                 covariance=d.covariance + 0.2 * a @ a.T)
     plan.muav[0], plan.cuav[0] = moved.muav, moved.cuav
-    x = ocp.initial_guess(plan, truth, moved)
-    p = np.concatenate([_params(ocp, truth, plan.admission), ocp._initial_params(moved)])
+    x = plan_vector.initial_guess(ocp.nlp, plan, truth, moved)
+    p = _params(ocp, truth, plan.admission, moved)
     m = evaluate(plan, truth, SC, initial=moved)
-    assert float(ocp._objective(x, p)) == pytest.approx(m.mean_rho, rel=1e-10)
-    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, p))
-    assert np.abs(g[ocp.kinds == "pcrb"]).max() <= 1e-9 and np.abs(g[ocp.kinds == "battery"]).max() <= 1e-9
+    objective, _, g, kinds = _rows(ocp, x, p, plan.admission)
+    assert objective == pytest.approx(m.mean_rho, rel=1e-10)
+    assert np.abs(g[kinds == "pcrb"]).max() <= 1e-9 and np.abs(g[kinds == "battery"]).max() <= 1e-9
+    _, _, g_default, _ = _rows(ocp, x, _params(ocp, truth, plan.admission), plan.admission)
+    assert np.abs(g_default[kinds == "pcrb"]).max() > 1e-3                   # the state is read, not folded in
 
 
 def test_the_lifted_rows_are_the_scaled_posterior_residual_off_the_recursion():
@@ -636,41 +626,47 @@ def test_the_lifted_rows_are_the_scaled_posterior_residual_off_the_recursion():
     D^-1 (P + (Pp J_M P + P J_M Pp) / 2 - Pp) D^-1 at P = D D (D the nominal scale), in numpy's tril order."""
     ocp = _ocp("fixed")
     plan, truth = _charging_plan()
-    x = ocp.initial_guess(plan, truth)
-    v = ocp.layout.get(x, "cov").copy()
+    x = plan_vector.initial_guess(ocp.nlp, plan, truth)
+    v = ocp.nlp.layout.get(x, "cov").copy()
     v[0] = np.eye(6)[np.tril_indices(6)]
-    ocp.layout.put(x, "cov", v)
-    _, g = (np.asarray(v).ravel() for v in ocp._merit(x, _params(ocp, truth, plan.admission)))
-    D = np.diag(ocp._cov_scale[0])
+    ocp.nlp.layout.put(x, "cov", v)
+    _, _, g, kinds = _rows(ocp, x, _params(ocp, truth, plan.admission), plan.admission)
+    D = np.diag(ocp.nlp.scale[0])
     F, Q, J0 = model.dynamics(SC)
     P = D @ D
     j_meas = model.measurement_fim(plan.muav[1], truth[1], plan.delta[1], SC.radio)
     Di = np.linalg.inv(D)
     res = Di @ posterior_residual(P, predict_covariance(np.linalg.inv(J0), F, Q), j_meas) @ Di
-    np.testing.assert_allclose(g[ocp.kinds == "pcrb"][:21], res[np.tril_indices(6)], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(g[kinds == "pcrb"][:21], res[np.tril_indices(6)], rtol=1e-9, atol=1e-12)
 
 
 def test_a_fixed_solve_bounds_the_admitted_pairs_and_passes_its_parameters(monkeypatch):
-    """The solve's bounds: p <= a (units of P^max) and C5b <= 0 where a pair is admitted, lifted where it is
-    not; its parameters: the FIM path, the schedule, the initial state and the warm start's own scale."""
+    """The solve's bounds: p <= a (units of P^max), C5b <= 0 on the rows of the admitted pairs, which are the
+    only C5b rows; its parameters: the FIM path, the schedule, the warm start's own scale and slot 0's state."""
     sc = SC
-    ocp = WholeHorizonOCP(sc, T, "fixed", dataclasses.replace(NOCACHE, parametric_initial=True,
-                                                              cov_scale="warm-start"))
+    ocp = WholeHorizonOCP(sc, T, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
     plan, truth = _charging_plan()
     d = InitialState.default(sc)
     moved = dataclasses.replace(d, covariance=d.covariance * 0.5)
     seen = []
-    monkeypatch.setattr(ocp, "_trust_region", lambda x0, p, ubx, ubg, duals: seen.append((p, ubx, ubg)) or
-                        WholeHorizonOCP._trust_region(ocp, x0, p, ubx, ubg, duals))
+    real = whole_horizon.ipopt_solve
+
+    def spy(solver, start, p, lbx, box_lbx, box_ubx, ubx, ubg, *rest):
+        seen.append((solver, p, ubx, ubg))
+        return real(solver, start, p, lbx, box_lbx, box_ubx, ubx, ubg, *rest)
+
+    monkeypatch.setattr(whole_horizon, "ipopt_solve", spy)
     schedule = plan.admission.copy()
     schedule[0] = 1.0                                                          # row 0 is ignored
     sol = ocp.solve(plan, truth, admission=schedule, initial=moved)
-    (p, ubx, ubg), = seen
+    solver, p, ubx, ubg = seen[0]
     a = plan.admission[1:]
-    np.testing.assert_array_equal(ubx[ocp.layout.index["p"]], a.reshape(T, -1))
-    np.testing.assert_array_equal(ubg[ocp._c5b_rows], np.where(a.ravel() > 0, 0.0, np.inf))
-    scale = ocp.covariance_scale(plan, truth, moved)
-    np.testing.assert_array_equal(p, np.concatenate([truth[1:].ravel(), a.ravel(), ocp._initial_params(moved),
-                                                     scale.ravel()]))
-    assert not np.allclose(scale, ocp.covariance_scale(plan, truth))
+    np.testing.assert_array_equal(ubx[ocp.nlp.layout.index["p"]], a.reshape(T, -1))
+    kinds = ocp.nlp.kinds[solver.rows]
+    assert np.sum(kinds == "C5b") == np.sum(a > 0) and np.all(ubg[kinds == "C5b"] == 0.0)
+    scale = plan_vector.covariance_scale(ocp.nlp, plan, truth, moved)
+    per_slot = np.hstack([truth[1:], a.reshape(T, -1), scale, np.vstack([np.ones((1, 6)), scale[:-1]])])
+    np.testing.assert_array_equal(p, np.concatenate([per_slot.ravel(), plan_vector.slot_zero(ocp.nlp, moved)]))
+    assert not np.allclose(scale, plan_vector.covariance_scale(ocp.nlp, plan, truth))
     np.testing.assert_array_equal(sol.plan.admission[1:], a)
+    assert ocp.solver(schedule) is solver and ocp.solver(0 * schedule) is not solver     # one solver per row set
