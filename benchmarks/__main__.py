@@ -13,6 +13,7 @@ from . import (
     mpc_window,
     ocp_scaling,
     ocp_speed,
+    ocp_targets,
     ocp_trust_region,
     paper_checks,
     rhao_mm,
@@ -22,6 +23,7 @@ from . import (
 
 STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
+           "ocp-targets": ocp_targets.main,
            "bracket": certified_gap.main, "bound-speed": bound_speed.main,
            "bound-verify": bound_verification.main,
            "bound-tight": bound_tightness.main, "compare": compare_e2e.main,

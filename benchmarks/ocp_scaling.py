@@ -13,8 +13,8 @@
   target path, same NLP) from run 0's solution with the MUAVs shifted by the difference of the two
   target paths: what every further run of a comparison costs.
 
-Columns: ``build_s`` (NLP construction, once per (N, T, mode)), ``status``, ``iterations``,
-``solve_s`` (Ipopt wall time), ``ms_per_iter``, ``fun_share`` (share of the solve spent evaluating
+Columns: ``build_s`` (NLP construction and the solver of the no-WPT rows, once per (N, T, mode)), ``status``,
+``iterations``, ``solve_s`` (Ipopt wall time), ``ms_per_iter``, ``fun_share`` (share of the solve spent evaluating
 CasADi functions; the rest is Ipopt and MUMPS), ``mean_rho`` (evaluated), ``obj_gap`` (|NLP objective -
 evaluated mean rho|), ``worst`` (largest evaluated residual; C4a is left out for relaxed rows),
 ``rss_mb`` (peak resident memory of the process, which builds both modes of one (N, T)).  Each (N, T)
@@ -41,7 +41,8 @@ import pandas as pd  # noqa: E402
 
 from ocp import draw_realisation, static_plan  # noqa: E402
 from ocp.reference import pursuit_plan  # noqa: E402
-from ocp.transcription import OCPOptions, OCPSolution, WholeHorizonOCP  # noqa: E402
+from ocp.transcription import OCPOptions  # noqa: E402
+from ocp.whole_horizon import OCPSolution, WholeHorizonOCP  # noqa: E402
 from rhao import run  # noqa: E402
 
 from .common import RESULTS, show, swarm, write  # noqa: E402
@@ -54,7 +55,7 @@ CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def _row(n: int, T: int, mode: str, start: str, build: float, ocp: WholeHorizonOCP, sol: OCPSolution) -> dict:
-    stats = ocp.solver.stats()
+    stats = ocp.stats
     fun = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_"))
     info = sol.plan.info
     return {"N": n, "T": T, "mode": mode, "start": start, "build_s": build, "status": info.status,
@@ -74,7 +75,9 @@ def case_rows(n: int, T: int) -> list[dict]:
     built = {}
     for mode in ("fixed", "relaxed"):
         t0 = time.perf_counter()
-        built[mode] = WholeHorizonOCP(sc, T, mode, options), time.perf_counter() - t0
+        ocp = WholeHorizonOCP(sc, T, mode, options)
+        ocp.solver(zero if mode == "fixed" else None)                  # the solver of the no-WPT rows
+        built[mode] = ocp, time.perf_counter() - t0
     (fixed, fixed_build), (relaxed, relaxed_build) = built["fixed"], built["relaxed"]
 
     rows = []

@@ -1,12 +1,8 @@
-"""Study 3c, what the OCP costs end to end: the solver cache, the iteration callback, large swarms.
+"""Study 3c, what the OCP costs end to end: the iteration callback, the relaxed flow forms, large swarms.
 
-`python -m benchmarks --only ocp-speed [--quick]` prints four tables (CSV under benchmarks/results/):
+`python -m benchmarks --only ocp-speed [--quick]` prints three tables (CSV under benchmarks/results/); the
+build cost and MUMPS's settings by size are study 3e (`ocp_targets`):
 
-* ``ocp_speed_compare``: `python -m compare --horizon 60 --jobs 2` (quick: --horizon 10 --runs 2) run twice
-  in a row against an empty, private cache folder (XDG_CACHE_HOME in a temporary folder): the first run
-  builds every NLP and stores it, the second finds them.  Wall time of each and their ratio.
-* ``ocp_speed_build``: building one NLP (N = 3, both modes) afresh (``OCPOptions(cache=False)``) and from the
-  cache, each in a fresh process, for T in `HORIZONS`.
 * ``ocp_speed_callback``: the same capped Ipopt solve (fixed mode from the static plan, `CALLBACK_ITER`
   iterations, one unboxed solve, `WholeHorizonOCP.solve`) with the NLP's own solver, whose iteration callback
   tracks the best feasible iterate, and with the same solver created without the callback, twice each,
@@ -26,20 +22,14 @@
 from __future__ import annotations
 
 import multiprocessing
-import os
 import resource
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .common import show, swarm, write
 
-HORIZONS = (60, 120, 240)
 CALLBACK_ITER = 150
 LARGE_TIME_LIMIT = 600.0
 LARGE_MAX_ITER = 3000
@@ -50,72 +40,26 @@ def _spawn(fn, *args):
         return pool.apply(fn, args)
 
 
-def compare_twice(horizon: int, runs: int | None) -> pd.DataFrame:
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        env = os.environ | {"XDG_CACHE_HOME": str(Path(tmp) / "xdg")}
-        extra = [] if runs is None else ["--runs", str(runs)]
-        for attempt in ("first (cold cache)", "second (warm cache)"):
-            out = Path(tmp) / f"out-{len(rows)}"
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "compare", "--horizon", str(horizon), *extra, "--jobs", "2",
-                            "--out", str(out), "--quiet"], check=True, env=env)
-            rows.append({"command": f"compare --horizon {horizon}{' --runs ' + str(runs) if runs else ''} --jobs 2",
-                         "attempt": attempt, "wall_s": time.perf_counter() - t0})
-        # every table but timing.csv (wall times) is a result; they must match byte for byte
-        tables = sorted(p.name for p in (Path(tmp) / "out-0").glob("*.csv") if p.name != "timing.csv")
-        same = bool(tables) and all((Path(tmp) / "out-0" / f).read_bytes() == (Path(tmp) / "out-1" / f).read_bytes()
-                                    for f in tables)
-    df = pd.DataFrame(rows)
-    df["speed_up"] = df["wall_s"].iloc[0] / df["wall_s"]
-    df["identical_outputs"] = same
-    return df
-
-
-def _build_once(n: int, T: int, mode: str, cache_home: str, cache: bool) -> tuple[float, bool]:
-    os.environ["XDG_CACHE_HOME"] = cache_home
-    from ocp.transcription import OCPOptions, WholeHorizonOCP
-
-    t0 = time.perf_counter()
-    ocp = WholeHorizonOCP(swarm(n, T), T, mode, OCPOptions(cache=cache))
-    return time.perf_counter() - t0, ocp.cache_hit
-
-
-def build_times(horizons) -> pd.DataFrame:
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for T in horizons:
-            for mode in ("fixed", "relaxed"):
-                fresh, _ = _spawn(_build_once, 3, T, mode, tmp, False)
-                store, _ = _spawn(_build_once, 3, T, mode, tmp, True)       # builds and stores
-                hit_s, hit = _spawn(_build_once, 3, T, mode, tmp, True)
-                size = sum(p.stat().st_size for p in (Path(tmp) / "rhao-bench" / "nlp").glob("nlp-*.npz"))
-                rows.append({"N": 3, "T": T, "mode": mode, "fresh_s": fresh, "build_and_store_s": store,
-                             "from_cache_s": hit_s, "hit": hit, "speed_up": fresh / hit_s,
-                             "cache_folder_mb": size / 2 ** 20})
-    return pd.DataFrame(rows)
-
-
 def _callback_rows(T: int) -> list[dict]:
     import casadi as ca
 
     from ocp import draw_realisation, static_plan
-    from ocp.transcription import OCPOptions, WholeHorizonOCP
+    from ocp.transcription import OCPOptions
+    from ocp.whole_horizon import WholeHorizonOCP
 
     sc = swarm(3, T)
     truth = draw_realisation(sc, 0, 0).target_positions[: T + 1]
-    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(cache=False, trust_radius=None, max_iter=CALLBACK_ITER))
-    tracked = ocp.solver
-    plain_options = {k: v for k, v in ocp.solver_options.items() if k != "iteration_callback"}
-    plain_options |= {option: tracked.get_function(name) for option, name in
-                      (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g"), ("hess_lag", "nlp_hess_l"))}
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=None, max_iter=CALLBACK_ITER))
+    zero = np.zeros((T + 1, sc.n, sc.m))
+    solver = ocp.solver(zero)
+    tracked = solver.ipopt
+    plain_options = {k: v for k, v in solver.options.items() if k != "iteration_callback"}
     plain = ca.nlpsol("plain", "ipopt", tracked.oracle(), plain_options)
     solvers = {"with callback": tracked, "without callback": plain}
-    zero = np.zeros((T + 1, sc.n, sc.m))
     rows = []
     for rep in range(2):
-        for name, solver in solvers.items():
-            ocp.solver = solver
+        for name, ipopt in solvers.items():
+            solver.ipopt = ipopt
             cpu = time.process_time()
             info = ocp.solve(static_plan(sc, T), truth, admission=zero).plan.info
             cpu = time.process_time() - cpu
@@ -132,7 +76,8 @@ def callback_cost(horizons) -> pd.DataFrame:
 
 def _large_row(n: int, T: int) -> dict:
     from ocp import draw_realisation, evaluate
-    from ocp.transcription import OCPOptions, WholeHorizonOCP
+    from ocp.transcription import OCPOptions
+    from ocp.whole_horizon import WholeHorizonOCP
     from rhao import run
 
     sc = swarm(n, T)
@@ -142,8 +87,8 @@ def _large_row(n: int, T: int) -> dict:
     mm = run(sc, real, "rhao-mm")
     heuristic = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(cache=False, max_wall_time=LARGE_TIME_LIMIT,
-                                                     max_iter=LARGE_MAX_ITER))
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(max_wall_time=LARGE_TIME_LIMIT, max_iter=LARGE_MAX_ITER))
+    ocp.solver(mm.admission)
     build = time.perf_counter() - t0
     sol = ocp.solve(mm, truth)
     info = sol.plan.info
@@ -160,10 +105,6 @@ def large(cases) -> pd.DataFrame:
 
 def main(quick: bool) -> pd.DataFrame:
     tables = {
-        "ocp_speed_compare": (compare_twice(10, 2) if quick else compare_twice(60, None),
-                              "Study 3c, compare twice against one cache folder (cold, then warm)"),
-        "ocp_speed_build": (build_times((20,) if quick else HORIZONS),
-                            "Study 3c, building one NLP afresh and from the cache (fresh process each)"),
         "ocp_speed_callback": (callback_cost((20,) if quick else (60, 120)),
                                f"Study 3c, Ipopt ms / iteration with and without the iteration callback "
                                f"({CALLBACK_ITER} iterations)"),
@@ -181,7 +122,8 @@ def main(quick: bool) -> pd.DataFrame:
 
 def _relaxed_rows(run_id: int, T: int) -> list[dict]:
     from ocp import Scenario, draw_realisation
-    from ocp.transcription import OCPOptions, WholeHorizonOCP
+    from ocp.transcription import OCPOptions
+    from ocp.whole_horizon import WholeHorizonOCP
     from rhao import run
 
     sc = Scenario().replace(horizon=T)

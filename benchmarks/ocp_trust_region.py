@@ -19,7 +19,8 @@ from __future__ import annotations
 import pandas as pd
 
 from ocp import Scenario, draw_realisation, evaluate
-from ocp.transcription import OCPOptions, WholeHorizonOCP
+from ocp.transcription import OCPOptions
+from ocp.whole_horizon import WholeHorizonOCP
 from rhao import run
 
 from .common import show, write

@@ -313,6 +313,8 @@ class WholeHorizonOCP:
         The transcription (`ocp.transcription.transcribe`).
     trace : list of dict
         One record per trust-region solve of the last `solve`.
+    stats : dict
+        Ipopt's statistics of the last Ipopt run of the last `solve` (its timers, counts and status).
     """
 
     def __init__(self, sc: Scenario, horizon: int | None = None, mode: str = "relaxed",
@@ -321,6 +323,7 @@ class WholeHorizonOCP:
         self.sc, self.horizon, self.mode, self.options = sc, self.nlp.horizon, mode, self.nlp.options
         self._solvers: OrderedDict[bytes, Solver] = OrderedDict()
         self.trace: list[dict] = []
+        self.stats: dict = {}
 
     def solver(self, admission: np.ndarray | None = None) -> Solver:
         """The Ipopt solver of the rows that exist for `admission` (fixed mode), created on first use."""
@@ -396,6 +399,7 @@ class WholeHorizonOCP:
         current = evaluate_iterate(solver, x0, lam_x, lam_g, p, nlp.lbx, ubx, ubg)
         result = trust_region(box_solve, current, nlp.lbx, ubx, positions, self.options, self.trace)
         wall = time.perf_counter() - tic
+        self.stats = solver.ipopt.stats()
         plan = plan_vector.plan_of(nlp, result.x, admission, method or f"ocp-{self.mode}", initial)
         metrics = evaluate(plan, truth, sc, initial=initial)
         plan.info = SolveInfo(status=result.status, iterations=result.iterations, wall_time=wall,
