@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
+from ocp import Scenario, draw_realisation, evaluate, lower_bound
 from ocp.plan import Plan
 from ocp.reference import DEFAULT_STARTS, solve_references
 from ocp.transcription import OCPOptions
@@ -63,13 +63,12 @@ class Task:
     ocp_starts: int = DEFAULT_STARTS
     ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound
     replicas: int = DEFAULT_REPLICAS              # closed-loop trajectories per realisation (replica 0: unperturbed)
-    cache: bool = True                            # disk cache of built NLPs (`ocp.solver_cache`); no effect on results
 
 
 def task_of(args, sc: Scenario, run: int) -> Task:
     """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
     return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
-                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas, cache=args.cache)
+                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas)
 
 
 @dataclass
@@ -113,10 +112,9 @@ def run_task(task: Task) -> RunResult:
     With ``task.bound`` the run's certified lower bound (`ocp.lower_bound`) is computed too, also with
     ``--ocp none``: every row of the run carries it (`_bound_columns`).  A plan whose score is not finite has
     status ``error: numerical: ...`` (`tables.run_row`); numpy's floating-point warnings, which would say the
-    same once per operation on stderr, are silenced.  With ``task.cache`` off, no NLP built for the task
-    is read from or written to the disk cache (`ocp.solver_cache.enabled`).
+    same once per operation on stderr, are silenced.
     """
-    with np.errstate(all="ignore"), warnings.catch_warnings(), solver_cache.enabled(task.cache):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return _run_task(task)
 

@@ -29,11 +29,11 @@ MAX_REPLICAS = 1000                                # a typo guard: each replica 
 
 # options that may differ between a comparison or sweep and its resumption (none of them changes a result):
 # `compare --resume` and `compare sweep --resume` take these from the new command line
-RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache")
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes")
 
 
 def resumable_flags() -> str:
-    """The options of `RESUMABLE` as the ``--resume`` help texts name them: ``--jobs, ... and --cache``."""
+    """The options of `RESUMABLE` as the ``--resume`` help texts name them: ``--jobs, ... and --yes``."""
     flags = ["--" + name.replace("_", "-") for name in RESUMABLE if name != "resume"]
     return ", ".join(flags[:-1]) + " and " + flags[-1]
 
@@ -83,9 +83,6 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
                    help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
                         "bracket (default: on)")
-    p.add_argument("--cache", action=argparse.BooleanOptionalAction, default=True,
-                   help="reuse built OCP solvers from the disk cache and store new ones there "
-                        "(ocp.solver_cache; $XDG_CACHE_HOME/rhao-bench; results are identical either way; default: on)")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--jobs", type=int, default=1,
                    help="parallel worker processes (results identical to --jobs 1)")

@@ -403,7 +403,7 @@ def prepare(argv: list[str]) -> Prepared:
         stored = read_checkpoint_argv(partial_dir(checkpoint.output_folder(args.resume).resolve()))
         new = args
         args = parser.parse_args(stored)
-        for name in RESUMABLE:                    # the executor, the cache, the prompts: no effect on results
+        for name in RESUMABLE:                    # the executor, the prompts: no effect on results
             setattr(args, name, getattr(new, name))
         argv = stored
     if args.resume is not None:

@@ -1,4 +1,4 @@
-"""Every test runs with its own NLP cache folder (`ocp.solver_cache`), never the user's, and with the
+"""Every test runs with its own cache folder (XDG_CACHE_HOME), never the user's, and with the
 signals of a terminal; `stuck` is a file that cannot be deleted, for the tests of what is kept when a
 removal fails.  ``pytest --replica-offset K`` runs every closed loop as its replica r + K (docs/testing.md): a
 test that passes only on the unperturbed trajectories depends on the last bit."""
@@ -31,7 +31,7 @@ def pytest_report_header(config):
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _private_solver_cache(tmp_path_factory):
+def _private_cache_folder(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("xdg-cache")))
         yield

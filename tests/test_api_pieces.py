@@ -22,9 +22,9 @@ from ocp import Scenario, ScenarioError, model
 BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
 DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
             "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4,
-            "ocp_gap_tol": 0.02, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
+            "ocp_gap_tol": 0.02, "replicas": 4, "bound": True, "config": None, "jobs": 1,
             "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
-ALLOWED = ("bound, cache, horizon, information, methods, ocp, ocp_gap_tol, ocp_max_iter, ocp_starts, "
+ALLOWED = ("bound, horizon, information, methods, ocp, ocp_gap_tol, ocp_max_iter, ocp_starts, "
            "ocp_time_limit, replicas, runs, seed")
 
 
@@ -37,13 +37,13 @@ def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own
     values = {k: f"value of {k}" for k in DEFAULTS}
     settings = api.settings_of(argparse.Namespace(**values))
     kept = ["seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "ocp_starts", "ocp_gap_tol",
-            "replicas", "bound", "cache", "jobs"]
+            "replicas", "bound", "jobs"]
     assert list(settings) == kept and settings == {k: f"value of {k}" for k in kept}
 
 
 SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
             "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": 4, "ocp_gap_tol": 0.02, "replicas": 4,
-            "bound": True, "cache": True, "jobs": 1}
+            "bound": True, "jobs": 1}
 
 
 @pytest.mark.parametrize("changes, sc, command", [
@@ -53,7 +53,7 @@ SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "i
     ({}, Scenario().replace(horizon=3, **{"fleet.n_muav": 2}), "compare --config scenario.toml --horizon 3 --runs 10"),
     ({"seed": 3, "methods": ("rhao", "b1-static")}, Scenario(), "compare --horizon 60 --runs 10 --seed 3 "
                                                                 "--methods rhao,b1-static"),
-    ({"bound": False, "cache": False}, Scenario(), "compare --horizon 60 --runs 10 --no-bound --no-cache"),
+    ({"bound": False}, Scenario(), "compare --horizon 60 --runs 10 --no-bound"),
     ({"ocp": "none", "information": "nominal", "jobs": 2}, Scenario(),
      "compare --horizon 60 --runs 10 --ocp none --information nominal --jobs 2"),
     ({"ocp_time_limit": 5.5, "ocp_max_iter": 7, "ocp_starts": 0, "ocp_gap_tol": 0.0}, Scenario(),

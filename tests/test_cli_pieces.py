@@ -69,7 +69,7 @@ def test_parse_reports_the_options_given(argv, given):
     assert found == given
     assert ns.command is None and ns.out == (Path("o") if "out" in given else Path("results/compare"))
     assert ns.horizon == (3 if "horizon" in given else None) and ns.runs is None
-    assert ns.seed == 0 and ns.ocp == "both" and ns.cache is True and ns.config is None
+    assert ns.seed == 0 and ns.ocp == "both" and ns.config is None
     assert ns.bound is ("--no-bound" not in argv)
     assert ns.jobs == (2 if "jobs" in given else 1) and ns.worker_timeout == 120.0
     assert ns.quiet is ("--quiet" in argv) and ns.yes is False
@@ -168,8 +168,7 @@ def test_resume_restores_the_stored_settings(tmp_path):
 
 @pytest.mark.parametrize("argv", [
     ["--seed", "0"], ["--methods", "b1-static"], ["--methods", " b1-static,b1-static "], ["--ocp", "none"],
-    ["--no-bound"], ["--horizon", "1"], ["--runs", "2"], ["--horizon", "1", "--runs", "2"], ["--cache"],
-    ["--no-cache"],
+    ["--no-bound"], ["--horizon", "1"], ["--runs", "2"], ["--horizon", "1", "--runs", "2"], ["--quiet"],
 ])
 def test_resume_accepts_the_stored_values_given_again(argv, tmp_path):
     out = tmp_path / "out"
@@ -344,7 +343,7 @@ def test_main_resumes_an_interrupted_comparison(tmp_path, capsys):
     assert cli.main([*argv, "--out", str(whole)]) == 0
     partial = _partial(out)
     capsys.readouterr()
-    assert cli.main(["--resume", str(out), "--no-cache"]) == 0
+    assert cli.main(["--resume", str(out), "--jobs", "1"]) == 0
     err = capsys.readouterr().err
     assert err.startswith(f"compare: resuming {out.resolve()}: 0 of 2 runs already finished\n"), err
     assert not partial.exists() and (out / "runs.csv").is_file()

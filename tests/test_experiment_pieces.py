@@ -37,7 +37,7 @@ from compare.experiment import (
 )
 from compare.options import check
 from compare.tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
-from ocp import Scenario, draw_realisation, evaluate, lower_bound, solver_cache
+from ocp import Scenario, draw_realisation, evaluate, lower_bound
 from ocp.reference import DEFAULT_STARTS
 from ocp.transcription import OCPOptions
 from rhao import make_policy
@@ -55,8 +55,8 @@ def test_the_constants():
 
 def test_task_defaults_and_pickling():
     t = Task(SC1, 3, 1, ("rhao",))
-    assert (t.ocp, t.information, t.ocp_time_limit, t.ocp_max_iter, t.bound, t.ocp_starts, t.ocp_gap_tol,
-            t.cache) == ("both", "clairvoyant", 60.0, 300, True, DEFAULT_STARTS, 0.02, True)
+    assert (t.ocp, t.information, t.ocp_time_limit, t.ocp_max_iter, t.bound, t.ocp_starts, t.ocp_gap_tol) == (
+        "both", "clairvoyant", 60.0, 300, True, DEFAULT_STARTS, 0.02)
     assert pickle.loads(pickle.dumps(t)) == t
     with pytest.raises(dataclasses.FrozenInstanceError):
         t.run = 2
@@ -66,10 +66,10 @@ def test_task_of_parsed_compare_arguments():
     args = build_parser().parse_args(
         ["--seed", "11", "--methods", "b1-static, rhao-mm", "--ocp", "relaxed", "--information", "nominal",
          "--ocp-time-limit", "7.5", "--ocp-max-iter", "21", "--no-bound", "--ocp-starts", "3", "--ocp-gap-tol", "0.25",
-         "--no-cache", "--horizon", "1", "--runs", "2"])
+         "--horizon", "1", "--runs", "2"])
     sc = check(args)
     t = task_of(args, sc, 1)
-    assert t == Task(SC1, 11, 1, ("b1-static", "rhao-mm"), "relaxed", "nominal", 7.5, 21, False, 3, 0.25, cache=False)
+    assert t == Task(SC1, 11, 1, ("b1-static", "rhao-mm"), "relaxed", "nominal", 7.5, 21, False, 3, 0.25)
     assert type(t.methods) is tuple
     default = build_parser().parse_args([])
     d = task_of(default, check(default), 0)
@@ -78,15 +78,14 @@ def test_task_of_parsed_compare_arguments():
     assert task_of(args, sc, 0).methods == ("rhao",)
 
 
-def test_the_fingerprint_covers_every_field_but_the_cache():
-    base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1, cache=True)
+def test_the_fingerprint_covers_every_field():
+    base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1)
     changed = {"scenario": SC1.replace(horizon=2), "seed": 2, "run": 1, "methods": ("rhao", "b1-static"),
                "ocp": "both", "information": "nominal", "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False,
                "ocp_starts": 3, "ocp_gap_tol": 0.2, "replicas": 2}
-    assert set(changed) | {"cache"} == {f.name for f in dataclasses.fields(Task)}
+    assert set(changed) == {f.name for f in dataclasses.fields(Task)}
     prints = {task_fingerprint(dataclasses.replace(base, **{k: v})) for k, v in changed.items()}
     assert len(prints) == len(changed) and task_fingerprint(base) not in prints
-    assert task_fingerprint(dataclasses.replace(base, cache=False)) == task_fingerprint(base)   # no effect on results
 
 
 def test_ocp_modes():
@@ -274,7 +273,7 @@ def test_the_bound_is_on_every_row_and_timed_last():
 
 
 def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
-    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0, cache=False,
+    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0,
                 replicas=1)
     t0 = time.perf_counter()
     res = run_task(task)
@@ -285,7 +284,7 @@ def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
     assert set(res.per_slot["method"]) == set(res.trajectories["method"]) == set(res.runs["method"])
     # each its own wall time: the method's, each reference's solve time (`plan.info.wall_time`)
     assert ((res.timing["wall_time"] > 0) & (res.timing["wall_time"] <= elapsed)).all()
-    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, cache=False, replicas=1)
+    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, replicas=1)
     assert run_task(fixed).runs["method"].tolist() == ["b1-static", "rhao", "ocp-fixed"]
 
 
@@ -377,11 +376,11 @@ def test_an_evaluation_that_raises_is_a_status(monkeypatch):
     assert runs.loc["rhao", "status"] == "ok" and set(res.per_slot["method"]) == {"rhao"}
 
 
-def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
+def test_run_task_silences_numpy(monkeypatch):
     seen = []
 
     def probe(sc, real, policy, replica=0):
-        seen.append(solver_cache.is_enabled())
+        seen.append(policy)
         np.float64(1.0) / np.float64(0.0)                        # would warn
         warnings.warn("runtime", RuntimeWarning, stacklevel=1)    # silenced too
         return run_policy(sc, real, policy)
@@ -389,9 +388,9 @@ def test_run_task_silences_numpy_and_sets_the_cache(monkeypatch):
     monkeypatch.setattr(experiment, "run_policy", probe)
     with warnings.catch_warnings(), np.errstate(all="raise"):        # whatever the caller's settings
         warnings.simplefilter("error")
-        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=False, replicas=1))
-        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, cache=True, replicas=1))
-    assert seen == [False, True] and solver_cache.is_enabled()
+        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
+        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
+    assert len(seen) == 2
     assert a.runs["status"].tolist() == b.runs["status"].tolist() == ["ok"]
 
 

@@ -51,24 +51,24 @@ def test_the_defaults_of_every_common_option():
     assert vars(a) == {
         "horizon": None, "runs": None, "seed": 0, "methods": ",".join(BASELINES), "ocp": "both",
         "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "ocp_starts": DEFAULT_STARTS,
-        "ocp_gap_tol": DEFAULT_GAP_TOL, "replicas": 4, "bound": True, "cache": True, "config": None, "jobs": 1,
+        "ocp_gap_tol": DEFAULT_GAP_TOL, "replicas": 4, "bound": True, "config": None, "jobs": 1,
         "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
     assert DEFAULT_GAP_TOL == 0.02 and DEFAULT_STARTS == 4
 
 
 def test_the_types_flags_and_choices():
     a = parse("--horizon", "3", "--runs", "2", "--seed", "5", "--ocp-time-limit", "1.5", "--ocp-max-iter", "7",
-              "--ocp-starts", "2", "--ocp-gap-tol", "0.5", "--no-bound", "--no-cache", "--jobs", "2",
+              "--ocp-starts", "2", "--ocp-gap-tol", "0.5", "--no-bound", "--jobs", "2",
               "--worker-timeout", "3", "--quiet", "--yes", "--ocp", "fixed", "--information", "nominal",
               "--config", "x.toml", "--scheduler", "tcp://h:1", "--methods", "rhao")
     assert (a.horizon, a.runs, a.seed, a.ocp_max_iter, a.ocp_starts, a.jobs) == (3, 2, 5, 7, 2, 2)
     assert all(type(v) is int for v in (a.horizon, a.runs, a.seed, a.ocp_max_iter, a.ocp_starts, a.jobs))
     assert (a.ocp_time_limit, a.ocp_gap_tol, a.worker_timeout) == (1.5, 0.5, 3.0)
     assert type(a.worker_timeout) is float and type(a.ocp_time_limit) is float and type(a.ocp_gap_tol) is float
-    assert (a.bound, a.cache, a.quiet, a.yes) == (False, False, True, True)
+    assert (a.bound, a.quiet, a.yes) == (False, True, True)
     assert (a.ocp, a.information, a.scheduler, a.methods) == ("fixed", "nominal", "tcp://h:1", "rhao")
     assert isinstance(a.config, os.PathLike) and str(a.config) == "x.toml"
-    assert parse("--bound", "--cache").bound is True
+    assert parse("--bound").bound is True
     for choice in ("both", "relaxed", "fixed", "none"):
         assert parse("--ocp", choice).ocp == choice
     for bad in (["--ocp", "all"], ["--information", "oracle"], ["--horizon", "2.5"], ["--jobs", "x"],
@@ -325,8 +325,6 @@ HELP = {   # what `compare --help` and `compare sweep --help` say of each common
                         "and the bound are shared"),
     "--bound": (None, "compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a bracket "
                       "(default: on)"),
-    "--cache": (None, "reuse built OCP solvers from the disk cache and store new ones there (ocp.solver_cache; "
-                      "$XDG_CACHE_HOME/rhao-bench; results are identical either way; default: on)"),
     "--config": (None, "TOML file of scenario overrides"),
     "--jobs": (None, "parallel worker processes (results identical to --jobs 1)"),
     "--scheduler": ("ADDRESS", "run the tasks on the Dask distributed cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) "
@@ -342,8 +340,7 @@ def test_the_help_of_every_common_option():
     assert [a.option_strings[0] for a in actions] == list(HELP)
     for a in actions:
         assert (a.metavar, a.help) == HELP[a.option_strings[0]], a.option_strings[0]
-    assert [a.option_strings for a in actions if len(a.option_strings) > 1] == [["--bound", "--no-bound"],
-                                                                               ["--cache", "--no-cache"]]
+    assert [a.option_strings for a in actions if len(a.option_strings) > 1] == [["--bound", "--no-bound"]]
     usage = argparse.ArgumentParser(prog="p", parents=[common_parser()], add_help=False).format_usage()
     for flag, meta in (("--ocp-starts", "K"), ("--ocp-gap-tol", "TOL"), ("--scheduler", "ADDRESS"),
                        ("--worker-timeout", "S"), ("--horizon", "HORIZON"), ("--ocp", "{both,relaxed,fixed,none}"),
@@ -353,4 +350,4 @@ def test_the_help_of_every_common_option():
 
 
 def test_the_resumable_options_as_the_help_names_them():
-    assert resumable_flags() == "--jobs, --scheduler, --worker-timeout, --quiet, --yes and --cache"
+    assert resumable_flags() == "--jobs, --scheduler, --worker-timeout, --quiet and --yes"

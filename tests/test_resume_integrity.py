@@ -160,8 +160,7 @@ def test_the_fingerprint_covers_every_input_of_a_task():
                dict(methods=("rhao", "b1-static")), dict(ocp="relaxed"), dict(information="nominal"),
                dict(ocp_time_limit=5.0), dict(ocp_max_iter=7), dict(bound=False), dict(ocp_starts=2),
                dict(ocp_gap_tol=0.5), dict(replicas=2)]
-    # every field but the cache switch, which does not change results (tests/test_solver_cache.py)
-    assert {f.name for f in dataclasses.fields(Task)} - {"cache"} == {k for c in changes for k in c}
+    assert {f.name for f in dataclasses.fields(Task)} == {k for c in changes for k in c}
     prints = {task_fingerprint(base)}
     for change in changes:
         fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Task)} | change

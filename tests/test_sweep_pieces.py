@@ -221,10 +221,9 @@ def test_the_fingerprint_is_the_task_point_and_values_hashed():
     expected = hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
     assert sweep.sweep_fingerprint(st) == expected
     others = [sweep.SweepTask(1, (3, 40.0), t), sweep.SweepTask(2, (3, 40), t), sweep.SweepTask(2, (3, 41.0), t),
-              sweep.SweepTask(2, (3, 40.0), _task(run=0)), sweep.SweepTask(2, (3, 40.0), _task(run=1, cache=False))]
+              sweep.SweepTask(2, (3, 40.0), _task(run=0))]
     prints = [sweep.sweep_fingerprint(o) for o in others]
-    assert prints[:4] == [p for p in prints[:4] if p != expected] and len(set(prints[:4])) == 4
-    assert prints[4] == expected                      # the disk cache does not change results
+    assert prints == [p for p in prints if p != expected] and len(set(prints)) == 4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -723,17 +722,6 @@ def test_a_sweep_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err == (f"compare sweep: error: {partial} holds an interrupted sweep: add --resume to "
                                        "continue it, or delete it\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
-
-
-def test_resume_takes_the_disk_cache_setting_given_now(tmp_path):
-    """--cache, like --jobs, does not change a result: a resumed sweep uses the one given now (default on)."""
-    out = tmp_path / "o"
-    _store(checkpoint.partial_folder(out), sweep.task_json({}, [*ARGS, "--no-cache", "--out", str(out)])).close()
-    prep = sweep.prepare(["--resume", str(out)])
-    assert prep.args.cache is True and all(st.task.cache for st in prep.tasks)
-    prep = sweep.prepare(["--resume", str(out), "--no-cache"])
-    assert prep.args.cache is False and not any(st.task.cache for st in prep.tasks)
-    assert prep.argv == [*ARGS, "--no-cache", "--out", str(out)]
 
 
 def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch, capsys):
