@@ -8,15 +8,19 @@ case runs in a fresh process (spawned), so that its memory column belongs to it:
   process, for fixed and relaxed mode at (T, N) in `BUILD_CASES` (`common.swarm`: M = ceil(N / 2)); target
   <= 1 s at (240, 3) and (60, 10).
 * ``ocp_targets_mumps``: one unboxed Ipopt solve of `MUMPS_ITER` iterations (fixed mode, from rhao-mm's plan
-  with its schedule) with MUMPS's own settings and with ``mumps_scaling = 0`` (and ``mumps_mem_percent =
-  100``, which lets the factorisation of the largest case start at all), at (T, N) in `MUMPS_CASES`: wall and
-  CPU ms per iteration, the NLP's rows.  What `ocp.whole_horizon.mumps_options` chooses by size comes from it.
+  with its schedule) with MUMPS's own settings and with ``mumps_scaling = 0`` and ``mumps_mem_percent = 100``,
+  at the cases of `MUMPS_CASES`: wall and CPU ms per iteration, the NLP's rows.  What
+  `ocp.whole_horizon.mumps_options` chooses by size comes from it.
 * ``ocp_targets_reference``: the fixed-mode reference from rhao-mm's plan with rhao-mm's schedule (what
   `ocp.reference.solve_references` solves first where WPT is needed), built afresh and solved in its trust
-  region with the default options and the time cap `LARGE_TIME_LIMIT`, at (T, N) = (240, 10) (target: build
-  and solve <= 60 s wall) and (600, 20) (target: converged and feasible, <= 15 min wall, <= 4 GB): rhao-mm's
-  closed-loop seconds, build and solve wall seconds, iterations, status, start and solution mean rho
-  (evaluated), feasibility, peak RSS.
+  region with the default options, at (T, N) = (240, 10) (target: build and solve <= 60 s wall; capped at
+  600 s) and on `configs/large.toml` (N = 20, T = 600; target: converged and feasible, <= 15 min wall,
+  <= 4 GB; capped at `LARGE_TIME_LIMIT`): rhao-mm's closed-loop seconds, build and solve wall seconds,
+  iterations, status, start and solution mean rho (evaluated), feasibility of both, peak RSS.
+
+The cases are (T, N) of `common.swarm`, or ``"large"`` for `configs/large.toml` (N = 20, M = 10, T = 600 with
+an energy budget that has feasible plans; the default one has none at that size, see the file).  Each table is
+written as soon as it is complete.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from __future__ import annotations
 import multiprocessing
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -31,9 +36,18 @@ import pandas as pd
 from .common import show, swarm, write
 
 BUILD_CASES = ((60, 3), (240, 3), (60, 10), (60, 20), (600, 20))
-MUMPS_CASES = ((240, 3), (60, 10), (60, 20), (240, 10), (600, 20))
+MUMPS_CASES = ((240, 3), (60, 10), (60, 20), (240, 10), "large")
 MUMPS_ITER = 15
 LARGE_TIME_LIMIT = 1800.0
+REFERENCE_CASES = (((240, 10), 600.0), ("large", LARGE_TIME_LIMIT))     # (case, time cap, s)
+LARGE = Path(__file__).resolve().parent.parent / "configs" / "large.toml"
+
+
+def scenario(case):
+    """The scenario of a case: ``(T, N)`` -> `common.swarm`, ``"large"`` -> `configs/large.toml`."""
+    from ocp import load_scenario
+
+    return load_scenario(LARGE) if case == "large" else swarm(case[1], case[0])
 
 
 def _spawn(fn, *args):
@@ -63,22 +77,23 @@ def build(cases) -> pd.DataFrame:
     return pd.DataFrame([_spawn(_build_row, T, n, mode) for T, n in cases for mode in ("fixed", "relaxed")])
 
 
-def _rhao_mm(T: int, n: int):
+def _rhao_mm(case):
     from ocp import draw_realisation
     from rhao import run
 
-    sc = swarm(n, T)
+    sc = scenario(case)
     real = draw_realisation(sc, 0, 0)
     t0 = time.perf_counter()
     plan = run(sc, real, "rhao-mm")
-    return sc, real.target_positions[: T + 1], plan, time.perf_counter() - t0
+    return sc, real.target_positions[: sc.horizon + 1], plan, time.perf_counter() - t0
 
 
-def _mumps_row(T: int, n: int, setting: str) -> dict:
+def _mumps_row(case, setting: str) -> dict:
     from ocp.transcription import OCPOptions
     from ocp.whole_horizon import WholeHorizonOCP
 
-    sc, truth, plan, _ = _rhao_mm(T, n)
+    sc, truth, plan, _ = _rhao_mm(case)
+    T = sc.horizon
     ipopt = {"own": (), "scaling 0": (("mumps_scaling", 0), ("mumps_mem_percent", 100))}[setting]
     ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=None, max_iter=MUMPS_ITER, linear_solver="default",
                                                      ipopt=ipopt, max_wall_time=LARGE_TIME_LIMIT))
@@ -87,48 +102,53 @@ def _mumps_row(T: int, n: int, setting: str) -> dict:
     info = ocp.solve(plan, truth).plan.info
     cpu = time.process_time() - cpu
     its = max(info.iterations, 1)
-    return {"T": T, "N": n, "rows": rows, "mumps": setting, "status": info.status, "iterations": info.iterations,
+    return {"case": str(case), "T": T, "N": sc.n, "rows": rows, "mumps": setting, "status": info.status,
+            "iterations": info.iterations,
             "ms_per_iter": 1e3 * info.wall_time / its, "cpu_ms_per_iter": 1e3 * cpu / its, "rss_mb": _rss_mb()}
 
 
 def mumps(cases) -> pd.DataFrame:
-    return pd.DataFrame([_spawn(_mumps_row, T, n, s) for T, n in cases for s in ("own", "scaling 0")])
+    return pd.DataFrame([_spawn(_mumps_row, c, s) for c in cases for s in ("own", "scaling 0")])
 
 
-def _reference_row(T: int, n: int) -> dict:
+def _reference_row(case, cap: float) -> dict:
     from ocp import evaluate
     from ocp.transcription import OCPOptions
     from ocp.whole_horizon import WholeHorizonOCP
 
-    sc, truth, plan, heuristic = _rhao_mm(T, n)
+    sc, truth, plan, heuristic = _rhao_mm(case)
+    T = sc.horizon
+    start = evaluate(plan, truth, sc)
     t0 = time.perf_counter()
-    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(max_wall_time=LARGE_TIME_LIMIT))
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(max_wall_time=cap))
     ocp.solver(plan.admission)
     build_s = time.perf_counter() - t0
     sol = ocp.solve(plan, truth)
     info = sol.plan.info
-    return {"T": T, "N": n, "M": sc.m, "rows": ocp.solver(plan.admission).rows.size, "rhao_mm_s": heuristic,
+    return {"case": str(case), "cap_s": cap, "T": T, "N": sc.n, "M": sc.m, "rows": ocp.solver(plan.admission).rows.size,
+            "rhao_mm_s": heuristic,
             "build_s": build_s, "solve_s": info.wall_time, "build_plus_solve_s": build_s + info.wall_time,
             "iterations": info.iterations, "ms_per_iter": 1e3 * info.wall_time / max(info.iterations, 1),
-            "status": info.status, "start_rho": evaluate(plan, truth, sc).mean_rho, "mean_rho": sol.metrics.mean_rho,
-            "feasible": sol.feasible(), "rss_mb": _rss_mb()}
+            "status": info.status, "start_rho": start.mean_rho, "start_feasible": start.feasible,
+            "mean_rho": sol.metrics.mean_rho, "feasible": sol.feasible(), "rss_mb": _rss_mb()}
 
 
 def reference(cases) -> pd.DataFrame:
-    return pd.DataFrame([_spawn(_reference_row, T, n) for T, n in cases])
+    return pd.DataFrame([_spawn(_reference_row, c, cap) for c, cap in cases])
 
 
 def main(quick: bool) -> pd.DataFrame:
     tables = {
-        "ocp_targets_build": (build(((20, 3), (10, 5)) if quick else BUILD_CASES),
+        "ocp_targets_build": (lambda: build(((20, 3), (10, 5)) if quick else BUILD_CASES),
                               "Study 3e, building the per-slot NLP (CPU s, fresh process each)"),
-        "ocp_targets_mumps": (mumps(((20, 3),) if quick else MUMPS_CASES),
+        "ocp_targets_mumps": (lambda: mumps(((20, 3),) if quick else MUMPS_CASES),
                               f"Study 3e, ms per Ipopt iteration with MUMPS's own settings and without its scaling "
                               f"({MUMPS_ITER} iterations from rhao-mm's plan)"),
-        "ocp_targets_reference": (reference(((20, 5),) if quick else ((240, 10), (600, 20))),
+        "ocp_targets_reference": (lambda: reference((((20, 5), 60.0),) if quick else REFERENCE_CASES),
                                   "Study 3e, the fixed-mode reference from rhao-mm's plan at scale"),
     }
-    for name, (df, title) in tables.items():
+    for name, (make, title) in tables.items():
+        df = make()
         write(name, df)
         show(title, df)
-    return tables["ocp_targets_reference"][0]
+    return df

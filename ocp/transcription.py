@@ -673,6 +673,8 @@ def transcribe(sc: Scenario, horizon: int, mode: str, options: OCPOptions | None
         raise ValueError(f"mode = {mode!r}: allowed one of {', '.join(MODES)}")
     if o.relaxed_flow not in ("product", "linear"):
         raise ValueError(f"relaxed_flow = {o.relaxed_flow!r}: allowed 'product' or 'linear'")
+    if o.linear_solver not in ("auto", "default"):
+        raise ValueError(f"linear_solver = {o.linear_solver!r}: allowed 'auto' or 'default'")
     T = int(horizon)
     lay = Layout(T, slot_sizes(sc, mode))
     fns, lo, hi, kinds = _slot(sc, T, mode, o, lay)

@@ -246,6 +246,8 @@ def test_wrong_mode_or_flow_is_refused():
         WholeHorizonOCP(SC, T, "both", NOCACHE)
     with pytest.raises(ValueError, match="^relaxed_flow = 'cubic': allowed 'product' or 'linear'$"):
         WholeHorizonOCP(SC, T, "relaxed", dataclasses.replace(NOCACHE, relaxed_flow="cubic"))
+    with pytest.raises(ValueError, match="^linear_solver = 'ma57': allowed 'auto' or 'default'$"):
+        WholeHorizonOCP(SC, T, "fixed", dataclasses.replace(NOCACHE, linear_solver="ma57"))
 
 
 def test_sizes_and_bounds_of_the_decision_vector():
@@ -670,3 +672,20 @@ def test_a_fixed_solve_bounds_the_admitted_pairs_and_passes_its_parameters(monke
     assert not np.allclose(scale, plan_vector.covariance_scale(ocp.nlp, plan, truth))
     np.testing.assert_array_equal(sol.plan.admission[1:], a)
     assert ocp.solver(schedule) is solver and ocp.solver(0 * schedule) is not solver     # one solver per row set
+
+
+def test_mumps_settings_are_chosen_by_the_number_of_rows(monkeypatch):
+    """Below `MUMPS_UNSCALED_ROWS` rows MUMPS keeps its own settings; above, no scaling and a larger work space;
+    ``linear_solver="default"`` keeps MUMPS's own at any size and the user's Ipopt options win."""
+    assert whole_horizon.mumps_options(whole_horizon.MUMPS_UNSCALED_ROWS - 1) == {}
+    assert whole_horizon.mumps_options(whole_horizon.MUMPS_UNSCALED_ROWS) == {"mumps_scaling": 0,
+                                                                             "mumps_mem_percent": 100}
+    zero = np.zeros((3, 1, 1))
+    small = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).solver(zero)
+    assert "mumps_scaling" not in small.options["ipopt"]
+    monkeypatch.setattr(whole_horizon, "MUMPS_UNSCALED_ROWS", small.rows.size)
+    assert WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).solver(zero).options["ipopt"]["mumps_scaling"] == 0
+    own = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, linear_solver="default")).solver(zero)
+    assert "mumps_scaling" not in own.options["ipopt"]
+    user = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, ipopt=(("mumps_scaling", 77),)))
+    assert user.solver(zero).options["ipopt"]["mumps_scaling"] == 77
