@@ -9,8 +9,8 @@ case runs in a fresh process (spawned), so that its memory column belongs to it:
   <= 1 s at (240, 3) and (60, 10).
 * ``ocp_targets_mumps``: one unboxed Ipopt solve of `MUMPS_ITER` iterations (fixed mode, from rhao-mm's plan
   with its schedule) with MUMPS's own settings and with ``mumps_scaling = 0`` and ``mumps_mem_percent = 100``,
-  at the cases of `MUMPS_CASES`: wall and CPU ms per iteration, the NLP's rows.  What
-  `ocp.whole_horizon.mumps_options` chooses by size comes from it.
+  at the cases of `MUMPS_CASES`: wall and CPU ms per iteration, the NLP's rows (why MUMPS keeps its own
+  settings, `OCPOptions.ipopt`).
 * ``ocp_targets_reference``: the fixed-mode reference from rhao-mm's plan with rhao-mm's schedule (what
   `ocp.reference.solve_references` solves first where WPT is needed), built afresh and solved in its trust
   region with the default options, at (T, N) = (240, 10) (target: build and solve <= 60 s wall; capped at
@@ -95,8 +95,8 @@ def _mumps_row(case, setting: str) -> dict:
     sc, truth, plan, _ = _rhao_mm(case)
     T = sc.horizon
     ipopt = {"own": (), "scaling 0": (("mumps_scaling", 0), ("mumps_mem_percent", 100))}[setting]
-    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=None, max_iter=MUMPS_ITER, linear_solver="default",
-                                                     ipopt=ipopt, max_wall_time=LARGE_TIME_LIMIT))
+    ocp = WholeHorizonOCP(sc, T, "fixed", OCPOptions(trust_radius=None, max_iter=MUMPS_ITER, ipopt=ipopt,
+                                                     max_wall_time=LARGE_TIME_LIMIT))
     rows = ocp.solver(plan.admission).rows.size
     cpu = time.process_time()
     info = ocp.solve(plan, truth).plan.info

@@ -44,8 +44,9 @@ hold.
 Constraints, scaled: C1 as R_n / R_th >= 1; the battery recursions (eqs. muav_battery, cuav_battery,
 evaluated by `model`) as equalities in kJ; C4b, C4c linear; C5a as p - a <= 0 (relaxed) or the bound
 p <= a (fixed); C5b as a (||q - u||^2 - d_wpt^2) / d_wpt^2 <= `OCPOptions.c5b_relaxation` (relaxed)
-or (||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 (fixed), a row that exists in fixed mode only for an admitted
-pair (`NLP.rows`); C6 as ||step||^2 / (v_max tau)^2 <= 1; C7 as ||q_n - q_n'||^2 / d_safe^2 >= 1.
+or (||q - u||^2 - d_wpt^2) / d_wpt^2 <= 0 for the admitted pairs (fixed; the other pairs' rows are left out of
+large NLPs and unbounded in small ones, `NLP.rows`); C6 as ||step||^2 / (v_max tau)^2 <= 1; C7 as
+||q_n - q_n'||^2 / d_safe^2 >= 1.
 
 Hover smoothing: `model.propulsion_power` contains v2^1.5, whose Hessian in the positions is 0/0 at
 hover.  The NLP passes v2 + `OCPOptions.hover_eps` (default 1e-8 (m/s)^2) to it; the power changes by
@@ -69,6 +70,11 @@ from .realisation import Realisation
 from .scenario import Scenario
 
 MODES = ("relaxed", "fixed")
+# fixed mode: from this many potential C5b rows (T N M) on, the rows of pairs a schedule does not admit are left
+# out; below, they stay with the bounds (-inf, inf) (docs/benchmarks.md, study 3e: leaving them out made the
+# solves from RHAO's plan take 1.8-11x the iterations at N = 3, keeping them makes MUMPS 4x slower per iteration
+# at (T, N) = (60, 20) and fail to allocate at (600, 20))
+DROP_UNUSED_ROWS = 10_000
 INFORMATION = ("clairvoyant", "nominal")
 LENGTH = 100.0     # m, position unit of the NLP
 ENERGY = 1e3       # J, battery unit of the NLP (kJ)
@@ -154,14 +160,12 @@ class OCPOptions:
         mission, where P is orders of magnitude smaller than the nominal scale (`rhao.mpc`).
     jit : bool
         Compile the per-slot functions to C with gcc (-O1) when the NLP is built.
-    linear_solver : str
-        Ipopt's linear solver options by size: ``"auto"`` (default) picks MUMPS's settings from the number
-        of rows of the NLP (`ocp.whole_horizon.mumps_options`, docs/benchmarks.md study 3e); ``"default"``
-        leaves MUMPS's own.
     print_level : int
         Ipopt's print level (0 = silent).
     ipopt : tuple of (str, value)
-        Further Ipopt options, passed through verbatim (they win over those chosen by size).
+        Further Ipopt options, passed through verbatim.  MUMPS keeps its own settings: ``mumps_scaling = 0``
+        was measured 5x faster per iteration at (T, N) = (60, 20) and 1.1-1.4x slower at (240, 3), (60, 10),
+        (240, 10) and (600, 20) (docs/benchmarks.md, study 3e), so no rule by size holds.
 
     Both tie-breaks are excluded from `OCPSolution.objective`; the evaluator never sees them.
     """
@@ -183,7 +187,6 @@ class OCPOptions:
     cholesky: bool = True
     cov_scale: str = "nominal"
     jit: bool = False
-    linear_solver: str = "auto"
     print_level: int = 0
     ipopt: tuple = ()
 
@@ -560,15 +563,27 @@ class NLP:
         return self.horizon * self.data.per_slot + self.layout.per_slot
 
     def rows(self, admission: np.ndarray | None = None) -> np.ndarray:
-        """Indices of the rows that exist: all of them in relaxed mode; in fixed mode all but the C5b rows of
-        pairs that `admission` (T + 1, N, M; row 0 ignored) does not admit."""
+        """Indices of the rows that exist: all of them in relaxed mode and on small NLPs; in fixed mode with at
+        least `DROP_UNUSED_ROWS` potential C5b rows, all but the C5b rows of the pairs that `admission`
+        (T + 1, N, M; row 0 ignored) does not admit."""
         every = np.arange(self.kinds.size)
-        if self.mode == "relaxed":
+        if self.mode == "relaxed" or self.horizon * self.sc.n * self.sc.m < DROP_UNUSED_ROWS:
             return every
+        return every[~self._unused(admission)]
+
+    def upper(self, rows: np.ndarray, admission: np.ndarray | None = None) -> np.ndarray:
+        """The upper bounds of `rows` for a solve with `admission`: the C5b rows of pairs it does not admit,
+        where they exist, are unbounded."""
+        ubg = self.ubg.copy()
+        if self.mode == "fixed":
+            ubg[self._unused(admission)] = np.inf
+        return ubg[rows]
+
+    def _unused(self, admission) -> np.ndarray:
+        """Mask of the C5b rows of the pairs `admission` does not admit (fixed mode)."""
         c5b = self.kinds == "C5b"
-        keep = ~c5b
-        keep[c5b] = np.asarray(admission)[1: self.horizon + 1].ravel() > 0
-        return every[keep]
+        c5b[c5b] = np.asarray(admission)[1: self.horizon + 1].ravel() <= 0
+        return c5b
 
     def parameters(self, fim_path: np.ndarray, admission: np.ndarray | None, scale: np.ndarray,
                    x0: np.ndarray) -> np.ndarray:
@@ -673,8 +688,6 @@ def transcribe(sc: Scenario, horizon: int, mode: str, options: OCPOptions | None
         raise ValueError(f"mode = {mode!r}: allowed one of {', '.join(MODES)}")
     if o.relaxed_flow not in ("product", "linear"):
         raise ValueError(f"relaxed_flow = {o.relaxed_flow!r}: allowed 'product' or 'linear'")
-    if o.linear_solver not in ("auto", "default"):
-        raise ValueError(f"linear_solver = {o.linear_solver!r}: allowed 'auto' or 'default'")
     T = int(horizon)
     lay = Layout(T, slot_sizes(sc, mode))
     fns, lo, hi, kinds = _slot(sc, T, mode, o, lay)

@@ -2,8 +2,9 @@
 
 The NLP is transcribed once per (scenario, horizon, admission mode, options) and re-solved with new data
 (the target path the FIM is evaluated on, a fixed admission schedule, the initial state) and new warm
-starts.  In fixed mode the C5b rows exist only for admitted pairs, so each schedule's row set gets its own
-Ipopt solver, created from the same per-slot functions in a fraction of a second and kept for reuse.
+starts.  In fixed mode on large NLPs the C5b rows exist only for admitted pairs (`ocp.transcription.NLP.rows`),
+so each schedule's row set gets its own Ipopt solver, created from the same per-slot functions in a fraction of
+a second and kept for reuse.
 Every solution leaves as a `Plan` scored by `ocp.evaluate`.
 
 Globalisation: `WholeHorizonOCP.solve` runs Ipopt inside a trust region on the positions
@@ -31,17 +32,6 @@ from .scenario import Scenario
 from .transcription import LENGTH, NLP, OCPOptions, admission_fractionality, transcribe
 
 SOLVERS_KEPT = 8            # Ipopt solvers (row sets) a fixed-mode OCP keeps
-# MUMPS's scaling pays off above this many rows and costs time below it (docs/benchmarks.md, study 3e)
-MUMPS_UNSCALED_ROWS = 50_000
-
-
-def mumps_options(n_rows: int) -> dict:
-    """Ipopt's MUMPS settings for an NLP of `n_rows` constraint rows (docs/benchmarks.md, study 3e): MUMPS's
-    own scaling (mumps_scaling 77) and memory estimate below `MUMPS_UNSCALED_ROWS`; above, no scaling and a
-    generous work-space estimate (its default under-estimates and the first factorisation fails, INFO -13)."""
-    if n_rows < MUMPS_UNSCALED_ROWS:
-        return {}
-    return {"mumps_scaling": 0, "mumps_mem_percent": 100}
 
 
 @dataclass
@@ -165,7 +155,7 @@ class Solver:
     """Ipopt on the NLP restricted to one row set, with what a solve needs beside it."""
     rows: np.ndarray
     lbg: np.ndarray
-    ubg: np.ndarray
+    ubg: np.ndarray                      # every C5b row bounded; a solve lifts those of pairs it does not admit
     ipopt: ca.Function
     merit: ca.Function                   # (x, p) -> (objective + tie-breaks, g)
     objective: ca.Function               # (x, p) -> (1/T) sum_t tr(P_t)
@@ -183,10 +173,7 @@ def create_solver(nlp: NLP, rows: np.ndarray) -> Solver:
              "mu_init": (1e-10 if relaxed else 1e-4) if o.mu_init is None else o.mu_init,
              "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
              "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
-             "print_level": o.print_level, "sb": "yes"}
-    if o.linear_solver == "auto":
-        ipopt |= mumps_options(rows.size)
-    ipopt |= dict(o.ipopt)
+             "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
     best = _BestIterate(nlp.layout.size, rows.size, nlp.n_params, o.acceptable_constr_viol_tol)
     # NaN/inf evaluations end the solve with Ipopt's status (e.g. Invalid_Number_Detected, in the run's
     # status column) instead of printing a CasADi warning per evaluation to stderr
@@ -388,7 +375,7 @@ class WholeHorizonOCP:
         if duals is not None and (duals[0].shape != x0.shape or duals[1].shape != solver.lbg.shape):
             raise ValueError("duals must be (lam_x, lam_g) of a solve of this NLP with the same rows")
         lam_x, lam_g = (None, None) if duals is None else duals
-        ubg, tol = solver.ubg, self.options.acceptable_constr_viol_tol
+        ubg, tol = nlp.upper(solver.rows, admission), self.options.acceptable_constr_viol_tol
         positions = np.concatenate([nlp.layout.index["q"].ravel(), nlp.layout.index["u"].ravel()])
 
         def box_solve(current, box_lbx, box_ubx, deadline, budget):

@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ocp import Scenario, draw_realisation, model, plan_vector
+from ocp import Scenario, draw_realisation, model, plan_vector, transcription
 from ocp.evaluate import InitialState
 from ocp.reference import pursuit_plan
 from ocp.transcription import ENERGY, LENGTH, OCPOptions, posterior_residual, predict_covariance
@@ -26,8 +26,9 @@ def _matrix(v, symmetric):
     return ca.vertcat(*[ca.horzcat(*r) for r in m])
 
 
-def _whole_horizon(sc, T, mode, o, path, admission, scale, initial):
-    """(x, f, g, kinds) of (P) over T slots, written out slot after slot with the data as constants."""
+def _whole_horizon(sc, T, mode, o, path, admission, scale, initial, drop):
+    """(x, f, g, kinds) of (P) over T slots, written out slot after slot with the data as constants; fixed mode
+    with `drop`: C5b rows only for the admitted pairs."""
     N, M, e, fl, r = sc.n, sc.m, sc.energy, sc.fleet, sc.radio
     relaxed = mode == "relaxed"
     sizes = {"q": 2 * N, "u": 2 * M, "delta": N, "p": N * M} | ({"a": N * M} if relaxed else {}) \
@@ -78,7 +79,7 @@ def _whole_horizon(sc, T, mode, o, path, admission, scale, initial):
                 if relaxed:
                     add(blk["p"][n * M + m] - a[n * M + m], "C5a")
                     add(a[n * M + m] * gap, "C5b")
-                elif admission[t + 1, n, m] > 0:
+                elif admission[t + 1, n, m] > 0 or not drop:
                     add(gap, "C5b")
         if relaxed:
             A = ca.reshape(a, M, N).T
@@ -99,7 +100,7 @@ def _whole_horizon(sc, T, mode, o, path, admission, scale, initial):
     return x, f, ca.vertcat(*g), np.array(kinds)
 
 
-def _case(mode, options, seed, admitted=0.4):
+def _case(mode, options, seed, admitted=0.4, drop=False):
     T = SC.horizon
     rng = np.random.default_rng(seed)
     truth = draw_realisation(SC, 0, seed).target_positions[: T + 1]
@@ -115,7 +116,7 @@ def _case(mode, options, seed, admitted=0.4):
     rows = nlp.rows(fixed)
     fns = nlp.functions(rows)
     p = nlp.parameters(truth, fixed, scale, plan_vector.slot_zero(nlp, initial))
-    x, f, g, kinds = _whole_horizon(SC, T, mode, nlp.options, truth, admission, scale, initial)
+    x, f, g, kinds = _whole_horizon(SC, T, mode, nlp.options, truth, admission, scale, initial, drop)
     start = pursuit_plan(SC, truth, T)
     start.admission[:], start.wpt_power[:] = admission, 0.3 * admission * SC.energy.p_wpt_max
     x0 = plan_vector.initial_guess(nlp, start, truth, initial, scale)
@@ -128,13 +129,16 @@ def _close(a, b):
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(np.abs(b).max(), 1.0))
 
 
-@pytest.mark.parametrize("mode, options", [("fixed", OCPOptions()), ("relaxed", OCPOptions()),
-                                           ("relaxed", OCPOptions(cholesky=False, relaxed_flow="linear"))])
-def test_the_per_slot_nlp_is_the_whole_horizon_nlp(mode, options):
-    ocp, rows, fns, p, (x, f, g, kinds), x0, rng, _ = _case(mode, options, seed=3)
+@pytest.mark.parametrize("mode, options, drop", [("fixed", OCPOptions(), False), ("fixed", OCPOptions(), True),
+                                                 ("relaxed", OCPOptions(), False),
+                                                 ("relaxed", OCPOptions(cholesky=False, relaxed_flow="linear"), False)])
+def test_the_per_slot_nlp_is_the_whole_horizon_nlp(mode, options, drop, monkeypatch):
+    if drop:                                                                    # as on a large NLP
+        monkeypatch.setattr(transcription, "DROP_UNUSED_ROWS", 0)
+    ocp, rows, fns, p, (x, f, g, kinds), x0, rng, _ = _case(mode, options, seed=3, drop=drop)
     nlp = ocp.nlp
     np.testing.assert_array_equal(nlp.kinds[rows], kinds)                       # the same rows, in order
-    if mode == "fixed":
+    if drop:
         assert np.sum(kinds == "C5b") < SC.horizon * SC.n * SC.m               # only the admitted pairs' C5b
     sigma, lam = ca.SX.sym("sigma"), ca.SX.sym("lam", g.numel())
     lag = ca.Function("oracle", [x, sigma, lam],
@@ -158,7 +162,7 @@ def test_ipopt_on_the_whole_horizon_nlp_converges_to_the_same_objective():
     options = OCPOptions(trust_radius=None)
     ocp, rows, _, p, (x, f, g, _), x0, _, admission = _case("fixed", options, seed=1, admitted=0.0)
     T = SC.horizon
-    lbg, ubg = ocp.nlp.lbg[rows], ocp.nlp.ubg[rows]
+    lbg, ubg = ocp.nlp.lbg[rows], ocp.nlp.upper(rows, admission)
     ubx = ocp.nlp.ubx.copy()
     ubx[ocp.nlp.layout.index["p"]] = admission[1:].reshape(T, -1)
     plain = ca.nlpsol("oracle", "ipopt", {"x": x, "f": f, "g": g},
@@ -168,7 +172,7 @@ def test_ipopt_on_the_whole_horizon_nlp_converges_to_the_same_objective():
     ref = plain(x0=np.clip(x0, ocp.nlp.lbx, ubx), lbx=ocp.nlp.lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     assert plain.stats()["success"]
     mine = ocp.solver(admission)
-    new = mine.ipopt(x0=np.clip(x0, ocp.nlp.lbx, ubx), p=p, lbx=ocp.nlp.lbx, ubx=ubx, lbg=mine.lbg, ubg=mine.ubg)
+    new = mine.ipopt(x0=np.clip(x0, ocp.nlp.lbx, ubx), p=p, lbx=ocp.nlp.lbx, ubx=ubx, lbg=mine.lbg, ubg=ubg)
     assert mine.ipopt.stats()["success"]
     assert float(new["f"]) == pytest.approx(float(ref["f"]), rel=1e-6)
     assert float(new["f"]) < float(plain.get_function("nlp_f")(x0, [])[0]) * (1 - 1e-3)      # it did move

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ocp import Scenario, draw_realisation, evaluate, model, plan_vector, static_plan, whole_horizon
+from ocp import Scenario, draw_realisation, evaluate, model, plan_vector, static_plan, transcription, whole_horizon
 from ocp.evaluate import InitialState, pcrb_trajectory
 from ocp.reference import pursuit_plan
 from ocp.transcription import (
@@ -246,8 +246,6 @@ def test_wrong_mode_or_flow_is_refused():
         WholeHorizonOCP(SC, T, "both", NOCACHE)
     with pytest.raises(ValueError, match="^relaxed_flow = 'cubic': allowed 'product' or 'linear'$"):
         WholeHorizonOCP(SC, T, "relaxed", dataclasses.replace(NOCACHE, relaxed_flow="cubic"))
-    with pytest.raises(ValueError, match="^linear_solver = 'ma57': allowed 'auto' or 'default'$"):
-        WholeHorizonOCP(SC, T, "fixed", dataclasses.replace(NOCACHE, linear_solver="ma57"))
 
 
 def test_sizes_and_bounds_of_the_decision_vector():
@@ -324,10 +322,14 @@ def test_the_initial_guess_refuses_another_horizon():
         plan_vector.initial_guess(_ocp("fixed").nlp, plan, truth)
 
 
-@pytest.mark.parametrize("key", [("fixed", "product"), ("relaxed", "product"), ("relaxed", "linear")])
-def test_every_constraint_row_at_a_known_plan(key):
+@pytest.mark.parametrize("key, drop", [(("fixed", "product"), False), (("fixed", "product"), True),
+                                       (("relaxed", "product"), False), (("relaxed", "linear"), False)])
+def test_every_constraint_row_at_a_known_plan(key, drop, monkeypatch):
     """At the vector of a plan, the NLP's objective is the evaluator's mean rho, the lifted recursion and the
-    batteries hold exactly, and every other row is its hand formula, in slot-major order."""
+    batteries hold exactly, and every other row is its hand formula, in slot-major order; in fixed mode the C5b
+    rows of pairs the schedule does not admit are unbounded (small NLPs) or left out (large ones, `drop`)."""
+    if drop:
+        monkeypatch.setattr(transcription, "DROP_UNUSED_ROWS", 0)
     ocp = _ocp(*key)
     relaxed = key[0] == "relaxed"
     plan, truth = _charging_plan(fractional=relaxed)
@@ -362,12 +364,18 @@ def test_every_constraint_row_at_a_known_plan(key):
         np.testing.assert_allclose(g[kinds == "C5a"], lhs, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(g[kinds == "C4b"], a.sum(axis=1).ravel(), rtol=1e-12)
         np.testing.assert_allclose(g[kinds == "C4c"], a.sum(axis=2).ravel(), rtol=1e-12)
-    else:                                          # C5b rows of the admitted pairs only
+    elif drop:                                     # C5b rows of the admitted pairs only
         np.testing.assert_allclose(g[kinds == "C5b"], gap[a > 0], rtol=1e-10)
         assert np.sum(kinds == "C5b") == np.sum(a > 0) > 0
         assert not np.isin(["C4b", "C4c", "C5a"], kinds).any()
         _, _, g_none, kinds_none = _rows(ocp, x, _params(ocp, path, 0 * plan.admission), 0 * plan.admission)
         assert "C5b" not in kinds_none and g_none.size == g.size - np.sum(a > 0)
+    else:                                          # every pair's row, unbounded where the pair is not admitted
+        np.testing.assert_allclose(g[kinds == "C5b"], gap.ravel(), rtol=1e-10)
+        assert not np.isin(["C4b", "C4c", "C5a"], kinds).any()
+        upper = ocp.nlp.upper(ocp.solver(adm).rows, adm)
+        np.testing.assert_array_equal(upper[kinds == "C5b"], np.where(a.ravel() > 0, 0.0, np.inf))
+        assert ocp.solver(0 * adm) is ocp.solver(adm)                   # one row set for every schedule
     # the bounds of each kind
     bounds = {"pcrb": (0, 0), "battery": (0, 0), "C1": (1, np.inf), "C6a": (-np.inf, 1), "C6b": (-np.inf, 1),
               "C7a": (1, np.inf), "C7b": (1, np.inf), "C5b": (-np.inf, ocp.options.c5b_relaxation if relaxed else 0),
@@ -378,7 +386,7 @@ def test_every_constraint_row_at_a_known_plan(key):
         rows = kinds == kind
         assert np.all(solver.lbg[rows] == lo) and np.all(solver.ubg[rows] == hi), kind
     if not relaxed:                         # the plan meets every row of its schedule; every pair's row it does not
-        assert worst_residual(x, g, ocp.nlp.lbx, ocp.nlp.ubx, solver.lbg, solver.ubg) <= 1e-9
+        assert worst_residual(x, g, ocp.nlp.lbx, ocp.nlp.ubx, solver.lbg, ocp.nlp.upper(solver.rows, adm)) <= 1e-9
         every = ocp.nlp.functions(np.arange(ocp.nlp.kinds.size))["nlp"]
         g_all = np.asarray(every(x, p)[1]).ravel()
         assert worst_residual(x, g_all, ocp.nlp.lbx, ocp.nlp.ubx, ocp.nlp.lbg, ocp.nlp.ubg) == pytest.approx(gap.max())
@@ -451,7 +459,8 @@ def test_a_tiny_solve_is_scored_by_the_evaluator_and_beats_its_start():
     np.testing.assert_allclose(sol.plan.delta[1:, 0], star, atol=1e-6)
 
 
-def test_a_fixed_solve_checks_its_schedule_and_its_duals():
+def test_a_fixed_solve_checks_its_schedule_and_its_duals(monkeypatch):
+    monkeypatch.setattr(transcription, "DROP_UNUSED_ROWS", 0)          # rows per schedule, as on a large NLP
     truth = draw_realisation(SC1, 0, 0).target_positions[:3]
     ocp = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE)
     start = static_plan(SC1, 2)
@@ -643,8 +652,10 @@ def test_the_lifted_rows_are_the_scaled_posterior_residual_off_the_recursion():
 
 
 def test_a_fixed_solve_bounds_the_admitted_pairs_and_passes_its_parameters(monkeypatch):
-    """The solve's bounds: p <= a (units of P^max), C5b <= 0 on the rows of the admitted pairs, which are the
-    only C5b rows; its parameters: the FIM path, the schedule, the warm start's own scale and slot 0's state."""
+    """The solve's bounds: p <= a (units of P^max), C5b <= 0 on the rows of the admitted pairs, which on a large
+    NLP are the only C5b rows; its parameters: the FIM path, the schedule, the warm start's own scale and slot
+    0's state."""
+    monkeypatch.setattr(transcription, "DROP_UNUSED_ROWS", 0)
     sc = SC
     ocp = WholeHorizonOCP(sc, T, "fixed", dataclasses.replace(NOCACHE, cov_scale="warm-start"))
     plan, truth = _charging_plan()
@@ -673,19 +684,3 @@ def test_a_fixed_solve_bounds_the_admitted_pairs_and_passes_its_parameters(monke
     np.testing.assert_array_equal(sol.plan.admission[1:], a)
     assert ocp.solver(schedule) is solver and ocp.solver(0 * schedule) is not solver     # one solver per row set
 
-
-def test_mumps_settings_are_chosen_by_the_number_of_rows(monkeypatch):
-    """Below `MUMPS_UNSCALED_ROWS` rows MUMPS keeps its own settings; above, no scaling and a larger work space;
-    ``linear_solver="default"`` keeps MUMPS's own at any size and the user's Ipopt options win."""
-    assert whole_horizon.mumps_options(whole_horizon.MUMPS_UNSCALED_ROWS - 1) == {}
-    assert whole_horizon.mumps_options(whole_horizon.MUMPS_UNSCALED_ROWS) == {"mumps_scaling": 0,
-                                                                             "mumps_mem_percent": 100}
-    zero = np.zeros((3, 1, 1))
-    small = WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).solver(zero)
-    assert "mumps_scaling" not in small.options["ipopt"]
-    monkeypatch.setattr(whole_horizon, "MUMPS_UNSCALED_ROWS", small.rows.size)
-    assert WholeHorizonOCP(SC1, 2, "fixed", NOCACHE).solver(zero).options["ipopt"]["mumps_scaling"] == 0
-    own = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, linear_solver="default")).solver(zero)
-    assert "mumps_scaling" not in own.options["ipopt"]
-    user = WholeHorizonOCP(SC1, 2, "fixed", dataclasses.replace(NOCACHE, ipopt=(("mumps_scaling", 77),)))
-    assert user.solver(zero).options["ipopt"]["mumps_scaling"] == 77
