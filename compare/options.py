@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from ocp import Scenario, load_scenario, solver_cache
+from ocp import Scenario, load_scenario
 from ocp.reference import DEFAULT_STARTS
 from ocp.scenario import read_config
 from rhao import method_name
@@ -34,11 +34,11 @@ MAX_REPLICAS = 1000                                # a typo guard: each replica 
 # options that may differ between a comparison or sweep and its resumption (none of them changes a result; the
 # time limit only the rows of a method that breaks it): `compare --resume` and `compare sweep --resume` take these
 # from the new command line
-RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "cache", "method_time_limit")
+RESUMABLE = ("jobs", "scheduler", "worker_timeout", "quiet", "resume", "yes", "method_time_limit")
 
 
 def resumable_flags() -> str:
-    """The options of `RESUMABLE` as the ``--resume`` help texts name them: ``--jobs, ... and --cache``."""
+    """The options of `RESUMABLE` as the ``--resume`` help texts name them: ``--jobs, ... and --yes``."""
     flags = ["--" + name.replace("_", "-") for name in RESUMABLE if name != "resume"]
     return ", ".join(flags[:-1]) + " and " + flags[-1]
 
@@ -91,9 +91,6 @@ def common_parser() -> argparse.ArgumentParser:
     p.add_argument("--bound", action=argparse.BooleanOptionalAction, default=True,
                    help="compute each run's certified lower bound on (P) (ocp.lower_bound), so every gap is a "
                         "bracket (default: on)")
-    p.add_argument("--cache", action=argparse.BooleanOptionalAction, default=True,
-                   help="reuse built OCP solvers from the disk cache and store new ones there "
-                        "(ocp.solver_cache; $XDG_CACHE_HOME/rhao-bench; results are identical either way; default: on)")
     p.add_argument("--config", type=Path, default=None, help="TOML file of scenario overrides")
     p.add_argument("--jobs", type=int, default=1,
                    help="parallel worker processes (results identical to --jobs 1)")
@@ -159,14 +156,11 @@ def check_settings(args, plugins: list[str] | None = None, source: str = "") -> 
     check_executor(args)
     validate.integer_option("--ocp-starts", args.ocp_starts, 0, MAX_STARTS)
     validate.integer_option("--replicas", args.replicas, 1, MAX_REPLICAS)
-    for flag in ("bound", "cache"):
-        value = getattr(args, flag)
-        if not isinstance(value, bool):
-            raise UsageError(f"--{flag} = {value!r}: allowed true or false (--{flag} or --no-{flag})")
+    if not isinstance(args.bound, bool):
+        raise UsageError(f"--bound = {args.bound!r}: allowed true or false (--bound or --no-bound)")
     try:
         replica_offset()
-        memory_limit()
-        solver_cache.max_bytes()                   # the environment's settings, before any work
+        memory_limit()                             # the environment's settings, before any work
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if not (_is_number(args.ocp_gap_tol) and 0 <= args.ocp_gap_tol < math.inf):

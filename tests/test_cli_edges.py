@@ -227,10 +227,11 @@ def test_an_output_into_which_the_user_put_a_thesis_is_not_replaced(tmp_path, ca
     assert (out / "thesis.tex").exists() and sorted(os.listdir(tmp_path)) == ["r"]
 
 
-def test_a_bad_cache_size_in_the_environment_is_one_line(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("RHAO_BENCH_CACHE_MAX_MB", "abc")
+def test_a_bad_memory_limit_in_the_environment_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RHAO_BENCH_METHOD_MEMORY_MB", "abc")
     assert main([*SMALL, "--out", str(tmp_path / "r")]) == 2
-    assert "RHAO_BENCH_CACHE_MAX_MB = 'abc': allowed a whole number of megabytes" in _one_line_error(capsys)
+    err = _one_line_error(capsys)
+    assert "RHAO_BENCH_METHOD_MEMORY_MB" in err and "'abc'" in err
     assert not any(tmp_path.iterdir())
 
 
