@@ -190,7 +190,7 @@ SCENARIOS = {"N3": SC, "N2": SC.replace(**{"fleet.n_muav": 2}), "N4": SC.replace
              "N3-T20": Scenario().replace(horizon=20)}
 
 
-@pytest.mark.parametrize("run", [0, 1])
+@pytest.mark.parametrize("run", [0, pytest.param(1, marks=pytest.mark.slow)])   # run 1: -m slow (suite time)
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
     """Same optimum to 1e-6 relative, and the oracle's optimal point satisfies every row of the direct problem

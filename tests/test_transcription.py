@@ -88,7 +88,7 @@ def test_nominal_information_is_optimised_on_the_prior_mean_path_and_scored_on_t
 # Warm starts
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])  # seed 1: -m slow (suite time)
 @pytest.mark.parametrize("start_of", [lambda truth: static_plan(SC), lambda truth: _moving(SC, truth, T)],
                          ids=["static", "moving"])
 def test_never_worse_than_its_warm_start(ocps, start_of, seed):
