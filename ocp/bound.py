@@ -69,11 +69,15 @@ CAP_CLIP = 1e12
 # Relative margin of the box over the bounds it is computed from (`_box`): it covers the rounding of the
 # recursions that compute them, and costs the same fraction of the correction term.
 BOX_MARGIN = 1e-2
-# Support-function cuts w^T M_n[t] w <= sigma_n[t](w) (`_support`) in SUPPORT_DIRECTIONS directions (`_hemisphere`),
-# for the first SUPPORT_SLOTS slots, where the reachable disks are small and the bound's slack sits
-# (docs/reference.md: more directions tighten the bound a little, at a cost about proportional to their number)
+# Support-function cuts w^T M_n[t] w <= sigma_n[t](w) (`_support`) in SUPPORT_DIRECTIONS directions per slot and
+# MUAV (`_directions`), for the first SUPPORT_SLOTS slots, where the reachable disks are small and the bound's slack
+# sits (docs/reference.md: more directions tighten the bound a little, at a cost about proportional to their number).
+# RING_SHARE of them lie in the band RING_ANGLE..90 deg from the direction u0 to the disk's centre, where the
+# relaxation leaks information that no range from the disk can carry; the rest spread over the hemisphere.
 SUPPORT_SLOTS = 4
 SUPPORT_DIRECTIONS = 150
+RING_SHARE = 0.8
+RING_ANGLE = 60.0
 _U = np.finfo(float).eps / 2                  # unit roundoff
 # Where the first solve certifies nothing, a second one with a stronger static regularisation (Clarabel's default
 # 1e-8): measured at radio.kappa_s = 1e-13 (N = 3, T = 10, run 0) the first ends AlmostDualInfeasible after 2
@@ -196,7 +200,7 @@ class Cuts:
     cone: np.ndarray             # (T, N, 3): W's entries (xx, xy, yy)
     cone3: np.ndarray            # (T, N, 6): W3's entries (xx, xy, xz, yy, yz, zz)
     support: np.ndarray          # (T, N, K): sigma_k >= w_k^T M w_k over the disk (inf: no cut)
-    directions: np.ndarray       # (K, 3): the support cuts' unit directions w_k
+    directions: np.ndarray       # (T, N, K, 3): the support cuts' unit directions w_k (`_directions`)
 
 
 def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT_TOL,
@@ -240,15 +244,43 @@ def path_cuts(sc: Scenario, path: np.ndarray, horizon: int, tol: float = DEFAULT
     cone[..., 2] = np.where(outside, e[..., 1] ** 2 - cos2, 0.0)
     centre = np.concatenate([np.broadcast_to(start, (T, N, 2)), np.full((T, N, 1), sc.fleet.altitude)], axis=-1)
     cone3 = _direction_cone(centre - target[:, None, :], radius, np.sqrt(d_lo2), band)
-    w = _hemisphere(directions)
+    w = _directions(centre - target[:, None, :], directions)               # (T, N, K, 3)
     support = np.full((T, N, directions), np.inf)
     early = min(T, support_slots)
     if early:
         peak = _support(start[None] - target[:early, None, :2], sc.fleet.altitude - target[:early, 2], radius[:early],
-                        band, w)                                              # (early, N, K): max (a.w)^2 / |a|^6
+                        band, w[:early])                                      # (early, N, K): max (a.w)^2 / |a|^6
         support[:early] = model.range_information(1.0, delta_cap[:early], r)[..., None] * peak
     return Cuts(trace_scale=trace_scale, delta_cap=delta_cap, h_lo2=h_lo ** 2, h_hi2=h_hi ** 2, dz_lo2=dz_lo2,
                 dz_hi2=dz_hi2, floor=floor, cone=cone, cone3=cone3, support=support, directions=w)
+
+
+def _directions(axis: np.ndarray, count: int) -> np.ndarray:
+    """(T, N, count, 3) unit directions per (slot, MUAV): round(RING_SHARE count) of them spread evenly (a
+    Fibonacci lattice) over the band between RING_ANGLE and 90 deg from `axis` (T, N, 3), the direction from the
+    target to the disk's centre, the others over the upper hemisphere (`_hemisphere`).
+
+    Every direction gives a valid cut (sigma bounds w^T M w over the disk for any w), so the choice only decides
+    how tight the bound is.  A MUAV's information c u u^T has u within beta of u0 (the direction cone), so in
+    directions far from u0 it is small; a relaxed M mixes bearings and puts information there.  Measured at
+    T = 60, 150 directions (docs/reference.md): the band lowers the bracket of all nine N = 3, 4, 6 cases
+    (N = 3, run 0: 0.565 % -> 0.514 %) at the same cost."""
+    T, N, _ = axis.shape
+    ring = int(round(RING_SHARE * count))
+    spread = np.broadcast_to(_hemisphere(count - ring), (T, N, count - ring, 3))
+    if ring == 0:
+        return np.ascontiguousarray(spread)
+    k = np.arange(ring) + 0.5
+    z = np.cos(np.radians(RING_ANGLE)) * (1 - k / ring)                     # equal areas on the band
+    phi = np.pi * (3 - np.sqrt(5)) * np.arange(ring)
+    rho = np.sqrt(1 - z ** 2)
+    band = np.column_stack([rho * np.cos(phi), rho * np.sin(phi), z])        # about e_z
+    u = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    other = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    e1 = np.cross(u, other)
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    frame = np.stack([e1, np.cross(u, e1), u], axis=-1)                      # an orthonormal frame, e_z -> u
+    return np.concatenate([spread, np.einsum("tnij,kj->tnki", frame, band)], axis=2)
 
 
 def _hemisphere(count: int) -> np.ndarray:
@@ -265,7 +297,7 @@ def _support(centre: np.ndarray, height: np.ndarray, radius: np.ndarray, band: f
     """Rigorous upper bounds on max (a.w_k)^2 / |a|^6 over the MUAV positions a MUAV can reach, per (slot, MUAV,
     direction): a = q - target, q in the horizontal disk of radius `radius` (S,) around the start (`centre`
     (S, N, 2) is start - target, horizontally), at height `height` (S,) = H - z_target above the target, give or
-    take `band`.
+    take `band`; `w` (S, N, K, 3) are the directions of each (slot, MUAV).
 
     Branch and bound over square cells: on a cell (centre c, half-widths e, with e_z = band) the exact
     max |a.w| = |c.w| + e.|w| and min |a| = |max(|c| - e, 0)| give an upper bound, and so does Taylor's
@@ -277,7 +309,7 @@ def _support(centre: np.ndarray, height: np.ndarray, radius: np.ndarray, band: f
     the maximum, and within rel_tol of it when the search ends.
     """
     S, N, _ = centre.shape
-    K = w.shape[0]
+    K = w.shape[2]
     problems = S * N * K
     # one problem per (slot, MUAV, direction); a cell is (problem, x, y, half-width)
     slot = np.repeat(np.arange(S), N * K)
@@ -295,7 +327,7 @@ def _support(centre: np.ndarray, height: np.ndarray, radius: np.ndarray, band: f
     # per problem: the disk's centre from the target, the height, the direction, the disk's radius
     px, py = centre[slot, muav, 0], centre[slot, muav, 1]
     pz, rad2 = height[slot], radius[slot] ** 2
-    wx, wy, wz = w[direction, 0], w[direction, 1], w[direction, 2]
+    wx, wy, wz = (w[slot, muav, direction, i] for i in range(3))
     spread, lift = np.abs(wx) + np.abs(wy), band * np.abs(wz)
     vertical = np.maximum(np.abs(pz) - band, 0.0) ** 2
 
@@ -532,7 +564,7 @@ def _relaxation(sc: Scenario, cuts: Cuts, horizon: int) -> _Conic:
     # support cuts 1 - <w_k w_k^T, M> / sigma_k >= 0 (each row scaled to order one), where sigma_k is finite (the
     # first SUPPORT_SLOTS slots)
     live_k = np.isfinite(cuts.support) & (cuts.support > 0)                  # (T, N, K)
-    outer = np.einsum("ki,kj->kij", cuts.directions, cuts.directions)
+    outer = np.einsum("tnki,tnkj->tnkij", cuts.directions, cuts.directions)
     with np.errstate(divide="ignore"):
         inv_sigma = np.where(live_k, 1 / cuts.support, 0.0)
     support = -inv_sigma[..., None, None] * outer                             # (T, N, K, 3, 3)
@@ -742,9 +774,9 @@ def lower_bound(sc: Scenario, target: Realisation | np.ndarray, horizon: int | N
         The slots 1..support_slots get support-function cuts (`_support`; 0: none).  More cost more and, past
         the first four, measured to gain nothing (docs/reference.md).
     directions : int, optional
-        The number of support cuts per slot and MUAV, in directions spread evenly over the hemisphere.  More
-        tighten the bound a little (N = 3, T = 60, run 0: 150 give a bracket of 0.565 %, 800 give 0.500 %) and cost
-        about proportionally more (docs/reference.md).
+        The number of support cuts per slot and MUAV (`_directions`).  More tighten the bound a little (N = 3,
+        T = 60, run 0: 150 give a bracket of 0.514 %, 400 give 0.495 %, 800 give 0.486 %) and cost about
+        proportionally more (docs/reference.md).
 
     Returns
     -------

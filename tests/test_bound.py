@@ -85,7 +85,7 @@ def test_every_cut_holds_for_reachable_measurements(scenario):
             w3 = w3 + np.triu(w3, 1).T
             assert np.sum(w3 * M) >= -slack                                   # the direction cone
             live = np.isfinite(cuts.support[k, n])
-            assert np.all(np.einsum("ki,ij,kj->k", cuts.directions[live], M, cuts.directions[live])
+            assert np.all(np.einsum("ki,ij,kj->k", cuts.directions[k, n, live], M, cuts.directions[k, n, live])
                           <= cuts.support[k, n, live] * (1 + 1e-12))        # the support cuts
             checked += 1
     assert checked == T * scenario.n * 40
@@ -259,7 +259,7 @@ def test_every_cut_holds_at_the_edges_of_what_the_evaluator_accepts(scenario):
             w3[np.triu_indices(3)] = cuts.cone3[k, n]
             assert np.sum((w3 + np.triu(w3, 1).T) * M) >= -slack
             live = np.isfinite(cuts.support[k, n])
-            assert np.all(np.einsum("ki,ij,kj->k", cuts.directions[live], M, cuts.directions[live])
+            assert np.all(np.einsum("ki,ij,kj->k", cuts.directions[k, n, live], M, cuts.directions[k, n, live])
                           <= cuts.support[k, n, live] * (1 + 1e-12))        # the support cuts
 
 
@@ -273,12 +273,12 @@ def test_the_support_cuts_are_the_maximum_over_the_disk_from_above(n_muav):
     cuts = path_cuts(sc, truth, T)
     fl, r = sc.fleet, sc.radio
     band = 1e-6 * fl.altitude
-    w = cuts.directions
     early = bound_module.SUPPORT_SLOTS
     assert np.isfinite(cuts.support[:early]).all() and np.isinf(cuts.support[early:]).all()
     rad, ang = np.meshgrid(np.linspace(0, 1, 121), np.linspace(0, 2 * np.pi, 1441))
     for k, n in itertools.product(range(bound_module.SUPPORT_SLOTS), range(sc.n)):
         radius = fl.v_max_muav * sc.tau * (k + 1)
+        w = cuts.directions[k, n]
         best = np.zeros(len(w))
         for dz in (-band, band):
             q = sc.muav_initial[n] + np.stack([radius * rad.ravel() * np.cos(ang.ravel()),

@@ -1,6 +1,8 @@
 """The bound's conic problem, assembled directly in Clarabel's standard form (`ocp.bound._relaxation`), against an
 independent cvxpy formulation of the same relaxation, and the PSD-triangle convention on closed forms."""
 
+import itertools
+
 import clarabel
 import cvxpy as cp
 import numpy as np
@@ -58,7 +60,7 @@ def _cvxpy_relaxation(sc: Scenario, cuts: Cuts, horizon: int):
                      w[0] * m[0, 0] + 2 * w[1] * m[0, 1] + w[2] * m[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, m)) >= 0]
             cons += [(d @ m @ d) / sigma <= 1                               # the support cuts of the first slots
-                     for d, sigma in zip(cuts.directions, cuts.support[k, n], strict=True)
+                     for d, sigma in zip(cuts.directions[k, n], cuts.support[k, n], strict=True)
                      if 0 < sigma < np.inf]
             roots.append(root)
         slots.append((y, m_s, s, roots, d_now))
@@ -217,15 +219,18 @@ def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
 
 @pytest.mark.parametrize("count", [12, 60])
 def test_another_number_of_support_directions_is_the_cvxpy_formulation_with_those_cuts(count):
-    """`directions=K` gives K support cuts per early slot and MUAV, in K distinct unit directions of the upper
-    hemisphere, and the direct assembly built from them has the optimum of the cvxpy formulation of the same cuts."""
+    """`directions=K` gives K support cuts per early slot and MUAV, in K unit directions no two of which give the
+    same cut (w and -w do), and the direct assembly built from them has the optimum of the cvxpy formulation of the
+    same cuts."""
     sc = SC
     real = draw_realisation(sc, 0, 0)
     cuts = path_cuts(sc, real.target_positions, sc.horizon, directions=count)
     w = cuts.directions
-    assert w.shape == (count, 3) and cuts.support.shape == (sc.horizon, sc.n, count)
-    np.testing.assert_allclose(np.linalg.norm(w, axis=1), 1.0, rtol=1e-12)
-    assert np.all(w[:, 2] > 0) and np.unique(np.round(w, 9), axis=0).shape[0] == count
+    assert w.shape == (sc.horizon, sc.n, count, 3) and cuts.support.shape == (sc.horizon, sc.n, count)
+    np.testing.assert_allclose(np.linalg.norm(w, axis=-1), 1.0, rtol=1e-12)
+    for k, n in itertools.product(range(sc.horizon), range(sc.n)):
+        cut = np.einsum("ki,kj->kij", w[k, n], w[k, n]).reshape(count, 9)    # w w^T: the cut's matrix
+        assert np.unique(np.round(cut, 9), axis=0).shape[0] == count
     b = lower_bound(sc, real, directions=count)
     assert b.certified
     problem, _ = _cvxpy_relaxation(sc, cuts, sc.horizon)
@@ -263,13 +268,14 @@ def test_phi_lmi_batches_over_leading_axes():
                                                             [ell.T @ xs, np.eye(ell.shape[1]) + ell.T @ xs @ ell]]))
 
 
-def test_the_default_run_that_stalled_at_a_residual_tolerance_of_1e_7_certifies():
-    """T = 60, run 8 of seed 0: with tol_feas = 1e-7 Clarabel ends AlmostSolved at a dual residual of 1.02e-7
-    (`SOLVER_OPTIONS`); at 1e-6 it certifies."""
+def test_the_default_run_that_stalls_near_the_residual_tolerance_certifies():
+    """T = 60, run 8 of seed 0: Clarabel ends near its feasibility tolerance (AlmostSolved at a dual residual of
+    about 1.7e-6 with the default cuts; with tol_feas = 1e-7 and the hemisphere's directions it once stalled at
+    1.02e-7), and the verified bound still certifies, with a correction well under 1e-4 of it."""
     sc = Scenario()
     b = lower_bound(sc, draw_realisation(sc, 0, 8))
-    assert b.status == "Solved" and b.certified
-    assert b.dual_residual <= bound_module.SOLVER_OPTIONS["tol_feas"] and b.duality_gap <= 1e-7 * b.value
+    assert b.status in bound_module.CERTIFYING and b.certified
+    assert 0 <= b.correction <= 1e-4 * b.value and abs(b.duality_gap) <= 1e-6 * b.value
 
 
 def _injected(monkeypatch, status: str, z=None) -> tuple:

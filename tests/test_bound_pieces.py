@@ -249,8 +249,8 @@ def _unscaled_relaxation(sc, path, T):
                      cp.power(cuts.floor[k, n] * c, 1.5) <= M[2, 2],
                      w[0] * M[0, 0] + 2 * w[1] * M[0, 1] + w[2] * M[1, 1] >= 0,
                      cp.sum(cp.multiply(w3, M)) >= 0]
-            cons += [(d @ M @ d) / sigma <= 1 for d, sigma in zip(cuts.directions, cuts.support[k, n], strict=True)
-                     if 0 < sigma < np.inf]
+            cons += [(d @ M @ d) / sigma <= 1
+                     for d, sigma in zip(cuts.directions[k, n], cuts.support[k, n], strict=True) if 0 < sigma < np.inf]
         prev = j
     problem = cp.Problem(cp.Minimize(obj / T), cons)
     problem.solve(solver=cp.CLARABEL)
@@ -351,7 +351,7 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
     problem, _ = _cvxpy_relaxation(sc, cuts, T)
     cons = problem.constraints
     live = ((cuts.support > 0) & np.isfinite(cuts.support)).sum(axis=-1)   # (T, N): support cuts per MUAV
-    assert len(cons) == T * (2 + 7 * N) + live.sum() and np.all(live == cuts.directions.shape[0])
+    assert len(cons) == T * (2 + 7 * N) + live.sum() and np.all(live == cuts.directions.shape[2])
     cap = bm._information_cap(sc, cuts, T)
     rng = np.random.default_rng(2)
 
@@ -386,7 +386,7 @@ def test_each_cut_of_the_relaxation_is_its_formula_in_the_unscaled_measurement()
         w3 = w3 + np.triu(w3, 1).T
         lo, hi = side(cons[base + 6])
         assert hi - lo == pytest.approx(np.sum(w3 * M), rel=1e-9, abs=1e-12)
-        for j, d in enumerate(cuts.directions):                                # the support cuts: d'M d <= sigma
+        for j, d in enumerate(cuts.directions[k, n]):                                # the support cuts: d'M d <= sigma
             lo, hi = side(cons[base + 7 + j])
             assert lo == pytest.approx(d @ M @ d / cuts.support[k, n, j], rel=1e-9) and hi == 1
     assert np.any(cuts.cone[..., 1] != 0)                                  # the xy coefficient is exercised
