@@ -13,10 +13,11 @@ case runs in a fresh process (spawned), so that its memory column belongs to it:
   settings, `OCPOptions.ipopt`).
 * ``ocp_targets_reference``: the fixed-mode reference from rhao-mm's plan with rhao-mm's schedule (what
   `ocp.reference.solve_references` solves first where WPT is needed), built afresh and solved in its trust
-  region with the default options, at (T, N) = (240, 10) (target: build and solve <= 60 s wall; capped at
-  600 s) and on `configs/large.toml` (N = 20, T = 600; target: converged and feasible, <= 15 min wall,
-  <= 4 GB; capped at `LARGE_TIME_LIMIT`): rhao-mm's closed-loop seconds, build and solve wall seconds,
-  iterations, status, start and solution mean rho (evaluated), feasibility of both, peak RSS.
+  region with the default options, at (T, N) = (240, 10) with the default trigger and with `EARLY` (target:
+  build and solve <= 60 s wall; capped at 600 s) and on `configs/large.toml` (N = 20, T = 600; target:
+  converged and feasible, <= 15 min wall, <= 4 GB; capped at `LARGE_TIME_LIMIT`): rhao-mm's closed-loop
+  seconds, build and solve wall seconds, iterations, status, start and solution mean rho (evaluated),
+  feasibility of both, peak RSS.
 
 The cases are (T, N) of `common.swarm`, or ``"large"`` for `configs/large.toml` (N = 20, M = 10, T = 600 with
 an energy budget that has feasible plans; the default one has none at that size, see the file).  Each table is
@@ -39,15 +40,22 @@ BUILD_CASES = ((60, 3), (240, 3), (60, 10), (60, 20), (600, 20))
 MUMPS_CASES = ((240, 3), (60, 10), (60, 20), (240, 10), "large")
 MUMPS_ITER = 15
 LARGE_TIME_LIMIT = 1800.0
-REFERENCE_CASES = (((240, 10), 600.0), ("large", LARGE_TIME_LIMIT))     # (case, time cap, s)
+# (240, 10, "early"): the same swarm with configs/large.toml's trigger, b_trig = 15 kJ; with the default 6 kJ
+# rhao-mm's plan runs a MUAV dry (C2), so the fixed-mode solve starts infeasible and stays so
+EARLY = {"energy.b_trig": 15000.0}
+REFERENCE_CASES = (((240, 10), 600.0), ((240, 10, "early"), 600.0), ("large", LARGE_TIME_LIMIT))  # (case, cap s)
 LARGE = Path(__file__).resolve().parent.parent / "configs" / "large.toml"
 
 
 def scenario(case):
-    """The scenario of a case: ``(T, N)`` -> `common.swarm`, ``"large"`` -> `configs/large.toml`."""
+    """The scenario of a case: ``(T, N)`` -> `common.swarm`, ``(T, N, "early")`` -> the same with `EARLY`,
+    ``"large"`` -> `configs/large.toml`."""
     from ocp import load_scenario
 
-    return load_scenario(LARGE) if case == "large" else swarm(case[1], case[0])
+    if case == "large":
+        return load_scenario(LARGE)
+    sc = swarm(case[1], case[0])
+    return sc.replace(**EARLY) if case[2:] == ("early",) else sc
 
 
 def _spawn(fn, *args):
