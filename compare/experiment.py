@@ -29,6 +29,7 @@ from .tables import (
     CONSTRAINT_COLUMNS,
     PER_SLOT_COLUMNS,
     TRAJECTORY_COLUMNS,
+    candidate_columns,
     constraint_rows,
     error_row,
     per_slot_rows,
@@ -120,6 +121,7 @@ def _run_task(task: Task) -> RunResult:
     produced = set()                              # the row names whose replica 0 came back as a plan
     needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
     shown = set(needed)
+    provenance = {}                               # reference candidate -> its provenance columns
     modes = ocp_modes(task.ocp)
     # the bound first: it tells the reference's multi-starts when a plan is good enough to stop
     bound = _bound_columns(sc, real) if task.bound else \
@@ -153,10 +155,11 @@ def _run_task(task: Task) -> RunResult:
                 scored.update({(n, 0): fault(exc) for n in names})
                 times.update({n: time.perf_counter() - t0 for n in names})
             else:
-                for name, plan in refs.items():
-                    scored[name, 0] = _score(plan, real, sc)
-                    produced.add(name)
-                    times[name] = plan.info.wall_time
+                for cand in refs.candidates:
+                    scored[cand.name, 0] = _score(cand.plan, real, sc)
+                    provenance[cand.name] = candidate_columns(cand)
+                    produced.add(cand.name)
+                    times[cand.name] = cand.plan.info.wall_time
     traj, slots, rows, checks = [], [], [], []
     # the methods that produced a replica-0 plan first, then those that did not, each in the order they ran
     first = [name for (name, k) in scored if k == 0 and (name in shown or name.startswith("ocp-"))]
@@ -173,7 +176,7 @@ def _run_task(task: Task) -> RunResult:
             if k == 0:
                 traj.append(trajectory_rows(name, task.run, plan, m, real.target_positions))
                 slots.append(per_slot_rows(name, task.run, m))
-            rows.append(run_row(name, task.run, plan, m, sc) | {"replica": k})
+            rows.append(run_row(name, task.run, plan, m, sc) | provenance.get(name, {}) | {"replica": k})
             checks.append(constraint_rows(name, task.run, m, k))
     runs = pd.DataFrame(rows)
     runs.insert(2, "replica", runs.pop("replica"))

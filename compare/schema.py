@@ -28,8 +28,9 @@ def _f(name, type_, unit, description) -> Field:
 
 
 RHO_UNIT = "m^2 + (m/s)^2"           # tr(J^-1) sums position (m^2) and velocity ((m/s)^2) variances
-METHOD = _f("method", "string", "", "the method: a closed-loop method, or ocp-relaxed / ocp-fixed / ocp-rounded "
-            "(the whole-horizon reference's candidates)")
+METHOD = _f("method", "string", "", "a closed-loop method, or a candidate of the run's whole-horizon reference: "
+            "ocp-fixed (admission fixed to RHAO's schedule), ocp-relaxed (relaxed to [0, 1]), ocp-rounded (the "
+            "relaxed admission rounded, or the base where better)")
 RUN = _f("run", "integer", "", "the Monte-Carlo realisation r (common to every method; seeded by [seed, r])")
 REPLICA = _f("replica", "integer", "", "replica k of the run: its estimator starts perturbed by a relative 1e-12 "
              "(k >= 1; 0 is unperturbed, and the reference's and the bound's rows carry 0)")
@@ -80,6 +81,11 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
                                     "of the bound)"),
         _f("starts_feasible", "integer", "", "OCP rows: the feasible ones"),
         _f("start_spread", "number", FRACTION, "OCP rows: worst / best - 1 of the feasible starts' mean rho"),
+        _f("started_from", "string", "", "OCP rows: the start of the candidate's returned solve (the base: the best "
+           "feasible solve of the multi-start)"),
+        _f("admission_mode", "string", "", "OCP rows: the candidate's admission: fixed to RHAO's schedule, relaxed "
+           "to [0, 1], fixed to the rounded relaxed one, or fixed to the base's"),
+        _f("rounded", "boolean", "", "OCP rows: its admission is the relaxed solution's, rounded"),
         _f("lower_bound", "number", RHO_UNIT, "the run's certified lower bound on (P) (ocp.lower_bound); empty "
            "unless certified"),
         _f("bound_status", "string", "", "'certified (S)' or 'not certified (S)', S Clarabel's status or the "
@@ -87,7 +93,8 @@ TABLES: dict[str, tuple[str, list[Field]]] = {
         _f("bound_correction", "number", RHO_UNIT, "Clarabel's dual objective minus the certified bound: what "
            "verifying its dual iterate costs (docs/reference.md)"),
         _f("bound_gap", "number", RHO_UNIT, "Clarabel's duality gap (primal - dual objective) at the bound"),
-        _f("reference", "string", "", "the run's reference: its feasible OCP row with the lowest mean rho"),
+        _f("reference", "string", "", "the run's reference: the candidate (OCP row) that is its best feasible plan "
+           "found, the lowest mean rho (not certified optimal: lower_bound is the certified side)"),
         _f("gap", "number", FRACTION, "mean_rho / reference - 1: the low end of the bracket of the true gap"),
         _f("gap_to_bound", "number", FRACTION, "mean_rho / lower_bound - 1: the high end of the bracket"),
         _f("excess", "number", RHO_UNIT, "mean_rho - reference"),

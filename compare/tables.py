@@ -122,6 +122,12 @@ def run_row(method: str, run: int, plan: Plan, metrics: Metrics, sc: Scenario | 
     }
 
 
+def candidate_columns(candidate) -> dict:
+    """The provenance of a reference candidate (`ocp.reference.Candidate`) as the columns of its row: the
+    start its solve began from, how its admission was treated, and whether it is the rounded relaxed one."""
+    return {"started_from": candidate.start, "admission_mode": candidate.admission, "rounded": candidate.rounded}
+
+
 CONSTRAINT_COLUMNS = ["method", "run", "replica", "constraint", "violated_slots", "worst_residual", "worst_slot"]
 
 
@@ -155,8 +161,8 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     * gap = mean_rho / reference - 1, gap_to_bound = mean_rho / lower_bound - 1 (likewise pos_gap for the
       position bound, against the reference only);
     * excess = mean_rho - reference and excess_to_bound = mean_rho - lower_bound, m^2: absolute gaps,
-      which slot 1 (about half of the reference's mean rho at T = 60, and nearly the same for every
-      method) does not shrink the way it shrinks a relative gap;
+      which slot 1 (a large share of every plan's mean rho, nearly the same for every method: `slot_one_share`)
+      does not shrink the way it shrinks a relative gap;
     * reference_slack = reference / lower_bound - 1: how far the reference itself can be from the optimum;
     * ratio_to_rhao = mean_rho / RHAO's on the same run and replica (the reference's rows: replica 0).
     """
@@ -165,7 +171,7 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
         out["lower_bound"] = np.nan
     if "replica" not in out:
         out["replica"] = 0
-    ocp = out[out["method"].str.startswith(OCP_PREFIX) & out["feasible"]]
+    ocp = out[out["method"].map(is_candidate) & out["feasible"].astype(bool)]
     best = ocp.loc[ocp.groupby("run")["mean_rho"].idxmin()] if len(ocp) else ocp
     ref = best.set_index("run")
     out["reference"] = out["run"].map(ref["method"]) if len(ref) else ""
@@ -185,6 +191,21 @@ def add_gaps(runs: pd.DataFrame) -> pd.DataFrame:
     # the optimum: it does not compete with the reference)
     out["beats_reference"] = (out["gap"] < -1e-9) & out["feasible"].astype(bool)
     return out
+
+
+REFERENCE = "reference"       # the row name of the reference in the report's tables (`reference_rows`)
+
+
+def is_candidate(method) -> bool:
+    """A row of the whole-horizon reference's candidates (``ocp-fixed``, ``ocp-relaxed``, ``ocp-rounded``)."""
+    return str(method).startswith(OCP_PREFIX)
+
+
+def reference_rows(runs: pd.DataFrame) -> pd.DataFrame:
+    """The reference of each run as rows of its own, named `REFERENCE`: per run, the row of the candidate
+    `add_gaps` chose (runs without a feasible candidate have none); ``candidate`` names it."""
+    chosen = runs[(runs["reference"] != "") & (runs["method"] == runs["reference"])]
+    return chosen.assign(candidate=chosen["method"], method=REFERENCE).reset_index(drop=True)
 
 
 SUMMARY_MEANS = ("mean_rho", "mean_pos_bound", "gap", "gap_to_bound", "excess", "excess_to_bound", "pos_gap",
@@ -231,6 +252,18 @@ def summary(runs: pd.DataFrame, order: list[str]) -> pd.DataFrame:
                     "iterations": float(g["iterations"].mean())})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def slot_one_share(per_slot: pd.DataFrame, runs: pd.DataFrame) -> float:
+    """The mean over runs of slot 1's share of the reference's mean rho, rho_1 / (T mean_rho): the part of
+    every relative gap's denominator that no method changes (NaN without a reference)."""
+    ref = runs.groupby("run")["reference"].first() if "reference" in runs else pd.Series(dtype=str)
+    ref = ref[ref.fillna("") != ""]
+    if ref.empty or per_slot.empty:
+        return np.nan
+    rows = per_slot[per_slot["method"] == per_slot["run"].map(ref)]
+    first = rows[rows["slot"] == 1].set_index("run")["rho"]
+    return float((first / rows[rows["slot"] >= 1].groupby("run")["rho"].sum()).mean())
 
 
 def sort_runs(df: pd.DataFrame, order: list[str]) -> pd.DataFrame:

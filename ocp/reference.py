@@ -4,8 +4,9 @@
 to RHAO's schedule; it also solves the binary schedules at hand (no WPT, and those of the plans it is
 given) in fixed mode, relaxes the admission from the best of them, rounds the relaxed admission to a
 one-to-one binary schedule and re-solves with it fixed, so a binary-feasible reference exists whenever
-one of those solves is feasible.  Every
-candidate is scored by `ocp.evaluate` against the true target path.  The NLPs are built once per
+one of those solves is feasible.  It returns one immutable `Reference`: the candidates (`Candidate`, each
+with its start and its admission mode), the base's local optima, and `Reference.best`, the reference.
+Every candidate is scored by `ocp.evaluate` against the true target path.  The NLPs are built once per
 (scenario, horizon, mode, options) and process (`build_ocp`).
 """
 
@@ -214,6 +215,13 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
         Stop after the first solve that is feasible (but for `ignore`) with an evaluated mean rho on
         `truth` of at most this; the later starts are not solved (`solve_references`).
     """
+    return _best(ocp, starts, truth, fim_path, admission, ignore, method, good_enough)[0]
+
+
+def _best(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim_path: np.ndarray | None = None,
+          admission: np.ndarray | None = None, ignore: tuple[str, ...] = (), method: str | None = None,
+          good_enough: float = -np.inf) -> tuple[OCPSolution, int]:
+    """`best_of`'s solution and the index in `starts` of the start it came from (solved or kept)."""
     sc, T = ocp.sc, ocp.horizon
     path = np.asarray(truth if fim_path is None else fim_path)[: T + 1]
     solutions, solved = [], []
@@ -229,9 +237,10 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
             return 0, evaluate(sol.plan, path, sc).mean_rho
         return 1, sol.worst_violation(ignore)[1]
 
-    best = min(solutions, key=rank)
+    index = min(range(len(solutions)), key=lambda i: rank(solutions[i]))
+    best = solutions[index]
     schedule = starts[0].admission if admission is None else admission
-    for start in solved:
+    for i, start in enumerate(solved):
         if ocp.mode == "fixed" and not np.array_equal(start.admission[1:], schedule[1:]):
             continue
         kept = _kept_start(start, truth, path, sc, method or f"ocp-{ocp.mode}", best.plan.info)
@@ -239,9 +248,9 @@ def best_of(ocp: WholeHorizonOCP, starts: Sequence[Plan], truth: np.ndarray, fim
         # tolerance (`ocp.whole_horizon.trust_region`); the start replaces it only if clearly better
         kept_rank, best_rank = rank(kept), rank(best)
         if kept.feasible(ignore) and (best_rank[0] or kept_rank[1] < best_rank[1] * (1 - 1e-6)):
-            best = kept
-    best.plan.info = dataclasses.replace(best.plan.info, wall_time=wall, iterations=iters)
-    return best
+            best, index = kept, i
+    info = dataclasses.replace(best.plan.info, wall_time=wall, iterations=iters)
+    return dataclasses.replace(best, plan=dataclasses.replace(best.plan, info=info)), index
 
 
 def _good_enough(sol: OCPSolution, good_enough: float, ignore: tuple[str, ...] = ()) -> bool:
@@ -261,11 +270,66 @@ def _kept_start(start: Plan, truth: np.ndarray, path: np.ndarray, sc: Scenario, 
                        max_fractional=frac_max, n_fractional=frac_count)
 
 
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One plan the reference was chosen from, with where it came from.
+
+    Attributes
+    ----------
+    name : str
+        Its row name in ``compare``'s tables: ``"ocp-fixed"``, ``"ocp-relaxed"`` or ``"ocp-rounded"``.
+    plan : Plan
+        The plan; ``info.wall_time`` and ``info.iterations`` cover every solve behind it (the base's too),
+        ``info.local_optima`` is `Reference.base_optima`.
+    start : str
+        The start its returned solve began from (e.g. ``"RHAO's plan"``, ``"the base (pursuit)"``).
+    admission : str
+        How its admission was treated: fixed to which schedule, or relaxed to [0, 1].
+    rounded : bool
+        Its admission is the rounding (`round_admission`) of the relaxed solution's.
+    feasible : bool
+        Every constraint of (P) holds (`ocp.evaluate` on the true path; C4a included, so a fractional
+        relaxed plan is not).
+    mean_rho : float
+        Its evaluated mean rho on the true path, m^2.
+    """
+    name: str
+    plan: Plan
+    start: str
+    admission: str
+    rounded: bool = False
+    feasible: bool = False
+    mean_rho: float = np.nan
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """What `solve_references` returns: the candidates in the order they were solved, and the base's optima.
+
+    ``base_optima`` holds the evaluated mean rho of each solve of the base's multi-start (NaN where
+    infeasible): their spread shows how much the reference depends on its starts.  The reference is `best`:
+    the feasible candidate with the lowest evaluated mean rho, the best plan found (local solves: not
+    certified optimal; the certified side of the bracket is `ocp.lower_bound`)."""
+    candidates: tuple[Candidate, ...]
+    base_optima: tuple[float, ...] = ()
+
+    @property
+    def best(self) -> Candidate | None:
+        """The feasible candidate with the lowest mean rho (the first of equals), or None if none is feasible."""
+        feasible = [c for c in self.candidates if c.feasible]
+        return min(feasible, key=lambda c: c.mean_rho) if feasible else None
+
+    @property
+    def plans(self) -> dict[str, Plan]:
+        """The candidates' plans by name."""
+        return {c.name: c.plan for c in self.candidates}
+
+
 def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
                      modes: Sequence[str] = ("relaxed", "fixed"), information: str = "clairvoyant",
                      schedule_starts: Sequence[Plan] = (), starts: int = DEFAULT_STARTS, horizon: int | None = None,
-                     options: OCPOptions | None = None, good_enough: float = -np.inf) -> dict[str, Plan]:
-    """The whole-horizon plans of one run, keyed ``"ocp-fixed"``, ``"ocp-relaxed"``, ``"ocp-rounded"``.
+                     options: OCPOptions | None = None, good_enough: float = -np.inf) -> Reference:
+    """The whole-horizon reference of one run: its candidates (`Candidate`) and the base's optima.
 
     First the *base*: the best feasible of a multi-start of fixed-mode solves.  Its starts, in this
     order, are the pursuit plan on the FIM path, the plans of `schedule_starts` with their own schedules,
@@ -274,23 +338,24 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     the pursuit and diverse starts take the schedule of the first of `schedule_starts` instead
     (``compare`` passes the run's best feasible heuristic plan), with CUAVs re-routed to it
     (`rendezvous_plan`), or are skipped without one.  Without a feasible solve the base is the pursuit
-    plan itself.  Every plan returned carries, in ``info.local_optima``, the evaluated mean rho of each
-    solve of the base's multi-start (NaN where infeasible): their spread shows how much the reference
-    depends on its starts.
+    plan itself.  The base is not a candidate of its own: it starts the others and is the fallback of
+    ``ocp-rounded``.
 
     * ``ocp-fixed`` (mode ``"fixed"``): admission fixed to RHAO's schedule; best (`best_of`) of the
       starts: the base with CUAVs re-routed to RHAO's rendezvous (`rendezvous_plan`) and RHAO's plan.
-    * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1], started from the base.
+    * ``ocp-relaxed`` (mode ``"relaxed"``): admission relaxed to [0, 1], started from the base.  Feasible for
+      (P) only where its admission comes out binary.
     * ``ocp-rounded`` (with ``"relaxed"``): the relaxed admission rounded by `round_admission` and
       kept fixed, started from the relaxed solution; or the base solve where that is feasible and
-      better (its status then says so).  Binary-feasible whenever either is feasible.
+      better (then ``rounded`` is False and ``start`` and ``admission`` name the base's).  Binary-feasible
+      whenever either is feasible.
 
     Both multi-starts (the base's and ocp-fixed's) stop at the first feasible solve whose evaluated mean
     rho on the true path is at most `good_enough`.  ``compare`` passes the run's certified lower bound
     times 1 + ``--ocp-gap-tol``: a start left unsolved could then lower that multi-start's best by at most
     that fraction of the bound, since no plan scores below the bound.
 
-    Each plan's ``info.wall_time`` and ``info.iterations`` cover every solve that produced it.
+    Nothing given is modified, and every plan returned is new.
 
     Parameters
     ----------
@@ -318,48 +383,66 @@ def solve_references(sc: Scenario, realisation: Realisation, rhao_plan: Plan,
     path = target_path(sc, realisation, information, T)
     fixed_ocp = build_ocp(sc, T, "fixed", options)
     pursuit = pursuit_plan(sc, path, T)
-    bases = []
-    for start, admission in _base_starts(sc, path, T, pursuit, rhao_plan, schedule_starts, starts):
-        bases.append(fixed_ocp.solve(start, truth, path, admission, method="ocp-rounded"))
+    bases, origins = [], []
+    for (start, admission), origin in _base_starts(sc, path, T, pursuit, rhao_plan, schedule_starts, starts):
+        bases.append(fixed_ocp.solve(start, truth, path, admission, method="ocp-base"))
+        origins.append(origin)
         if _good_enough(bases[-1], good_enough):
             break
     optima = tuple(b.metrics.mean_rho if b.feasible() else np.nan for b in bases)
-    spent = [b.plan.info for b in bases]                           # solves every reference builds on
-    feasible_bases = [b for b in bases if b.feasible()]
-    base_sol = min(feasible_bases, key=lambda b: evaluate(b.plan, path, sc).mean_rho) if feasible_bases else None
+    spent = [b.plan.info for b in bases]                           # solves every candidate builds on
+    feasible_bases = [i for i, b in enumerate(bases) if b.feasible()]
+    k = min(feasible_bases, key=lambda i: evaluate(bases[i].plan, path, sc).mean_rho) if feasible_bases else None
+    base_sol = None if k is None else bases[k]
     base = pursuit if base_sol is None else base_sol.plan
-    out = {}
+    base_start = "the pursuit plan (no feasible base solve)" if k is None else f"the base ({origins[k][0]})"
+    out = []
+
+    def candidate(name: str, sol: OCPSolution, before: Sequence[SolveInfo], start: str, admission: str,
+                  rounded: bool = False) -> Candidate:
+        plan = _charged(dataclasses.replace(sol.plan, method=name), before)
+        plan = dataclasses.replace(plan, info=dataclasses.replace(plan.info, local_optima=optima))
+        return Candidate(name, plan, start, admission, rounded, bool(sol.metrics.feasible),
+                         float(sol.metrics.mean_rho))
+
     if "fixed" in modes:
         fixed_starts = [rendezvous_plan(base, rhao_plan.admission, rhao_plan.wpt_power, sc), rhao_plan]
-        fixed = best_of(fixed_ocp, fixed_starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed",
-                        good_enough=good_enough)
-        out["ocp-fixed"] = _charged(fixed.plan, spent)
+        fixed, i = _best(fixed_ocp, fixed_starts, truth, path, admission=rhao_plan.admission, method="ocp-fixed",
+                         good_enough=good_enough)
+        origin = (f"{base_start}, CUAVs re-routed to RHAO's schedule", "RHAO's plan")[i]
+        out.append(candidate("ocp-fixed", fixed, spent, origin, "fixed to RHAO's schedule"))
     if "relaxed" in modes:
         relaxed = best_of(build_ocp(sc, T, "relaxed", options), [base], truth, path,
                           ignore=("C4a",), method="ocp-relaxed")
-        start = dataclasses.replace(relaxed.plan, method="rounded-start")
-        start.admission, start.wpt_power = round_admission(relaxed.plan, sc)
+        out.append(candidate("ocp-relaxed", relaxed, spent, base_start, "relaxed to [0, 1]"))
+        admission, power = round_admission(relaxed.plan, sc)
+        start = dataclasses.replace(relaxed.plan, method="rounded-start", admission=admission, wpt_power=power)
         rounded = fixed_ocp.solve(start, truth, path, method="ocp-rounded")
-        relaxed_info = dataclasses.replace(relaxed.plan.info)
-        out["ocp-relaxed"] = _charged(relaxed.plan, spent)
-        candidates = [s for s in (rounded, base_sol) if s is not None and s.feasible()]
-        best = min(candidates, key=lambda s: evaluate(s.plan, path, sc).mean_rho) if candidates else rounded
-        rounded_info = dataclasses.replace(rounded.plan.info)
         # charged for every solve behind it: the bases, the relaxed solve and the rounded re-solve
-        own = dataclasses.replace(best.plan.info, wall_time=0.0, iterations=0)
-        best.plan = dataclasses.replace(best.plan, info=own)
-        if best is base_sol and not np.array_equal(start.admission, base_sol.plan.admission):
-            best.plan.info.status += " (base schedule: better than the rounded one)"
-        out["ocp-rounded"] = _charged(best.plan, spent + [relaxed_info, rounded_info])
-    for plan in out.values():
-        plan.info.local_optima = optima
-    return out
+        behind = spent + [relaxed.plan.info, rounded.plan.info]
+        own = {"wall_time": 0.0, "iterations": 0}
+        better = base_sol is not None and base_sol.feasible() and (
+            not rounded.feasible()
+            or evaluate(base_sol.plan, path, sc).mean_rho < evaluate(rounded.plan, path, sc).mean_rho)
+        if better:
+            info = dataclasses.replace(base_sol.plan.info, **own)
+            out.append(candidate("ocp-rounded", dataclasses.replace(base_sol, plan=dataclasses.replace(
+                base_sol.plan, info=info)), behind, f"the base ({origins[k][0]}): better than the rounded re-solve",
+                f"fixed to {origins[k][1]}"))
+        else:
+            info = dataclasses.replace(rounded.plan.info, **own)
+            out.append(candidate("ocp-rounded", dataclasses.replace(rounded, plan=dataclasses.replace(
+                rounded.plan, info=info)), behind, "the relaxed solution",
+                "fixed to the relaxed admission rounded", rounded=True))
+    return Reference(tuple(out), optima)
 
 
 def _base_starts(sc: Scenario, path: np.ndarray, T: int, pursuit: Plan, rhao_plan: Plan,
-                 schedule_starts: Sequence[Plan], count: int) -> Iterator[tuple[Plan, np.ndarray | None]]:
-    """The (start, fixed admission) pairs of the base's multi-start (`solve_references`), in order; the
-    diverse formations are built only if the multi-start gets that far."""
+                 schedule_starts: Sequence[Plan], count: int
+                 ) -> Iterator[tuple[tuple[Plan, np.ndarray | None], tuple[str, str]]]:
+    """The (start, fixed admission) pairs of the base's multi-start (`solve_references`), in order, each with
+    its provenance (which start, which schedule); the diverse formations are built only if the multi-start
+    gets that far."""
     wpt = needs_wpt(sc, T)
     if wpt and not schedule_starts:
         formations: Iterator[Plan] = iter(())
@@ -368,25 +451,26 @@ def _base_starts(sc: Scenario, path: np.ndarray, T: int, pursuit: Plan, rhao_pla
     first = next(formations, None)
     zero = np.zeros_like(rhao_plan.admission)
 
-    def formation(plan: Plan) -> tuple[Plan, np.ndarray | None]:
+    def formation(plan: Plan) -> tuple[tuple[Plan, np.ndarray | None], tuple[str, str]]:
+        name = "pursuit" if plan.method == "pursuit" else f"formation {plan.method.removeprefix('start-')}"
         if not wpt:
-            return plan, zero
+            return (plan, zero), (name, "the zero schedule (no WPT)")
         lead = schedule_starts[0]
-        return rendezvous_plan(plan, lead.admission, lead.wpt_power, sc), None
+        return (rendezvous_plan(plan, lead.admission, lead.wpt_power, sc), None), (name, f"{lead.method}'s schedule")
 
     if first is not None:
         yield formation(first)
     for plan in schedule_starts:
-        yield plan, None
+        yield (plan, None), (f"{plan.method}'s plan", f"{plan.method}'s schedule")
     for plan in formations:
         yield formation(plan)
 
 
 def _charged(plan: Plan, before: Sequence[SolveInfo]) -> Plan:
-    """`plan` with the wall time and iterations of the solves in `before` added to its own."""
-    plan.info = dataclasses.replace(plan.info, wall_time=plan.info.wall_time + sum(i.wall_time for i in before),
-                                    iterations=plan.info.iterations + sum(i.iterations for i in before))
-    return plan
+    """A copy of `plan` with the wall time and iterations of the solves in `before` added to its own."""
+    info = dataclasses.replace(plan.info, wall_time=plan.info.wall_time + sum(i.wall_time for i in before),
+                               iterations=plan.info.iterations + sum(i.iterations for i in before))
+    return dataclasses.replace(plan, info=info)
 
 
 def needs_wpt(sc: Scenario, horizon: int) -> bool:

@@ -140,7 +140,7 @@ def test_bound_is_below_every_method_and_the_reference(scenario, bracket):
     truth = real.target_positions
     plans = {name: run_policy(scenario, real, make_policy(name, scenario))
              for name in ("rhao", "rhao-mm", "b1-static", "b2-fixed-delta", "b3-greedy", "b4-random")}
-    plans.update(solve_references(scenario, real, plans["rhao"]))
+    plans.update(solve_references(scenario, real, plans["rhao"]).plans)
     plans["pursuit"] = pursuit_plan(scenario, truth, T)
     scores = {name: evaluate(p, truth, scenario) for name, p in plans.items()}
     feasible = {name: m.mean_rho for name, m in scores.items() if m.feasible}

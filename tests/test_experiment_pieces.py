@@ -38,7 +38,7 @@ from compare.isolation import fault as _fault
 from compare.options import check
 from compare.tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
 from ocp import Scenario, draw_realisation, evaluate, lower_bound
-from ocp.reference import DEFAULT_STARTS
+from ocp.reference import DEFAULT_STARTS, Reference
 from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
@@ -286,7 +286,7 @@ def test_what_the_reference_is_given(monkeypatch):
 
     def fake_solve(sc, real, rhao_plan, modes, information, **kw):
         seen.update(sc=sc, real=real, rhao=rhao_plan, modes=modes, information=information, **kw)
-        return {}
+        return Reference(())
 
     monkeypatch.setattr(experiment, "solve_references", fake_solve)
     monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: FakeBound())

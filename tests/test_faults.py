@@ -10,6 +10,7 @@ import pytest
 import compare.experiment as experiment
 from compare.cli import main
 from ocp import Scenario, draw_realisation, evaluate, static_plan
+from ocp.reference import Candidate, Reference
 from ocp.whole_horizon import WholeHorizonOCP
 from rhao import RHAO, RHAOSettings, simulate
 from rhao.baselines import B4Random
@@ -137,7 +138,8 @@ def test_a_method_that_raises_leaves_the_others_standing(monkeypatch, tmp_path):
 def test_a_reference_worse_than_a_method_is_flagged(monkeypatch, tmp_path):
     """The 'reference' is made to be the static formation, which RHAO beats: flagged in runs.csv and the report."""
     def static_reference(sc, *args, **kwargs):
-        return {"ocp-fixed": dataclasses.replace(static_plan(sc), method="ocp-fixed")}
+        plan = dataclasses.replace(static_plan(sc), method="ocp-fixed")
+        return Reference((Candidate("ocp-fixed", plan, "the static formation", "fixed to the zero schedule (no WPT)"),))
 
     monkeypatch.setattr(experiment, "solve_references", static_reference)
     runs, report = _compare(tmp_path, "--ocp", "fixed")

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ocp import Plan, Scenario, evaluate, model, static_plan
+from ocp import Scenario, evaluate, model, static_plan
 from ocp import reference as ref
 from ocp.plan import SolveInfo
 from ocp.whole_horizon import OCPSolution
@@ -418,13 +418,6 @@ def test_build_ocp_is_built_once_per_setting(monkeypatch):
         ref.build_ocp.cache_clear()
 
 
-def test_charged_adds_the_earlier_solves():
-    plan = Plan.empty("p", SC1, 2)
-    plan.info = SolveInfo(status="s", iterations=5, wall_time=1.5)
-    out = ref._charged(plan, [SolveInfo(iterations=2, wall_time=0.25), SolveInfo(iterations=3, wall_time=0.5)])
-    assert out is plan and (out.info.iterations, out.info.wall_time, out.info.status) == (10, 2.25, "s")
-
-
 # ---------------------------------------------------------------------------------------------
 # solve_references on a tiny instance: which solves it makes, from which starts, and what it charges
 # ---------------------------------------------------------------------------------------------
@@ -468,9 +461,14 @@ def test_solve_references_makes_the_documented_solves_and_charges_them(solves, i
     truth = real.target_positions[: T + 1]
     path = target_path(SCR, real, information, T)
     rhao = _rhao_like(SCR, real, T)
-    refs = ref.solve_references(SCR, real, rhao, information=information, starts=2)
-    assert set(refs) == {"ocp-fixed", "ocp-relaxed", "ocp-rounded"}
+    before = (rhao.info, rhao.muav.copy(), rhao.admission.copy())
+    result = ref.solve_references(SCR, real, rhao, information=information, starts=2)
+    refs = result.plans
+    assert list(refs) == ["ocp-fixed", "ocp-relaxed", "ocp-rounded"]
     assert all(p.method == k for k, p in refs.items())
+    assert rhao.info is before[0] and rhao.info.iterations == 0                  # nothing given is changed
+    np.testing.assert_array_equal(rhao.muav, before[1])
+    np.testing.assert_array_equal(rhao.admission, before[2])
     assert [c.mode for c in solves] == ["fixed"] * 3 + ["fixed"] * 2 + ["relaxed", "fixed"]
     for c in solves:
         np.testing.assert_array_equal(c.truth, truth)
@@ -478,13 +476,22 @@ def test_solve_references_makes_the_documented_solves_and_charges_them(solves, i
     # the base: the pursuit plan and the diverse formations on the FIM path, without WPT
     bases = solves[:3]
     assert [c.start.method for c in bases] == ["pursuit", "start-0", "start-1"]
-    assert all(c.method == "ocp-rounded" and not c.admission.any() for c in bases)
+    assert all(c.method == "ocp-base" and not c.admission.any() for c in bases)
     np.testing.assert_array_equal(bases[0].start.muav, ref.pursuit_plan(SCR, path, T).muav)
     feasible = [c.sol for c in bases if c.sol.feasible()]
     assert feasible
     base = min(feasible, key=lambda s: evaluate(s.plan, path, SCR).mean_rho)
     optima = tuple(c.sol.metrics.mean_rho if c.sol.feasible() else np.nan for c in bases)
-    assert all(p.info.local_optima == optima for p in refs.values())
+    assert result.base_optima == optima and all(p.info.local_optima == optima for p in refs.values())
+    # every candidate says where it came from, and is scored on the true path
+    cand = {c.name: c for c in result.candidates}
+    assert not cand["ocp-fixed"].rounded and not cand["ocp-relaxed"].rounded
+    assert len({c.admission for c in result.candidates}) == 3 and all(c.start for c in result.candidates)
+    for c in result.candidates:
+        m = evaluate(c.plan, real.target_positions, SCR)
+        assert (c.feasible, c.mean_rho) == (bool(m.feasible), m.mean_rho)
+    feasible = [c for c in result.candidates if c.feasible]
+    assert result.best is (min(feasible, key=lambda c: c.mean_rho) if feasible else None)
     # ocp-fixed: best of the base re-routed to RHAO's schedule, and RHAO's plan, with RHAO's admission
     fixed = solves[3:5]
     assert [c.start.method for c in fixed] == ["rendezvous", "rhao"] and all(c.method == "ocp-fixed" for c in fixed)
@@ -510,22 +517,26 @@ def test_solve_references_makes_the_documented_solves_and_charges_them(solves, i
     cands = [s for s in (rounded.sol, base) if s.feasible()]
     best = min(evaluate(s.plan, path, SCR).mean_rho for s in cands)
     assert evaluate(refs["ocp-rounded"], path, SCR).mean_rho == best
-    if refs["ocp-rounded"].info.status.endswith("(base schedule: better than the rounded one)"):
-        assert not np.array_equal(want_a, base.plan.admission)
+    rounded_cand = cand["ocp-rounded"]
+    if rounded_cand.rounded:
+        np.testing.assert_array_equal(rounded_cand.plan.admission, want_a)
+    else:                                   # the base won: its own plan, with its own schedule
+        np.testing.assert_array_equal(rounded_cand.plan.muav, base.plan.muav)
+        np.testing.assert_array_equal(rounded_cand.plan.admission, base.plan.admission)
 
 
 def test_solve_references_in_one_mode_only(solves):
     from ocp import draw_realisation
 
     real = draw_realisation(SCR, 0, 1)
-    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("fixed",), starts=0)
+    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("fixed",), starts=0).plans
     assert set(refs) == {"ocp-fixed"} and [c.mode for c in solves] == ["fixed"] * 3
-    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("relaxed",), starts=0)
+    refs = ref.solve_references(SCR, real, _rhao_like(SCR, real, 2), modes=("relaxed",), starts=0).plans
     assert set(refs) == {"ocp-relaxed", "ocp-rounded"}
     assert [c.mode for c in solves[3:]] == ["fixed", "relaxed", "fixed"]
     longer = SCR.replace(horizon=4)                                         # the horizon argument wins
     refs = ref.solve_references(longer, draw_realisation(longer, 0, 1), _rhao_like(SCR, real, 2), modes=("fixed",),
-                                starts=0, horizon=2)
+                                starts=0, horizon=2).plans
     assert refs["ocp-fixed"].horizon == 2
 
 
@@ -542,7 +553,7 @@ def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
     lead = static_plan(sc, 2, "lead")
     lead.admission[1:], lead.wpt_power[1:] = 1.0, 300.0
     refs = ref.solve_references(sc, real, lead, modes=("fixed",), schedule_starts=[lead], starts=1,
-                                information="nominal")
+                                information="nominal").plans
     bases = solves[:3]
     assert [c.start.method for c in bases] == ["rendezvous", "lead", "rendezvous"]   # pursuit, schedule, formation
     nominal = target_path(sc, real, "nominal", 2)
@@ -550,13 +561,13 @@ def test_where_wpt_is_needed_the_base_takes_the_first_schedule_start(solves):
         np.testing.assert_array_equal(c.fim_path, nominal)
         np.testing.assert_array_equal(c.truth, real.target_positions[:3])
     for c in bases:
-        assert c.method == "ocp-rounded"
+        assert c.method == "ocp-base"
         np.testing.assert_array_equal(c.start.admission, lead.admission)
         np.testing.assert_array_equal(c.start.wpt_power, lead.wpt_power)
         assert c.admission is None
     assert len(refs["ocp-fixed"].info.local_optima) == 3
     solves.clear()
-    refs = ref.solve_references(sc, real, lead, modes=("fixed",), starts=1)
+    refs = ref.solve_references(sc, real, lead, modes=("fixed",), starts=1).plans
     assert [c.start.method for c in solves] == ["rendezvous", "lead"]          # only ocp-fixed's two solves
     np.testing.assert_array_equal(solves[0].start.muav, ref.pursuit_plan(sc, real.target_positions[:3], 2).muav)
     assert refs["ocp-fixed"].info.local_optima == ()
@@ -574,7 +585,7 @@ def test_a_solve_exactly_at_good_enough_stops_the_multi_start(solves):
     at = first_base.metrics.mean_rho
     solves.clear()
     refs = ref.solve_references(SCR, real, rhao, modes=("fixed",), starts=2, good_enough=at)
-    assert refs["ocp-fixed"].info.local_optima == (at,)
+    assert refs.base_optima == (at,)
     # the first base solve only, then ocp-fixed's starts: both, unless the first is at or below `at`
     assert len(solves) == 1 + (1 if fixed[0] <= at else 2)
 
@@ -585,6 +596,6 @@ def test_a_horizon_shorter_than_the_scenarios_builds_every_nlp_for_it(solves):
     sc = SCR.replace(horizon=3)
     real = draw_realisation(sc, 0, 0)
     rhao = _rhao_like(sc, real, 2)
-    refs = ref.solve_references(sc, real, rhao, starts=0, horizon=2)
+    refs = ref.solve_references(sc, real, rhao, starts=0, horizon=2).plans
     assert {c.mode for c in solves} == {"fixed", "relaxed"}
     assert all(p.horizon == 2 for p in refs.values())

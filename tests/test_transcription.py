@@ -237,7 +237,7 @@ def test_rounded_reference_is_binary_feasible_where_wpt_is_needed():
     charging = static_plan(sc)
     charging.admission[1:], charging.wpt_power[1:] = 1.0, 100.0
     assert evaluate(charging, real.target_positions, sc).feasible
-    refs = solve_references(sc, real, charging)
+    refs = solve_references(sc, real, charging).plans
     scores = {k: evaluate(p, real.target_positions, sc) for k, p in refs.items()}
     assert scores["ocp-rounded"].feasible, scores["ocp-rounded"].worst_violation()
     assert set(np.unique(refs["ocp-rounded"].admission)) == {0.0, 1.0}
@@ -252,7 +252,7 @@ def test_rounded_reference_is_binary_feasible_where_wpt_is_needed():
 def test_references_of_a_default_run(ocps):
     real = draw_realisation(SC, 5, 0)
     start = _moving(SC, real.target_positions, T)
-    refs = solve_references(SC, real, dataclasses.replace(start, method="rhao"))
+    refs = solve_references(SC, real, dataclasses.replace(start, method="rhao")).plans
     assert set(refs) == {"ocp-fixed", "ocp-relaxed", "ocp-rounded"}
     for name, plan in refs.items():
         m = evaluate(plan, real.target_positions, SC)
@@ -321,8 +321,8 @@ def test_a_multi_start_stops_at_the_first_solve_that_is_good_enough():
     real = draw_realisation(sc, 0, 0)
     rhao = run_policy(sc, real, "rhao")
     mm = run_policy(sc, real, "rhao-mm")
-    every = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3)
-    first = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=np.inf)
+    every = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3).plans
+    first = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=np.inf).plans
     optima = every["ocp-rounded"].info.local_optima
     assert len(optima) == 1 + 1 + 3 and np.isfinite(optima[0])
     assert first["ocp-rounded"].info.local_optima == optima[:1]                  # the pursuit plan's solve only
@@ -331,7 +331,7 @@ def test_a_multi_start_stops_at_the_first_solve_that_is_good_enough():
     finite = sorted(v for v in optima if np.isfinite(v))
     threshold = (finite[0] + finite[1]) / 2
     stop = next(i for i, v in enumerate(optima) if v <= threshold)
-    some = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=threshold)
+    some = solve_references(sc, real, rhao, schedule_starts=[mm], starts=3, good_enough=threshold).plans
     assert some["ocp-rounded"].info.local_optima == optima[: stop + 1]
     assert evaluate(some["ocp-rounded"], real.target_positions, sc).mean_rho <= threshold
 
@@ -339,7 +339,7 @@ def test_a_multi_start_stops_at_the_first_solve_that_is_good_enough():
 def test_reference_is_at_least_as_good_as_every_start_of_its_multi_start():
     sc = SC.replace(**{"fleet.n_muav": 2})
     real = draw_realisation(sc, 0, 0)
-    refs = solve_references(sc, real, run_policy(sc, real, "rhao"), starts=3)
+    refs = solve_references(sc, real, run_policy(sc, real, "rhao"), starts=3).plans
     optima = np.array(refs["ocp-rounded"].info.local_optima)
     assert len(optima) == 1 + 3 and np.isfinite(optima).any()
     best = evaluate(refs["ocp-rounded"], real.target_positions, sc)
