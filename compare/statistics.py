@@ -17,6 +17,9 @@ import numpy as np
 from scipy import stats
 
 LEVEL = 0.95
+# below this many runs an interval over runs says little (two runs give "0 [0, 0]" as readily as anything): the
+# report and the terminal show the mean alone; summary.csv keeps every interval it can compute (from two runs)
+MIN_INTERVAL_RUNS = 5
 BOOTSTRAP_RESAMPLES = 4999
 BOOTSTRAP_SEED = 20261216        # fixed: the intervals, like every other CSV value, are byte-reproducible
 

@@ -214,23 +214,51 @@ def _ci_cell(cell: str) -> tuple[float, float, float]:
 
 @pytest.mark.comparison
 def test_the_reports_summary_table_is_summary_csv_in_display_units(written):
-    summary = pd.read_csv(written / "summary.csv").set_index("method")
+    """The closed-loop rows are summary.csv's; the reference is one row, the summary of each run's chosen
+    candidate, not one row per candidate; with 4 runs (below `MIN_INTERVAL_RUNS`) the cells are means alone."""
+    summary = pd.read_csv(written / "summary.csv")
+    runs = pd.read_csv(written / "runs.csv")
+    runs["reference"] = runs["reference"].fillna("")
     timing = pd.read_csv(written / "timing.csv")
     text = (written / "report.md").read_text()
     rows = _cells(text, "method | mean rho")
-    assert [r[0] for r in rows] == list(summary.index)
+    closed = [m for m in summary["method"] if not m.startswith("ocp-")]
+    assert [r[0] for r in rows] == closed + ["reference"]
+    chosen = runs[runs["method"] == runs["reference"]]
+    want = summary.set_index("method").loc[closed]
+    ref = tables.summary(chosen.assign(method="reference"), ["reference"]).set_index("method")
+    want = pd.concat([want, ref])
+    assert runs["run"].nunique() < statistics.MIN_INTERVAL_RUNS
     for r in rows:
-        s = summary.loc[r[0]]
+        s = want.loc[r[0]]
         for cell, col, scale in ((r[1], "mean_rho", 1), (r[2], "gap", 100), (r[3], "gap_to_bound", 100),
                                  (r[4], "excess", 1), (r[5], "excess_to_bound", 1), (r[6], "mean_pos_bound", 1)):
-            expect = tuple(_fmt(scale * s[c]) for c in (col, f"{col}_ci_low", f"{col}_ci_high"))
-            assert _ci_cell(cell) == expect, (r[0], col, cell)
+            assert "[" not in cell and float(cell) == _fmt(scale * s[col]), (r[0], col, cell)
         assert float(r[7]) == _fmt(s["ratio_to_rhao"])
         assert float(r[8]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")        # kJ
-        assert r[9] == report.rate_text(s, "feasible") and r[9].startswith(
-            f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])} [")
-        assert r[10].startswith(f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}")
-        assert float(r[12]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
+        assert r[9] == f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}"
+        assert r[10] == f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}"
+        if r[0] != "reference":
+            assert float(r[12]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
+    # the answer: one line per closed-loop method with its feasibility and bracket, in the table's order
+    answer = text.split("## The answer")[1].split("##")[0]
+    for m in closed:
+        s = want.loc[m]
+        line = next(li for li in answer.splitlines() if li.startswith(f"- **{m}**"))
+        assert f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}" in line
+        assert f"{_fmt(100 * s['gap'])} %" in line.replace("[", " ").replace(",", " ")
+        assert f"{_fmt(100 * s['gap_to_bound'])} %" in line
+
+
+def test_intervals_are_shown_from_min_interval_runs_on():
+    row = pd.Series({"runs": statistics.MIN_INTERVAL_RUNS, "gap": 0.1, "gap_ci_low": 0.05, "gap_ci_high": 0.2,
+                     "feasible_trajectories": 3, "trajectories": 5, "feasible_rate_ci_low": 0.1,
+                     "feasible_rate_ci_high": 0.9})
+    assert _ci_cell(report._ci(row, "gap", 100)) == (10, 5, 20)
+    assert "[" in report.rate_text(row, "feasible")
+    fewer = row.copy()
+    fewer["runs"] = statistics.MIN_INTERVAL_RUNS - 1
+    assert report._ci(fewer, "gap", 100) == "10" and report.rate_text(fewer, "feasible") == "3/5"
 
 
 @pytest.mark.comparison
@@ -243,7 +271,7 @@ def test_the_bracket_table_is_runs_csv(written):
         ref = g.loc[g["method"] == g["reference"].iloc[0], "mean_rho"].iloc[0]
         lb = g["lower_bound"].iloc[0]
         assert float(r[1]) == _fmt(lb, ".5g") and float(r[3]) == _fmt(ref, ".5g")
-        assert r[4] == "ocp-fixed"
+        assert r[4] == g["reference"].iloc[0]
         assert float(r[5]) == _fmt(100 * (ref / lb - 1))
 
 
@@ -338,7 +366,7 @@ def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
         for cell, col, scale in ((r[1], "mean_rho", 1), (r[2], "gap", 100), (r[3], "gap_to_bound", 100),
                                  (r[4], "excess", 1), (r[5], "excess_to_bound", 1), (r[6], "mean_pos_bound", 1)):
             lo, hi = s[f"{col}_ci_low"], s[f"{col}_ci_high"]
-            if np.isfinite(lo):
+            if np.isfinite(lo) and s["runs"] >= statistics.MIN_INTERVAL_RUNS:
                 assert _ci_cell(cell) == tuple(_fmt(scale * v) for v in (s[col], lo, hi)), (method, col, cell)
             else:
                 assert float(cell) == _fmt(scale * s[col]), (method, col, cell)
