@@ -5,9 +5,10 @@ folder's CSVs, read by column name) and returns a `matplotlib.figure.Figure`; no
 touches pyplot's global state or the backend.  `figures` builds the comparison's set and `write_figures`
 saves it.  The figures are described in docs/outputs.md, section "Figures".
 
-The per-slot figures and the gap figure group the methods into panels by their mean gap to the run's
-reference (`tiers`), so that methods a thousand times apart never share a linear axis: near-optimal
-(gap at most `NEAR_GAP`), intermediate, and far (gap above `FAR_GAP`, drawn on a log axis).
+The reference is drawn as the reference, not as its candidates: `figures` replaces the candidates' rows by each
+run's chosen one, named ``reference`` (`reference_view`).  rho.png and gap.png group the methods into panels by
+their mean gap to the run's reference (`tiers`), so that methods a thousand times apart never share a linear
+axis: near-optimal (gap at most `NEAR_GAP`), intermediate, and far (gap above `FAR_GAP`, drawn on a log axis).
 """
 
 from __future__ import annotations
@@ -24,9 +25,10 @@ from matplotlib.lines import Line2D
 from ocp import Scenario
 
 from .statistics import mean_ci
+from .tables import REFERENCE, is_candidate
 
 STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
-         "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), "ocp-relaxed": ("k", "-"),
+         "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), REFERENCE: ("k", "-"), "ocp-relaxed": ("k", "-"),
          "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-."), "rhao-prox": ("C6", "-"),
          "b2-deflect": ("C8", "--")}
 # the other methods' colours (user methods, mpc-W): matplotlib's Dark2, apart from the built-ins' tab10 colours
@@ -91,6 +93,25 @@ def references(runs: pd.DataFrame) -> tuple[pd.Series, bool]:
     return finite.loc[finite.groupby("run")["mean_rho"].idxmin()].set_index("run")["method"], False
 
 
+def reference_view(frame: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
+    """`frame` (runs, per_slot or trajectories rows) with the reference's candidates replaced by the reference:
+    per run, the rows of the candidate ``runs["reference"]`` names, as method `REFERENCE`; the other candidates'
+    rows dropped.  In a runs frame the ``reference`` column then names `REFERENCE` too.  Without any reference
+    (``--ocp none``, or no feasible candidate) the candidates are simply dropped."""
+    chosen_of = runs.groupby("run")["reference"].first().fillna("") if "reference" in runs else pd.Series(dtype=str)
+    cand = frame["method"].map(is_candidate).astype(bool)
+    chosen = cand & (frame["method"] == frame["run"].map(chosen_of))
+    out = frame[~cand | chosen].copy()
+    out.loc[chosen[~cand | chosen], "method"] = REFERENCE
+    if "reference" in out:
+        out["reference"] = np.where(out["reference"].fillna("") != "", REFERENCE, "")
+    return out.reset_index(drop=True)
+
+
+def _drawn_order(order: list[str] | None) -> list[str] | None:
+    return None if order is None else [m for m in order if not is_candidate(m)] + [REFERENCE]
+
+
 def _gaps(runs: pd.DataFrame) -> pd.Series:
     """Per row of runs: mean_rho over its run's reference (or, without one, its best trajectory) - 1."""
     ref, is_ocp = references(runs)
@@ -134,11 +155,17 @@ def slot_excess(per_slot: pd.DataFrame, runs: pd.DataFrame, column: str) -> pd.D
 # rho.png, pos_bound.png
 # ---------------------------------------------------------------------------------------------
 
-def _excess_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None, column: str,
-                   unit: str, what: str, gap_column: str) -> Figure:
+def rho_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
+    """``rho.png``: how far each method's sensing is from the reference's, slot by slot.  Per slot, rho_t of each
+    method minus rho_t of the same run's reference plan, m^2 (plus (m/s)^2): its mean over slots is the method's
+    ``excess`` in runs.csv.  Line: the median over runs; band: the interquartile range.  One panel per `tiers`
+    group; the reference is the line at 0, drawn in every linear panel."""
+    column, unit, gap_column = "rho", r"m$^2$", "gap"
     ref, is_ocp = references(runs)
     ex = slot_excess(per_slot, runs, column)
-    panels = tiers(runs, order)
+    ex = ex[ex["method"] != ex["run"].map(ref)] if len(ref) else ex
+    panels = [(t, [m for m in ms if m in set(ex["method"])]) for t, ms in tiers(runs, order)]
+    panels = [(t, ms) for t, ms in panels if ms]
     fig = Figure(figsize=(8.0, 2.9 * max(1, len(panels)) + 0.6))
     if not panels or ex.empty:
         ax = fig.add_subplot()
@@ -156,47 +183,72 @@ def _excess_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] 
             if g.empty:
                 continue
             by = g.groupby("slot")["excess"]
-            mean, lo, hi = by.mean(), by.min(), by.max()
+            mid, lo, hi = by.median(), by.quantile(0.25), by.quantile(0.75)
             colour, ls = _style(m, palette)
-            mean_gap = float(gap[runs["method"] == m].mean())           # NaN without a reference
+            mean_gap = float(gap[(runs["method"] == m) & runs["feasible"].astype(bool)].mean())
             label = f"{m}: mean excess {_num(g['excess'].mean())} {unit}"
             if np.isfinite(mean_gap):
                 label += f", gap {_pct(mean_gap)}"
-            if n_ref := int((ref == m).sum()):
-                label += f" (the reference on {n_ref}/{len(ref)} runs)"
-            y, lo_, hi_ = mean.to_numpy(float), lo.to_numpy(float), hi.to_numpy(float)
+            rows = runs[runs["method"] == m]
+            if bad := int((~rows["feasible"].astype(bool)).sum()):
+                label += f"; infeasible {bad}/{len(rows)}"
+            y, lo_, hi_ = mid.to_numpy(float), lo.to_numpy(float), hi.to_numpy(float)
             if log:
                 y, lo_ = np.where(y > 0, y, np.nan), np.where(lo_ > 0, lo_, np.nan)
-            ax.plot(mean.index.to_numpy(), y, color=colour, ls=ls, lw=1.6, label=label, gid=m)
-            ax.fill_between(mean.index.to_numpy(), lo_, hi_, color=colour, alpha=0.15, lw=0)
+            ax.plot(mid.index.to_numpy(), y, color=colour, ls=ls, lw=1.6, label=label, gid=m)
+            ax.fill_between(mid.index.to_numpy(), lo_, hi_, color=colour, alpha=0.15, lw=0)
         if log:
             ax.set_yscale("log")
         else:
-            ax.axhline(0.0, color="k", lw=0.8, zorder=1)
+            reference = "the reference" if is_ocp else "the run's best method"
+            ax.axhline(0.0, color="k", lw=1.4, ls=(0, (6, 3)), zorder=4, label=f"0: {reference}", gid="zero")
         ax.set_title(_TIER_TITLE[tier], fontsize=9, loc="left")
-        ax.set_ylabel(f"excess [{unit}]")
+        ax.set_ylabel(rf"$\rho_t$ minus the reference's [{unit}]")
         ax.grid(True, which="major" if not log else "both", alpha=0.3)
         ax.legend(fontsize=7.5, loc="upper left" if log else "best")
     axes[-1].set_xlabel("slot t")
-    against = ("the run's reference (its best feasible whole-horizon plan)" if is_ocp
+    against = ("the run's reference (its best feasible plan found)" if is_ocp
                else "the run's best method (no OCP reference)")
-    fig.suptitle(f"{what} per slot minus that of {against}\n"
-                 f"line: mean over {n_runs} runs, band: range over the runs; 0: as good as the reference",
-                 fontsize=10)
+    fig.suptitle(rf"How far each method's sensing is from the reference's, slot by slot: $\rho_t$ minus that of"
+                 f"\n{against}; line: median over {n_runs} runs, band: interquartile range", fontsize=9.5)
     fig.tight_layout()
     return fig
 
 
-def rho_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
-    """``rho.png``: per slot, rho_t of each method minus rho_t of the same run's reference plan, m^2 (plus
-    (m/s)^2): its mean over slots is the method's ``excess`` in runs.csv.  One panel per `tiers` group."""
-    return _excess_figure(per_slot, runs, order, "rho", r"m$^2$", r"Sensing quality $\rho_t$", "gap")
-
-
 def pos_bound_figure(per_slot: pd.DataFrame, runs: pd.DataFrame, order: list[str] | None = None) -> Figure:
-    """``pos_bound.png``: per slot, the PCRB position bound minus the reference plan's, m; the panels are
-    those of `rho_figure` (grouped by the gap in rho, the objective), the labels give ``pos_gap``."""
-    return _excess_figure(per_slot, runs, order, "pos_bound", "m", "PCRB position bound", "pos_gap")
+    """``pos_bound.png``: how well each method localises the target, in metres.  Per slot, the PCRB position
+    bound (sqrt of the position block's trace of J^-1) of every method and of the reference, on one log axis:
+    line the median over runs, band the interquartile range; labels give each method's mean over slots and runs
+    (``mean_pos_bound``).  Unlike rho.png it draws the bound itself, not a difference."""
+    ps = per_slot[per_slot["slot"] >= 1]
+    methods = _methods(ps, order)
+    palette = _palette(per_slot, order)
+    fig = Figure(figsize=(8.0, 5.6), layout="constrained")
+    ax = fig.add_subplot()
+    if ps.empty:
+        ax.text(0.5, 0.5, "no plan to draw", ha="center", va="center")
+        ax.set_axis_off()
+        return fig
+    for m in methods:
+        g = ps[ps["method"] == m]
+        by = g.groupby("slot")["pos_bound"]
+        mid = by.median()
+        colour, ls = _style(m, palette)
+        lw = 2.2 if m == REFERENCE else 1.4
+        ax.plot(mid.index.to_numpy(), mid.to_numpy(float), color=colour, ls=ls, lw=lw, gid=m,
+                label=f"{m}: mean {_num(float(g['pos_bound'].mean()))} m", zorder=4 if m == REFERENCE else 3)
+        ax.fill_between(mid.index.to_numpy(), by.quantile(0.25).to_numpy(float), by.quantile(0.75).to_numpy(float),
+                        color=colour, alpha=0.12, lw=0)
+    if (ps["pos_bound"].to_numpy(float) > 0).all():
+        ax.set_yscale("log")
+    ax.set_xlabel("slot t")
+    ax.set_ylabel("PCRB position bound [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.legend(loc="outside lower center", fontsize=7.5, ncol=3, frameon=False)
+    ax.set_title(f"How well each method localises the target: the PCRB position bound per slot\n"
+                 f"line: median over {ps['run'].nunique()} runs, band: interquartile range (replica 0)",
+                 fontsize=10)
+    return fig
 
 
 # ---------------------------------------------------------------------------------------------
@@ -392,10 +444,11 @@ CUAV_COLOURS = ("0.35", "0.6", "0.15", "0.75")
 
 
 def paths_figure(trajectories: pd.DataFrame, sc: Scenario, run: int | None = None,
-                 order: list[str] | None = None) -> Figure:
+                 order: list[str] | None = None, infeasible=frozenset()) -> Figure:
     """``paths.png``: horizontal paths in one run (default: the lowest run number), one panel per method on
     shared axes, one legend: the target (red), each MUAV in its own colour, the CUAVs dashed grey, a start
-    dot per UAV, the slots a MUAV receives WPT as a wide yellow band under its path, the base station."""
+    dot per UAV, the slots a MUAV receives WPT as a wide yellow band under its path, the base station.  The
+    methods in `infeasible` (their plan of that run breaks a constraint) say so in red in their panel's title."""
     traj = trajectories
     run = int(traj["run"].min()) if run is None else run
     methods = _methods(traj, order)
@@ -436,7 +489,8 @@ def paths_figure(trajectories: pd.DataFrame, sc: Scenario, run: int | None = Non
             n_muav = max(n_muav, int(i) + 1)
         bs = sc.radio.bs_position
         ax.plot(bs[0], bs[1], "ks", ms=6, zorder=4)
-        ax.set_title(m, fontsize=9)
+        bad = m in infeasible
+        ax.set_title(f"{m}: infeasible" if bad else m, fontsize=9, color="r" if bad else "k")
         ax.set_aspect("equal", adjustable="box")
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(methods):]:
@@ -504,9 +558,10 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order
     `order`, on a log axis; with a certified bound, the mean gap to the bound as a thin dashed line of the
     same colour (the true gap lies between the two).
 
-    Drawn from `sweep_summary.csv`.  The far methods (median gap over the points above `FAR_GAP`) get their
-    own row of panels; with other fields swept too, one column per combination of their values.  A band is
-    drawn where the interval's lower end is positive.  Without any OCP reference (``--ocp none``) there is
+    Drawn from `sweep_summary.csv`.  The far methods (a gap above `FAR_GAP` at every point where they have one)
+    get their own row of panels, so a method near the others anywhere shares their axis; with other fields
+    swept too, one column per combination of their values.  A band is drawn where the interval's lower end is
+    positive.  Without any OCP reference (``--ocp none``) there is
     no gap: the excess over the best method of each run, mean_rho / min_method mean_rho - 1, is drawn
     instead and the axis says so; a panel holding a zero (a method best on every run) is linear.
     """
@@ -515,10 +570,10 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order
     bound = use_gap and "gap_to_bound" in summary and np.isfinite(summary["gap_to_bound"].to_numpy(float)).any()
     ylabel = ("gap to the optimum of (P) [%]" if use_gap
               else "excess over the run's best method [%]\n(no OCP reference: mean_rho / best - 1)")
-    median = {m: float(np.nanmedian(summary.loc[summary["method"] == m, col].to_numpy(float) - shift))
-              if np.isfinite(summary.loc[summary["method"] == m, col].to_numpy(float)).any() else np.nan
-              for m in order}
-    rows_of = [r for r in ([m for m in order if median[m] <= FAR_GAP], [m for m in order if median[m] > FAR_GAP])
+    least = {m: float(np.nanmin(summary.loc[summary["method"] == m, col].to_numpy(float) - shift))
+             if np.isfinite(summary.loc[summary["method"] == m, col].to_numpy(float)).any() else np.nan
+             for m in order}
+    rows_of = [r for r in ([m for m in order if least[m] <= FAR_GAP], [m for m in order if least[m] > FAR_GAP])
                if r]
     panels = list(summary.groupby(others, sort=False)) if others else [((), summary)]
     fig = Figure(figsize=(max(7.5, 6.0 * len(panels) + 0.5), 3.8 * len(rows_of) + 0.6), layout="constrained")
@@ -543,7 +598,9 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order
                 x = s_[field].map(pos).to_numpy(float)
                 y = 100 * (s_[col].to_numpy(float) - shift)
                 colour, ls = _style(method, order)
-                ax.plot(x, y, color=colour, ls=ls, marker="o", ms=4, label=method, gid=method)
+                absent = [str(v) for v in values if v not in set(s_[field])]
+                label = method + (f" (no feasible trajectory at {', '.join(absent)})" if absent and use_gap else "")
+                ax.plot(x, y, color=colour, ls=ls, marker="o", ms=4, label=label, gid=method)
                 lo = 100 * (s_[f"{col}_ci_low"].to_numpy(float) - shift)
                 ax.fill_between(x, np.where(lo > 0, lo, np.nan), 100 * (s_[f"{col}_ci_high"].to_numpy(float) - shift),
                                 color=colour, alpha=0.12, lw=0)
@@ -562,8 +619,8 @@ def sweep_gap_figure(summary: pd.DataFrame, field: str, others: list[str], order
             ax.set_ylabel(ylabel, fontsize=9)
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=8, ncol=2)
-            title = ("far: median gap > 100 %" if methods is rows_of[-1] and len(rows_of) > 1 and
-                     median[methods[0]] > FAR_GAP else "")
+            title = (f"far: gap > {100 * FAR_GAP:g} % wherever it has one" if methods is rows_of[-1]
+                     and len(rows_of) > 1 and least[methods[0]] > FAR_GAP else "")
             ax.set_title("; ".join(t for t in (where, title) if t), fontsize=9)
         axes[-1, c].set_xlabel(field)
     head = f"{'Gap' if use_gap else 'Excess'} vs {field}: mean over runs (dots), 95 % CI (band)"
@@ -588,12 +645,17 @@ def figures(per_slot: pd.DataFrame, runs: pd.DataFrame, trajectories: pd.DataFra
     (run: the lowest run number) and, with `windows` (mpc-W method -> W), gap_vs_window.png.  Every number they
     draw is finite and at most 1e12 in size (`_drawable`): a table cell that is not is not drawn or is clipped."""
     per_slot, runs, trajectories = _drawable(per_slot), _drawable(runs), _drawable(trajectories)
+    per_slot, trajectories = reference_view(per_slot, runs), reference_view(trajectories, runs)
+    runs, order = reference_view(runs, runs), _drawn_order(order)
+    first = int(runs["run"].min())
+    zero = runs[(runs["run"] == first) & (runs["replica"] == 0)] if "replica" in runs else runs[runs["run"] == first]
+    infeasible = set(zero.loc[~zero["feasible"].astype(bool), "method"])
     out = {"rho.png": rho_figure(per_slot, runs, order),
            "pos_bound.png": pos_bound_figure(per_slot, runs, order),
            "battery.png": battery_figure(per_slot, sc, order),
            "gap.png": gap_figure(runs, order),
            "replicas.png": replica_figure(runs, order),
-           "paths.png": paths_figure(trajectories, sc, int(runs["run"].min()), order)}
+           "paths.png": paths_figure(trajectories, sc, first, order, infeasible)}
     if windows:
         out["gap_vs_window.png"] = window_figure(runs, windows)
     return out

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from matplotlib.collections import LineCollection
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 
 from compare import plots, tables
@@ -86,61 +87,102 @@ def _lines(fig: Figure, gid: str):
     return [(ax, ln) for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == gid]
 
 
+CLOSED = [m for m in ORDER if not m.startswith("ocp-")]
+DRAWN = CLOSED + ["reference"]                  # what the figures show: the methods, then the reference
+
+
+def _figures(tabs, runs=None, order=ORDER):
+    per_slot, runs0, traj = tabs
+    return plots.figures(per_slot, runs0 if runs is None else runs, traj, Scenario(), order)
+
+
+def _ref_value(per_slot, runs, run, t, column):
+    return _value(per_slot, _reference(per_slot, runs, run), run, t, column)
+
+
 def test_the_references_are_the_best_feasible_ocp_plan_of_each_run(tabs):
     per_slot, runs, _ = tabs
     assert [_reference(per_slot, runs, r) for r in range(RUNS)] == ["ocp-relaxed", "ocp-rounded", "ocp-rounded"]
     ref, is_ocp = plots.references(runs)
     assert is_ocp and list(ref) == ["ocp-relaxed", "ocp-rounded", "ocp-rounded"]
+    # the figures show the reference once, as the reference: per run its chosen candidate's rows
+    view = plots.reference_view(per_slot, runs)
+    assert list(dict.fromkeys(view["method"])) == DRAWN
+    for r in range(RUNS):
+        got = view[(view["method"] == "reference") & (view["run"] == r)].sort_values("slot")["rho"]
+        np.testing.assert_array_equal(got, [_ref_value(per_slot, runs, r, t, "rho") for t in range(T + 1)])
 
 
-@pytest.mark.parametrize("column, draw", [("rho", plots.rho_figure), ("pos_bound", plots.pos_bound_figure)])
-def test_per_slot_lines_are_the_mean_excess_over_each_runs_reference(tabs, column, draw):
+def test_rho_lines_are_the_median_excess_over_each_runs_reference_with_the_reference_at_zero(tabs):
     per_slot, runs, _ = tabs
-    fig = draw(per_slot, runs, ORDER)
-    refs = [_reference(per_slot, runs, r) for r in range(RUNS)]
-    for m in ORDER:
+    fig = _figures(tabs)["rho.png"]
+    for m in CLOSED:
         (ax, line), = _lines(fig, m)
-        x, y = line.get_xdata(), line.get_ydata()
-        assert list(x) == list(range(1, T + 1))                      # slot 0 (the prior) is not drawn
-        expected = [np.mean([_value(per_slot, m, r, t, column) - _value(per_slot, refs[r], r, t, column)
-                             for r in range(RUNS)]) for t in range(1, T + 1)]
-        np.testing.assert_allclose(y, expected, rtol=1e-12, atol=1e-15)
+        assert list(line.get_xdata()) == list(range(1, T + 1))           # slot 0 (the prior) is not drawn
+        expected = [np.median([_value(per_slot, m, r, t, "rho") - _ref_value(per_slot, runs, r, t, "rho")
+                               for r in range(RUNS)]) for t in range(1, T + 1)]
+        np.testing.assert_allclose(line.get_ydata(), expected, rtol=1e-12, atol=1e-15)
         # the label's mean excess is runs.csv's excess (mean rho is the mean over slots 1..T)
-        if column == "rho":
-            label = line.get_label()
-            assert f"mean excess {plots._num(runs.loc[runs['method'] == m, 'excess'].mean())} " in label
-            assert f"gap {plots._pct(runs.loc[runs['method'] == m, 'gap'].mean())}" in label
+        label = line.get_label()
+        assert f"mean excess {plots._num(runs.loc[runs['method'] == m, 'excess'].mean())} " in label
+        assert "rho" in ax.get_ylabel() and "m$^2$" in ax.get_ylabel()
+    assert not any(_lines(fig, m) for m in ORDER if m.startswith("ocp-"))   # no candidate is drawn as a method
+    for ax in fig.axes:                    # the reference, the zero line, on top of the bands and in the legend
+        if ax.get_yscale() == "linear":
+            zero, = [ln for ln in ax.get_lines() if ln.get_gid() == "zero"]
+            assert np.allclose(zero.get_ydata(), 0.0)
+            assert zero.get_zorder() > max(c.get_zorder() for c in ax.collections)
+            assert zero.get_label() in [t.get_text() for t in ax.get_legend().get_texts()]
+
+
+def test_pos_bound_draws_each_methods_bound_in_metres_and_the_reference(tabs):
+    """pos_bound.png answers "how well is the target localised": the bound itself per slot, in metres, one log
+    axis for every method and the reference, not rho.png's panels of differences."""
+    per_slot, runs, _ = tabs
+    fig = _figures(tabs)["pos_bound.png"]
+    ax, = fig.axes
+    assert "[m]" in ax.get_ylabel() and "slot" in ax.get_xlabel() and ax.get_yscale() == "log"
+    assert "gap" not in ax.get_title() and "rho" not in ax.get_title()
+    for m in DRAWN:
+        (_, line), = _lines(fig, m)
+        value = (lambda r, t: _ref_value(per_slot, runs, r, t, "pos_bound")) if m == "reference" else (
+            lambda r, t, m=m: _value(per_slot, m, r, t, "pos_bound"))
+        expected = [np.median([value(r, t) for r in range(RUNS)]) for t in range(1, T + 1)]
+        np.testing.assert_allclose(line.get_ydata(), expected, rtol=1e-12)
 
 
 def test_panels_keep_far_methods_off_the_near_optimal_linear_axis(tabs):
     per_slot, runs, _ = tabs
-    assert plots.tiers(runs, ORDER) == [("near", ["rhao-mm", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]),
-                                        ("mid", ["rhao", "b3-greedy"]), ("far", ["b1-static"])]
-    fig = plots.rho_figure(per_slot, runs, ORDER)
-    axis = {m: _lines(fig, m)[0][0] for m in ORDER}
-    assert axis["rhao-mm"] is axis["ocp-fixed"] and axis["rhao-mm"].get_yscale() == "linear"
+    view = plots.reference_view(runs, runs)
+    assert plots.tiers(view, DRAWN) == [("near", ["rhao-mm", "reference"]), ("mid", ["rhao", "b3-greedy"]),
+                                        ("far", ["b1-static"])]
+    fig = _figures(tabs)["rho.png"]
+    axis = {m: _lines(fig, m)[0][0] for m in CLOSED}
+    assert axis["rhao-mm"].get_yscale() == "linear"
     assert axis["rhao"] is axis["b3-greedy"] is not axis["rhao-mm"] and axis["rhao"].get_yscale() == "linear"
     assert axis["b1-static"].get_yscale() == "log" and axis["b1-static"] not in (axis["rhao"], axis["rhao-mm"])
     # the near-optimal axis is scaled to its own methods: rhao-mm's excess fills a visible part of it
     lo, hi = axis["rhao-mm"].get_ylim()
     assert max(_lines(fig, "rhao-mm")[0][1].get_ydata()) > 0.3 * (hi - lo)
+    # each panel's title is about the gap in rho, the quantity on its axis
+    assert all("rho" in ax.get_title(loc="left") and "rho" in ax.get_ylabel() for ax in fig.axes)
 
 
 def test_gap_brackets_run_from_the_gap_to_reference_to_the_gap_to_bound(tabs):
     per_slot, runs, _ = tabs
-    fig = plots.gap_figure(runs, ORDER)
+    runs = runs.copy()
+    runs.loc[(runs["method"] == "rhao") & (runs["run"] == 1), "feasible"] = False      # marked, not bracketed
+    fig = _figures(tabs, runs)["gap.png"]
     refs = [_reference(per_slot, runs, r) for r in range(RUNS)]
-    for m in ORDER:
-        g = runs[runs["method"] == m].sort_values("run")
-        rho = [float(g.loc[g["run"] == r, "mean_rho"].iloc[0]) for r in range(RUNS)]
-        ref = [float(runs.loc[(runs["method"] == refs[r]) & (runs["run"] == r), "mean_rho"].iloc[0])
-               for r in range(RUNS)]
+    ref = [float(runs.loc[(runs["method"] == refs[r]) & (runs["run"] == r), "mean_rho"].iloc[0]) for r in range(RUNS)]
+    for m in DRAWN:
+        g = runs[runs["method"] == (m if m != "reference" else None)].sort_values("run")
+        rho = ref if m == "reference" else [float(g.loc[g["run"] == r, "mean_rho"].iloc[0]) for r in range(RUNS)]
+        bound = runs.groupby("run")["lower_bound"].first().to_numpy(float)
         gap = 100 * (np.array(rho) / ref - 1)
-        to_bound = 100 * (np.array(rho) / g["lower_bound"].to_numpy(float) - 1)
-        np.testing.assert_allclose(gap, 100 * g["gap"].to_numpy(float), rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(to_bound, 100 * g["gap_to_bound"].to_numpy(float), rtol=1e-12)
-        ok = g["feasible"].astype(bool).to_numpy()                # an infeasible plan has no gap to the optimum
-        if (~ok).any():
+        to_bound = 100 * (np.array(rho) / bound - 1)
+        ok = np.ones(RUNS, bool) if m == "reference" else g["feasible"].astype(bool).to_numpy()
+        if (~ok).any():                                          # an infeasible plan has no gap to the optimum
             (_, hollow), = _lines(fig, f"{m}:infeasible")
             np.testing.assert_allclose(hollow.get_ydata(), gap[~ok], rtol=1e-12, atol=1e-12)
             assert hollow.get_markerfacecolor() == "none"
@@ -156,10 +198,10 @@ def test_gap_brackets_run_from_the_gap_to_reference_to_the_gap_to_bound(tabs):
         np.testing.assert_allclose([s[0, 1] for s in segments], gap, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose([s[1, 1] for s in segments], to_bound, rtol=1e-12)
         np.testing.assert_allclose([s[0, 0] for s in segments], dots.get_xdata())   # one bar per dot
+    assert not any(_lines(fig, f"{m}:gap") for m in ORDER if m.startswith("ocp-"))
+    assert all("[%]" in ax.get_ylabel() for ax in fig.axes[:1])
     tick_text = [t.get_text() for ax in fig.axes for t in ax.get_xticklabels()]
-    mm = runs[runs["method"] == "rhao-mm"]
-    assert (f"rhao-mm\n[{plots._num(100 * mm['gap'].mean())}, {plots._pct(mm['gap_to_bound'].mean())}]"
-            in tick_text)
+    assert any(t.startswith("rhao\n") and "1/3 infeasible" in t for t in tick_text)
 
 
 def test_battery_panels_draw_every_run_and_the_b_trig_and_zero_lines():
@@ -188,16 +230,21 @@ def test_battery_panels_draw_every_run_and_the_b_trig_and_zero_lines():
 
 
 def test_paths_share_axes_one_legend_distinct_muavs_and_charging_under_the_path(tabs):
-    _, _, traj = tabs
-    fig = plots.paths_figure(traj, Scenario(), 0, ORDER)
+    _, runs, traj = tabs
+    runs = runs.copy()
+    runs.loc[(runs["method"] == "b1-static") & (runs["run"] == 0), "feasible"] = False
+    fig = _figures(tabs, runs)["paths.png"]
     panels = [ax for ax in fig.axes if ax.get_lines()]
-    assert len(panels) == len(ORDER)
+    assert [ax.get_title().split(":")[0] for ax in panels] == DRAWN
+    assert [ax.get_title() for ax in panels if "infeasible" in ax.get_title()] == ["b1-static: infeasible"]
+    assert fig.get_suptitle().endswith("run 0")
+    assert all(ax.get_aspect() == 1.0 for ax in panels)                  # 1 m is 1 m on both axes
     assert all(ax.get_shared_x_axes().joined(panels[0], ax) and ax.get_shared_y_axes().joined(panels[0], ax)
                for ax in panels)
     assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert {"MUAV 0", "MUAV 1", "MUAV 2", "CUAV 0", "CUAV 1", "target"} <= set(legend)
-    rhao = panels[ORDER.index("rhao")]
+    rhao = panels[DRAWN.index("rhao")]
     lines = {ln.get_gid(): ln for ln in rhao.get_lines() if ln.get_gid()}
     assert len({lines[f"muav{i}"].get_color() for i in range(3)}) == 3
     for i in range(3):
@@ -228,9 +275,13 @@ def test_without_an_ocp_reference_the_excess_is_over_each_runs_best_method(tabs)
         best = [min(methods, key=lambda k: float(rn.loc[(rn["method"] == k) & (rn["run"] == r), "mean_rho"].iloc[0]))
                 for r in range(RUNS)]
         assert best == [ref[r] for r in range(RUNS)]
-        expected = [np.mean([_value(ps, m, r, t, "rho") - _value(ps, best[r], r, t, "rho") for r in range(RUNS)])
+        expected = [np.median([_value(ps, m, r, t, "rho") - _value(ps, best[r], r, t, "rho") for r in range(RUNS)])
                     for t in range(1, T + 1)]
-        np.testing.assert_allclose(_lines(fig, m)[0][1].get_ydata(), expected, rtol=1e-12, atol=1e-15)
+        lines = _lines(fig, m)
+        if all(b == m for b in best):                               # the best on every run: it is the zero line
+            assert not lines
+            continue
+        np.testing.assert_allclose(lines[0][1].get_ydata(), expected, rtol=1e-12, atol=1e-15)
     assert "best method" in fig.get_suptitle()
     gap = plots.gap_figure(rn, methods)                             # no reference: no bars, a plain statement
     assert not [c for ax in gap.axes for c in ax.collections] and "no OCP reference" in gap.axes[0].texts[0].get_text()
@@ -295,3 +346,81 @@ def test_sweep_figure_draws_the_mean_gap_and_gap_to_bound_per_point_far_methods_
         np.testing.assert_allclose(tri.get_ydata(), [100 * (1.1 * v + 0.01) for v in g], rtol=1e-12)
     assert axis["rhao"] is axis["rhao-mm"] is not axis["b1-static"]
     assert axis["rhao-mm"].get_yscale() == "log" and axis["b1-static"].get_yscale() == "log"
+
+
+def test_far_is_a_gap_above_far_gap_wherever_the_method_has_one():
+    """A method far at one point but near the others at another (rhao at N = 2 against N = 3 in the committed
+    sweep, with no feasible trajectory beyond) shares the others' axis; only a method far at every point it
+    has a gap is drawn apart."""
+    gap = {"rhao-mm": (5.0, 0.0015, 0.0008), "rhao": (5.0, 0.12, np.nan), "b1-static": (500.0, 40.0, 25.0),
+           "b4-random": (180.0, np.nan, np.nan)}
+    rows = [{"point": p, "n": n, "method": m, "gap": g[p], "gap_ci_low": 0.5 * g[p], "gap_ci_high": 1.5 * g[p],
+             "gap_to_bound": np.nan} for p, n in enumerate((2, 3, 4)) for m, g in gap.items()]
+    fig = plots.sweep_gap_figure(pd.DataFrame(rows), "n", [], list(gap))
+    axis = {m: _lines(fig, m)[0][0] for m in gap}
+    assert axis["rhao"] is axis["rhao-mm"] is not axis["b1-static"] is axis["b4-random"]
+    (_, rhao), = _lines(fig, "rhao")
+    assert list(rhao.get_xdata()) == [2, 3] and "4" in rhao.get_label()       # the missing point is named
+
+
+def test_a_method_has_the_same_colour_in_every_figure(tabs):
+    figs = _figures(tabs)
+    for m in CLOSED:
+        colours = {to_hex(_lines(figs[name], m)[0][1].get_color()) for name in ("rho.png", "pos_bound.png")}
+        colours.add(to_hex(_lines(figs["gap.png"], f"{m}:gap")[0][1].get_color()))
+        colours |= {to_hex(ln.get_color()) for _, ln in _lines(figs["battery.png"], f"{m}:run0")}
+        assert colours == {to_hex(plots._style(m, DRAWN)[0])}, m
+    assert len({to_hex(plots._style(m, DRAWN)[0]) for m in DRAWN}) == len(DRAWN)
+
+
+def test_every_axis_names_its_quantity_and_unit(tabs):
+    figs = _figures(tabs)
+    assert all("m$^2$" in ax.get_ylabel() for ax in figs["rho.png"].axes)
+    assert "[m]" in figs["pos_bound.png"].axes[0].get_ylabel()
+    assert "[%]" in figs["gap.png"].axes[0].get_ylabel()
+    assert "[kJ]" in figs["battery.png"].get_supylabel()
+    panels = [ax for ax in figs["paths.png"].axes if ax.get_lines()]
+    assert "[m]" in panels[0].get_ylabel() and "[m]" in panels[-1].get_xlabel()
+    for name in ("rho.png", "pos_bound.png"):
+        assert figs[name].axes[-1].get_xlabel() == "slot t"
+
+
+def test_when_every_method_raised_and_there_is_no_reference_the_figures_say_so():
+    """`--ocp none` and every run of every method an error row: no scores, nothing to measure against; the
+    figures that need a reference say so on an empty canvas instead of drawing an empty axis."""
+    runs = tables.add_gaps(pd.DataFrame([tables.error_row(m, r, "error: boom") for m in ("rhao", "mine")
+                                         for r in range(RUNS)]))
+    per_slot = pd.DataFrame(columns=tables.PER_SLOT_COLUMNS)
+    traj = pd.DataFrame(columns=tables.TRAJECTORY_COLUMNS)
+    figs = plots.figures(per_slot, runs, traj, Scenario(), ["rhao", "mine"])
+    for name in ("rho.png", "pos_bound.png", "gap.png"):
+        ax, = figs[name].axes
+        assert not ax.axison and ax.texts and not ax.get_lines(), name
+
+
+def test_the_order_given_orders_the_legends_and_a_method_outside_it_is_left_out(tabs):
+    per_slot, runs, traj = tabs
+    order = ["b3-greedy", "rhao", "b1-static", "ocp-fixed"]                    # no rhao-mm
+    fig = plots.figures(per_slot, runs, traj, Scenario(), order)["rho.png"]
+    labels = [t.get_text().split(":")[0] for ax in fig.axes for t in ax.get_legend().get_texts()]
+    assert [m for m in labels if m != "0"] == ["b3-greedy", "rhao", "b1-static"]
+    assert not _lines(fig, "rhao-mm")
+
+
+def test_window_and_sweep_figures_without_a_reference_draw_what_there_is():
+    """Without a reference (``--ocp none``): gap_vs_window draws mean rho and no reference line; the sweep
+    draws each method's excess over the run's best method, mean_rho / best - 1."""
+    rows = [{"method": f"mpc-{w}", "run": r, "mean_rho": 1.0 + 0.1 * w + 0.01 * r, "gap": np.nan}
+            for w in (1, 4) for r in range(3)] + [{"method": "rhao", "run": r, "mean_rho": 2.0, "gap": np.nan}
+                                                  for r in range(3)]
+    fig = plots.window_figure(pd.DataFrame(rows), {"mpc-1": 1, "mpc-4": 4})
+    (ax, line), = _lines(fig, "mpc-W")
+    np.testing.assert_allclose(line.get_ydata(), [1.11, 1.41], rtol=1e-12)
+    assert "m$^2$" in ax.get_ylabel() and not _lines(fig, "reference")
+    summary = pd.DataFrame([{"n": n, "method": m, "gap": np.nan, "ratio_to_best": 1 + x,
+                             "ratio_to_best_ci_low": 1 + x / 2, "ratio_to_best_ci_high": 1 + 2 * x}
+                            for n in (2, 3) for m, x in (("rhao", 0.1 * n), ("b1-static", 3.0 * n))])
+    fig = plots.sweep_gap_figure(summary, "n", [], ["rhao", "b1-static"])
+    (ax, line), = _lines(fig, "rhao")
+    np.testing.assert_allclose(line.get_ydata(), [20.0, 30.0], rtol=1e-12)
+    assert "best method" in ax.get_ylabel() and not _lines(fig, "rhao:gap_to_bound")
