@@ -37,7 +37,7 @@ from .tables import (
     trajectory_rows,
 )
 
-BASELINES = ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy", "b4-random")
+BASELINES = ("rhao", "rhao-ls", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy", "b4-random")
 OCP_CHOICES = ("both", "relaxed", "fixed", "none")
 # --ocp-gap-tol: a multi-start stops once a feasible plan is within this fraction above the run's certified
 # lower bound (`ocp.reference.solve_references`); then any start left could lower it by at most that fraction

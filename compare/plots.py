@@ -27,7 +27,7 @@ from ocp import Scenario
 from .statistics import mean_ci
 from .tables import REFERENCE, is_candidate
 
-STYLE = {"rhao": ("C0", "-"), "rhao-mm": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
+STYLE = {"rhao": ("C0", "-"), "rhao-ls": ("C5", "-"), "b1-static": ("C1", "--"), "b2-fixed-delta": ("C2", "--"),
          "b3-greedy": ("C3", "--"), "b4-random": ("C4", ":"), REFERENCE: ("k", "-"), "ocp-relaxed": ("k", "-"),
          "ocp-fixed": ("0.35", "-"), "ocp-rounded": ("0.6", "-."), "rhao-prox": ("C6", "-"),
          "b2-deflect": ("C8", "--")}
@@ -519,7 +519,7 @@ def paths_figure(trajectories: pd.DataFrame, sc: Scenario, run: int | None = Non
 # ---------------------------------------------------------------------------------------------
 
 def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
-    """``gap_vs_window.png``: each mpc-W's gap (mean, 95 % CI) against W, with RHAO, rhao-mm and the
+    """``gap_vs_window.png``: each mpc-W's gap (mean, 95 % CI) against W, with RHAO, rhao-ls and the
     reference (gap 0) as horizontal lines.  Without a reference (``--ocp none``) the mean rho is drawn
     instead, and there is no reference line."""
     gaps = np.isfinite(runs["gap"]).any() if "gap" in runs else False
@@ -535,7 +535,7 @@ def window_figure(runs: pd.DataFrame, windows: dict[str, int]) -> Figure:
         ax.set_xscale("log")
         ax.minorticks_off()
         ax.set_xticks(w, [str(int(x)) for x in w])
-    for method in ("rhao", "rhao-mm"):
+    for method in ("rhao", "rhao-ls"):
         g = runs.loc[runs["method"] == method, column].dropna() * unit
         if len(g):
             colour, _ = _style(method)

@@ -236,7 +236,7 @@ def candidates_markdown(runs: pd.DataFrame, timing: pd.DataFrame | None = None) 
         def counted(col: str, g=g) -> str:
             if col not in g:
                 return ""
-            values = g[col].fillna("").astype(str)
+            values = g[col].astype(object).where(g[col].notna(), "").astype(str)
             return "; ".join(f"{v}: {c}" if len(set(values)) > 1 else v for v, c in values.value_counts().items())
         chosen = int((g["reference"] == name).sum()) if "reference" in g else 0
         wall = (timing.loc[timing["method"] == name, "wall_time"].mean() if timing is not None and len(timing)

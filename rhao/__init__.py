@@ -1,4 +1,4 @@
-"""Per-slot closed-loop methods: the EKF, RHAO's four blocks, RHAO, rhao-mm and baselines B1-B4; a method of
+"""Per-slot closed-loop methods: the EKF, RHAO's four blocks, RHAO, rhao-ls and baselines B1-B4; a method of
 your own is any `Policy` subclass, named to `compare` as ``package.module:Class`` (docs/methods.md)."""
 
 from .policy import RHAO, Decision, Observation, Policy, RHAOMonotone, RHAOSettings

@@ -172,14 +172,15 @@ class RHAO(Policy):
 
 
 class RHAOMonotone(RHAO):
-    """``rhao-mm``: RHAO with Block 2 made a descent method (``RHAOSettings.line_search`` on).
+    """``rhao-ls``: RHAO with an Armijo line search in Block 2 (``RHAOSettings.line_search`` on); formerly
+    ``rhao-mm``, still accepted for one release (`rhao.simulate.ALIASES`).
 
     Everything else -- Blocks 1, 3, 4, the SOCP, the gradient, delta* -- is RHAO's; only the step of
     the SCA changes: an Armijo backtracking on the true rho_t along the segment from the iterate to
     the SOCP solution, which keeps rho_t non-increasing across SCA iterations (see `sca_trajectory`).
     """
 
-    name = "rhao-mm"
+    name = "rhao-ls"
 
     def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
         super().__init__(sc, dataclasses.replace(settings or RHAOSettings(), line_search=True))

@@ -39,10 +39,12 @@ class _Registry(dict):
     naming an importable `Policy` subclass (`policy_class`), a researcher's own method."""
 
     def __contains__(self, name) -> bool:
-        return super().__contains__(name) or (isinstance(name, str) and (parse_window(name) is not None
-                                                                         or SPEC.fullmatch(name) is not None))
+        return super().__contains__(name) or name in ALIASES or (
+            isinstance(name, str) and (parse_window(name) is not None or SPEC.fullmatch(name) is not None))
 
     def __missing__(self, name):
+        if name in ALIASES:
+            return self[ALIASES[name]]
         if isinstance(name, str) and SPEC.fullmatch(name):
             return policy_class(name)
         window = parse_window(name) if isinstance(name, str) else None
@@ -51,6 +53,8 @@ class _Registry(dict):
         return functools.partial(MPC, window=window)
 
 
+# former names, accepted for one release (CHANGELOG.md): a method given by one runs, and its rows carry, the new name
+ALIASES = {"rhao-mm": "rhao-ls"}
 POLICIES: dict[str, type[Policy]] = _Registry({cls.name: cls for cls in (
     RHAO, RHAOMonotone, RHAOProximal, RHAOProximalBound, RHAOEarly, RHAOCritical, RHAOFollow, RHAOEnergy,
     B1Static, B2FixedDelta, B2Deflect, B3Greedy, B4Random)})
@@ -78,14 +82,17 @@ def policy_class(spec: str) -> type[Policy]:
     name = found.name
     if not isinstance(name, str) or name == Policy.name or not name.strip():
         raise ValueError(f"'{spec}': set the class attribute `name` (the method's name in the tables)")
-    if dict.__contains__(POLICIES, name) or parse_window(name) is not None or name.startswith(RESERVED):
+    if (dict.__contains__(POLICIES, name) or name in ALIASES or parse_window(name) is not None
+            or name.startswith(RESERVED)):
         raise ValueError(f"'{spec}': its name '{name}' is taken by a built-in method; choose another `name`")
     return found
 
 
 def method_name(method: str) -> str:
-    """The name a method's rows carry: its own for built-ins and ``mpc-W``, the class's `name` for
-    ``module:Class``.  Raises ValueError (with the reason) for a method that is not in `POLICIES`."""
+    """The name a method's rows carry: its own for built-ins and ``mpc-W`` (the new one for a former name in
+    `ALIASES`), the class's `name` for ``module:Class``.  Raises ValueError (with the reason) for a method that
+    is not in `POLICIES`."""
+    method = ALIASES.get(method, method)
     if SPEC.fullmatch(method):
         return policy_class(method).name
     if method not in POLICIES:

@@ -19,7 +19,7 @@ from compare.engine import UsageError
 from compare.experiment import RunResult, Task, run_task
 from ocp import Scenario, ScenarioError, model
 
-BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
+BASELINES = "rhao,rhao-ls,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
 DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
             "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": 4,
             "ocp_gap_tol": 0.02, "method_time_limit": 600.0, "replicas": 4, "bound": True,
@@ -391,5 +391,6 @@ def test_the_figures_follow_the_methods_order():
     assert c.methods == order
     figs = c.figures()
     assert sorted(figs) == ["battery", "gap", "paths", "pos_bound", "replicas", "rho"]
-    assert [ax.get_title() for ax in figs["paths"].axes][:5] == order          # one panel per method
-    assert [ax.get_title().split(":")[0] for ax in figs["battery"].axes][:5] == order
+    drawn = ["b1-static", "rhao", "reference"]   # the methods in order, then the reference
+    assert [ax.get_title() for ax in figs["paths"].axes][:3] == drawn          # one panel per method
+    assert [ax.get_title().split(":")[0] for ax in figs["battery"].axes][:3] == drawn

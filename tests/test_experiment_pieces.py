@@ -47,7 +47,7 @@ SC1 = Scenario().replace(horizon=1, runs=2)
 
 
 def test_the_constants():
-    assert BASELINES == ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy",
+    assert BASELINES == ("rhao", "rhao-ls", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy",
                          "b4-random")
     assert OCP_CHOICES == ("both", "relaxed", "fixed", "none")
     assert DEFAULT_GAP_TOL == 0.02

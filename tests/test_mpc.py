@@ -202,7 +202,7 @@ def test_compare_runs_mpc_methods_and_draws_the_window_figure(tmp_path):
     assert main(["--horizon", "4", "--runs", "1", "--methods", "rhao,rhao-mm,mpc-1,mpc-2", "--ocp", "fixed",
                  "--out", str(out), "--quiet"]) == 0
     runs = pd.read_csv(out / "runs.csv")
-    assert {"mpc-1", "mpc-2", "rhao", "rhao-mm", "ocp-fixed"} <= set(runs["method"])
+    assert {"mpc-1", "mpc-2", "rhao", "rhao-ls", "ocp-fixed"} <= set(runs["method"])
     assert runs.loc[runs["method"] == "mpc-2", "gap"].notna().all()
     assert (out / "gap_vs_window.png").stat().st_size > 0
     assert main(["--horizon", "3", "--runs", "1", "--methods", "rhao", "--ocp", "none", "--out", str(out),

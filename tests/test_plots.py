@@ -20,7 +20,7 @@ from ocp import Scenario
 T = 6
 RUNS = 3
 # per method: a multiplier of the common per-slot rho (> 1: worse); the OCP candidates are near 1
-SCALE = {"rhao": 1.15, "rhao-mm": 1.004, "b1-static": 30.0, "b3-greedy": 1.6,
+SCALE = {"rhao": 1.15, "rhao-ls": 1.004, "b1-static": 30.0, "b3-greedy": 1.6,
          "ocp-relaxed": 1.0, "ocp-fixed": 1.0003, "ocp-rounded": 1.0}
 ORDER = list(SCALE)
 
@@ -154,16 +154,16 @@ def test_pos_bound_draws_each_methods_bound_in_metres_and_the_reference(tabs):
 def test_panels_keep_far_methods_off_the_near_optimal_linear_axis(tabs):
     per_slot, runs, _ = tabs
     view = plots.reference_view(runs, runs)
-    assert plots.tiers(view, DRAWN) == [("near", ["rhao-mm", "reference"]), ("mid", ["rhao", "b3-greedy"]),
+    assert plots.tiers(view, DRAWN) == [("near", ["rhao-ls", "reference"]), ("mid", ["rhao", "b3-greedy"]),
                                         ("far", ["b1-static"])]
     fig = _figures(tabs)["rho.png"]
     axis = {m: _lines(fig, m)[0][0] for m in CLOSED}
-    assert axis["rhao-mm"].get_yscale() == "linear"
-    assert axis["rhao"] is axis["b3-greedy"] is not axis["rhao-mm"] and axis["rhao"].get_yscale() == "linear"
-    assert axis["b1-static"].get_yscale() == "log" and axis["b1-static"] not in (axis["rhao"], axis["rhao-mm"])
-    # the near-optimal axis is scaled to its own methods: rhao-mm's excess fills a visible part of it
-    lo, hi = axis["rhao-mm"].get_ylim()
-    assert max(_lines(fig, "rhao-mm")[0][1].get_ydata()) > 0.3 * (hi - lo)
+    assert axis["rhao-ls"].get_yscale() == "linear"
+    assert axis["rhao"] is axis["b3-greedy"] is not axis["rhao-ls"] and axis["rhao"].get_yscale() == "linear"
+    assert axis["b1-static"].get_yscale() == "log" and axis["b1-static"] not in (axis["rhao"], axis["rhao-ls"])
+    # the near-optimal axis is scaled to its own methods: rhao-ls's excess fills a visible part of it
+    lo, hi = axis["rhao-ls"].get_ylim()
+    assert max(_lines(fig, "rhao-ls")[0][1].get_ydata()) > 0.3 * (hi - lo)
     # each panel's title is about the gap in rho, the quantity on its axis
     assert all("rho" in ax.get_title(loc="left") and "rho" in ax.get_ylabel() for ax in fig.axes)
 
@@ -319,7 +319,7 @@ def test_window_figure_draws_each_windows_mean_gap_and_the_closed_loop_lines(tab
     (_, line), = _lines(fig, "mpc-W")
     assert list(line.get_xdata()) == [1, 2, 5]
     np.testing.assert_allclose(line.get_ydata(), [100 * (0.01 * w + 0.001) for w in (1, 2, 5)], rtol=1e-12)
-    for m in ("rhao", "rhao-mm"):
+    for m in ("rhao", "rhao-ls"):
         (_, ln), = _lines(fig, m)
         np.testing.assert_allclose(ln.get_ydata(), 100 * runs.loc[runs["method"] == m, "gap"].mean(), rtol=1e-12)
     (_, ref), = _lines(fig, "reference")
@@ -328,7 +328,7 @@ def test_window_figure_draws_each_windows_mean_gap_and_the_closed_loop_lines(tab
 
 def test_sweep_figure_draws_the_mean_gap_and_gap_to_bound_per_point_far_methods_apart():
     points = (2, 3, 4)
-    gap = {"rhao": (7.0, 0.13, 0.10), "rhao-mm": (5.0, 0.0015, 0.0008), "b1-static": (500.0, 40.0, 25.0)}
+    gap = {"rhao": (7.0, 0.13, 0.10), "rhao-ls": (5.0, 0.0015, 0.0008), "b1-static": (500.0, 40.0, 25.0)}
     rows = []
     for p, n in enumerate(points):
         for m, g in gap.items():
@@ -344,21 +344,21 @@ def test_sweep_figure_draws_the_mean_gap_and_gap_to_bound_per_point_far_methods_
         np.testing.assert_allclose(line.get_ydata(), [100 * v for v in g], rtol=1e-12)
         (_, tri), = _lines(fig, f"{m}:gap_to_bound")
         np.testing.assert_allclose(tri.get_ydata(), [100 * (1.1 * v + 0.01) for v in g], rtol=1e-12)
-    assert axis["rhao"] is axis["rhao-mm"] is not axis["b1-static"]
-    assert axis["rhao-mm"].get_yscale() == "log" and axis["b1-static"].get_yscale() == "log"
+    assert axis["rhao"] is axis["rhao-ls"] is not axis["b1-static"]
+    assert axis["rhao-ls"].get_yscale() == "log" and axis["b1-static"].get_yscale() == "log"
 
 
 def test_far_is_a_gap_above_far_gap_wherever_the_method_has_one():
     """A method far at one point but near the others at another (rhao at N = 2 against N = 3 in the committed
     sweep, with no feasible trajectory beyond) shares the others' axis; only a method far at every point it
     has a gap is drawn apart."""
-    gap = {"rhao-mm": (5.0, 0.0015, 0.0008), "rhao": (5.0, 0.12, np.nan), "b1-static": (500.0, 40.0, 25.0),
+    gap = {"rhao-ls": (5.0, 0.0015, 0.0008), "rhao": (5.0, 0.12, np.nan), "b1-static": (500.0, 40.0, 25.0),
            "b4-random": (180.0, np.nan, np.nan)}
     rows = [{"point": p, "n": n, "method": m, "gap": g[p], "gap_ci_low": 0.5 * g[p], "gap_ci_high": 1.5 * g[p],
              "gap_to_bound": np.nan} for p, n in enumerate((2, 3, 4)) for m, g in gap.items()]
     fig = plots.sweep_gap_figure(pd.DataFrame(rows), "n", [], list(gap))
     axis = {m: _lines(fig, m)[0][0] for m in gap}
-    assert axis["rhao"] is axis["rhao-mm"] is not axis["b1-static"] is axis["b4-random"]
+    assert axis["rhao"] is axis["rhao-ls"] is not axis["b1-static"] is axis["b4-random"]
     (_, rhao), = _lines(fig, "rhao")
     assert list(rhao.get_xdata()) == [2, 3] and "4" in rhao.get_label()       # the missing point is named
 
@@ -400,11 +400,11 @@ def test_when_every_method_raised_and_there_is_no_reference_the_figures_say_so()
 
 def test_the_order_given_orders_the_legends_and_a_method_outside_it_is_left_out(tabs):
     per_slot, runs, traj = tabs
-    order = ["b3-greedy", "rhao", "b1-static", "ocp-fixed"]                    # no rhao-mm
+    order = ["b3-greedy", "rhao", "b1-static", "ocp-fixed"]                    # no rhao-ls
     fig = plots.figures(per_slot, runs, traj, Scenario(), order)["rho.png"]
     labels = [t.get_text().split(":")[0] for ax in fig.axes for t in ax.get_legend().get_texts()]
     assert [m for m in labels if m != "0"] == ["b3-greedy", "rhao", "b1-static"]
-    assert not _lines(fig, "rhao-mm")
+    assert not _lines(fig, "rhao-ls")
 
 
 def test_window_and_sweep_figures_without_a_reference_draw_what_there_is():

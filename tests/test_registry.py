@@ -155,7 +155,7 @@ def test_modules_that_do_not_import(module):
 
 
 def test_builtin_names_windows_and_unknown_names():
-    assert set(POLICIES) == {"rhao", "rhao-mm", "rhao-prox", "rhao-prox-bound", "rhao-early", "rhao-crit",
+    assert set(POLICIES) == {"rhao", "rhao-ls", "rhao-prox", "rhao-prox-bound", "rhao-early", "rhao-crit",
                              "rhao-follow", "rhao-energy", "b1-static", "b2-fixed-delta", "b2-deflect",
                              "b3-greedy", "b4-random"}
     assert METHOD_NAMES == ", ".join(POLICIES) + ", mpc-<W>, module:Class"
@@ -168,11 +168,19 @@ def test_builtin_names_windows_and_unknown_names():
         assert bad not in POLICIES
         with pytest.raises(ValueError, match=f"unknown method '{bad}'"):
             method_name(bad)
-        with pytest.raises(ValueError, match="allowed rhao, rhao-mm"):
+        with pytest.raises(ValueError, match="allowed rhao, rhao-ls"):
             make_policy(bad, SC)
     assert 3 not in POLICIES and None not in POLICIES
     with pytest.raises(KeyError):
         POLICIES[3]
+
+
+def test_a_former_name_runs_the_method_under_its_new_name():
+    """rhao-mm, rhao-ls's name before it was renamed, is accepted for one release: it builds rhao-ls and its rows
+    carry the new name; it is not listed, and no plug-in may take it."""
+    assert "rhao-mm" in POLICIES and "rhao-mm" not in METHOD_NAMES.split(", ")
+    assert POLICIES["rhao-mm"] is POLICIES["rhao-ls"]
+    assert method_name("rhao-mm") == "rhao-ls" and make_policy("rhao-mm", SC).name == "rhao-ls"
 
 
 def test_the_trace_records_the_estimator_and_the_slots():

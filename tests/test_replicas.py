@@ -179,7 +179,7 @@ def test_replicas_png_draws_each_runs_spread_and_the_perturbation():
 def test_a_comparison_records_its_replicas_and_the_arithmetic_it_ran_on(tmp_path):
     c = run_comparison(horizon=3, runs=2, methods="rhao-mm,b3-greedy", ocp="fixed", replicas=2)
     s = c.summary().set_index("method")
-    assert s.loc["rhao-mm", "trajectories"] == 4 and s.loc["ocp-fixed", "trajectories"] == 2
+    assert s.loc["rhao-ls", "trajectories"] == 4 and s.loc["ocp-fixed", "trajectories"] == 2
     c.write(tmp_path / "out")
     record = tomllib.loads((tmp_path / "out" / "scenario.toml").read_text())["experiment"]
     assert record["replicas"] == 2 and record["replica_offset"] == replica_offset()

@@ -30,7 +30,7 @@ def closed_loop():
 
 def test_rhao_mm_is_registered_as_rhao_with_the_line_search_on():
     mm = make_policy("rhao-mm", SC)
-    assert isinstance(mm, RHAO) and mm.name == "rhao-mm" and mm.settings.line_search
+    assert isinstance(mm, RHAO) and mm.name == "rhao-ls" and mm.settings.line_search        # rhao-mm: its alias
     assert not RHAOSettings().line_search and not make_policy("rhao", SC).settings.line_search
     # a caller's settings keep their other fields; the line search is what makes it rhao-mm
     assert RHAOMonotone(SC, RHAOSettings(eps=1e-6)).settings == RHAOSettings(eps=1e-6, line_search=True)
