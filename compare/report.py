@@ -39,8 +39,12 @@ def _interval_shown(row) -> bool:
     return int(row["runs"]) >= MIN_INTERVAL_RUNS
 
 
-def _ci(row, col, scale=1.0, spec=".3g"):
+def _ci(row, col, scale=1.0, spec=".3g", own=False):
+    """A mean with its interval (`_interval_shown`); with `own`, a quantity measured against the reference, which
+    is 0 for the reference's own row by definition and shown as a bare 0."""
     m, lo, hi = row[col], row[f"{col}_ci_low"], row[f"{col}_ci_high"]
+    if own and row["method"] == tables.REFERENCE:
+        return "0"
     if not np.isfinite(m):
         return ""
     if not (np.isfinite(lo) and np.isfinite(hi) and _interval_shown(row)):
@@ -71,9 +75,9 @@ def summary_markdown(summary: pd.DataFrame, timing: pd.DataFrame, bound: bool = 
     reference's row (`shown_summary`) has no wall time of its own: its candidates' are in their table."""
     wall = timing.groupby("method")["wall_time"].mean()
     cols = [("mean rho [m^2] (95 % CI)", lambda r: _ci(r, "mean_rho")),
-            ("gap to reference [%] (95 % CI)", lambda r: _ci(r, "gap", 100)),
+            ("gap to reference [%] (95 % CI)", lambda r: _ci(r, "gap", 100, own=True)),
             ("gap to bound [%] (95 % CI)", lambda r: _ci(r, "gap_to_bound", 100)),
-            ("excess over reference [m^2]", lambda r: _ci(r, "excess")),
+            ("excess over reference [m^2]", lambda r: _ci(r, "excess", own=True)),
             ("excess over bound [m^2]", lambda r: _ci(r, "excess_to_bound")),
             ("position bound [m]", lambda r: _ci(r, "mean_pos_bound")),
             ("ratio to RHAO", lambda r: _fmt(r["ratio_to_rhao"])),
@@ -394,7 +398,7 @@ dry" is the first (slot, MUAV) with a negative charge, per trajectory (run r/k i
 
 ![lowest MUAV battery](battery.png)
 
-![the bracket of each trajectory's gap](gap.png)
+![{"the bracket of each trajectory's gap" if has_bound else "each trajectory's gap to the reference"}](gap.png)
 
 ![spread across replicas](replicas.png)
 

@@ -342,17 +342,25 @@ def test_the_paper_table_and_the_notes():
     timing = pd.DataFrame({"method": ORDER, "run": 0, "wall_time": 1.0})
     tabs = {"summary": summary, "runs": runs, "timing": timing, "constraints": _constraints(runs)}
     text = report.report_markdown(Scenario().replace(horizon=3), tabs, "compare --x", 1.0, {"numpy": "2"})
-    assert "**Reference beaten:** " in text
-    assert "rhao on run 3 (gap -5 %; reference ocp-fixed)" in text
-    assert "ocp-relaxed on run 0" not in text.split("**Reference beaten:** ")[1].split("\n")[0]   # infeasible
-    assert "**SOCP failures**: 3 slots" in text
-    assert "No certified lower bound" not in text and "No feasible reference" not in text
+    notes = _notes(text)
+    beaten, = [li for li in notes if "-5 %" in li]                    # rhao below the reference on run 3
+    assert "rhao" in beaten and "run 3" in beaten and "ocp-fixed" in beaten
+    assert "ocp-relaxed" not in beaten                                # infeasible: it beats nothing
+    assert any(" 3 slots" in li for li in notes)                      # rhao's SOCP failures, counted
+    assert len(notes) == 2                                            # nothing else to say
     runs.loc[runs["run"] == 1, "lower_bound"] = np.nan
     runs.loc[runs["run"] == 1, "bound_status"] = "infeasible"
     runs.loc[runs["run"] == 2, "reference"] = ""
-    text = report.report_markdown(Scenario().replace(horizon=3), tabs | {"runs": runs}, "c", 1.0, {})
-    assert "**No certified lower bound** on runs [1] (status: infeasible)" in text
-    assert "**No feasible reference** on runs [2]" in text
+    notes = _notes(report.report_markdown(Scenario().replace(horizon=3), tabs | {"runs": runs}, "c", 1.0, {}))
+    assert any("[1]" in li and "infeasible" in li for li in notes)    # the run without a bound, and why
+    assert any("[2]" in li for li in notes)                           # the run without a feasible reference
+
+
+def _notes(text: str) -> list[str]:
+    """The report's notes: the bullets under the answer other than the methods' and the reference's sentences."""
+    answer = text.split("## The answer")[1].split("\n## ")[0]
+    return [li for li in answer.splitlines() if li.startswith("- ") and "**: feasible on" not in li
+            and not li.startswith("- **the reference**")]
 
 
 def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
@@ -444,3 +452,44 @@ def test_constraint_rows_carry_the_worst_slot_or_nothing():
     assert df.loc["C8", "worst_residual"] == pytest.approx(0.25)
     assert pd.isna(df.loc["C7b", "worst_slot"]) and df.loc["C7b", "violated_slots"] == 0
     assert (df["run"] == 5).all() and (df["method"] == "b1-static").all()
+
+
+def _report(runs: pd.DataFrame, sc: Scenario | None = None) -> str:
+    sc = Scenario().replace(horizon=3) if sc is None else sc
+    tabs = {"summary": tables.summary(runs, ORDER), "runs": runs, "constraints": _constraints(runs),
+            "timing": pd.DataFrame({"method": ORDER, "run": 0, "wall_time": 1.0})}
+    return report.report_markdown(sc, tabs, "c", 1.0, {})
+
+
+def test_without_a_bound_there_is_no_bracket_and_no_bound_column():
+    runs = _full_runs()
+    runs["lower_bound"] = np.nan
+    runs["bound_status"] = "not computed (--no-bound)"
+    text = _report(tables.add_gaps(runs.drop(columns=["gap", "gap_to_bound", "excess", "excess_to_bound",
+                                                      "reference_slack", "reference", "pos_gap"])))
+    head = _cells(text, "method | mean rho")
+    assert "bracket" not in text.lower() and "gap to bound" not in text and "[m^2] | lower bound" not in text
+    assert len(head[0]) == 11                                          # the table without the two bound columns
+    rhao = next(li for li in text.splitlines() if li.startswith("- **rhao**"))
+    gap = tables.add_gaps(runs).query("method == 'rhao' and feasible")["gap"].mean()
+    assert f"{_fmt(100 * gap)} %" in rhao and "at least" in rhao          # a lower end only
+    assert not [li for li in _notes(text) if "bound" in li]              # --no-bound is not a failure to note
+
+
+def test_the_paper_table_only_for_the_papers_scenario():
+    runs = _full_runs()
+    assert "| method | paper mean rho" not in _report(runs)                 # T = 3
+    assert "| method | paper mean rho" in _report(runs, Scenario())      # the paper's T, tau, N, M
+    assert report.paper_applies(Scenario()) and not report.paper_applies(Scenario().replace(horizon=120))
+
+
+def test_slot_one_share_is_computed_from_the_references_slots():
+    per_slot = pd.DataFrame([{"method": m, "run": r, "slot": t, "rho": rho}
+                             for r, ref in ((0, "ocp-fixed"), (1, "ocp-relaxed"))
+                             for m in ("ocp-fixed", "ocp-relaxed", "rhao")
+                             for t, rho in enumerate((50.0, 6.0, 2.0, 2.0) if m == ref else (50.0, 9.0, 9.0, 9.0))])
+    runs = pd.DataFrame({"run": [0, 1], "reference": ["ocp-fixed", "ocp-relaxed"], "method": "rhao"})
+    assert tables.slot_one_share(per_slot, runs) == pytest.approx(0.6)    # 6 / (6 + 2 + 2) on both runs
+    assert np.isnan(tables.slot_one_share(per_slot, runs.assign(reference="")))
+    text = _report(_full_runs())
+    assert "Slot 1 is" not in text                                       # no per_slot table: nothing computed

@@ -134,11 +134,18 @@ def test_bracket_feasibility_and_notes_on_hand_built_runs():
             "timing": pd.DataFrame({"method": ["rhao"], "run": [0], "wall_time": [1.0]})}
     runs.loc[3, "status"] = "error: ValueError: boom"
     text = report.report_markdown(SC, tabs, "compare", 2.0, {})
-    assert "**Methods that raised** (no plan, no scores): ocp-fixed run 0: error: ValueError: boom" in text
+    raised, = [li for li in _notes(text) if "error: ValueError: boom" in li]      # the failed row, named
+    assert "ocp-fixed" in raised and "run 0" in raised
     # rhao's run 1 is below the reference but infeasible: no gap to the optimum, so it beats nothing
-    assert "Reference beaten" not in text
+    assert not [li for li in _notes(text) if "-10 %" in li]
     runs.loc[0, "feasible"] = True
     text = report.report_markdown(SC, tabs | {"runs": tables.add_gaps(runs)}, "compare", 2.0, {})
-    assert ("rhao on run 1 (gap -10 %; reference ocp-fixed). The "
-            "whole-horizon reference is worse than a method on these runs") in text
+    beaten, = [li for li in _notes(text) if "-10 %" in li]                       # now flagged, with its data
+    assert "rhao" in beaten and "run 1" in beaten and "ocp-fixed" in beaten
 
+
+def _notes(text: str) -> list[str]:
+    """The report's notes: the bullets under the answer other than the methods' and the reference's sentences."""
+    answer = text.split("## The answer")[1].split("\n## ")[0]
+    return [li for li in answer.splitlines() if li.startswith("- ") and "**: feasible on" not in li
+            and not li.startswith("- **the reference**")]
