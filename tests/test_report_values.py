@@ -214,23 +214,51 @@ def _ci_cell(cell: str) -> tuple[float, float, float]:
 
 @pytest.mark.comparison
 def test_the_reports_summary_table_is_summary_csv_in_display_units(written):
-    summary = pd.read_csv(written / "summary.csv").set_index("method")
+    """The closed-loop rows are summary.csv's; the reference is one row, the summary of each run's chosen
+    candidate, not one row per candidate; with 4 runs (below `MIN_INTERVAL_RUNS`) the cells are means alone."""
+    summary = pd.read_csv(written / "summary.csv")
+    runs = pd.read_csv(written / "runs.csv")
+    runs["reference"] = runs["reference"].fillna("")
     timing = pd.read_csv(written / "timing.csv")
     text = (written / "report.md").read_text()
     rows = _cells(text, "method | mean rho")
-    assert [r[0] for r in rows] == list(summary.index)
+    closed = [m for m in summary["method"] if not m.startswith("ocp-")]
+    assert [r[0] for r in rows] == closed + ["reference"]
+    chosen = runs[runs["method"] == runs["reference"]]
+    want = summary.set_index("method").loc[closed]
+    ref = tables.summary(chosen.assign(method="reference"), ["reference"]).set_index("method")
+    want = pd.concat([want, ref])
+    assert runs["run"].nunique() < statistics.MIN_INTERVAL_RUNS
     for r in rows:
-        s = summary.loc[r[0]]
+        s = want.loc[r[0]]
         for cell, col, scale in ((r[1], "mean_rho", 1), (r[2], "gap", 100), (r[3], "gap_to_bound", 100),
                                  (r[4], "excess", 1), (r[5], "excess_to_bound", 1), (r[6], "mean_pos_bound", 1)):
-            expect = tuple(_fmt(scale * s[c]) for c in (col, f"{col}_ci_low", f"{col}_ci_high"))
-            assert _ci_cell(cell) == expect, (r[0], col, cell)
+            assert "[" not in cell and float(cell) == _fmt(scale * s[col]), (r[0], col, cell)
         assert float(r[7]) == _fmt(s["ratio_to_rhao"])
         assert float(r[8]) == _fmt(s["min_muav_battery"] / 1e3, ".2f")        # kJ
-        assert r[9] == report.rate_text(s, "feasible") and r[9].startswith(
-            f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])} [")
-        assert r[10].startswith(f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}")
-        assert float(r[12]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
+        assert r[9] == f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}"
+        assert r[10] == f"{int(s['dry_trajectories'])}/{int(s['trajectories'])}"
+        if r[0] != "reference":
+            assert float(r[12]) == _fmt(timing.loc[timing["method"] == r[0], "wall_time"].mean())
+    # the answer: one line per closed-loop method with its feasibility and bracket, in the table's order
+    answer = text.split("## The answer")[1].split("##")[0]
+    for m in closed:
+        s = want.loc[m]
+        line = next(li for li in answer.splitlines() if li.startswith(f"- **{m}**"))
+        assert f"{int(s['feasible_trajectories'])}/{int(s['trajectories'])}" in line
+        assert f"{_fmt(100 * s['gap'])} %" in line.replace("[", " ").replace(",", " ")
+        assert f"{_fmt(100 * s['gap_to_bound'])} %" in line
+
+
+def test_intervals_are_shown_from_min_interval_runs_on():
+    row = pd.Series({"runs": statistics.MIN_INTERVAL_RUNS, "gap": 0.1, "gap_ci_low": 0.05, "gap_ci_high": 0.2,
+                     "feasible_trajectories": 3, "trajectories": 5, "feasible_rate_ci_low": 0.1,
+                     "feasible_rate_ci_high": 0.9})
+    assert _ci_cell(report._ci(row, "gap", 100)) == (10, 5, 20)
+    assert "[" in report.rate_text(row, "feasible")
+    fewer = row.copy()
+    fewer["runs"] = statistics.MIN_INTERVAL_RUNS - 1
+    assert report._ci(fewer, "gap", 100) == "10" and report.rate_text(fewer, "feasible") == "3/5"
 
 
 @pytest.mark.comparison
@@ -243,7 +271,7 @@ def test_the_bracket_table_is_runs_csv(written):
         ref = g.loc[g["method"] == g["reference"].iloc[0], "mean_rho"].iloc[0]
         lb = g["lower_bound"].iloc[0]
         assert float(r[1]) == _fmt(lb, ".5g") and float(r[3]) == _fmt(ref, ".5g")
-        assert r[4] == "ocp-fixed"
+        assert r[4] == g["reference"].iloc[0]
         assert float(r[5]) == _fmt(100 * (ref / lb - 1))
 
 
@@ -314,17 +342,25 @@ def test_the_paper_table_and_the_notes():
     timing = pd.DataFrame({"method": ORDER, "run": 0, "wall_time": 1.0})
     tabs = {"summary": summary, "runs": runs, "timing": timing, "constraints": _constraints(runs)}
     text = report.report_markdown(Scenario().replace(horizon=3), tabs, "compare --x", 1.0, {"numpy": "2"})
-    assert "**Reference beaten:** " in text
-    assert "rhao on run 3 (gap -5 %; reference ocp-fixed)" in text
-    assert "ocp-relaxed on run 0" not in text.split("**Reference beaten:** ")[1].split("\n")[0]   # infeasible
-    assert "**SOCP failures**: 3 slots" in text
-    assert "No certified lower bound" not in text and "No feasible reference" not in text
+    notes = _notes(text)
+    beaten, = [li for li in notes if "-5 %" in li]                    # rhao below the reference on run 3
+    assert "rhao" in beaten and "run 3" in beaten and "ocp-fixed" in beaten
+    assert "ocp-relaxed" not in beaten                                # infeasible: it beats nothing
+    assert any(" 3 slots" in li for li in notes)                      # rhao's SOCP failures, counted
+    assert len(notes) == 2                                            # nothing else to say
     runs.loc[runs["run"] == 1, "lower_bound"] = np.nan
     runs.loc[runs["run"] == 1, "bound_status"] = "infeasible"
     runs.loc[runs["run"] == 2, "reference"] = ""
-    text = report.report_markdown(Scenario().replace(horizon=3), tabs | {"runs": runs}, "c", 1.0, {})
-    assert "**No certified lower bound** on runs [1] (status: infeasible)" in text
-    assert "**No feasible reference** on runs [2]" in text
+    notes = _notes(report.report_markdown(Scenario().replace(horizon=3), tabs | {"runs": runs}, "c", 1.0, {}))
+    assert any("[1]" in li and "infeasible" in li for li in notes)    # the run without a bound, and why
+    assert any("[2]" in li for li in notes)                           # the run without a feasible reference
+
+
+def _notes(text: str) -> list[str]:
+    """The report's notes: the bullets under the answer other than the methods' and the reference's sentences."""
+    answer = text.split("## The answer")[1].split("\n## ")[0]
+    return [li for li in answer.splitlines() if li.startswith("- ") and "**: feasible on" not in li
+            and not li.startswith("- **the reference**")]
 
 
 def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
@@ -338,7 +374,7 @@ def test_the_summary_table_prints_gaps_in_percent_and_charges_in_kj():
         for cell, col, scale in ((r[1], "mean_rho", 1), (r[2], "gap", 100), (r[3], "gap_to_bound", 100),
                                  (r[4], "excess", 1), (r[5], "excess_to_bound", 1), (r[6], "mean_pos_bound", 1)):
             lo, hi = s[f"{col}_ci_low"], s[f"{col}_ci_high"]
-            if np.isfinite(lo):
+            if np.isfinite(lo) and s["runs"] >= statistics.MIN_INTERVAL_RUNS:
                 assert _ci_cell(cell) == tuple(_fmt(scale * v) for v in (s[col], lo, hi)), (method, col, cell)
             else:
                 assert float(cell) == _fmt(scale * s[col]), (method, col, cell)
@@ -416,3 +452,44 @@ def test_constraint_rows_carry_the_worst_slot_or_nothing():
     assert df.loc["C8", "worst_residual"] == pytest.approx(0.25)
     assert pd.isna(df.loc["C7b", "worst_slot"]) and df.loc["C7b", "violated_slots"] == 0
     assert (df["run"] == 5).all() and (df["method"] == "b1-static").all()
+
+
+def _report(runs: pd.DataFrame, sc: Scenario | None = None) -> str:
+    sc = Scenario().replace(horizon=3) if sc is None else sc
+    tabs = {"summary": tables.summary(runs, ORDER), "runs": runs, "constraints": _constraints(runs),
+            "timing": pd.DataFrame({"method": ORDER, "run": 0, "wall_time": 1.0})}
+    return report.report_markdown(sc, tabs, "c", 1.0, {})
+
+
+def test_without_a_bound_there_is_no_bracket_and_no_bound_column():
+    runs = _full_runs()
+    runs["lower_bound"] = np.nan
+    runs["bound_status"] = "not computed (--no-bound)"
+    text = _report(tables.add_gaps(runs.drop(columns=["gap", "gap_to_bound", "excess", "excess_to_bound",
+                                                      "reference_slack", "reference", "pos_gap"])))
+    head = _cells(text, "method | mean rho")
+    assert "bracket" not in text.lower() and "gap to bound" not in text and "[m^2] | lower bound" not in text
+    assert len(head[0]) == 11                                          # the table without the two bound columns
+    rhao = next(li for li in text.splitlines() if li.startswith("- **rhao**"))
+    gap = tables.add_gaps(runs).query("method == 'rhao' and feasible")["gap"].mean()
+    assert f"{_fmt(100 * gap)} %" in rhao and "at least" in rhao          # a lower end only
+    assert not [li for li in _notes(text) if "bound" in li]              # --no-bound is not a failure to note
+
+
+def test_the_paper_table_only_for_the_papers_scenario():
+    runs = _full_runs()
+    assert "| method | paper mean rho" not in _report(runs)                 # T = 3
+    assert "| method | paper mean rho" in _report(runs, Scenario())      # the paper's T, tau, N, M
+    assert report.paper_applies(Scenario()) and not report.paper_applies(Scenario().replace(horizon=120))
+
+
+def test_slot_one_share_is_computed_from_the_references_slots():
+    per_slot = pd.DataFrame([{"method": m, "run": r, "slot": t, "rho": rho}
+                             for r, ref in ((0, "ocp-fixed"), (1, "ocp-relaxed"))
+                             for m in ("ocp-fixed", "ocp-relaxed", "rhao")
+                             for t, rho in enumerate((50.0, 6.0, 2.0, 2.0) if m == ref else (50.0, 9.0, 9.0, 9.0))])
+    runs = pd.DataFrame({"run": [0, 1], "reference": ["ocp-fixed", "ocp-relaxed"], "method": "rhao"})
+    assert tables.slot_one_share(per_slot, runs) == pytest.approx(0.6)    # 6 / (6 + 2 + 2) on both runs
+    assert np.isnan(tables.slot_one_share(per_slot, runs.assign(reference="")))
+    text = _report(_full_runs())
+    assert "Slot 1 is" not in text                                       # no per_slot table: nothing computed
