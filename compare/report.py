@@ -299,8 +299,9 @@ the optimum of (P) on each run:
 
 - the **reference**: the best feasible whole-horizon plan found, the lowest evaluated mean rho among its
   candidates (local solves: not certified optimal), so the optimum is at most the reference;
-- the **lower bound**: the optimum of a convex relaxation of (P) (`ocp.lower_bound`), certified by Clarabel's
-  dual objective, so the optimum is at least the bound.
+- the **lower bound**: a verified lower bound on a convex relaxation of (P) (`ocp.lower_bound`: from
+  Clarabel's dual iterate, with its residuals paid for over a box that holds every feasible plan), so the
+  optimum is at least the bound wherever `bound_status` says certified (docs/reference.md).
 
 A method's true gap to the optimum therefore lies in the bracket [gap to reference, gap to bound], with
 gap = mean_rho / reference - 1 and gap to bound = mean_rho / lower_bound - 1."""
