@@ -66,16 +66,17 @@ import numpy as np
 
 from . import model
 from .evaluate import pcrb_trajectory
+from .modes import CovScale, Hessian, Information, Mode, RelaxedFlow, choose
 from .realisation import Realisation
 from .scenario import Scenario
 
-MODES = ("relaxed", "fixed")
+MODES = tuple(Mode)
 # fixed mode: from this many potential C5b rows (T N M) on, the rows of pairs a schedule does not admit are left
 # out; below, they stay with the bounds (-inf, inf) (docs/benchmarks.md, study 3e: leaving them out made the
 # solves from RHAO's plan take 1.8-11x the iterations at N = 3, keeping them makes MUMPS 4x slower per iteration
 # at (T, N) = (60, 20) and fail to allocate at (600, 20))
 DROP_UNUSED_ROWS = 10_000
-INFORMATION = ("clairvoyant", "nominal")
+INFORMATION = tuple(Information)
 LENGTH = 100.0     # m, position unit of the NLP
 ENERGY = 1e3       # J, battery unit of the NLP (kJ)
 TRIL = np.tril_indices(6)
@@ -119,7 +120,7 @@ class OCPOptions:
     bound_push : float
         Ipopt's bound_push and bound_frac and their slack counterparts: how far the start is moved off
         its bounds.  Ipopt's default (1e-2) would move delta* ~ 0.99 and break a warm start.
-    hessian : str
+    hessian : Hessian
         ``"exact"`` or ``"limited-memory"``.
     hover_eps : float
         Added to the squared speed inside the propulsion power, (m/s)^2 (module docstring).
@@ -133,7 +134,7 @@ class OCPOptions:
         product a gap and the bound a >= 0 are both active at every unused pair, a degenerate corner
         that costs hundreds of iterations.  The evaluator's C5b residual a (d - d_wpt) / d_wpt is at
         most half of it, so 1e-6 stays within the evaluator's tolerance.
-    relaxed_flow : str
+    relaxed_flow : RelaxedFlow
         Relaxed mode: how the WPT flow enters the batteries.  ``"product"`` (default): the flow is
         a p P^max with 0 <= p <= a (C5a), as in (P).  ``"linear"``: the power variable holds the flow
         fraction w = a p itself, with 0 <= w <= a; the returned plan has p = w / a.  At a binary admission
@@ -152,7 +153,7 @@ class OCPOptions:
     admission_snap : float
         Relaxed mode: admissions below this are returned as a = p = 0.  They are the barrier's residue
         (about 3 mu T / admission_weight, see mu_init), and their flow a p P^max is below 1e-5 W.
-    cov_scale : str
+    cov_scale : CovScale
         The covariance scale D_t of the lifting (module docstring).  ``"nominal"`` (default): fixed
         at build time from the formation translating with the noise-free target path from P[0] =
         J0^-1, right for a solve from the scenario's start.  ``"warm-start"``: D_t = sqrt(diag P_t) of
@@ -167,7 +168,9 @@ class OCPOptions:
         was measured 5x faster per iteration at (T, N) = (60, 20) and 1.1-1.4x slower at (240, 3), (60, 10),
         (240, 10) and (600, 20) (docs/benchmarks.md, study 3e), so no rule by size holds.
 
-    Both tie-breaks are excluded from `OCPSolution.objective`; the evaluator never sees them.
+    Both tie-breaks are excluded from `OCPSolution.objective`; the evaluator never sees them.  The choices
+    (`hessian`, `relaxed_flow`, `cov_scale`) take an `ocp.modes` member or its string value; any other value is a
+    ValueError at construction, naming the allowed ones.
     """
     tol: float = 1e-6
     constr_viol_tol: float = 1e-9
@@ -177,18 +180,22 @@ class OCPOptions:
     trust_radius: float | None = 5.0
     mu_init: float | None = None
     bound_push: float = 1e-8
-    hessian: str = "exact"
+    hessian: Hessian = Hessian.EXACT
     hover_eps: float = 1e-8
     admission_weight: float = 1e-3
     c5b_relaxation: float = 1e-6
-    relaxed_flow: str = "product"
+    relaxed_flow: RelaxedFlow = RelaxedFlow.PRODUCT
     cuav_motion_weight: float = 1e-3
     admission_snap: float = 1e-4
     cholesky: bool = True
-    cov_scale: str = "nominal"
+    cov_scale: CovScale = CovScale.NOMINAL
     jit: bool = False
     print_level: int = 0
     ipopt: tuple = ()
+
+    def __post_init__(self):
+        for name, kind in (("hessian", Hessian), ("relaxed_flow", RelaxedFlow), ("cov_scale", CovScale)):
+            object.__setattr__(self, name, choose(kind, getattr(self, name), f"OCPOptions.{name}"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -241,18 +248,16 @@ def target_path(sc: Scenario, realisation: Realisation, information: str = "clai
     ----------
     sc : Scenario
     realisation : Realisation
-    information : str
+    information : Information
         ``"clairvoyant"``: the realised true path.  ``"nominal"``: the prior-mean prediction the
         estimator makes without measurements, xi_hat[t] = [F^t (zeta[0] + e0)]_{1:3}.
     horizon : int, optional
         Number of slots T (default: the realisation's).
     """
     T = realisation.horizon if horizon is None else horizon
-    if information == "clairvoyant":
+    if choose(Information, information, "information") is Information.CLAIRVOYANT:
         return realisation.target_positions[: T + 1].copy()
-    if information == "nominal":
-        return prior_mean_path(sc, sc.target_initial_state + realisation.prior_error, T)
-    raise ValueError(f"information = {information!r}: allowed one of {', '.join(INFORMATION)}")
+    return prior_mean_path(sc, sc.target_initial_state + realisation.prior_error, T)
 
 
 def admission_fractionality(admission: np.ndarray, tol: float) -> tuple[float, int]:
@@ -684,10 +689,7 @@ def transcribe(sc: Scenario, horizon: int, mode: str, options: OCPOptions | None
     Pure: the same arguments give the same NLP; nothing is solved, cached or written.
     """
     o = OCPOptions() if options is None else options
-    if mode not in MODES:
-        raise ValueError(f"mode = {mode!r}: allowed one of {', '.join(MODES)}")
-    if o.relaxed_flow not in ("product", "linear"):
-        raise ValueError(f"relaxed_flow = {o.relaxed_flow!r}: allowed 'product' or 'linear'")
+    mode = choose(Mode, mode, "mode")
     T = int(horizon)
     lay = Layout(T, slot_sizes(sc, mode))
     fns, lo, hi, kinds = _slot(sc, T, mode, o, lay)

@@ -27,6 +27,7 @@ import numpy as np
 
 from . import plan_vector
 from .evaluate import CONSTRAINTS, InitialState, Metrics, evaluate
+from .modes import Mode
 from .plan import Plan, SolveInfo
 from .scenario import Scenario
 from .transcription import LENGTH, NLP, OCPOptions, admission_fractionality, transcribe
@@ -171,7 +172,7 @@ def create_solver(nlp: NLP, rows: np.ndarray) -> Solver:
              "acceptable_constr_viol_tol": o.acceptable_constr_viol_tol, "acceptable_tol": 1e-5,
              "acceptable_compl_inf_tol": 1e-6, "max_iter": o.max_iter, "max_wall_time": o.max_wall_time,
              "mu_init": (1e-10 if relaxed else 1e-4) if o.mu_init is None else o.mu_init,
-             "hessian_approximation": o.hessian, "bound_push": o.bound_push, "bound_frac": o.bound_push,
+             "hessian_approximation": o.hessian.value, "bound_push": o.bound_push, "bound_frac": o.bound_push,
              "slack_bound_push": o.bound_push, "slack_bound_frac": o.bound_push,
              "print_level": o.print_level, "sb": "yes"} | dict(o.ipopt)
     best = _BestIterate(nlp.layout.size, rows.size, nlp.n_params, o.acceptable_constr_viol_tol)
@@ -289,7 +290,7 @@ class WholeHorizonOCP:
     sc : Scenario
     horizon : int, optional
         Number of slots T (default sc.horizon).
-    mode : str
+    mode : Mode or str
         ``"relaxed"``: admission a in [0, 1] is a decision variable, with C4b, C4c, C5a, C5b.
         ``"fixed"``: admission is data of each solve and is kept exactly.
     options : OCPOptions, optional
@@ -304,10 +305,10 @@ class WholeHorizonOCP:
         Ipopt's statistics of the last Ipopt run of the last `solve` (its timers, counts and status).
     """
 
-    def __init__(self, sc: Scenario, horizon: int | None = None, mode: str = "relaxed",
+    def __init__(self, sc: Scenario, horizon: int | None = None, mode: Mode | str = Mode.RELAXED,
                  options: OCPOptions | None = None):
         self.nlp = transcribe(sc, sc.horizon if horizon is None else int(horizon), mode, options)
-        self.sc, self.horizon, self.mode, self.options = sc, self.nlp.horizon, mode, self.nlp.options
+        self.sc, self.horizon, self.mode, self.options = sc, self.nlp.horizon, self.nlp.mode, self.nlp.options
         self._solvers: OrderedDict[bytes, Solver] = OrderedDict()
         self.trace: list[dict] = []
         self.stats: dict = {}
