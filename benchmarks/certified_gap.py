@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 import pandas as pd
 
 from compare.experiment import Task, run_task
+from compare.settings import Settings
 from compare.tables import add_gaps
 from ocp import Scenario
 
@@ -29,7 +30,7 @@ CONFIGS = {"N3-T60": dict(horizon=60), "N2-T60": {"horizon": 60, "fleet.n_muav":
 
 def _one(args) -> dict:
     name, k, run, sc = args
-    res = run_task(Task(sc, 0, run, ("rhao", "rhao-mm"), "both", ocp_starts=k))
+    res = run_task(Task(sc, run, Settings(methods=("rhao", "rhao-mm"), ocp="both", ocp_starts=k)))
     rows = add_gaps(res.runs).set_index("method")
     times = res.timing.set_index("method")["wall_time"]
     ref = rows.loc[rows.index[0], "reference"]

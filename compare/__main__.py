@@ -1,8 +1,8 @@
 """The commands `compare` and `rhao-bench` and ``python -m compare``: `compare.cli.main`, imported here.
 
-The heavy imports (numpy, CasADi, pandas) take a second or two; a Ctrl-C then, or at any other moment outside
-the run itself (whose own messages say what was kept), ends the command with one line and exit status 130,
-never a traceback.
+The heavy imports (numpy, CasADi, pandas) come after the command line is parsed, so ``compare --help`` answers
+at once; a Ctrl-C during them, or at any other moment outside the run itself (whose own messages say what was
+kept), ends the command with one line and exit status 130, never a traceback.
 """
 
 import sys

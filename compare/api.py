@@ -7,13 +7,17 @@
     >>> c.write("results/mine")                                          # the files `compare` writes
 
 The command line (`compare`, `rhao-bench`, ``python -m compare``) is a thin layer over the same objects:
-it adds the checkpoints, ``--resume`` and the progress bar (`compare.cli`).  Every keyword of
-`run_comparison` is a `compare` option with the same name, default and check (`compare.options`).
+it adds the checkpoints, ``--resume`` and the progress line (`compare.cli`).  Both are built on the same
+settings object, `compare.settings.Settings`: every keyword of `run_comparison` is one of its fields, and so a
+`compare` option with the same name, default and check.
+
+Units: the tables hold fractions where docs/outputs.md says so (``gap``, ``gap_to_bound``, ``feasible_rate``:
+0.05 is 5 %); the terminal summary of `compare` prints the same numbers in %, and its header says so.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -22,19 +26,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ocp import Scenario, load_scenario, model
+from ocp import Scenario, model
 from ocp.scenario import scenario_to_dict
-from rhao import method_name
 from rhao.mpc import parse_window
 
-from . import engine, experiment, plots, report, schema, tables, tomlio
-from .engine import UsageError, experiment_record, package_versions
+from . import experiment, plots, report, schema, tables, tomlio
+from .csvio import write_csv
+from .errors import UsageError
 from .experiment import RunResult
-from .options import apply_config_settings, check, common_parser
-
-OCP_ROWS = tuple(f"ocp-{m}" for m in ("relaxed", "fixed", "rounded"))
-_CLI_ONLY = ("config", "quiet", "yes", "scheduler", "worker_timeout")   # the API takes a scenario and runs locally
-_NOT_OPTIONS = (*_CLI_ONLY, "horizon", "runs")                           # recorded in the scenario instead
+from .outputs import OutputFolder, check_output_folder
+from .provenance import experiment_record, package_versions
+from .settings import ALL_REFERENCE_ROWS, Execution, Selection, Settings, check_environment
 
 
 @dataclass
@@ -45,16 +47,16 @@ class Comparison:
     the columns, units and meanings of docs/outputs.md (the same schema writes ``datapackage.json``).
     """
     scenario: Scenario
-    settings: dict                     # the options of `run_comparison`, as `compare` records them
+    settings: Settings                 # what the results depend on (`compare.settings.Settings`)
     command: str                       # how to reproduce it from the shell
     wall_time: float                   # s
     tables: dict[str, pd.DataFrame] = field(repr=False)
-    executor: dict | None = None       # what ran the runs (`compare.engine.Backend.record`), for scenario.toml
+    executor: dict | None = None       # what ran the runs (`compare.executors.Backend.record`), for scenario.toml
 
     @classmethod
-    def from_results(cls, sc: Scenario, settings: dict, results: list[RunResult], command: str,
+    def from_results(cls, sc: Scenario, settings: Settings, results: list[RunResult], command: str,
                      wall_time: float, executor: dict | None = None) -> Comparison:
-        order = [method_name(m) for m in settings["methods"]] + list(OCP_ROWS)
+        order = settings.method_rows() + list(ALL_REFERENCE_ROWS)
 
         def gather(name: str) -> pd.DataFrame:
             return tables.sort_runs(pd.concat([getattr(r, name) for r in results], ignore_index=True), order)
@@ -64,7 +66,7 @@ class Comparison:
         order = [m for m in order if m in set(raw["runs"]["method"])]
         raw["summary"] = tables.summary(raw["runs"], order)
         raw.update(tables.split_trajectories(gather("trajectories")))
-        return cls(sc, dict(settings), command, wall_time, {n: schema.conform(n, raw[n]) for n in schema.FILES},
+        return cls(sc, settings, command, wall_time, {n: schema.conform(n, raw[n]) for n in schema.FILES},
                    executor)
 
     # -- tables ---------------------------------------------------------------------------------------------
@@ -79,8 +81,15 @@ class Comparison:
         return self.tables[name].copy()
 
     def summary(self) -> pd.DataFrame:
-        """One row per method over runs: means with 95 % paired bootstrap intervals (docs/outputs.md)."""
+        """One row per method over runs: means with 95 % paired bootstrap intervals (docs/outputs.md).  Gaps and
+        rates are fractions (0.05 is 5 %), as `units` says; the terminal summary prints them in %."""
         return self.table("summary")
+
+    @staticmethod
+    def units(name: str) -> dict[str, str]:
+        """Each column's unit in the table `name` (`compare.schema`; "1" for a fraction, "" for a name or a
+        count), the same for every comparison."""
+        return {f.name: f.unit for f in schema.TABLES[name][1]}
 
     def runs(self) -> pd.DataFrame:
         """One row per (method, run): scores, gaps, the bracket, feasibility, solver status."""
@@ -113,9 +122,9 @@ class Comparison:
         when complete.
         """
         out = Path(folder)
-        engine.check_output_folder(out, "folder")
+        check_output_folder(out, "folder")
         out.parent.mkdir(parents=True, exist_ok=True)
-        output = engine.OutputFolder(out)
+        output = OutputFolder(out)
         try:
             self.write_files(output.folder)
             output.commit()
@@ -129,11 +138,10 @@ class Comparison:
         F, Q, J0 = model.dynamics(sc)
         doc = scenario_to_dict(sc)
         doc["derived"] = {"state_order": "x, y, z, vx, vy, vz", "F": F.tolist(), "Q": Q.tolist(), "J0": J0.tolist()}
-        doc["experiment"] = {"seed": self.settings["seed"], "runs": sc.runs, "horizon": sc.horizon,
-                             **experiment_record(argparse.Namespace(**self.settings), self.executor)}
+        doc["experiment"] = {"runs": sc.runs, "horizon": sc.horizon, **experiment_record(self.settings, self.executor)}
         (folder / "scenario.toml").write_text(tomlio.dumps(doc))
         for name in schema.FILES:
-            engine.write_csv(self.tables[name], folder / f"{name}.csv")
+            write_csv(self.tables[name], folder / f"{name}.csv")
         (folder / "datapackage.json").write_text(json.dumps(schema.datapackage(), indent=2) + "\n")
         for name, fig in self.figures().items():
             plots.save(fig, folder / f"{name}.png", plots.DPI.get(f"{name}.png", 120))
@@ -154,30 +162,24 @@ def _as_read(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def settings_of(args) -> dict:
-    """The options a comparison records (`Comparison.settings`) from parsed `compare` arguments."""
-    return {k: getattr(args, k) for k in _options() if k not in _NOT_OPTIONS}
-
-
-def _options() -> dict:
-    """Every common option's destination and default."""
-    return {a.dest: a.default for a in common_parser()._actions if a.dest != "help"}
-
-
-def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int = 1, **options) -> Comparison:
+def run_comparison(scenario: Scenario | str | Path | None = None, *, settings: Settings | None = None, jobs: int = 1,
+                   horizon: int | None = None, runs: int | None = None, **changes) -> Comparison:
     """Run a comparison and return it.
 
     Parameters
     ----------
     scenario : Scenario, str, Path or None
         The scenario, a TOML file of overrides (as ``compare --config``), or None for the defaults.
+    settings : Settings, optional
+        What the results depend on (`compare.settings.Settings`; default: the defaults, as `compare`'s).
     jobs : int
         Worker processes (results identical to ``jobs=1``).
-    **options
-        Any `compare` option by its Python name, e.g. ``horizon=60, runs=10, seed=0,
-        methods="rhao,rhao-mm,mypkg.mymod:MyPolicy"`` (or a list), ``ocp="both"``, ``bound=True``,
-        ``ocp_starts=4``, ``ocp_gap_tol=0.02``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``,
-        ``ocp_max_iter=3000``.
+    horizon, runs : int, optional
+        The scenario's horizon and number of runs, as ``compare --horizon --runs``.
+    **changes
+        Fields of `Settings` to change, by name, e.g. ``seed=0, methods="rhao,rhao-mm,mypkg.mymod:MyPolicy"``
+        (or a list), ``ocp="both"`` (or ``OCPChoice.BOTH``), ``bound=True``, ``ocp_starts=4``,
+        ``ocp_gap_tol=0.02``, ``information="clairvoyant"``, ``ocp_time_limit=60.0``, ``ocp_max_iter=3000``.
 
     A `scenario` file that is an output's ``scenario.toml`` also gives the settings of its ``[experiment]``
     table that are not passed here (as ``compare --config``), so the comparison is rerun.
@@ -192,48 +194,50 @@ def run_comparison(scenario: Scenario | str | Path | None = None, *, jobs: int =
     ScenarioError
         A scenario file that cannot be read or a field out of range (also a `ValueError`).
     """
-    known = _options()
-    unknown = sorted(set(options) - set(known) | set(options) & set(_CLI_ONLY))
+    from .command import fresh_settings
+    from .parser import Parsed
+
+    names = {f.name for f in dataclasses.fields(Settings)}
+    unknown = sorted(set(changes) - names)
     if unknown:
-        allowed = sorted(set(known) - {*_CLI_ONLY, "jobs"})
-        raise TypeError(f"run_comparison() got an unexpected keyword '{unknown[0]}'; allowed: {', '.join(allowed)}")
-    args = argparse.Namespace(**(known | options | {"jobs": jobs}))
-    if isinstance(args.methods, list | tuple):
-        args.methods = ",".join(args.methods)
-    plugins = None
-    if isinstance(scenario, Scenario):
-        base = scenario
+        raise TypeError(f"run_comparison() got an unexpected keyword '{unknown[0]}'; allowed: "
+                        f"{', '.join(sorted(names | {'settings', 'jobs', 'horizon', 'runs'}))}")
+    if settings is not None and not isinstance(settings, Settings):
+        raise TypeError(f"run_comparison(settings=...): a compare.settings.Settings, not {type(settings).__name__}")
+    base = settings or Settings()
+    config = None if scenario is None or isinstance(scenario, Scenario) else Path(scenario)
+    selection = Selection(config=config, horizon=horizon, runs=runs)
+    if settings is None:                          # an output's scenario.toml: its experiment's settings
+        settings = fresh_settings(Parsed("compare", changes, []), config)
     else:
-        args.config = None if scenario is None else Path(scenario)
-        base = load_scenario(args.config)
-        plugins = apply_config_settings(args, set(options))   # an output's scenario.toml: its experiment's settings
-    source, args.config = f"config {scenario}", None
-    sc = check(args, plugins, source)            # validates every option; the defaults' scenario is replaced:
-    sc = base.replace(**{k: v for k, v in (("horizon", args.horizon), ("runs", args.runs)) if v is not None})
+        settings = base.replace(**changes)
+        settings.resolve_methods()
+    Execution(jobs=jobs)                           # the same check as --jobs
+    check_environment()
+    sc = selection.scenario(scenario if isinstance(scenario, Scenario) else None)
     start = time.perf_counter()
-    tasks = [experiment.task_of(args, sc, r) for r in range(sc.runs)]
-    results = experiment.run_tasks(tasks, jobs=args.jobs)
-    settings = settings_of(args)
-    return Comparison.from_results(sc, settings, results, _command(settings, sc), time.perf_counter() - start)
+    tasks = [experiment.Task(sc, r, settings) for r in range(sc.runs)]
+    results = experiment.run_tasks(tasks, jobs=jobs)
+    return Comparison.from_results(sc, settings, results, command_line(settings, sc), time.perf_counter() - start)
 
 
-def _command(settings: dict, sc: Scenario) -> str:
+def command_line(settings: Settings, sc: Scenario) -> str:
     """The `compare` command line with the same settings; a scenario other than the defaults is read back from
     the output folder's ``scenario.toml`` (`Comparison.write` writes it)."""
-    defaults = _options()
+    from .settings import flag
+
+    defaults = Settings().record()
     parts = [f"--horizon {sc.horizon}", f"--runs {sc.runs}"]
     if sc != Scenario().replace(horizon=sc.horizon, runs=sc.runs):
         parts.insert(0, "--config scenario.toml")      # the output folder's own file holds every field
-    for key, value in settings.items():
+    for key, value in settings.record().items():
+        if value == defaults[key]:
+            continue
         if key == "methods":
             value = ",".join(value)
-            if value == defaults["methods"]:
-                continue
-        elif value == defaults.get(key):
-            continue
-        flag = "--" + key.replace("_", "-")
-        parts.append((flag if value else f"--no-{flag[2:]}") if isinstance(value, bool) else f"{flag} {value}")
+        name = flag(key)
+        parts.append((name if value else f"--no-{name[2:]}") if isinstance(value, bool) else f"{name} {value}")
     return "compare " + " ".join(parts)
 
 
-__all__ = ["Comparison", "UsageError", "run_comparison"]
+__all__ = ["Comparison", "Settings", "UsageError", "run_comparison"]

@@ -4,11 +4,11 @@ While a command writes into ``OUT``, the sibling ``OUT.partial/`` holds
 
 * ``checkpoint.json``: the store's format, the command (``compare`` or ``sweep``), the name of the task
   file and its sha256;
-* the task file (``task.toml`` for `compare`, ``task.json`` for a sweep): the resolved scenario and
-  settings, the command line, the git commit and the code version (`compare.engine.code_version`), so
-  ``--resume`` can continue with the same settings and the same code;
+* ``task.toml`` (`Stored`, one format for both commands): the scenario (a sweep's base point and its grid), the
+  settings (`compare.settings.Settings`), the command line, the git commit and the code version
+  (`compare.provenance.code_version`), so ``--resume`` can continue with the same settings and the same code;
 * ``lock``: the PID of the process writing the folder, ``fcntl``-locked while it runs
-  (`compare.engine.FolderLock`);
+  (`compare.locks.FolderLock`);
 * ``runs/<key>/``: one folder per finished task: a CSV per table of its result (floats written with
   ``%.17g``, read back exactly) and ``manifest.json`` with each column's dtype, the missing cells of
   its text columns, each file's sha256, the task's fingerprint (sha256 of its scenario and settings) and
@@ -24,7 +24,6 @@ outputs of a resumed command are the same bytes as those of an uninterrupted one
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -33,28 +32,26 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_from_dict, scenario_to_dict
-from rhao import method_name
 from rhao.simulate import replica_offset
 
 from . import schema, tomlio
-from .engine import FolderLock, UsageError, plugin_sources, write_csv
-from .experiment import RunResult, Task, ocp_modes
+from .csvio import read_frame, sha256, write_frame
+from .errors import UsageError
+from .experiment import RunResult, Task
+from .locks import FolderLock
+from .settings import BOUND_ROW, Role, Settings
 from .tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
 
 SUFFIX = ".partial"
-FORMAT = 4
+FORMAT = 5                                         # 5: one task file, task.toml, for both commands
 MANIFEST = "checkpoint.json"
-SETTINGS = ("seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "bound",  # and the scenario
-            "ocp_starts", "ocp_gap_tol", "replicas")
 RUN_FRAMES = ("trajectories", "per_slot", "runs", "timing", "constraints")
-TASK_FILES = {"compare": "task.toml", "sweep": "task.json"}       # the one task file of each command
-# pandas >= 3 parses floats exactly by default (and deprecates the option); before, round_trip is needed
-_EXACT = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
+TASK_FILE = "task.toml"
+COMMANDS = {"compare": "a comparison", "sweep": "a sweep"}
 
 
 class CheckpointError(UsageError):
@@ -71,16 +68,10 @@ def output_folder(path: Path) -> Path:
     return path.with_name(path.name[: -len(SUFFIX)]) if path.name.endswith(SUFFIX) else path
 
 
-def sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
 def task_fingerprint(task: Task, **extra) -> str:
-    """sha256 of everything a task's result depends on: its scenario, run index and settings (and `extra`)."""
-    doc = {"scenario": scenario_to_dict(task.scenario), "seed": task.seed, "run": task.run,
-           "methods": list(task.methods), "ocp": task.ocp, "information": task.information,
-           "ocp_time_limit": task.ocp_time_limit, "ocp_max_iter": task.ocp_max_iter, "bound": task.bound,
-           "ocp_starts": task.ocp_starts, "ocp_gap_tol": task.ocp_gap_tol, "replicas": task.replicas,
+    """sha256 of everything a task's result depends on: its scenario, run index and settings (not those a resumed
+    command may change) and `extra`."""
+    doc = {"scenario": scenario_to_dict(task.scenario), "run": task.run, **task.settings.record(resumable=False),
            "replica_offset": replica_offset(), **extra}
     return sha256(json.dumps(doc, sort_keys=True, default=repr).encode())
 
@@ -101,60 +92,6 @@ def atomic_write(path: Path, data: bytes) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Tables as CSV, exactly: the dtypes and the missing text cells go to the manifest
-# ---------------------------------------------------------------------------------------------
-
-def _is_text(dtype) -> bool:
-    return isinstance(dtype, pd.StringDtype)
-
-
-def _plain(v):
-    """A cell of an object column as a JSON value (numpy scalars as Python ones)."""
-    return v.item() if isinstance(v, np.generic) else v
-
-
-def write_frame(df: pd.DataFrame, path: Path) -> dict:
-    """Write `df` as CSV; returns what `read_frame` needs to rebuild it exactly (dtypes, missing cells, hash)."""
-    spec = {"columns": [str(c) for c in df.columns], "dtypes": [str(t) for t in df.dtypes], "missing": {},
-            "json": []}
-    out = df.reset_index(drop=True).copy()
-    for c, t in zip(df.columns, df.dtypes, strict=True):
-        if _is_text(t):
-            missing = np.flatnonzero(out[c].isna().to_numpy()).tolist()
-            if missing:
-                spec["missing"][str(c)] = missing
-        elif pd.api.types.is_object_dtype(t):      # mixed cells (e.g. booleans and NaN): one JSON value each
-            out[c] = [json.dumps(_plain(v)) for v in out[c]]
-            spec["json"].append(str(c))
-    write_csv(out, path)
-    spec["sha256"] = sha256(path.read_bytes())
-    return spec
-
-
-def read_frame(path: Path, spec: dict) -> pd.DataFrame:
-    """The table `write_frame` wrote to `path`; ValueError if the file does not match its hash."""
-    data = path.read_bytes()
-    if sha256(data) != spec["sha256"]:
-        raise ValueError(f"{path.name}: content does not match its hash")
-    columns, dtypes = spec["columns"], spec["dtypes"]
-    text = {c for c, t in zip(columns, dtypes, strict=True) if t in ("str", "string") or c in spec["json"]}
-    read_as = {c: ("str" if c in text else t) for c, t in zip(columns, dtypes, strict=True) if t != "object"}
-    read_as.update({c: "str" for c in spec["json"]})
-    df = pd.read_csv(path, dtype=read_as, keep_default_na=False, na_values={c: [""] for c in columns if c not in text},
-                     **_EXACT)
-    if list(df.columns) != columns:
-        raise ValueError(f"{path.name}: columns differ from the manifest")
-    for c in spec["json"]:
-        df[c] = pd.Series([json.loads(v) for v in df[c]], index=df.index, dtype=object)
-    for c, rows in spec["missing"].items():
-        df.loc[rows, c] = np.nan
-    for c, t in zip(columns, dtypes, strict=True):
-        if str(df[c].dtype) != t:
-            df[c] = df[c].astype(t)
-    return df
-
-
-# ---------------------------------------------------------------------------------------------
 # The store
 # ---------------------------------------------------------------------------------------------
 
@@ -168,23 +105,22 @@ class Loaded:
 class Store:
     """The partial folder of one command; `create` or `open` it, which also takes its lock."""
 
-    def __init__(self, folder: Path, lock: FolderLock, task_name: str):
+    def __init__(self, folder: Path, lock: FolderLock):
         self.folder = folder
         self.lock = lock
-        self.task_name = task_name
 
     # --- the folder and its task ---------------------------------------------------------------
     @classmethod
-    def create(cls, folder: Path, command: str, task_name: str, task: bytes) -> Store:
+    def create(cls, folder: Path, command: str, task: bytes) -> Store:
         """Make the partial folder (it must not exist), lock it and write its task file and manifest."""
         folder.mkdir()
         lock = FolderLock(folder).acquire(create=True)
         (folder / "runs").mkdir()
-        atomic_write(folder / task_name, task)
+        atomic_write(folder / TASK_FILE, task)
         atomic_write(folder / MANIFEST, json.dumps({"tool": "rhao-bench", "format": FORMAT, "command": command,
-                                                   "task_file": task_name, "task_sha256": sha256(task)},
+                                                   "task_file": TASK_FILE, "task_sha256": sha256(task)},
                                                   indent=1).encode())
-        return cls(folder, lock, task_name)
+        return cls(folder, lock)
 
     @classmethod
     def open(cls, folder: Path, command: str) -> Store:
@@ -194,15 +130,15 @@ class Store:
                                   "resume through it")
         lock = FolderLock(folder).acquire()
         try:
-            name = cls.verify(folder, command)
+            cls.verify(folder, command)
         except BaseException:
             lock.release()
             raise
-        return cls(folder, lock, name)
+        return cls(folder, lock)
 
     @staticmethod
-    def verify(folder: Path, command: str) -> str:
-        """Check `folder`'s manifest (format, command) and its task file's hash; the task file's name."""
+    def verify(folder: Path, command: str) -> None:
+        """Check `folder`'s manifest (format, command) and its task file's hash."""
         manifest = folder / MANIFEST
         try:
             meta = json.loads(manifest.read_text())
@@ -214,20 +150,20 @@ class Store:
             raise CheckpointError(f"{folder}: written by another version of compare (checkpoint format {fmt}, "
                                   f"this one reads {FORMAT}); delete it and start afresh")
         if kind != command:
-            mine, theirs = (("compare sweep", "a sweep") if kind == "sweep" else ("compare", "a comparison"))
-            raise CheckpointError(f"{folder} holds {theirs}: resume it with '{mine} --resume'")
-        if name != TASK_FILES[kind]:
-            raise CheckpointError(f"{manifest} names the task file {str(name)[:60]!r}, not {TASK_FILES[kind]}: "
+            mine = "compare sweep" if kind == "sweep" else "compare"
+            raise CheckpointError(f"{folder} holds {COMMANDS.get(kind, 'a comparison')}: resume it with "
+                                  f"'{mine} --resume'")
+        if name != TASK_FILE:
+            raise CheckpointError(f"{manifest} names the task file {str(name)[:60]!r}, not {TASK_FILE}: "
                                   f"damaged; delete {folder} and start afresh")
-        path = folder / TASK_FILES[kind]
+        path = folder / TASK_FILE
         if not _regular(path) or sha256(path.read_bytes()) != digest:
             raise CheckpointError(f"{path} does not match the hash in {manifest} (edited or damaged): refusing "
                                   "to resume; delete the partial folder and start afresh")
-        return path.name
 
     def task(self) -> bytes:
         """The task file's bytes (verified against the manifest when the store was opened)."""
-        return (self.folder / self.task_name).read_bytes()
+        return (self.folder / TASK_FILE).read_bytes()
 
     def close(self) -> None:
         self.lock.release()
@@ -290,37 +226,44 @@ class Store:
 # `compare`'s task file and runs
 # ---------------------------------------------------------------------------------------------
 
-@dataclass
+@dataclass(frozen=True)
 class Stored:
-    """What `compare`'s ``task.toml`` holds."""
-    scenario: Scenario
-    settings: dict          # the keys of SETTINGS
-    command: str
+    """What a command's ``task.toml`` holds: everything its resumption needs."""
+    scenario: Scenario      # `compare`: the resolved scenario; a sweep: its base point
+    settings: Settings      # without the resumable ones (`compare.settings.resumable`): they take their defaults
+    command: str            # the command line, for the messages
     git_commit: str
-    code_version: str       # `compare.engine.code_version` of the code that wrote it
-    plugin_sources: list    # `compare.engine.plugin_sources` of its methods: ``module=sha256``
+    code_version: str       # `compare.provenance.code_version` of the code that wrote it
+    plugin_sources: tuple = ()   # `compare.provenance.plugin_sources` of its methods: ``module=sha256``
+    grid: dict | None = None     # a sweep's grid: dotted field -> values, in order
 
 
-def task_toml(sc: Scenario, settings: dict, command: str, git_commit: str, code_version: str) -> bytes:
-    """`compare`'s task file: the resolved scenario and a [compare] table of the settings, with the source hash
-    of every plug-in among the methods (`compare.engine.plugin_sources`)."""
-    doc = scenario_to_dict(sc)
-    doc["compare"] = {"command": command, "git_commit": git_commit, "code_version": code_version,
-                      "plugin_sources": plugin_sources(settings["methods"]),
-                      **{k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}}
+def task_toml(stored: Stored) -> bytes:
+    """The task file: the scenario's fields, a [compare] table of the settings and the provenance (with the
+    source hash of every plug-in among the methods), and a sweep's [sweep] table of fields and values."""
+    doc = scenario_to_dict(stored.scenario)
+    if stored.grid is not None:
+        doc["sweep"] = {"fields": list(stored.grid), "values": [list(v) for v in stored.grid.values()]}
+    doc["compare"] = {"command": stored.command, "git_commit": stored.git_commit,
+                      "code_version": stored.code_version, "plugin_sources": list(stored.plugin_sources),
+                      **stored.settings.record(resumable=False)}
     return tomlio.dumps(doc).encode()
 
 
-def read_task_toml(store: Store) -> Stored:
-    """`compare`'s task back from an opened store; `ScenarioError` (one line) if it cannot be read."""
-    path = store.folder / store.task_name
+def read_task(store: Store) -> Stored:
+    """The task of an opened store; `ScenarioError` (one line) if it cannot be read."""
+    path = store.folder / TASK_FILE
     try:
         doc = tomllib.loads(store.task().decode())
         meta = doc.pop("compare")
-        settings = {k: tuple(meta[k]) if isinstance(meta[k], list) else meta[k] for k in SETTINGS}
+        sweep = doc.pop("sweep", None)
+        grid = None if sweep is None else dict(zip(sweep["fields"], sweep["values"], strict=True))
+        keys = set(Settings().record(resumable=False))
+        settings = Settings.from_record({k: meta[k] for k in keys})
         return Stored(scenario_from_dict(doc), settings, meta["command"], meta["git_commit"], meta["code_version"],
-                      meta.get("plugin_sources", []))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, AttributeError) as exc:
+                      tuple(meta.get("plugin_sources", [])), grid)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, AttributeError,
+            ValueError) as exc:
         raise ScenarioError(f"{path} cannot be read ({type(exc).__name__}: {exc}); the partial folder is "
                             "damaged: delete it and start afresh") from None
 
@@ -330,10 +273,9 @@ def run_key(run: int) -> str:
 
 
 def _task_methods(task: Task) -> tuple[list[str], list[str]]:
-    """The closed-loop rows and the OCP rows `task` computes."""
-    modes = ocp_modes(task.ocp)
-    return ([method_name(m) for m in task.methods],
-            [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes))
+    """The closed-loop rows and the reference's rows `task` computes."""
+    roles = task.settings.roles()
+    return ([m for m, r in roles.items() if r is Role.METHOD], [m for m, r in roles.items() if r is Role.REFERENCE])
 
 
 def rows_mismatch(task: Task, runs: pd.DataFrame) -> str:
@@ -345,7 +287,7 @@ def rows_mismatch(task: Task, runs: pd.DataFrame) -> str:
     if len(runs) and not (runs["run"] == task.run).all():
         return "damaged (rows of another run)"
     pairs = list(zip(runs["method"], runs["replica"], strict=True))
-    want = {(m, k) for m in shown for k in range(task.replicas)} | {(m, 0) for m in ocp}
+    want = {(m, k) for m in shown for k in range(task.settings.replicas)} | {(m, 0) for m in ocp}
     if len(pairs) != len(set(pairs)) or set(pairs) != want:
         extra = sorted({str(m) for m, _ in pairs} - {m for m, _ in want})
         return "damaged (" + (f"rows of methods the task does not run: {', '.join(extra)[:80]}" if extra
@@ -381,7 +323,7 @@ def run_mismatch(task: Task, frames: dict[str, pd.DataFrame]) -> str:
     checks = set(zip(frames["constraints"]["method"], frames["constraints"]["replica"], strict=True))
     if set(frames["per_slot"]["method"]) != set(frames["trajectories"]["method"]) or \
             not checks <= set(zip(runs["method"], runs["replica"], strict=True)) or \
-            not set(frames["timing"]["method"]) <= {*shown, *ocp, "lower-bound"}:
+            not set(frames["timing"]["method"]) <= {*shown, *ocp, BOUND_ROW}:
         return "damaged (its tables do not agree with its methods)"
     return ""
 

@@ -6,10 +6,10 @@
    `CONNECT_TIMEOUT` s;
 2. wait (with a message) up to ``--worker-timeout`` seconds for at least one worker;
 3. on every worker, import `compare` and compare the versions of `CHECKED` and the code version
-   (`compare.engine.code_version`: package version and content hash of the source) with this client's.
+   (`compare.provenance.code_version`: package version and content hash of the source) with this client's.
 
 Any failure is one line naming the scheduler (and the worker, the package and both versions), exit status 2.
-Then `DaskBackend` runs the tasks (`compare.engine.Backend`): each task checks its worker again (a worker
+Then `DaskBackend` runs the tasks (`compare.executors.Backend`): each task checks its worker again (a worker
 that joined later) and runs alone in its worker process (tasks are not thread-safe); each future is
 released as soon as the run loop asks for the next result (its predecessor is checkpointed by then), so
 a lost worker never recomputes a saved task; a lost scheduler ends the command with "lost connection
@@ -29,7 +29,9 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import CancelledError
 from urllib.parse import urlsplit
 
-from .engine import Backend, UsageError, code_version, package_versions
+from .errors import UsageError
+from .executors import Backend
+from .provenance import code_version, package_versions
 
 CONNECT_TIMEOUT = 20.0                             # s
 PROBE_TIMEOUT = 5.0                                # s: a TCP connection to the scheduler's address

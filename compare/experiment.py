@@ -18,13 +18,14 @@ import pandas as pd
 
 from ocp import Scenario, draw_realisation, evaluate, lower_bound
 from ocp.plan import Plan, check_plan
-from ocp.reference import DEFAULT_STARTS, solve_references
+from ocp.reference import solve_references
 from ocp.transcription import OCPOptions
 from rhao import make_policy, method_name
 from rhao import run as run_policy
 
-from . import engine
-from .isolation import DEFAULT_TIME_LIMIT, fault, run_isolated
+from .executors import execute, open_executor
+from .isolation import fault, run_isolated
+from .settings import BOUND_ROW, Role, Settings
 from .tables import (
     CONSTRAINT_COLUMNS,
     PER_SLOT_COLUMNS,
@@ -36,45 +37,17 @@ from .tables import (
     trajectory_rows,
 )
 
-BASELINES = ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy", "b4-random")
-OCP_CHOICES = ("both", "relaxed", "fixed", "none")
-# --ocp-gap-tol: a multi-start stops once a feasible plan is within this fraction above the run's certified
-# lower bound (`ocp.reference.solve_references`); then any start left could lower it by at most that fraction
-DEFAULT_GAP_TOL = 0.02
-# --ocp-max-iter: Ipopt iterations per OCP solve.  At N = 3 and T = 60 every solve converges in under 70; at
-# N = 2 a solve from the default starts needs 400-1700 (docs/reference.md), and one stopped before converging
-# ends at an iterate that depends on the machine's last bits
-DEFAULT_OCP_MAX_ITER = 3000
-# --replicas: closed-loop trajectories per realisation (`Realisation.initial_estimate`); 4 keeps `make compare`
-# near a minute on 2 cores and gives 40 trajectories per method for the rates' intervals (docs/outputs.md)
-DEFAULT_REPLICAS = 4
 # the bound columns of a run without a bound (its status says why)
 NO_BOUND = {"lower_bound": np.nan, "bound_correction": np.nan, "bound_gap": np.nan}
 
 
 @dataclass(frozen=True)
 class Task:
-    """Everything one run needs; picklable, so it can go to another process."""
+    """Everything one run needs: the scenario, the run index and the settings; picklable, so it can go to
+    another process."""
     scenario: Scenario
-    seed: int
     run: int
-    methods: tuple[str, ...]
-    ocp: str = "both"
-    information: str = "clairvoyant"
-    ocp_time_limit: float = 60.0
-    ocp_max_iter: int = DEFAULT_OCP_MAX_ITER
-    bound: bool = True
-    ocp_starts: int = DEFAULT_STARTS
-    ocp_gap_tol: float = DEFAULT_GAP_TOL          # the multi-starts stop within this fraction of the bound
-    replicas: int = DEFAULT_REPLICAS              # closed-loop trajectories per realisation (replica 0: unperturbed)
-    method_time_limit: float = DEFAULT_TIME_LIMIT # s a closed-loop method may take to start or decide one slot
-
-
-def task_of(args, sc: Scenario, run: int) -> Task:
-    """Run `run` of `sc` with the options of parsed `compare` arguments (or `run_comparison`'s)."""
-    return Task(sc, args.seed, run, tuple(args.methods), args.ocp, args.information, args.ocp_time_limit,
-                args.ocp_max_iter, args.bound, args.ocp_starts, args.ocp_gap_tol, args.replicas,
-                method_time_limit=args.method_time_limit)
+    settings: Settings
 
 
 @dataclass
@@ -85,10 +58,6 @@ class RunResult:
     runs: pd.DataFrame
     timing: pd.DataFrame
     constraints: pd.DataFrame
-
-
-def ocp_modes(choice: str) -> tuple[str, ...]:
-    return {"both": ("relaxed", "fixed"), "relaxed": ("relaxed",), "fixed": ("fixed",), "none": ()}[choice]
 
 
 def run_task(task: Task) -> RunResult:
@@ -114,41 +83,42 @@ def run_task(task: Task) -> RunResult:
 
 
 def _run_task(task: Task) -> RunResult:
-    sc = task.scenario
-    real = draw_realisation(sc, task.seed, task.run)
+    sc, s = task.scenario, task.settings
+    real = draw_realisation(sc, s.seed, task.run)
     scored, times = {}, {}                        # (row name, replica) -> (plan, metrics) or error status
     produced = set()                              # the row names whose replica 0 came back as a plan
-    needed = {method_name(m): m for m in task.methods}   # row name -> method (``module:Class`` -> its `name`)
+    needed = {method_name(m): m for m in s.methods}   # row name -> method (``module:Class`` -> its `name`)
+    roles = s.roles()
     shown = set(needed)
-    modes = ocp_modes(task.ocp)
+    modes = s.ocp.modes
     # the bound first: it tells the reference's multi-starts when a plan is good enough to stop
-    bound = _bound_columns(sc, real) if task.bound else \
+    bound = _bound_columns(sc, real) if s.bound else \
         {**NO_BOUND, "bound_status": "not computed (--no-bound)"}
-    if task.bound:
-        times["lower-bound"] = bound.pop("bound_time")
-    good_enough = bound["lower_bound"] * (1 + task.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
+    if s.bound:
+        times[BOUND_ROW] = bound.pop("bound_time")
+    good_enough = bound["lower_bound"] * (1 + s.ocp_gap_tol) if np.isfinite(bound["lower_bound"]) else -np.inf
     if modes and "rhao" not in needed:
         needed["rhao"] = "rhao"                   # the OCP's warm start and fixed admission come from RHAO
     for name, method in needed.items():
-        count = task.replicas if name in shown else 1
+        count = s.replicas if name in shown else 1
         t0 = time.perf_counter()
-        flown = closed_loops(name, method, sc, real, count, task.method_time_limit)
+        flown = closed_loops(name, method, sc, real, count, s.method_time_limit)
         times[name] = (time.perf_counter() - t0) / count
         for k, plan in enumerate(flown):
             scored[name, k] = _score(plan, real, sc)
         if isinstance(flown[0], Plan):
             produced.add(name)
     if modes:
-        names = [f"ocp-{m}" for m in ("relaxed", "fixed") if m in modes] + ["ocp-rounded"] * ("relaxed" in modes)
+        names = list(s.ocp.rows)
         if isinstance(scored["rhao", 0], str):
             scored.update({(n, 0): f"error: no RHAO plan to start from ({scored['rhao', 0]})" for n in names})
         else:
             t0 = time.perf_counter()
             try:
-                refs = solve_references(sc, real, scored["rhao", 0][0], modes, task.information,
-                                        schedule_starts=_best_feasible(scored), starts=task.ocp_starts,
-                                        options=OCPOptions(max_wall_time=task.ocp_time_limit,
-                                                           max_iter=task.ocp_max_iter), good_enough=good_enough)
+                refs = solve_references(sc, real, scored["rhao", 0][0], modes, s.information,
+                                        schedule_starts=_best_feasible(scored), starts=s.ocp_starts,
+                                        options=OCPOptions(max_wall_time=s.ocp_time_limit,
+                                                           max_iter=s.ocp_max_iter), good_enough=good_enough)
             except Exception as exc:
                 scored.update({(n, 0): fault(exc) for n in names})
                 times.update({n: time.perf_counter() - t0 for n in names})
@@ -159,10 +129,10 @@ def _run_task(task: Task) -> RunResult:
                     times[name] = plan.info.wall_time
     traj, slots, rows, checks = [], [], [], []
     # the methods that produced a replica-0 plan first, then those that did not, each in the order they ran
-    first = [name for (name, k) in scored if k == 0 and (name in shown or name.startswith("ocp-"))]
+    first = [name for (name, k) in scored if k == 0 and roles.get(name) in (Role.METHOD, Role.REFERENCE)]
     wanted = sorted(first, key=lambda n: n not in produced)
     for name in wanted:
-        for k in range(task.replicas if name in shown else 1):
+        for k in range(s.replicas if name in shown else 1):
             if (name, k) not in scored:
                 continue
             result = scored[name, k]
@@ -180,7 +150,7 @@ def _run_task(task: Task) -> RunResult:
     for col, value in bound.items():
         runs[col] = value
     timing = pd.DataFrame([{"method": k, "run": task.run, "wall_time": times.get(k, np.nan)}
-                           for k in dict.fromkeys(wanted + ["lower-bound"] * task.bound)])
+                           for k in dict.fromkeys(wanted + [BOUND_ROW] * s.bound)])
     return RunResult(task.run, _concat(traj, TRAJECTORY_COLUMNS), _concat(slots, PER_SLOT_COLUMNS), runs, timing,
                      _concat(checks, CONSTRAINT_COLUMNS))
 
@@ -265,15 +235,15 @@ def run_tasks(tasks: list[Task], jobs: int = 1, on_done: Callable[[RunResult], N
     """Run tasks in `jobs` processes (or on a given executor); results in task order.
 
     `on_done` is called in this process as each run finishes (in completion order).  The executor and the
-    worker policy are `compare.engine`'s: on Ctrl-C (or any exception) here the workers are terminated at
+    worker policy are `compare.executors`'s: on Ctrl-C (or any exception) here the workers are terminated at
     once and the exception propagates; a worker that dies (killed, out of memory) raises
     `concurrent.futures.process.BrokenProcessPool` here, after the runs already passed to `on_done`.
     """
     done: dict[int, RunResult] = {}
     with contextlib.ExitStack() as stack:
         if executor is None:
-            executor = stack.enter_context(engine.open_executor(jobs, tasks=len(tasks)))
-        for res in engine.execute(run_task, tasks, executor):
+            executor = stack.enter_context(open_executor(jobs, tasks=len(tasks)))
+        for res in execute(run_task, tasks, executor):
             done[res.run] = res
             if on_done:
                 on_done(res)

@@ -2,9 +2,9 @@
 
 A command describes itself as a `Job` (its tasks, how a task is checkpointed and reused, how the
 outputs are written); `run_job` does the rest the same way for both: reuse the finished tasks of a
-resumed store, run the others on the executor (`compare.engine.open_executor`, or
+resumed store, run the others on the executor (`compare.executors.open_executor`, or
 `compare.cluster.open_cluster` with a scheduler), checkpoint each as it finishes (showing
-`compare.engine.Progress`), write the outputs into a fresh marked folder with the executor's record,
+`compare.progress.Progress`), write the outputs into a fresh marked folder with the executor's record,
 move it into place, remove the partial folder.
 Every fault ends in one message and one exit status (0 done, 1 failed, 2 refused, 130 stopped by a
 signal), with the finished tasks kept for ``--resume`` whenever there are any.
@@ -20,7 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import checkpoint, cluster, engine
+from . import checkpoint, cluster
+from .errors import UsageError
+from .executors import InProcess, execute, open_executor
+from .outputs import OutputFolder
+from .progress import Progress
+from .signals import Signals, Terminated
 
 
 @dataclass
@@ -44,14 +49,14 @@ class Job:
     quiet: bool = False
 
 
-def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -> tuple[int, Any]:
+def run_job(job: Job, store: checkpoint.Store | None, signals: Signals) -> tuple[int, Any]:
     """Run `job` (resuming `store` if given); the exit status and, on success, what `job.write` returned."""
     out, prog, unit = job.out, job.prog, job.unit
     partial = checkpoint.partial_folder(out)
     created = store is None
     done: dict = {}
     total = len(job.tasks)
-    output = None                                    # the new output folder, written aside (engine.OutputFolder)
+    output = None                                    # the new output folder, written aside (OutputFolder)
     written = None
     resume = f"'{prog} --resume {out}'"
     try:
@@ -66,17 +71,17 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
                 print(f"{prog}: resuming {out}: {len(done)} of {total} {unit}s already finished", file=sys.stderr)
         todo = [t for t in job.tasks if job.key(t) not in done]
         by_key = {job.key(t): t for t in todo}
-        progress = engine.Progress(total, len(done), unit, job.describe, quiet=job.quiet)
+        progress = Progress(total, len(done), unit, job.describe, quiet=job.quiet, prog=prog)
         clock = time.perf_counter()
         opened = (cluster.open_cluster(job.scheduler, job.worker_timeout, prog) if job.scheduler else
-                  engine.open_executor(job.jobs, len(todo)))
+                  open_executor(job.jobs, len(todo)))
         with opened as backend:
-            signals.in_process = isinstance(backend, engine.InProcess)
+            signals.in_process = isinstance(backend, InProcess)
             if store is None:
                 store = job.create()
             progress.begin(backend)
             try:
-                for res in engine.execute(job.function(), todo, backend):
+                for res in execute(job.function(), todo, backend):
                     signals.raise_if_signalled()   # a task interrupted inside Ipopt is not finished
                     key = job.key(res)
                     job.save(store, by_key[key], res, before + time.perf_counter() - clock)
@@ -86,13 +91,13 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
                 progress.stop()
             executor = backend.record()
         results = [done[job.key(t)] for t in job.tasks]
-        output = engine.OutputFolder(out)
+        output = OutputFolder(out)
         written = job.write(output.folder, results, before + time.perf_counter() - clock, executor)
         output.commit()
         store.remove()
     except KeyboardInterrupt as exc:
         signals.stop_nudging()
-        what = "terminated" if isinstance(exc, engine.Terminated) else "interrupted"
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
         if output is not None and output.in_place:   # the signal came after the swap: the results are complete
             store.remove()
             print(f"\n{prog}: {what} after the results were complete: {out} holds the new results of all {total} "
@@ -106,7 +111,7 @@ def run_job(job: Job, store: checkpoint.Store | None, signals: engine.Signals) -
             print(f"\n{prog}: {what} before any {unit} finished; {out} was left as it was and nothing was kept",
                   file=sys.stderr)
         return 130, None
-    except engine.UsageError as exc:               # a refused folder or an unreachable scheduler
+    except UsageError as exc:               # a refused folder or an unreachable scheduler
         print(f"{prog}: error: {exc}{_kept(partial, done, unit, resume)}", file=sys.stderr)
         return 2, None
     except cluster.SchedulerLost as exc:

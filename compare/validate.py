@@ -3,8 +3,8 @@
 `compare` and `compare sweep` call these on their arguments right after parsing, so that a bad output
 folder, an integer a solver cannot hold, a malformed scheduler address or an unexpectedly huge run is a
 one-line error (exit status 2) while nothing has been computed or written yet.  Each check raises
-`compare.engine.UsageError` (the one such class, also importable from here); none touches the filesystem
-beyond reading it.  Whether an existing folder is ours to replace is `compare.engine.check_output_folder`'s
+`compare.errors.UsageError` (the one such class, also importable from here); none touches the filesystem
+beyond reading it.  Whether an existing folder is ours to replace is `compare.outputs.check_output_folder`'s
 to say, which `output_folder` calls last.
 """
 
@@ -14,11 +14,14 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlsplit
 
-from ocp import Scenario
+from .errors import UsageError
+from .outputs import check_output_folder
 
-from .engine import UsageError, check_output_folder
+if TYPE_CHECKING:
+    from ocp import Scenario
 
 INT_MAX = 2 ** 31 - 1          # Ipopt's Index is a C int: a larger max_iter wraps around inside Ipopt
 TOML_INT_MAX = 2 ** 63 - 1     # TOML integers are signed 64-bit: a larger seed makes scenario.toml unreadable
@@ -61,7 +64,7 @@ def _exists(path: Path) -> bool:
 def output_folder(path: Path, flag: str) -> Path:
     """The resolved output folder named by `flag`, checked before any work: it has a name (not the root), the
     name leaves room for its siblings on the filesystem, its nearest existing ancestor is a writable folder,
-    and then (`compare.engine.check_output_folder`) it is not a file, does not contain the current folder (it
+    and then (`compare.outputs.check_output_folder`) it is not a file, does not contain the current folder (it
     is replaced as a whole) and, if it exists, is empty or an output folder of ours."""
     try:
         out = path.resolve()

@@ -1,9 +1,8 @@
-"""`compare.api` piece by piece: the options and their defaults, the recorded settings, the reproducing command
-line, `run_comparison`'s refusals (the command line's messages), `Comparison.from_results` on hand-edited run
+"""`compare.api` piece by piece: the reproducing command line (parsed back to the same settings),
+`run_comparison`'s refusals (the command line's messages), `Comparison.from_results` on hand-edited run
 results (order, gaps and means recomputed here), the tables' copies, `_as_read`'s dtypes, and `write` /
 `write_files` read back; the only comparisons run are one-slot ones without the OCP and the bound."""
 
-import argparse
 import json
 import struct
 import tomllib
@@ -13,62 +12,37 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from compare import api, cli, engine, experiment, schema, tables
+from compare import api, cli, experiment, outputs, provenance, schema, tables
 from compare.api import Comparison, run_comparison
-from compare.engine import UsageError
+from compare.errors import UsageError
 from compare.experiment import RunResult, Task, run_task
+from compare.parser import parse
+from compare.settings import Settings
 from ocp import Scenario, ScenarioError, model
 
-BASELINES = "rhao,rhao-mm,rhao-prox,b1-static,b2-fixed-delta,b2-deflect,b3-greedy,b4-random"
-DEFAULTS = {"horizon": None, "runs": None, "seed": 0, "methods": BASELINES, "ocp": "both",
-            "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": 4,
-            "ocp_gap_tol": 0.02, "method_time_limit": 600.0, "replicas": 4, "bound": True,
-            "config": None, "jobs": 1,
-            "scheduler": None, "worker_timeout": 120.0, "quiet": False, "yes": False}
-ALLOWED = ("bound, horizon, information, method_time_limit, methods, ocp, ocp_gap_tol, ocp_max_iter, "
-           "ocp_starts, ocp_time_limit, replicas, runs, seed")
+ALLOWED = ("bound, horizon, information, jobs, method_time_limit, methods, ocp, ocp_gap_tol, ocp_max_iter, "
+           "ocp_starts, ocp_time_limit, replicas, runs, seed, settings")
 
 
-def test_the_options_and_their_defaults():
-    assert api._options() == DEFAULTS
-    assert list(api._options())[:4] == ["horizon", "runs", "seed", "methods"]
-
-
-def test_settings_are_the_options_without_the_scenario_and_the_command_lines_own():
-    values = {k: f"value of {k}" for k in DEFAULTS}
-    settings = api.settings_of(argparse.Namespace(**values))
-    kept = ["seed", "methods", "ocp", "information", "ocp_time_limit", "ocp_max_iter", "ocp_starts", "ocp_gap_tol",
-            "method_time_limit", "replicas", "bound", "jobs"]
-    assert list(settings) == kept and settings == {k: f"value of {k}" for k in kept}
-
-
-SETTINGS = {"seed": 0, "methods": tuple(BASELINES.split(",")), "ocp": "both", "information": "clairvoyant",
-            "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "ocp_starts": 4, "ocp_gap_tol": 0.02,
-            "method_time_limit": 600.0, "replicas": 4, "bound": True, "jobs": 1}
-
-
-@pytest.mark.parametrize("changes, sc, command", [
-    ({}, Scenario(), "compare --horizon 60 --runs 10"),
-    ({}, Scenario().replace(horizon=2, runs=1), "compare --horizon 2 --runs 1"),
-    ({}, Scenario().replace(tau=2.0), "compare --config scenario.toml --horizon 60 --runs 10"),
-    ({}, Scenario().replace(horizon=3, **{"fleet.n_muav": 2}), "compare --config scenario.toml --horizon 3 --runs 10"),
-    ({"seed": 3, "methods": ("rhao", "b1-static")}, Scenario(), "compare --horizon 60 --runs 10 --seed 3 "
-                                                                "--methods rhao,b1-static"),
-    ({"bound": False}, Scenario(), "compare --horizon 60 --runs 10 --no-bound"),
-    ({"ocp": "none", "information": "nominal", "jobs": 2}, Scenario(),
-     "compare --horizon 60 --runs 10 --ocp none --information nominal --jobs 2"),
-    ({"ocp_time_limit": 5.5, "ocp_max_iter": 7, "ocp_starts": 0, "ocp_gap_tol": 0.0}, Scenario(),
-     "compare --horizon 60 --runs 10 --ocp-time-limit 5.5 --ocp-max-iter 7 --ocp-starts 0 --ocp-gap-tol 0.0"),
-    ({"quiet": True}, Scenario(), "compare --horizon 60 --runs 10 --quiet"),
-    ({"replicas": 1}, Scenario(), "compare --horizon 60 --runs 10 --replicas 1"),
+@pytest.mark.parametrize("changes, sc", [
+    ({}, Scenario()),
+    ({}, Scenario().replace(horizon=2, runs=1)),
+    ({}, Scenario().replace(tau=2.0)),
+    ({"seed": 3, "methods": ("rhao", "b1-static")}, Scenario()),
+    ({"bound": False}, Scenario()),
+    ({"ocp": "none", "information": "nominal"}, Scenario()),
+    ({"ocp_time_limit": 5.5, "ocp_max_iter": 7, "ocp_starts": 0, "ocp_gap_tol": 0.0}, Scenario()),
+    ({"replicas": 1, "method_time_limit": 0.0}, Scenario()),
 ])
-def test_the_command_line_that_reproduces_the_settings(changes, sc, command):
-    assert api._command(SETTINGS | changes, sc) == command
-
-
-def test_the_command_follows_the_settings_order():
-    settings = {"jobs": 2, "seed": 5, "methods": ("rhao",)}
-    assert api._command(settings, Scenario()) == "compare --horizon 60 --runs 10 --jobs 2 --seed 5 --methods rhao"
+def test_the_command_line_reproduces_the_settings(changes, sc):
+    """The recorded command, parsed as `compare` parses it, gives back the same settings, horizon and runs (and
+    names the output's scenario.toml for a scenario other than the defaults)."""
+    settings = Settings(**changes)
+    line = api.command_line(settings, sc)
+    parsed = parse(line.split()[1:])
+    assert Settings(**parsed.of(Settings)) == settings
+    assert (parsed.given["horizon"], parsed.given["runs"]) == (sc.horizon, sc.runs)
+    assert ("config" in parsed.given) == (sc != Scenario().replace(horizon=sc.horizon, runs=sc.runs))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,6 +56,8 @@ def test_the_command_follows_the_settings_order():
     ({"seed": 1, "help": True}, "help"),
 ])
 def test_an_unknown_or_command_line_only_keyword_is_a_type_error(options, name):
+    """The keywords are the fields of `Settings` and the scenario's horizon and runs; the command line's own
+    (its scenario file, its executor, its prompts) are not."""
     with pytest.raises(TypeError) as info:
         run_comparison(**options)
     assert str(info.value) == f"run_comparison() got an unexpected keyword '{name}'; allowed: {ALLOWED}"
@@ -146,10 +122,18 @@ def test_a_missing_config_file_is_a_scenario_error(tmp_path):
 TINY = {"methods": "b1-static", "ocp": "none", "bound": False}
 
 
+def test_every_column_says_its_unit():
+    units = Comparison.units("summary")
+    assert units["gap"] == units["gap_to_bound"] == "1" and units["method"] == ""     # a fraction; a name
+    assert units["mean_rho"] == schema.RHO_UNIT
+    c = run_comparison(horizon=1, runs=1, **TINY)
+    assert set(c.units("runs")) == set(c.runs().columns) and set(c.units("summary")) == set(c.summary().columns)
+
+
 def test_a_one_slot_comparison_records_its_scenario_settings_and_command():
     c = run_comparison(horizon=1, runs=1, **TINY)
     assert c.scenario == Scenario().replace(horizon=1, runs=1)
-    assert c.settings == SETTINGS | {"methods": ("b1-static",), "ocp": "none", "bound": False}
+    assert c.settings == Settings(methods=("b1-static",), ocp="none", bound=False)
     assert c.command == "compare --horizon 1 --runs 1 --methods b1-static --ocp none --no-bound"
     assert c.methods == ["b1-static"] and c.executor is None and c.wall_time > 0
     assert list(c.runs()["run"]) == [0] * 4 and list(c.runs()["replica"]) == [0, 1, 2, 3]
@@ -168,7 +152,7 @@ def test_the_scenario_may_be_an_object_or_a_file_and_horizon_and_runs_override_i
     for given in (path, str(path)):
         c = run_comparison(given, **TINY)
         assert c.scenario == Scenario().replace(horizon=1, runs=1, **{"fleet.n_muav": 2})
-        assert c.settings["seed"] == 0 and c.command.startswith("compare --config scenario.toml --horizon 1 --runs 1")
+        assert c.settings.seed == 0 and c.command.startswith("compare --config scenario.toml --horizon 1 --runs 1")
     c = run_comparison(None, horizon=1, runs=2, **TINY)
     assert c.scenario == Scenario().replace(horizon=1, runs=2)
 
@@ -186,7 +170,7 @@ OCP = {"ocp-rounded": (0.95, True), "ocp-relaxed": (0.8, False), "ocp-fixed": (0
 def _results() -> list[RunResult]:
     out = []
     for run in (1, 0):
-        res = run_task(Task(SC, 0, run, ("b1-static", "rhao"), "none", bound=False, replicas=1))
+        res = run_task(Task(SC, run, Settings(methods=("b1-static", "rhao"), ocp="none", bound=False, replicas=1)))
         frames = {}
         for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
             df = getattr(res, name)
@@ -208,13 +192,12 @@ def _results() -> list[RunResult]:
 
 def test_from_results_orders_gaps_and_summarises_by_hand():
     results = _results()
-    settings = dict(SETTINGS, methods=("rhao", "b1-static"))
+    settings = Settings(methods=("rhao", "b1-static"))
     c = Comparison.from_results(SC, settings, results, "compare x", 1.5, {"executor": "test"})
     order = ["rhao", "b1-static", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
     assert c.methods == order
     assert (c.scenario, c.command, c.wall_time, c.executor) == (SC, "compare x", 1.5, {"executor": "test"})
-    settings["seed"] = 9
-    assert c.settings["seed"] == 0                    # a copy
+    assert c.settings is settings                     # frozen: nothing can change it afterwards
     for name in schema.FILES:
         assert list(c.tables[name].columns) == [f.name for f in schema.TABLES[name][1]], name
     runs = c.runs()
@@ -252,13 +235,13 @@ def test_methods_not_run_are_left_out_of_the_order():
         for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
             df = getattr(r, name)
             setattr(r, name, df[~df["method"].isin(["ocp-relaxed", "ocp-rounded"])].reset_index(drop=True))
-    c = Comparison.from_results(SC, dict(SETTINGS, methods=("b1-static", "rhao", "b3-greedy")), results, "c", 0.0)
+    c = Comparison.from_results(SC, Settings(methods=("b1-static", "rhao", "b3-greedy")), results, "c", 0.0)
     assert c.methods == ["b1-static", "rhao", "ocp-fixed"] and c.executor is None
     assert list(c.runs()["method"]) == ["b1-static"] * 2 + ["rhao"] * 2 + ["ocp-fixed"] * 2
 
 
 def test_the_tables_are_copies():
-    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static")), _results(), "c", 0.0)
+    c = Comparison.from_results(SC, Settings(methods=("rhao", "b1-static")), _results(), "c", 0.0)
     for get, name in ((c.summary, "summary"), (c.runs, "runs"), (c.per_slot, "per_slot"),
                       (lambda: c.table("timing"), "timing")):
         t = get()
@@ -304,7 +287,7 @@ def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
     for r in results:                       # b1-static's rows stand for an mpc-2's: the window figure is drawn
         for name in ("trajectories", "per_slot", "runs", "timing", "constraints"):
             getattr(r, name)["method"] = getattr(r, name)["method"].replace("b1-static", "mpc-2")
-    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "mpc-2"), seed=4), results,
+    c = Comparison.from_results(SC, Settings(methods=("rhao", "mpc-2"), seed=4), results,
                                 "compare --seed 4", 2.0, {"executor": "local", "executor_workers": 1})
     c.write_files(tmp_path)
     names = sorted(p.name for p in tmp_path.iterdir())
@@ -324,7 +307,7 @@ def test_write_files_writes_every_table_the_scenario_and_the_report(tmp_path):
     exp = doc["experiment"]
     assert (exp["seed"], exp["runs"], exp["horizon"]) == (4, 2, 2)
     assert exp["methods"] == ["rhao", "mpc-2"] and exp["executor"] == "local" and exp["executor_workers"] == 1
-    assert exp["code_version"] == engine.code_version()
+    assert exp["code_version"] == provenance.code_version()
     assert doc["horizon"] == 2 and doc["fleet"]["n_muav"] == SC.n
     for name in schema.FILES:
         back = pd.read_csv(tmp_path / f"{name}.csv")
@@ -340,7 +323,7 @@ def test_write_replaces_only_its_own_folder_and_cleans_up_a_failure(tmp_path, mo
     c = run_comparison(horizon=1, runs=1, **TINY)
     out = tmp_path / "deep" / "out"
     assert c.write(out) == out.resolve()
-    assert (out / engine.MARKER).is_file() and (out / "runs.csv").is_file()
+    assert (out / outputs.MARKER).is_file() and (out / "runs.csv").is_file()
     assert sorted(p.name for p in out.parent.iterdir()) == ["out"]
     (out / "runs.csv").write_text("old")
     with pytest.raises(UsageError, match=r"runs.csv \(changed since rhao-bench wrote it\)"):
@@ -377,15 +360,16 @@ def test_run_comparison_runs_every_task_in_run_order(monkeypatch):
     monkeypatch.setattr(experiment, "run_tasks", fake)
     c = run_comparison(Scenario().replace(horizon=1, runs=3), seed=2, **TINY)
     assert [t.run for t in seen["tasks"]] == [0, 1, 2] and seen["jobs"] == 1
-    assert all(t == Task(c.scenario, 2, t.run, ("b1-static",), "none", bound=False) for t in seen["tasks"])
+    assert all(t == Task(c.scenario, t.run, Settings(seed=2, methods=("b1-static",), ocp="none", bound=False))
+               for t in seen["tasks"])
     assert list(c.runs()["run"]) == [0] * 4 + [1] * 4 + [2] * 4 and isinstance(c.tables["summary"], pd.DataFrame)
     assert tables.summary(c.runs(), ["b1-static"])["mean_rho"].iloc[0] == pytest.approx(c.runs()["mean_rho"].mean())
     c = run_comparison(Scenario().replace(horizon=1, runs=1), jobs=2, **TINY)
-    assert seen["jobs"] == 2 and c.settings["jobs"] == 2 and c.command.endswith(" --jobs 2")
+    assert seen["jobs"] == 2 and c.settings == Settings(**TINY)        # the processes change no result
 
 
 def test_the_figures_follow_the_methods_order():
-    c = Comparison.from_results(SC, dict(SETTINGS, methods=("rhao", "b1-static")), _results(), "c", 0.0)
+    c = Comparison.from_results(SC, Settings(methods=("rhao", "b1-static")), _results(), "c", 0.0)
     c.tables["summary"] = c.tables["summary"].iloc[::-1].reset_index(drop=True)
     order = ["ocp-rounded", "ocp-fixed", "ocp-relaxed", "b1-static", "rhao"]
     assert c.methods == order

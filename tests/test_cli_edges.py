@@ -7,7 +7,7 @@ import pytest
 
 from compare import validate
 from compare.cli import main
-from compare.experiment import BASELINES
+from compare.settings import BASELINES
 
 SMALL = ["--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static", "--quiet"]
 
@@ -137,9 +137,10 @@ def test_a_sweep_value_written_as_a_float_for_an_integer_field(tmp_path, capsys)
 
 
 def test_the_work_line_is_printed_before_a_large_run_starts(tmp_path, capsys, monkeypatch):
-    import compare.cli as cli
     started = []
-    monkeypatch.setattr(cli, "_run", lambda args, sc, *rest: started.append(sc.horizon) or 0)
+    from compare import runner
+    monkeypatch.setattr(runner, "run_job", lambda job, store, handlers: started.append(job.tasks[0].scenario.horizon)
+                        or (0, None))
     assert main(["--horizon", "3000", "--runs", "10", "--out", str(tmp_path / "r"), "--quiet"]) == 0
     assert started == [3000]                                          # 150,000 agent-slots: no --yes needed
     assert capsys.readouterr().err == (f"compare: work: 10 tasks x {len(BASELINES)} methods, 30,000 slots, "
@@ -149,7 +150,7 @@ def test_the_work_line_is_printed_before_a_large_run_starts(tmp_path, capsys, mo
 
 
 def test_compare_checks_its_scheduler_address_and_refuses_a_file_as_output(tmp_path, capsys):
-    # the address check is the shared parser's (compare.options.check): compare has --scheduler too
+    # the address check is the settings' (compare.settings.Execution): compare has --scheduler too
     assert main([*SMALL, "--out", str(tmp_path / "r"), "--scheduler", "bogus://x"]) == 2
     assert "unknown protocol 'bogus'" in _one_line_error(capsys)
     (tmp_path / "plain").write_text("x")              # an existing file: one check (compare.engine), one message

@@ -1,7 +1,7 @@
-"""`compare.cli` piece by piece: the parser, the options given explicitly, the output-folder checks, the recorded
-settings, ``--resume``'s checks on hand-made partial folders, the refusal of a fresh run over a partial one, and
-`main`'s exit status 2 (one line on stderr, nothing written) for bad input; the only comparisons run are
-one-slot ones without the OCP and the bound."""
+"""`compare.cli` piece by piece: the parser (only the options given; they round-trip through the settings
+objects), the output-folder checks, ``--resume``'s checks on hand-made partial folders, the refusal of a fresh
+run over a partial one, and `main`'s exit status 2 (one line on stderr, nothing written) for bad input; the only
+comparisons run are one-slot ones without the OCP and the bound."""
 
 import os
 import shutil
@@ -10,13 +10,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from compare import checkpoint, cli, cluster, engine
-from compare.engine import UsageError
+from compare import checkpoint, cli, cluster, locks, outputs, provenance, runner, signals, validate
+from compare.errors import UsageError
+from compare.parser import parse
+from compare.settings import Execution, OCPChoice, Selection, Settings
 from ocp import Scenario
 
 SC = Scenario().replace(horizon=1, runs=2)
-STORED = {"seed": 0, "methods": ("b1-static",), "ocp": "none", "information": "clairvoyant", "ocp_time_limit": 60.0,
-          "ocp_max_iter": 300, "bound": False, "ocp_starts": 4, "ocp_gap_tol": 0.02, "replicas": 4}
+STORED = Settings(methods=("b1-static",), ocp="none", ocp_max_iter=300, bound=False)
 COMMAND = "compare --horizon 1 --runs 2 --methods b1-static --ocp none --no-bound"
 
 
@@ -29,62 +30,65 @@ def _usage(fn, *args) -> str:
 def _partial(out: Path, sc=SC, settings=STORED, code=None) -> Path:
     """The partial folder of an interrupted comparison into `out`, with no finished run."""
     partial = checkpoint.partial_folder(out)
-    task = checkpoint.task_toml(sc, settings, COMMAND, engine.git_commit(), code or engine.code_version())
-    checkpoint.Store.create(partial, "compare", "task.toml", task).close()
+    task = checkpoint.Stored(sc, settings, COMMAND, provenance.git_commit(), code or provenance.code_version())
+    checkpoint.Store.create(partial, "compare", checkpoint.task_toml(task)).close()
     return partial
+
+
+def _prepare(argv):
+    """`compare`'s command prepared from `argv`: checked, nothing run or written."""
+    return cli.prepare(parse(argv))
+
+
+def _check_out(argv):
+    prepared = _prepare(argv)
+    assert prepared.store is None
 
 
 # ---------------------------------------------------------------------------------------------
 # Parsing
 # ---------------------------------------------------------------------------------------------
 
-def test_the_parser_defaults_and_the_sweep_command():
-    p = cli.build_parser()
-    assert p.prog == "compare"
-    args = p.parse_args([])
-    assert args.out == Path("results/compare") and args.resume is None and args.command is None
-    args = p.parse_args(["sweep", "N=2,3", "--out", "x"])
-    assert args.command == "sweep" and args.grid == ["N=2,3"] and args.out == Path("x")
-    text = p.format_help()
-    assert "compare sweep FIELD=V1,V2,..." in text
-    assert "\ncommands:\n  COMMAND\n    sweep " in text                 # its own section, as docs/faults.md says
+def test_the_sweep_is_a_subcommand_with_its_grid():
+    parsed = parse(["sweep", "N=2,3", "--out", "x"])
+    assert parsed.command == "sweep" and parsed.given == {"grid": ["N=2,3"], "out": Path("x")}
+    assert parse([]).command == "compare" and parse([]).given == {}
 
 
 def test_version_prints_the_package_version(capsys):
     with pytest.raises(SystemExit) as info:
-        cli.build_parser().parse_args(["--version"])
+        parse(["--version"])
     assert info.value.code == 0
-    assert capsys.readouterr().out == f"compare (rhao-bench) {engine.package_versions()['rhao-bench']}\n"
+    assert capsys.readouterr().out == f"compare (rhao-bench) {provenance.package_versions()['rhao-bench']}\n"
 
 
 @pytest.mark.parametrize("argv, given", [
-    ([], set()),
-    (["--seed", "0"], {"seed"}),                                   # given, although equal to the default
-    (["--horizon", "3", "--no-bound", "--quiet"], {"horizon", "bound", "quiet"}),
-    (["--out", "o", "--resume", "o", "--jobs", "2", "--methods", "rhao"], {"out", "resume", "jobs", "methods"}),
-    (["--bound"], {"bound"}),
+    ([], {}),
+    (["--seed", "0"], {"seed": 0}),                                # given, although equal to the default
+    (["--horizon", "3", "--no-bound", "--quiet"], {"horizon": 3, "bound": False, "quiet": True}),
+    (["--out", "o", "--resume", "o", "--jobs", "2", "--methods", "rhao"],
+     {"out": Path("o"), "resume": Path("o"), "jobs": 2, "methods": "rhao"}),
+    (["--bound"], {"bound": True}),
 ])
-def test_parse_reports_the_options_given(argv, given):
-    ns, found = cli._parse(argv)
-    assert found == given
-    assert ns.command is None and ns.out == (Path("o") if "out" in given else Path("results/compare"))
-    assert ns.horizon == (3 if "horizon" in given else None) and ns.runs is None
-    assert ns.seed == 0 and ns.ocp == "both" and ns.config is None
-    assert ns.bound is ("--no-bound" not in argv)
-    assert ns.jobs == (2 if "jobs" in given else 1) and ns.worker_timeout == 120.0
-    assert ns.quiet is ("--quiet" in argv) and ns.yes is False
+def test_parse_reports_only_the_options_given(argv, given):
+    assert parse(argv).given == given
+
+
+def test_the_options_round_trip_through_the_settings_objects():
+    argv = ["--seed", "3", "--ocp", "fixed", "--no-bound", "--jobs", "2", "--methods", "rhao, b1-static",
+            "--information", "nominal", "--replicas", "2", "--horizon", "4", "--scheduler", "tcp://h:1",
+            "--jobs", "1"]
+    parsed = parse(argv)
+    settings, execution = Settings(**parsed.of(Settings)), Execution(**parsed.of(Execution))
+    assert settings == Settings(seed=3, ocp=OCPChoice.FIXED, bound=False, methods=("rhao", "b1-static"),
+                                information="nominal", replicas=2)
+    assert execution == Execution(jobs=1, scheduler="tcp://h:1")
+    assert Selection(**parsed.of(Selection)) == Selection(horizon=4)
+    assert Settings.from_record(settings.record()) == settings                 # as scenario.toml records it
 
 
 def test_sweep_after_an_option_is_refused():
-    assert _usage(cli._parse, ["--seed", "1", "sweep", "N=2"]) == "'sweep' must come first: compare sweep [options]"
-
-
-def test_settings_are_the_checkpointed_ones():
-    ns, _ = cli._parse(["--seed", "3", "--ocp", "fixed", "--no-bound", "--jobs", "2"])
-    assert cli._settings(ns) == {"seed": 3, "methods": ns.methods, "ocp": "fixed", "information": "clairvoyant",
-                                 "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "bound": False, "ocp_starts": 4,
-                                 "ocp_gap_tol": 0.02, "replicas": 4}
-    assert list(cli._settings(ns)) == list(checkpoint.SETTINGS)
+    assert _usage(parse, ["--seed", "1", "sweep", "N=2"]) == "'sweep' must come first: compare sweep [options]"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -93,54 +97,52 @@ def test_settings_are_the_checkpointed_ones():
 
 def test_check_out_refuses_a_config_inside_the_folder_it_replaces(tmp_path):
     ours = tmp_path / "x"
-    written = engine.new_output_folder(ours)               # an output folder of ours: its marker inside
+    written = outputs.new_output_folder(ours)               # an output folder of ours: its marker inside
     cfg = ours / "scenario.toml"
     (written / "scenario.toml").write_text("horizon = 2\n")
-    engine.seal_output_folder(written)
+    outputs.seal_output_folder(written)
     written.rename(ours)
-    ns, _ = cli._parse(["--out", str(ours), "--config", str(cfg)])
-    assert _usage(cli._check_out, ns) == (f"--config {cfg} is inside --out {ours}, which is replaced when complete; "
-                                          "move the config or choose another --out")
+    assert _usage(_check_out, ["--out", str(ours), "--config", str(cfg)]) == (
+        f"--config {cfg} is inside --out {ours}, which is replaced when complete; move the config or choose another "
+        "--out")
     deeper = ours / "a" / "b.toml"
     deeper.parent.mkdir()
     deeper.write_text("")
-    ns, _ = cli._parse(["--out", str(ours), "--config", str(deeper)])
-    assert "did not write (a/)" in _usage(cli._check_out, ns)             # not ours: refused whatever it holds
+    assert "did not write (a/)" in _usage(_check_out, ["--out", str(ours), "--config", str(deeper)])  # not ours
     shutil.rmtree(ours / "a")
-    for argv in (["--out", str(ours)], ["--out", str(tmp_path / "new"), "--config", str(cfg)],
-                 ["--out", str(ours), "--config", str(tmp_path / "c.toml")]):
-        ns, _ = cli._parse(argv)
-        cli._check_out(ns)                                   # no error
-    ns, _ = cli._parse(["--out", str(tmp_path / "new" / "sub"), "--config", str(tmp_path / "new" / "c.toml")])
-    cli._check_out(ns)
-    ns, _ = cli._parse(["--out", str(tmp_path / "new"), "--config", str(tmp_path / "new" / "c.toml")])
-    cli._check_out(ns)                                       # not a folder yet: nothing is replaced
+    (tmp_path / "c.toml").write_text("")
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "c.toml").write_text("")
+    shutil.copy(cfg, tmp_path / "cfg.toml")
+    for argv in (["--out", str(ours)], ["--out", str(tmp_path / "elsewhere"), "--config", str(cfg)],
+                 ["--out", str(ours), "--config", str(tmp_path / "c.toml")],
+                 ["--out", str(tmp_path / "new" / "sub"), "--config", str(tmp_path / "new" / "c.toml")]):
+        _check_out(argv)                                     # no error
 
 
 def test_check_out_refuses_a_folder_that_is_not_ours(tmp_path):
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep")
-    ns, _ = cli._parse(["--out", str(mine)])
-    text = _usage(cli._check_out, ns)
+    text = _usage(_check_out, ["--out", str(mine)])
     assert text.startswith(f"--out {mine}: ") and "not an output folder of this version of rhao-bench" in text
 
 
-def test_refuse_partial(tmp_path):
+def test_a_fresh_run_over_a_partial_folder_is_refused(tmp_path):
     out = tmp_path / "out"
     partial = checkpoint.partial_folder(out)
-    cli._refuse_partial(partial, out)                        # none: fine
+    _check_out(["--out", str(out)])                          # none: fine
     partial.write_text("a file")
-    assert _usage(cli._refuse_partial, partial, out) == (
+    assert _usage(_check_out, ["--out", str(out)]) == (
         f"--out {out}: {partial} holds an interrupted comparison; complete it with 'compare --resume {out}', or "
         "delete it to start afresh")
     partial.unlink()
     _partial(out)
-    assert _usage(cli._refuse_partial, partial, out) == (
+    assert _usage(_check_out, ["--out", str(out)]) == (
         f"--out {out}: {partial} holds an interrupted comparison; complete it with 'compare --resume {out}', or "
         "delete it to start afresh")
     with checkpoint.Store.open(partial, "compare"):
-        assert _usage(cli._refuse_partial, partial, out) == (
+        assert _usage(_check_out, ["--out", str(out)]) == (
             f"--out {out}: another compare process (PID {os.getpid()}) is writing to it; wait for it to finish, "
             "or stop it first")
 
@@ -150,8 +152,9 @@ def test_refuse_partial(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 def _resume(argv):
-    args, given = cli._parse(argv)
-    return args, cli._resume_args(args, given)
+    """The prepared resumption and its scenario, command line and (locked) store."""
+    prepared = _prepare(argv)
+    return prepared, (prepared.job.tasks[0].scenario, prepared.command, prepared.store)
 
 
 def test_resume_restores_the_stored_settings(tmp_path):
@@ -162,11 +165,11 @@ def test_resume_restores_the_stored_settings(tmp_path):
                                               "--worker-timeout", "5"])
         try:
             assert sc == SC and command == COMMAND and store.folder == checkpoint.partial_folder(out)
-            assert engine.is_locked(store.folder) == str(os.getpid())
+            assert locks.is_locked(store.folder) == str(os.getpid())
         finally:
             store.close()
-        assert {k: getattr(args, k) for k in STORED} == STORED
-        assert args.out == out and args.jobs == 2 and args.quiet and args.yes and args.worker_timeout == 5.0
+        assert args.settings == STORED
+        assert args.job.out == out and args.execution == Execution(jobs=2, quiet=True, yes=True, worker_timeout=5.0)
 
 
 @pytest.mark.parametrize("argv", [
@@ -178,7 +181,7 @@ def test_resume_accepts_the_stored_values_given_again(argv, tmp_path):
     _partial(out)
     args, (sc, _, store) = _resume(["--resume", str(out), *argv])
     store.close()
-    assert sc == SC and args.methods == ("b1-static",)
+    assert sc == SC and args.settings.methods == ("b1-static",)
 
 
 def test_resume_with_only_the_horizon_compares_it_with_the_stored_scenario(tmp_path):
@@ -209,12 +212,12 @@ def test_resume_accepts_the_same_scenario_from_a_config_file(tmp_path):
     partial = checkpoint.partial_folder(out)
     assert text == (f"fleet.n_muav = 3, the interrupted run's 2 ({partial / 'task.toml'}): conflicting settings; "
                     "drop them to resume, or start afresh")
-    assert engine.is_locked(partial) is None
+    assert locks.is_locked(partial) is None
 
 
 @pytest.mark.parametrize("argv, key, mine, theirs", [
     (["--seed", "5"], "seed", "5", "0"),
-    (["--methods", "rhao"], "methods", "('rhao',)", "('b1-static',)"),
+    (["--methods", "rhao"], "methods", "['rhao']", "['b1-static']"),
     (["--ocp", "fixed"], "ocp", "'fixed'", "'none'"),
     (["--bound"], "bound", "True", "False"),
     (["--ocp-gap-tol", "0.5"], "ocp-gap-tol", "0.5", "0.02"),
@@ -226,7 +229,7 @@ def test_resume_refuses_another_setting(argv, key, mine, theirs, tmp_path):
     assert _usage(_resume, ["--resume", str(out), *argv]) == (
         f"--{key} = {mine} conflicts with the interrupted run's {theirs} ({partial / 'task.toml'}); drop it to "
         "resume, or start afresh")
-    assert engine.is_locked(partial) is None                         # the refusal released the lock
+    assert locks.is_locked(partial) is None                         # the refusal released the lock
 
 
 @pytest.mark.parametrize("argv, diff", [
@@ -252,14 +255,15 @@ def test_resume_refuses_another_out_another_code_and_nothing_to_resume(tmp_path)
         f"--out {tmp_path / 'else'} conflicts with --resume {out}: the results go to {out}")
     args, (_, _, store) = _resume(["--resume", str(out), "--out", str(out)])
     store.close()
-    assert args.out == out
+    assert args.job.out == out
     assert _usage(_resume, ["--resume", str(out), "--jobs", "0"]).startswith("--jobs = 0: ")
     old = tmp_path / "old"
     old_partial = _partial(old, code="0.0.1 sha256:0123456789abcdef")
     assert _usage(_resume, ["--resume", str(old)]) == (
         f"--resume {old}: the code changed since the interrupted run (code 0.0.1 sha256:0123456789abcdef, now "
-        f"{engine.code_version()}); its finished runs would mix two versions: delete {old_partial} and start afresh")
-    assert engine.is_locked(old_partial) is None
+        f"{provenance.code_version()}); its finished runs would mix two versions: delete {old_partial} and start "
+        "afresh")
+    assert locks.is_locked(old_partial) is None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +304,7 @@ def test_main_refuses_a_missing_config_and_a_partial_folder(tmp_path, capsys):
         f"{out}', or delete it to start afresh\n")
     assert cli.main(["--resume", str(out), "--seed", "4"]) == 2
     assert capsys.readouterr().err.startswith("compare: error: --seed = 4 conflicts with the interrupted run's 0 ")
-    assert engine.is_locked(partial) is None                         # closed on the way out
+    assert locks.is_locked(partial) is None                         # closed on the way out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
 
 
@@ -321,7 +325,9 @@ def test_main_runs_a_one_slot_comparison_and_records_its_command(tmp_path, capsy
     lines = captured.out.splitlines()
     assert lines[-1].startswith("2 runs in ") and lines[-1].endswith(f" s; results in {out.resolve()}")
     assert "b1-static" in captured.out and "warning" not in captured.err
-    assert "| run 0" in captured.err and "| run 1" in captured.err       # the progress line names each run
+    # piped (not a terminal), the progress is a line as the work starts and one per finished run
+    progress = [line for line in captured.err.splitlines() if line.startswith("compare: ")]
+    assert len(progress) == 3 and "run 0" in progress[1] and "run 1" in progress[2] and "2/2" in progress[2]
     runs = pd.read_csv(out / "runs.csv")
     assert list(runs["method"]) == ["b1-static"] * 8 and list(runs["run"]) == [0] * 4 + [1] * 4
     assert cli.main([*argv, "--quiet"]) == 0
@@ -370,25 +376,28 @@ class _Signals:
 def test_main_records_the_command_runs_in_process_or_not_and_prints_the_work(tmp_path, monkeypatch, capsys):
     calls = []
     monkeypatch.setattr(_Signals, "seen", [])
-    monkeypatch.setattr(engine, "Signals", _Signals)
-    monkeypatch.setattr(cli, "_run", lambda args, sc, command, store, start, signals: calls.append(
-        (command, sc, store)) or 5)
+    monkeypatch.setattr(signals, "Signals", _Signals)
+    monkeypatch.setattr(runner, "run_job", lambda job, store, handlers: (5, None))
+    real_run = cli.run
+    monkeypatch.setattr(cli, "run", lambda prepared, start: calls.append(prepared) or real_run(prepared, start))
     monkeypatch.chdir(tmp_path)
     assert cli.main([]) == 5
-    assert calls[-1] == ("compare", Scenario(), None) and capsys.readouterr().err == ""
-    assert cli.main(["--seed", "1", "--jobs", "2"]) == 5 and calls[-1][0] == "compare --seed 1 --jobs 2"
+    assert (calls[-1].command, calls[-1].job.tasks[0].scenario, calls[-1].store) == ("compare", Scenario(), None)
+    assert capsys.readouterr().err == ""
+    assert cli.main(["--seed", "1", "--jobs", "2"]) == 5 and calls[-1].command == "compare --seed 1 --jobs 2"
     # (3 + 2) * 1000 * 10 agent-slots, above the 20,000 that are announced; 1000 (4 N + 3 M + 2 N M + 21) variables
     assert cli.main(["--horizon", "1000"]) == 5
     assert capsys.readouterr().err == ("compare: work: 10 tasks x 8 methods, 10,000 slots, 50,000 agent-slots "
                                        "(N + M) T; about 51,000 variables per OCP solve\n")
-    assert calls[-1][1] == Scenario().replace(horizon=1000)
+    assert calls[-1].job.tasks[0].scenario == Scenario().replace(horizon=1000)
     assert _Signals.seen == [True, False, True]
     out = tmp_path / "o"
     _partial(out)
     assert cli.main(["--resume", str(out), "--jobs", "2"]) == 5
-    command, sc, store = calls[-1]
-    assert command == COMMAND and sc == SC and store.folder == checkpoint.partial_folder(out)
-    store.close()
+    prepared = calls[-1]
+    assert prepared.command == COMMAND and prepared.job.tasks[0].scenario == SC
+    assert prepared.store.folder == checkpoint.partial_folder(out)
+    prepared.store.close()
     assert _Signals.seen[-1] is False
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
 
@@ -397,14 +406,14 @@ def test_a_comparison_started_in_between_is_refused(tmp_path, monkeypatch, capsy
     """Another compare creates the partial folder after this one checked for it: `create` refuses, exit 2."""
     out = tmp_path / "o"
     partial = checkpoint.partial_folder(out.resolve())
-    real = cli.validate.confirm_work
+    real = validate.confirm_work
     stores = []
 
     def and_another_starts(*args):
         _partial(out.resolve())
         stores.append(checkpoint.Store.open(partial, "compare"))
         return real(*args)
-    monkeypatch.setattr(cli.validate, "confirm_work", and_another_starts)
+    monkeypatch.setattr(validate, "confirm_work", and_another_starts)
     argv = ["--horizon", "1", "--runs", "1", "--methods", "b1-static", "--ocp", "none", "--no-bound", "--quiet"]
     assert cli.main([*argv, "--out", str(out)]) == 2
     assert capsys.readouterr().err == (f"compare: error: --out {out}: another compare process (PID {os.getpid()}) is "
@@ -415,7 +424,7 @@ def test_a_comparison_started_in_between_is_refused(tmp_path, monkeypatch, capsy
     def and_another_stopped(*args):
         _partial(out.resolve())
         return real(*args)
-    monkeypatch.setattr(cli.validate, "confirm_work", and_another_stopped)
+    monkeypatch.setattr(validate, "confirm_work", and_another_stopped)
     assert cli.main([*argv, "--out", str(out)]) == 2
     assert capsys.readouterr().err == (f"compare: error: --out {out}: {partial} holds an interrupted comparison; "
                                        f"complete it with 'compare --resume {out}', or delete it to start afresh\n")

@@ -17,7 +17,7 @@ import distributed
 import pytest
 
 import compare.experiment as experiment
-from compare import checkpoint, cluster, engine, sweep
+from compare import checkpoint, cluster, executors, progress, provenance, sweep
 from compare.cli import main
 from compare.schema import FILES
 
@@ -81,7 +81,7 @@ def _same_bytes_on(address, tmp_path):
     assert local["executor"] == "local" and local["executor_workers"] == 1
     assert dask["executor"] == "dask" and dask["executor_address"] == address
     assert dask["executor_workers"] == 1 and dask["executor_threads"] == 2
-    assert dask["executor_code_version"] == engine.code_version() == local["code_version"]
+    assert dask["executor_code_version"] == provenance.code_version() == local["code_version"]
     for name in cluster.CHECKED:
         assert dask[f"executor_version_{name.replace('-', '_')}"] == local[f"version_{name.replace('-', '_')}"]
     # a single comparison on the cluster, too
@@ -261,8 +261,8 @@ def test_the_code_hash_names_the_source_and_nothing_else(tmp_path, monkeypatch):
     (pkg / "__init__.py").write_text("x = 1\n")
     (pkg / "sub" / "mod.py").write_text("y = 2\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(engine, "CODE_PACKAGES", ("fake_rhao_pkg",))
-    fresh = engine.code_hash.__wrapped__
+    monkeypatch.setattr(provenance, "CODE_PACKAGES", ("fake_rhao_pkg",))
+    fresh = provenance.code_hash.__wrapped__
     first = fresh()
     assert fresh() == first and len(first) == 64
     (pkg / "__pycache__").mkdir()
@@ -294,7 +294,7 @@ def test_resume_refuses_a_checkpoint_of_other_code(command, module, name, tmp_pa
     monkeypatch.undo()
     capsys.readouterr()
     resume = [*command[:1]] if command[0] == "sweep" else []
-    monkeypatch.setattr(engine, "code_hash", lambda: "f" * 64)   # an edited install, git or no git
+    monkeypatch.setattr(provenance, "code_hash", lambda: "f" * 64)   # an edited install, git or no git
     assert main([*resume, "--resume", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "the code changed", "sha256:ffffffffffffffff", str(checkpoint.partial_folder(out)))
     assert checkpoint.partial_folder(out).is_dir()
@@ -306,7 +306,7 @@ def test_resume_refuses_a_checkpoint_of_other_code(command, module, name, tmp_pa
 # Progress: submitted, running, done, ETA
 # ---------------------------------------------------------------------------------------------
 
-class _Backend(engine.Backend):
+class _Backend(executors.Backend):
     workers = 2
 
     def __init__(self, submitted, running, done):
@@ -318,15 +318,15 @@ class _Backend(engine.Backend):
 
 
 def test_the_progress_line_counts_and_estimates():
-    p = engine.Progress(10, 2, "task", lambda r: f"point {r}", stream=io.StringIO())
+    p = progress.Progress(10, 2, "task", lambda r: f"point {r}", stream=io.StringIO())
     p.begin(_Backend(submitted=8, running=2, done=0))
-    assert "tasks 2/10" in p.line() and "submitted 8, running 2" in p.line() and "ETA ?" in p.line()
+    assert "2/10 tasks" in p.line() and "2 running" in p.line() and "ETA ?" in p.line()
     p.backend.done = 3
     p.start = time.perf_counter() - 30.0                  # 30 s for 3 tasks: 10 s each, 5 to go
     p.finished(7)
     line = p.line()
-    assert "tasks 5/10" in line and "ETA 50 s" in line and "30 s" in line and "point 7" in line
-    assert line.startswith("[" + "#" * 15 + "." * 15 + "]")
+    assert "5/10 tasks" in line and "ETA 50 s" in line and "30 s" in line and "point 7" in line
+    assert line.startswith("[" + "#" * 10 + "." * 10 + "]")
 
 
 class _Terminal(io.StringIO):
@@ -336,17 +336,17 @@ class _Terminal(io.StringIO):
 
 def test_on_a_terminal_the_line_moves_before_the_first_task_ends():
     stream = _Terminal()
-    p = engine.Progress(4, 0, "run", str, stream=stream, interval=0.01)
+    p = progress.Progress(4, 0, "run", str, stream=stream, interval=0.01)
     p.begin(_Backend(submitted=4, running=2, done=0))
     time.sleep(0.2)
     p.stop()
     text = stream.getvalue()
-    assert text.count("\r") >= 5 and "submitted 4, running 2" in text and text.endswith("\n")
+    assert text.count("\r") >= 5 and "2 running" in text and text.endswith("\n")
 
 
 def test_quiet_prints_nothing():
     stream = _Terminal()
-    p = engine.Progress(4, 0, "run", str, quiet=True, stream=stream, interval=0.01)
+    p = progress.Progress(4, 0, "run", str, quiet=True, stream=stream, interval=0.01)
     p.begin(_Backend(4, 1, 0))
     p.finished(1)
     p.stop()

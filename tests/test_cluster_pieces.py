@@ -12,8 +12,9 @@ from concurrent.futures import CancelledError
 import distributed
 import pytest
 
-from compare import cluster, engine
-from compare.engine import UsageError, code_version, package_versions
+from compare import cluster, executors
+from compare.errors import UsageError
+from compare.provenance import code_version, package_versions
 
 CHECKED = ("rhao-bench", "casadi", "numpy", "scipy", "cvxpy", "clarabel", "pandas")
 MINE = {"versions": {name: f"{i}.0" for i, name in enumerate(CHECKED)}, "code": "0.1.0 sha256:aaaa",
@@ -219,7 +220,7 @@ def test_the_backend_counts_threads_and_workers():
     client = Client(nthreads={"tcp://w1:1": 2, "tcp://w2:1": 3, "tcp://w3:1": 1})
     b = _backend(client)
     assert (b.threads, b.workers, b.submitted, b.done, b.address) == (6, 3, 0, 0, "tcp://s:8786")
-    assert isinstance(b, engine.Backend)
+    assert isinstance(b, executors.Backend)
 
 
 def test_results_submit_every_task_yield_in_completion_order_and_release(fake_dask):

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from compare.cli import main
-from compare.experiment import BASELINES
+from compare.settings import BASELINES
 
 RUN = ["--horizon", "4", "--runs", "1", "--replicas", "1", "--quiet"]
 

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from compare import report, schema, tables
-from compare.experiment import BASELINES
+from compare.settings import BASELINES
 from ocp import CONSTRAINTS, Scenario, draw_realisation, evaluate, lower_bound, static_plan
 from ocp.evaluate import DEFAULT_TOL, START_TOL, InitialState
 from ocp.reference import pursuit_plan

@@ -1,5 +1,5 @@
-"""`compare.experiment`'s pieces: `Task` and `task_of` from parsed `compare` arguments (every field, and the
-fingerprint that covers them), `ocp_modes`, `compare.isolation.fault`, `_bound_columns`, `_best_feasible`, `_concat`,
+"""`compare.experiment`'s pieces: `Task` from the parsed command line (and the fingerprint that covers every
+setting a result depends on), `compare.isolation.fault`, `_bound_columns`, `_best_feasible`, `_concat`,
 `run_tasks`' ordering (a module-level fake task function, in this process and in two worker processes), and
 `run_task` on one-slot scenarios: its rows recomputed from the public pieces (`rhao.run`, `ocp.evaluate`,
 `ocp.lower_bound`), which rows and timings a run shows, how a failing method, a failing evaluation and a
@@ -18,27 +18,22 @@ import pytest
 
 from compare import experiment
 from compare.checkpoint import task_fingerprint
-from compare.cli import build_parser
-from compare.engine import InProcess
+from compare.executors import InProcess
 from compare.experiment import (
-    BASELINES,
-    DEFAULT_GAP_TOL,
-    OCP_CHOICES,
     RunResult,
     Task,
     _best_feasible,
     _bound_columns,
     _concat,
-    ocp_modes,
     run_task,
     run_tasks,
-    task_of,
 )
 from compare.isolation import fault as _fault
-from compare.options import check
+from compare.parser import parse
+from compare.settings import OCPChoice, Selection, Settings, resumable
 from compare.tables import CONSTRAINT_COLUMNS, PER_SLOT_COLUMNS, TRAJECTORY_COLUMNS
 from ocp import Scenario, draw_realisation, evaluate, lower_bound
-from ocp.reference import DEFAULT_STARTS
+from ocp.modes import Mode
 from ocp.transcription import OCPOptions
 from rhao import make_policy
 from rhao import run as run_policy
@@ -46,53 +41,41 @@ from rhao import run as run_policy
 SC1 = Scenario().replace(horizon=1, runs=2)
 
 
-def test_the_constants():
-    assert BASELINES == ("rhao", "rhao-mm", "rhao-prox", "b1-static", "b2-fixed-delta", "b2-deflect", "b3-greedy",
-                         "b4-random")
-    assert OCP_CHOICES == ("both", "relaxed", "fixed", "none")
-    assert DEFAULT_GAP_TOL == 0.02
-
-
-def test_task_defaults_and_pickling():
-    t = Task(SC1, 3, 1, ("rhao",))
-    assert (t.ocp, t.information, t.ocp_time_limit, t.ocp_max_iter, t.bound, t.ocp_starts, t.ocp_gap_tol) == (
-        "both", "clairvoyant", 60.0, 3000, True, DEFAULT_STARTS, 0.02)
+def test_a_task_is_picklable_and_frozen():
+    t = Task(SC1, 1, Settings(seed=3, methods=("rhao",)))
     assert pickle.loads(pickle.dumps(t)) == t
     with pytest.raises(dataclasses.FrozenInstanceError):
         t.run = 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.settings.seed = 2
 
 
-def test_task_of_parsed_compare_arguments():
-    args = build_parser().parse_args(
-        ["--seed", "11", "--methods", "b1-static, rhao-mm", "--ocp", "relaxed", "--information", "nominal",
-         "--ocp-time-limit", "7.5", "--ocp-max-iter", "21", "--no-bound", "--ocp-starts", "3", "--ocp-gap-tol", "0.25",
-         "--horizon", "1", "--runs", "2"])
-    sc = check(args)
-    t = task_of(args, sc, 1)
-    assert t == Task(SC1, 11, 1, ("b1-static", "rhao-mm"), "relaxed", "nominal", 7.5, 21, False, 3, 0.25)
-    assert type(t.methods) is tuple
-    default = build_parser().parse_args([])
-    d = task_of(default, check(default), 0)
-    assert d == Task(Scenario(), 0, 0, BASELINES)
-    args.methods = ["rhao"]                                   # the API's list
-    assert task_of(args, sc, 0).methods == ("rhao",)
+def test_a_task_from_the_command_line():
+    parsed = parse(["--seed", "11", "--methods", "b1-static, rhao-mm", "--ocp", "relaxed", "--information",
+                    "nominal", "--ocp-time-limit", "7.5", "--ocp-max-iter", "21", "--no-bound", "--ocp-starts", "3",
+                    "--ocp-gap-tol", "0.25", "--horizon", "1", "--runs", "2"])
+    sc = Selection(**parsed.of(Selection)).scenario()
+    t = Task(sc, 1, Settings(**parsed.of(Settings)))
+    assert t == Task(SC1, 1, Settings(seed=11, methods=("b1-static", "rhao-mm"), ocp=OCPChoice.RELAXED,
+                                      information="nominal", ocp_time_limit=7.5, ocp_max_iter=21, bound=False,
+                                      ocp_starts=3, ocp_gap_tol=0.25))
+    assert t.settings.methods == ("b1-static", "rhao-mm") and t.settings.ocp.modes == (Mode.RELAXED,)
+    assert Settings(**parse([]).of(Settings)) == Settings()
 
 
-def test_the_fingerprint_covers_every_field_but_the_time_limit():
-    base = Task(SC1, 1, 0, ("rhao",), "fixed", "clairvoyant", 5.0, 9, True, 2, 0.1)
-    changed = {"scenario": SC1.replace(horizon=2), "seed": 2, "run": 1, "methods": ("rhao", "b1-static"),
-               "ocp": "both", "information": "nominal", "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False,
-               "ocp_starts": 3, "ocp_gap_tol": 0.2, "replicas": 2}
-    assert set(changed) | {"method_time_limit"} == {f.name for f in dataclasses.fields(Task)}
-    prints = {task_fingerprint(dataclasses.replace(base, **{k: v})) for k, v in changed.items()}
-    assert len(prints) == len(changed) and task_fingerprint(base) not in prints
-    assert task_fingerprint(dataclasses.replace(base, method_time_limit=1.0)) == task_fingerprint(base)  # --resume
-
-
-def test_ocp_modes():
-    assert [ocp_modes(c) for c in OCP_CHOICES] == [("relaxed", "fixed"), ("relaxed",), ("fixed",), ()]
-    with pytest.raises(KeyError):
-        ocp_modes("all")
+def test_the_fingerprint_covers_every_result_field_but_not_the_resumable_ones():
+    base = Task(SC1, 0, Settings(seed=1, methods=("rhao",), ocp="fixed", ocp_time_limit=5.0, ocp_max_iter=9,
+                                 ocp_starts=2, ocp_gap_tol=0.1))
+    changed = {"seed": 2, "methods": ("rhao", "b1-static"), "ocp": "both", "information": "nominal",
+               "ocp_time_limit": 6.0, "ocp_max_iter": 10, "bound": False, "ocp_starts": 3, "ocp_gap_tol": 0.2,
+               "replicas": 2}
+    assert set(changed) | set(resumable()) >= {f.name for f in dataclasses.fields(Settings)}
+    prints = {task_fingerprint(Task(SC1, 0, base.settings.replace(**{k: v}))) for k, v in changed.items()}
+    prints |= {task_fingerprint(Task(SC1.replace(horizon=2), 0, base.settings)),
+               task_fingerprint(Task(SC1, 1, base.settings))}
+    assert len(prints) == len(changed) + 2 and task_fingerprint(base) not in prints
+    again = Task(SC1, 0, base.settings.replace(method_time_limit=1.0))          # --resume may change it
+    assert task_fingerprint(again) == task_fingerprint(base)
 
 
 def test_fault_is_one_line():
@@ -181,7 +164,7 @@ def test_concat():
 
 def fake_run_task(task):
     """Module level, so that a worker process can unpickle it; the result says which process computed it."""
-    return RunResult(task.run, *(pd.DataFrame({"seed": [task.seed], "pid": [os.getpid()]}) for _ in range(5)))
+    return RunResult(task.run, *(pd.DataFrame({"seed": [task.settings.seed], "pid": [os.getpid()]}) for _ in range(5)))
 
 
 class Reversed(InProcess):
@@ -193,7 +176,7 @@ class Reversed(InProcess):
 
 def test_run_tasks_returns_results_in_task_order(monkeypatch):
     monkeypatch.setattr(experiment, "run_task", fake_run_task)
-    tasks = [Task(SC1, 5, r, ("rhao",)) for r in (2, 0, 1)]
+    tasks = [Task(SC1, r, Settings(seed=5, methods=("rhao",))) for r in (2, 0, 1)]
     finished = []
     out = run_tasks(tasks, on_done=lambda res: finished.append(res.run))
     assert [r.run for r in out] == [2, 0, 1] and finished == [2, 0, 1]
@@ -215,20 +198,20 @@ def test_run_tasks_returns_results_in_task_order(monkeypatch):
 
 
 def expected_rows(task, name):
-    real = draw_realisation(task.scenario, task.seed, task.run)
+    real = draw_realisation(task.scenario, task.settings.seed, task.run)
     plan = run_policy(task.scenario, real, make_policy(name, task.scenario))
     return plan, evaluate(plan, real.target_positions, task.scenario)
 
 
 def test_closed_loop_rows_recomputed_from_the_public_pieces():
     sc = SC1
-    task = Task(sc, 4, 1, ("b3-greedy", "b1-static"), ocp="none", bound=False, replicas=1)
+    task = Task(sc, 1, Settings(seed=4, methods=("b3-greedy", "b1-static"), ocp="none", bound=False, replicas=1))
     t0 = time.perf_counter()
     res = run_task(task)
     elapsed = time.perf_counter() - t0
     assert res.run == 1
     assert res.runs["method"].tolist() == ["b3-greedy", "b1-static"] and (res.runs["run"] == 1).all()
-    for name in task.methods:
+    for name in task.settings.methods:
         plan, m = expected_rows(task, name)
         row = res.runs.set_index("method").loc[name]
         assert row["mean_rho"] == m.mean_rho and row["feasible"] == m.feasible and row["status"] == "ok"
@@ -253,7 +236,7 @@ def test_closed_loop_rows_recomputed_from_the_public_pieces():
 
 
 def test_the_bound_is_on_every_row_and_timed_last():
-    task = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=True, replicas=1)
+    task = Task(SC1, 0, Settings(methods=("b1-static", "rhao"), ocp="none", bound=True, replicas=1))
     res = run_task(task)
     b = lower_bound(SC1, draw_realisation(SC1, 0, 0))
     assert res.runs["lower_bound"].tolist() == [b.value, b.value]
@@ -266,8 +249,8 @@ def test_the_bound_is_on_every_row_and_timed_last():
 
 
 def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
-    task = Task(SC1.replace(runs=1), 0, 0, ("b1-static",), ocp="both", bound=False, ocp_starts=0,
-                replicas=1)
+    task = Task(SC1.replace(runs=1), 0,
+                Settings(methods=("b1-static",), ocp="both", bound=False, ocp_starts=0, replicas=1))
     t0 = time.perf_counter()
     res = run_task(task)
     elapsed = time.perf_counter() - t0
@@ -277,7 +260,7 @@ def test_the_reference_needs_rhao_but_shows_only_what_was_asked(monkeypatch):
     assert set(res.per_slot["method"]) == set(res.trajectories["method"]) == set(res.runs["method"])
     # each its own wall time: the method's, each reference's solve time (`plan.info.wall_time`)
     assert ((res.timing["wall_time"] > 0) & (res.timing["wall_time"] <= elapsed)).all()
-    fixed = Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, replicas=1)
+    fixed = Task(SC1, 0, Settings(methods=("b1-static", "rhao"), ocp="fixed", bound=False, ocp_starts=0, replicas=1))
     assert run_task(fixed).runs["method"].tolist() == ["b1-static", "rhao", "ocp-fixed"]
 
 
@@ -290,8 +273,8 @@ def test_what_the_reference_is_given(monkeypatch):
 
     monkeypatch.setattr(experiment, "solve_references", fake_solve)
     monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: FakeBound())
-    task = Task(SC1, 0, 1, ("b1-static",), ocp="relaxed", information="nominal", ocp_time_limit=3.5, ocp_max_iter=17,
-                bound=True, ocp_starts=2, ocp_gap_tol=0.5, replicas=1)
+    task = Task(SC1, 1, Settings(methods=("b1-static",), ocp="relaxed", information="nominal", ocp_time_limit=3.5,
+                                 ocp_max_iter=17, bound=True, ocp_starts=2, ocp_gap_tol=0.5, replicas=1))
     res = run_task(task)
     real = draw_realisation(SC1, 0, 1)
     rhao_plan, _ = expected_rows(task, "rhao")
@@ -304,7 +287,7 @@ def test_what_the_reference_is_given(monkeypatch):
     monkeypatch.setattr(experiment, "lower_bound", lambda sc, r: type("B", (FakeBound,), {"value": math.nan})())
     run_task(task)
     assert seen["good_enough"] == -math.inf                        # no certified bound: never good enough
-    run_task(dataclasses.replace(task, bound=False))
+    run_task(dataclasses.replace(task, settings=task.settings.replace(bound=False)))
     assert seen["good_enough"] == -math.inf
 
 
@@ -319,7 +302,7 @@ def test_a_method_that_raises_is_a_status_and_the_reference_shares_rhaos(monkeyp
         return run_policy(sc, real, policy)
 
     monkeypatch.setattr(experiment, "run_policy", failing)
-    task = Task(SC1, 0, 0, ("b3-greedy", "b1-static", "rhao"), ocp="both", bound=False, replicas=1)
+    task = Task(SC1, 0, Settings(methods=("b3-greedy", "b1-static", "rhao"), ocp="both", bound=False, replicas=1))
     res = run_task(task)
     runs = res.runs.set_index("method")
     # the methods with plans, then the errors in the order they arose
@@ -342,7 +325,7 @@ def test_a_reference_that_raises_is_a_status_of_each_of_its_rows(monkeypatch):
         raise MemoryError("no room")
 
     monkeypatch.setattr(experiment, "solve_references", broken)
-    res = run_task(Task(SC1, 0, 0, ("rhao",), ocp="both", bound=False, replicas=1))
+    res = run_task(Task(SC1, 0, Settings(methods=("rhao",), ocp="both", bound=False, replicas=1)))
     runs = res.runs.set_index("method")
     assert runs.index.tolist() == ["rhao", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
     assert (runs.loc[["ocp-relaxed", "ocp-fixed", "ocp-rounded"], "status"] == "error: MemoryError: no room").all()
@@ -362,7 +345,7 @@ def test_an_evaluation_that_raises_is_a_status(monkeypatch):
         return real_evaluate(plan, target, sc)
 
     monkeypatch.setattr(experiment, "evaluate", once_broken)
-    res = run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
+    res = run_task(Task(SC1, 0, Settings(methods=("b1-static", "rhao"), ocp="none", bound=False, replicas=1)))
     runs = res.runs.set_index("method")
     assert runs.index.tolist() == ["b1-static", "rhao"]              # each in its place
     assert runs.loc["b1-static", "status"] == "error: FloatingPointError: bad plan"
@@ -382,8 +365,8 @@ def test_run_task_silences_numpy(monkeypatch, tmp_path):
     monkeypatch.setattr(experiment, "run_policy", probe)
     with warnings.catch_warnings(), np.errstate(all="raise"):        # whatever the caller's settings
         warnings.simplefilter("error")
-        a = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
-        b = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
+        a = run_task(Task(SC1, 0, Settings(methods=("b1-static",), ocp="none", bound=False, replicas=1)))
+        b = run_task(Task(SC1, 0, Settings(methods=("b1-static",), ocp="none", bound=False, replicas=1)))
     assert len(seen.read_text().split("\n")) == 3
     assert a.runs["status"].tolist() == b.runs["status"].tolist() == ["ok"]
 
@@ -397,7 +380,7 @@ def test_run_task_silences_only_runtime_warnings(monkeypatch):
     monkeypatch.setattr(experiment, "run_policy", probe)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = run_task(Task(SC1, 0, 0, ("b1-static",), ocp="none", bound=False, replicas=1))
+        res = run_task(Task(SC1, 0, Settings(methods=("b1-static",), ocp="none", bound=False, replicas=1)))
     assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "a policy's own warning")]
     assert res.runs["status"].tolist() == ["ok"]
 
@@ -407,7 +390,7 @@ def test_run_rows_are_scored_against_the_scenario(monkeypatch):
     seen = []
     real = experiment.run_row
     monkeypatch.setattr(experiment, "run_row", lambda *a: seen.append(a[4]) or real(*a))
-    run_task(Task(SC1, 0, 0, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
+    run_task(Task(SC1, 0, Settings(methods=("b1-static", "rhao"), ocp="none", bound=False, replicas=1)))
     assert seen == [SC1, SC1]
 
 
@@ -415,7 +398,8 @@ def test_a_module_class_method_keeps_its_spec_and_shows_its_name(tmp_path, monke
     (tmp_path / "exp_policy_for_test.py").write_text(
         "from rhao.baselines import B1Static\n\nclass Mine(B1Static):\n    name = 'mine-exp-test'\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    res = run_task(Task(SC1, 0, 0, ("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False, replicas=1))
+    settings = Settings(methods=("exp_policy_for_test:Mine", "b1-static"), ocp="none", bound=False, replicas=1)
+    res = run_task(Task(SC1, 0, settings))
     assert res.runs["method"].tolist() == ["mine-exp-test", "b1-static"]
     assert res.runs["mean_rho"].iloc[0] == res.runs["mean_rho"].iloc[1]       # the same rule as B1
 
@@ -425,7 +409,7 @@ def test_a_run_where_every_method_fails_has_empty_tables_with_their_columns(monk
         raise Boom("no")
 
     monkeypatch.setattr(experiment, "run_policy", failing)
-    res = run_task(Task(SC1, 0, 3, ("b1-static", "rhao"), ocp="none", bound=False, replicas=1))
+    res = run_task(Task(SC1, 3, Settings(methods=("b1-static", "rhao"), ocp="none", bound=False, replicas=1)))
     assert res.runs["status"].tolist() == ["error: Boom: no"] * 2 and res.runs["run"].tolist() == [3, 3]
     for frame, columns in ((res.trajectories, TRAJECTORY_COLUMNS), (res.per_slot, PER_SLOT_COLUMNS),
                            (res.constraints, CONSTRAINT_COLUMNS)):

@@ -163,14 +163,14 @@ def _old_output(tmp_path):
 
 
 def test_ctrl_c_just_after_the_move_says_the_new_results_are_in_place(tmp_path, monkeypatch, capsys):
-    from compare import engine
+    from compare import outputs
     out, old = _old_output(tmp_path)
-    real = engine.OutputFolder.commit
+    real = outputs.OutputFolder.commit
 
     def commit_then_ctrl_c(self):
         real(self)
         raise KeyboardInterrupt
-    monkeypatch.setattr(engine.OutputFolder, "commit", commit_then_ctrl_c)
+    monkeypatch.setattr(outputs.OutputFolder, "commit", commit_then_ctrl_c)
     assert main([*TINY, "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert f"{out} holds the new results" in err and "left as it was" not in err
@@ -186,17 +186,17 @@ def test_a_signal_during_the_move_never_leaves_out_missing(exchange, tmp_path, m
     import signal
     from pathlib import Path
 
-    from compare import engine
+    from compare import outputs
     out, old = _old_output(tmp_path)
     if exchange:
-        real_exchange = engine.exchange_folders
+        real_exchange = outputs.exchange_folders
 
         def exchange_with_a_signal(a, b):
             os.kill(os.getpid(), signal.SIGINT)
             return real_exchange(a, b)
-        monkeypatch.setattr(engine, "exchange_folders", exchange_with_a_signal)
+        monkeypatch.setattr(outputs, "exchange_folders", exchange_with_a_signal)
     else:
-        monkeypatch.setattr(engine, "exchange_folders", lambda a, b: False)
+        monkeypatch.setattr(outputs, "exchange_folders", lambda a, b: False)
         real_rename = Path.rename
 
         def rename_with_a_signal(self, target):
@@ -221,8 +221,8 @@ def test_casadis_interrupt_warning_is_dropped_after_a_signal_and_nothing_else(ca
     import sys
     import time
 
-    from compare import engine
-    with engine.Signals(in_process=True) as signals:
+    from compare import signals
+    with signals.Signals(in_process=True) as signals:
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(5)

@@ -4,7 +4,8 @@ run's certified lower bound (`compare.experiment`, `ocp.reference.solve_referenc
 import numpy as np
 import pytest
 
-from compare.experiment import DEFAULT_GAP_TOL, Task, run_task
+from compare.experiment import Task, run_task
+from compare.settings import DEFAULT_GAP_TOL, Settings
 from ocp import Scenario
 
 SC = Scenario().replace(horizon=4, **{"fleet.n_muav": 2})
@@ -12,7 +13,7 @@ STARTS = 3
 
 
 def _runs(tol):
-    return run_task(Task(SC, 0, 0, ("rhao", "rhao-mm"), ocp_starts=STARTS, ocp_gap_tol=tol)).runs
+    return run_task(Task(SC, 0, Settings(methods=("rhao", "rhao-mm"), ocp_starts=STARTS, ocp_gap_tol=tol))).runs
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +46,6 @@ def test_a_stopped_multi_start_is_within_the_tolerance_of_the_bound(runs):
 
 
 def test_without_the_bound_every_start_is_solved():
-    table = run_task(Task(SC, 0, 0, ("rhao", "rhao-mm"), ocp="relaxed", bound=False, ocp_starts=STARTS,
-                          ocp_gap_tol=1e6)).runs.set_index("method")
+    settings = Settings(methods=("rhao", "rhao-mm"), ocp="relaxed", bound=False, ocp_starts=STARTS, ocp_gap_tol=1e6)
+    table = run_task(Task(SC, 0, settings)).runs.set_index("method")
     assert table.loc["ocp-relaxed", "starts"] == 1 + 1 + STARTS

@@ -222,7 +222,7 @@ def test_a_plugin_module_that_calls_sys_exit_on_import_is_refused_in_one_line(tm
 def test_a_forked_process_holds_no_folder_lock(tmp_path):
     """A method's process (and any other fork) closes the folder locks it inherits, so a folder its parent has
     released is free at once, even while the child still runs."""
-    from compare.engine import FolderLock, is_locked
+    from compare.locks import FolderLock, is_locked
 
     folder = tmp_path / "out.partial"
     folder.mkdir()

@@ -6,6 +6,7 @@ import pandas as pd
 
 from compare.cli import main
 from compare.experiment import Task, run_task
+from compare.settings import Settings
 from ocp import Scenario, draw_realisation, evaluate, static_plan
 
 # MUAV 0 starts at (300, 450, 100); a noise-free target from (300, 300, 50) at (0, 150, 50) m/s is there at slot 1
@@ -29,7 +30,7 @@ def test_a_healthy_plan_has_no_fault():
 
 def test_the_run_row_of_a_numerical_failure(capsys):
     sc = Scenario().replace(**COLLISION)
-    res = run_task(Task(sc, 0, 0, ("b1-static", "b3-greedy"), ocp="none", bound=False, replicas=1))
+    res = run_task(Task(sc, 0, Settings(methods=("b1-static", "b3-greedy"), ocp="none", bound=False, replicas=1)))
     rows = res.runs.set_index("method")
     assert rows.loc["b1-static", "status"] == "error: numerical: rho not finite from slot 1"
     assert not rows.loc["b1-static", "feasible"]

@@ -17,6 +17,7 @@ import pytest
 from compare import plots, tables
 from compare.api import run_comparison
 from compare.experiment import Task, run_task
+from compare.settings import Settings
 from ocp import Scenario, draw_realisation, evaluate, model
 from ocp.realisation import REPLICA_PERTURBATION
 from rhao import Decision, Policy, make_policy, run, simulate
@@ -62,7 +63,7 @@ def test_the_environment_offset_shifts_every_replica(monkeypatch):
 
 @pytest.fixture(scope="module")
 def task_result():
-    task = Task(SC, 0, 1, ("rhao", "b1-static"), ocp="fixed", replicas=3)
+    task = Task(SC, 1, Settings(methods=("rhao", "b1-static"), ocp="fixed", replicas=3))
     return task, run_task(task)
 
 
@@ -102,7 +103,7 @@ def test_a_method_failing_on_one_replica_costs_only_that_row(monkeypatch):
     failing = F @ draw_realisation(SC, 0, 0).initial_estimate(2 + replica_offset())
     monkeypatch.setattr(FailsOnOnePrediction, "failing", failing)
     monkeypatch.setitem(POLICIES, "fails-on-one", FailsOnOnePrediction)
-    res = run_task(Task(SC, 0, 0, ("fails-on-one",), ocp="none", bound=False, replicas=3))
+    res = run_task(Task(SC, 0, Settings(methods=("fails-on-one",), ocp="none", bound=False, replicas=3)))
     rows = res.runs.set_index("replica")
     assert rows.loc[2, "status"].startswith("error: RuntimeError: replica two")
     assert rows.loc[0, "status"] == "ok" and rows.loc[1, "status"] == "ok"
@@ -191,7 +192,7 @@ def test_a_comparison_records_its_replicas_and_the_arithmetic_it_ran_on(tmp_path
                     reason="the kernel set and SIMD level switched here exist on x86-64 CPUs with AVX2")
 def test_the_record_names_the_blas_kernel_and_the_simd_paths_in_use():
     """Run under another OpenBLAS kernel set and with numpy's AVX2 paths off, the record says so."""
-    code = "import json; from compare.engine import numerics_record; print(json.dumps(numerics_record()))"
+    code = "import json; from compare.provenance import numerics_record; print(json.dumps(numerics_record()))"
     env = {**os.environ, "OPENBLAS_CORETYPE": "Sandybridge", "NPY_DISABLE_CPU_FEATURES": "X86_V3"}
     out = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                     check=True, timeout=120).stdout)

@@ -1,6 +1,6 @@
 """What `--resume` refuses to reuse: a checkpoint of another task, a damaged one, a partial folder of another
 command or format, an edited task file, and the finished runs of another code version (`compare.checkpoint`,
-`compare.cli._resume_args`).  Closed-loop only and two slots, so each comparison takes a second or two."""
+`compare.command.resumed_settings`).  Closed-loop only and two slots, so each comparison takes a second or two."""
 
 import dataclasses
 import json
@@ -11,10 +11,11 @@ import pytest
 from interrupts import counting_runs
 
 import compare.experiment as experiment
-from compare import checkpoint, engine
+from compare import checkpoint, csvio, locks, provenance
 from compare.checkpoint import CheckpointError, Store, task_fingerprint
 from compare.cli import main
 from compare.experiment import Task
+from compare.settings import Settings, resumable
 from ocp import Scenario
 from rhao.simulate import replica_offset
 
@@ -80,15 +81,15 @@ def test_a_checkpoint_of_another_code_version_is_refused(tmp_path, monkeypatch, 
     partial = tmp_path / "results.partial"
     before = _snapshot(partial)
     with Store.open(partial, "compare") as store:
-        stored = checkpoint.read_task_toml(store)
-    monkeypatch.setattr(engine, "code_version", lambda: stored.code_version + "0")
+        stored = checkpoint.read_task(store)
+    monkeypatch.setattr(provenance, "code_version", lambda: stored.code_version + "0")
     calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "the code changed since the interrupted run" in err and str(partial) in err
     assert calls == [] and not out.exists() and _snapshot(partial) == before
     # the same code resumes
-    monkeypatch.setattr(engine, "code_version", lambda: stored.code_version)
+    monkeypatch.setattr(provenance, "code_version", lambda: stored.code_version)
     assert main(["--resume", str(out), "--quiet"]) == 0 and calls == [1]
 
 
@@ -111,7 +112,7 @@ FRAMES = {"t": pd.DataFrame({"a": [1.0, 0.1 + 0.2, float("nan")], "b": pd.array(
 
 
 def test_store_load_checks_fingerprint_format_key_and_hashes(tmp_path):
-    store = Store.create(tmp_path / "p.partial", "compare", "task.toml", b"horizon = 2\n")
+    store = Store.create(tmp_path / "p.partial", "compare", b"horizon = 2\n")
     store.save("run-00000", "A", FRAMES, 12.5)
     loaded, why = store.load("run-00000", "A")
     assert why == "" and loaded.elapsed == 12.5
@@ -133,8 +134,8 @@ def test_store_load_checks_fingerprint_format_key_and_hashes(tmp_path):
 
 def test_store_verify_refuses_another_command_format_or_task(tmp_path):
     folder = tmp_path / "p.partial"
-    Store.create(folder, "compare", "task.toml", b"horizon = 2\n").close()
-    assert Store.verify(folder, "compare") == "task.toml"
+    Store.create(folder, "compare", b"horizon = 2\n").close()
+    Store.verify(folder, "compare")                                # no error
     with pytest.raises(CheckpointError, match="holds a comparison: resume it with 'compare --resume'"):
         Store.verify(folder, "sweep")
     manifest = folder / checkpoint.MANIFEST
@@ -153,21 +154,19 @@ def test_store_verify_refuses_another_command_format_or_task(tmp_path):
 
 def test_the_fingerprint_covers_every_input_of_a_task():
     sc = Scenario().replace(horizon=2)
-    base = Task(sc, 0, 1, ("rhao",), "fixed", "clairvoyant", 60.0, 300, True, 4)
-    assert task_fingerprint(base) == task_fingerprint(Task(sc, 0, 1, ("rhao",), "fixed", "clairvoyant", 60.0, 300,
-                                                           True, 4))
-    changes = [dict(scenario=sc.replace(**{"energy.b_trig": 5000.0})), dict(seed=1), dict(run=2),
-               dict(methods=("rhao", "b1-static")), dict(ocp="relaxed"), dict(information="nominal"),
+    settings = Settings(methods=("rhao",), ocp="fixed", ocp_max_iter=300)
+    base = Task(sc, 1, settings)
+    assert task_fingerprint(base) == task_fingerprint(Task(sc, 1, Settings(methods=("rhao",), ocp="fixed",
+                                                                           ocp_max_iter=300)))
+    changes = [dict(seed=1), dict(methods=("rhao", "b1-static")), dict(ocp="relaxed"), dict(information="nominal"),
                dict(ocp_time_limit=5.0), dict(ocp_max_iter=7), dict(bound=False), dict(ocp_starts=2),
                dict(ocp_gap_tol=0.5), dict(replicas=2)]
-    # every field but the closed loops' time limit, which a resumed command may change (compare.options.RESUMABLE)
-    fields = {f.name for f in dataclasses.fields(Task)}
-    assert fields - {"method_time_limit"} == {k for c in changes for k in c}
-    prints = {task_fingerprint(base)}
-    for change in changes:
-        fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Task)} | change
-        prints.add(task_fingerprint(Task(**fields)))
-    assert len(prints) == len(changes) + 1
+    # every setting but the resumable ones, which a resumed command may change (compare.settings.resumable)
+    assert {f.name for f in dataclasses.fields(Settings)} - set(resumable()) == {k for c in changes for k in c}
+    prints = {task_fingerprint(base), task_fingerprint(Task(sc.replace(**{"energy.b_trig": 5000.0}), 1, settings)),
+              task_fingerprint(Task(sc, 2, settings))}
+    prints |= {task_fingerprint(Task(sc, 1, settings.replace(**change))) for change in changes}
+    assert len(prints) == len(changes) + 3
     assert task_fingerprint(base, point=1) != task_fingerprint(base)
 
 
@@ -175,9 +174,9 @@ def test_frames_round_trip_exactly_with_text_that_looks_missing(tmp_path):
     frame = pd.DataFrame({"s": pd.array(["NA", "", None, "nan"], dtype="string"),
                           "o": pd.Series([True, float("nan"), False, None], dtype=object),
                           "f": [0.1 + 0.2, float("nan"), -0.0, 1e-300], "i": pd.array([1, None, 3, 4], dtype="Int64")})
-    spec = checkpoint.write_frame(frame, tmp_path / "t.csv")
+    spec = csvio.write_frame(frame, tmp_path / "t.csv")
     assert spec["columns"] == ["s", "o", "f", "i"] and spec["json"] == ["o"] and spec["missing"] == {"s": [2]}
-    back = checkpoint.read_frame(tmp_path / "t.csv", spec)
+    back = csvio.read_frame(tmp_path / "t.csv", spec)
     assert back["s"].tolist()[:2] == ["NA", ""] and pd.isna(back["s"][2]) and back["s"][3] == "nan"
     assert back["o"].tolist()[0] is True and back["o"].tolist()[2] is False and pd.isna(back["o"][1])
     assert list(back["o"].index) == [0, 1, 2, 3]
@@ -187,29 +186,33 @@ def test_frames_round_trip_exactly_with_text_that_looks_missing(tmp_path):
 
 def test_task_toml_and_the_runs_of_a_store(tmp_path):
     sc = Scenario().replace(horizon=2)
-    settings = {"seed": 3, "methods": ("rhao", "b1-static"), "ocp": "none", "information": "clairvoyant",
-                "ocp_time_limit": 5.0, "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5,
-                "replicas": 4}
-    store = Store.create(tmp_path / "p.partial", "compare", "task.toml",
-                         checkpoint.task_toml(sc, settings, "compare --x", "abc123", "0.1.0 sha256:0123"))
+    settings = Settings(seed=3, methods=("rhao", "b1-static"), ocp="none", ocp_time_limit=5.0, ocp_max_iter=7,
+                        bound=False, ocp_starts=2, ocp_gap_tol=0.5)
+    task = checkpoint.Stored(sc, settings, "compare --x", "abc123", "0.1.0 sha256:0123")
+    store = Store.create(tmp_path / "p.partial", "compare", checkpoint.task_toml(task))
     meta = json.loads((tmp_path / "p.partial" / checkpoint.MANIFEST).read_text())
     assert meta["tool"] == "rhao-bench" and meta["format"] == checkpoint.FORMAT and meta["task_file"] == "task.toml"
     store.close()
     with Store.open(tmp_path / "p.partial", "compare") as store:
-        assert store.task_name == "task.toml"
-        stored = checkpoint.read_task_toml(store)
-        assert stored.settings == settings and stored.command == "compare --x" and stored.git_commit == "abc123"
-        assert stored.code_version == "0.1.0 sha256:0123"
-        assert stored.scenario == sc
-        tasks = [Task(sc, 3, r, settings["methods"], "none", "clairvoyant", 5.0, 7, False, 2) for r in range(3)]
+        assert checkpoint.read_task(store) == task
+        tasks = [Task(sc, r, settings) for r in range(3)]
         for run, elapsed in ((0, 4.0), (2, 9.0)):
             checkpoint.save_run(store, tasks[run], experiment.run_task(tasks[run]), elapsed)
         done, elapsed, rejected = checkpoint.load_runs(store, tasks)
         assert sorted(done) == [0, 2] and elapsed == 9.0 and rejected == {}
         assert set(done[2].runs["run"]) == {2}
-        other = [dataclasses.replace(t, seed=4) for t in tasks]
+        other = [Task(sc, t.run, settings.replace(seed=4)) for t in tasks]
         done, elapsed, rejected = checkpoint.load_runs(store, other)
         assert done == {} and elapsed == 0.0 and set(rejected) == {0, 2}
+
+
+def test_a_sweeps_task_round_trips_with_its_grid_in_order(tmp_path):
+    grid = {"fleet.n_muav": [2, 3], "energy.d_wpt": [40.0, 50.5], "fleet.n_cuav": [1]}
+    task = checkpoint.Stored(Scenario().replace(horizon=2), Settings(seed=1), "compare sweep N=2,3", "abc", "v1",
+                             ("mod=0123",), grid)
+    with Store.create(tmp_path / "s.partial", "sweep", checkpoint.task_toml(task)) as store:
+        back = checkpoint.read_task(store)
+    assert back == task and list(back.grid) == list(grid)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -221,10 +224,11 @@ def test_the_fingerprint_is_the_sha256_of_the_documented_task_document():
 
     from ocp.scenario import scenario_to_dict
     sc = Scenario().replace(horizon=2)
-    task = Task(sc, 5, 3, ("rhao", "b1-static"), "fixed", "nominal", 60.0, 300, True, 4, 0.25)
+    task = Task(sc, 3, Settings(seed=5, methods=("rhao", "b1-static"), ocp="fixed", information="nominal",
+                                ocp_max_iter=300, ocp_gap_tol=0.25))
     doc = {"scenario": scenario_to_dict(sc), "seed": 5, "run": 3, "methods": ["rhao", "b1-static"], "ocp": "fixed",
            "information": "nominal", "ocp_time_limit": 60.0, "ocp_max_iter": 300, "bound": True, "ocp_starts": 4,
-           "ocp_gap_tol": 0.25, "replicas": task.replicas, "replica_offset": replica_offset()}
+           "ocp_gap_tol": 0.25, "replicas": task.settings.replicas, "replica_offset": replica_offset()}
     want = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
     assert task_fingerprint(task) == want
     extra = {"point": 2, "values": ["3", "'a'"]}
@@ -242,7 +246,7 @@ def test_partial_and_output_folder_names(tmp_path):
     assert checkpoint.output_folder(out) == out
     assert checkpoint.output_folder(tmp_path / "a.partial.partial") == tmp_path / "a.partial"
     assert checkpoint.run_key(7) == "run-00007" and checkpoint.run_key(12345) == "run-12345"
-    assert checkpoint.sha256(b"abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    assert csvio.sha256(b"abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
 
 
 def test_atomic_write_leaves_the_file_and_nothing_else(tmp_path):
@@ -255,25 +259,25 @@ def test_atomic_write_leaves_the_file_and_nothing_else(tmp_path):
 def test_a_store_holds_its_lock_until_closed_and_a_refused_open_releases_it(tmp_path):
     import os
     folder = tmp_path / "p.partial"
-    store = Store.create(folder, "sweep", "task.json", b"{}")
-    assert engine.is_locked(folder) == str(os.getpid())
-    assert sorted(p.name for p in folder.iterdir()) == ["checkpoint.json", "lock", "runs", "task.json"]
+    store = Store.create(folder, "sweep", b"{}")
+    assert locks.is_locked(folder) == str(os.getpid())
+    assert sorted(p.name for p in folder.iterdir()) == ["checkpoint.json", "lock", "runs", "task.toml"]
     meta = json.loads((folder / checkpoint.MANIFEST).read_text())
-    assert meta == {"tool": "rhao-bench", "format": checkpoint.FORMAT, "command": "sweep", "task_file": "task.json",
-                    "task_sha256": checkpoint.sha256(b"{}")}
-    with pytest.raises(engine.FolderInUse):
+    assert meta == {"tool": "rhao-bench", "format": checkpoint.FORMAT, "command": "sweep", "task_file": "task.toml",
+                    "task_sha256": csvio.sha256(b"{}")}
+    with pytest.raises(locks.FolderInUse):
         Store.open(folder, "sweep")
     store.close()
-    assert engine.is_locked(folder) is None
+    assert locks.is_locked(folder) is None
     with pytest.raises(FileExistsError):
-        Store.create(folder, "sweep", "task.json", b"{}")
+        Store.create(folder, "sweep", b"{}")
     with pytest.raises(CheckpointError, match=r"holds a sweep: resume it with 'compare sweep --resume'"):
         Store.open(folder, "compare")
-    assert engine.is_locked(folder) is None                     # the refusal let go of the lock
+    assert locks.is_locked(folder) is None                     # the refusal let go of the lock
     with Store.open(folder, "sweep") as store:
-        assert store.task() == b"{}" and store.task_name == "task.json"
-        assert engine.is_locked(folder) == str(os.getpid())
-    assert engine.is_locked(folder) is None
+        assert store.task() == b"{}"
+        assert locks.is_locked(folder) == str(os.getpid())
+    assert locks.is_locked(folder) is None
     store = Store.open(folder, "sweep")
     store.remove()
     assert not folder.exists()
@@ -281,7 +285,7 @@ def test_a_store_holds_its_lock_until_closed_and_a_refused_open_releases_it(tmp_
 
 def test_verify_reads_the_task_file_from_the_folder_only(tmp_path):
     folder = tmp_path / "p.partial"
-    Store.create(folder, "compare", "task.toml", b"horizon = 2\n").close()
+    Store.create(folder, "compare", b"horizon = 2\n").close()
     manifest = folder / checkpoint.MANIFEST
     meta = json.loads(manifest.read_text())
     (tmp_path / "task.toml").write_bytes(b"horizon = 2\n")
@@ -289,7 +293,7 @@ def test_verify_reads_the_task_file_from_the_folder_only(tmp_path):
     with pytest.raises(CheckpointError, match="names the task file '../task.toml', not task.toml"):
         Store.verify(folder, "compare")                            # a name, never a path
     manifest.write_text(json.dumps(meta))
-    assert Store.verify(folder, "compare") == "task.toml"
+    Store.verify(folder, "compare")                                # no error
     (folder / "task.toml").unlink()
     with pytest.raises(CheckpointError) as e:
         Store.verify(folder, "compare")
@@ -312,7 +316,7 @@ def test_verify_reads_the_task_file_from_the_folder_only(tmp_path):
 
 
 def test_save_replaces_a_run_and_recreates_a_deleted_runs_folder(tmp_path):
-    store = Store.create(tmp_path / "p.partial", "compare", "task.toml", b"")
+    store = Store.create(tmp_path / "p.partial", "compare", b"")
     runs = tmp_path / "p.partial" / "runs"
     store.save("run-00000", "A", FRAMES, 1.0)
     store.save("run-00000", "B", {"u": pd.DataFrame({"v": [2.5]})}, 3.0)
@@ -329,7 +333,7 @@ def test_save_replaces_a_run_and_recreates_a_deleted_runs_folder(tmp_path):
 
 @pytest.mark.parametrize("damage", ["manifest", "frame", "elapsed", "columns", "unparsable"])
 def test_a_damaged_run_is_reported_damaged(tmp_path, damage):
-    store = Store.create(tmp_path / "p.partial", "compare", "task.toml", b"")
+    store = Store.create(tmp_path / "p.partial", "compare", b"")
     store.save("run-00000", "A", FRAMES, 1.0)
     folder = tmp_path / "p.partial" / "runs" / "run-00000"
     meta = json.loads((folder / "manifest.json").read_text())
@@ -346,21 +350,21 @@ def test_a_damaged_run_is_reported_damaged(tmp_path, damage):
     else:
         csv = folder / "t.csv"
         csv.write_bytes(b'a,b\n"1,2\n')
-        meta["frames"]["t"]["sha256"] = checkpoint.sha256(csv.read_bytes())
+        meta["frames"]["t"]["sha256"] = csvio.sha256(csv.read_bytes())
         (folder / "manifest.json").write_text(json.dumps(meta))
     assert store.load("run-00000", "A") == (None, "damaged")
     store.close()
 
 
 def test_read_frame_refuses_a_file_that_does_not_match(tmp_path):
-    spec = checkpoint.write_frame(FRAMES["t"], tmp_path / "t.csv")
+    spec = csvio.write_frame(FRAMES["t"], tmp_path / "t.csv")
     assert spec["dtypes"] == ["float64", "string", "Int64", "bool"]
-    assert spec["sha256"] == checkpoint.sha256((tmp_path / "t.csv").read_bytes())
+    assert spec["sha256"] == csvio.sha256((tmp_path / "t.csv").read_bytes())
     with pytest.raises(ValueError, match=r"^t.csv: content does not match its hash$"):
-        checkpoint.read_frame(tmp_path / "t.csv", spec | {"sha256": "0" * 64})
+        csvio.read_frame(tmp_path / "t.csv", spec | {"sha256": "0" * 64})
     with pytest.raises(ValueError, match=r"^t.csv: columns differ from the manifest$"):
-        checkpoint.read_frame(tmp_path / "t.csv", spec | {"columns": ["a", "b", "c", "x"]})
-    back = checkpoint.read_frame(tmp_path / "t.csv", spec)
+        csvio.read_frame(tmp_path / "t.csv", spec | {"columns": ["a", "b", "c", "x"]})
+    back = csvio.read_frame(tmp_path / "t.csv", spec)
     assert back["a"].tolist()[1] == 0.1 + 0.2 and back["d"].dtype == bool
 
 
@@ -368,9 +372,9 @@ def test_a_task_file_that_cannot_be_read_is_a_one_line_scenario_error(tmp_path):
     from ocp import ScenarioError
     for k, text in enumerate((b"horizon = [\n", b"horizon = 2\n", b"\xff\xfe")):
         folder = tmp_path / f"p{k}.partial"
-        with Store.create(folder, "compare", "task.toml", text) as store:
+        with Store.create(folder, "compare", text) as store:
             with pytest.raises(ScenarioError) as e:
-                checkpoint.read_task_toml(store)
+                checkpoint.read_task(store)
         msg = str(e.value)
         assert msg.startswith(f"{folder / 'task.toml'} cannot be read (") and "\n" not in msg
         assert msg.endswith("); the partial folder is damaged: delete it and start afresh")
@@ -380,12 +384,13 @@ def test_a_task_file_that_cannot_be_read_is_a_one_line_scenario_error(tmp_path):
 def test_task_toml_writes_the_settings_under_compare(tmp_path):
     import tomllib
     sc = Scenario().replace(horizon=2)
-    settings = {"seed": 3, "methods": ("rhao",), "ocp": "none", "information": "clairvoyant", "ocp_time_limit": 5.0,
-                "ocp_max_iter": 7, "bound": False, "ocp_starts": 2, "ocp_gap_tol": 0.5}
-    doc = tomllib.loads(checkpoint.task_toml(sc, settings, "compare --x", "abc", "v1").decode())
+    settings = Settings(seed=3, methods=("rhao",), ocp="none", ocp_time_limit=5.0, ocp_max_iter=7, bound=False,
+                        ocp_starts=2, ocp_gap_tol=0.5, method_time_limit=9.0)
+    doc = tomllib.loads(checkpoint.task_toml(checkpoint.Stored(sc, settings, "compare --x", "abc", "v1")).decode())
     assert doc["compare"] == {"command": "compare --x", "git_commit": "abc", "code_version": "v1",
-                              "plugin_sources": [], **settings, "methods": ["rhao"]}
-    assert doc["horizon"] == 2
+                              "plugin_sources": [], **settings.record(resumable=False)}
+    assert doc["compare"]["methods"] == ["rhao"] and doc["compare"]["ocp"] == "none"
+    assert "method_time_limit" not in doc["compare"] and doc["horizon"] == 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,7 +422,7 @@ def _forge_task(partial, old: str, new: str) -> None:
     task.write_text(text.replace(old, new))
     manifest = partial / checkpoint.MANIFEST
     meta = json.loads(manifest.read_text())
-    manifest.write_text(json.dumps(meta | {"task_sha256": checkpoint.sha256(task.read_bytes())}))
+    manifest.write_text(json.dumps(meta | {"task_sha256": csvio.sha256(task.read_bytes())}))
 
 
 def _one_line(capsys) -> str:
@@ -470,8 +475,8 @@ def test_resuming_recomputes_a_finished_run_that_does_not_match_the_task(table, 
     out = _interrupted_copy(interrupted_once, tmp_path, capsys)
     folder = tmp_path / "results.partial" / "runs" / "run-00000"
     meta = json.loads((folder / "manifest.json").read_text())
-    df = edit(checkpoint.read_frame(folder / f"{table}.csv", meta["frames"][table]))
-    meta["frames"][table] = checkpoint.write_frame(df, folder / f"{table}.csv")
+    df = edit(csvio.read_frame(folder / f"{table}.csv", meta["frames"][table]))
+    meta["frames"][table] = csvio.write_frame(df, folder / f"{table}.csv")
     (folder / "manifest.json").write_text(json.dumps(meta))
     calls = counting_runs(monkeypatch)
     assert main(["--resume", str(out), "--quiet"]) == 0

@@ -5,6 +5,7 @@ worker, an unwritable output, a failing task), with the executor chosen from the
 
 import contextlib
 import json
+import signal
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,10 +13,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from compare import checkpoint, cluster, engine, runner
-from compare.engine import MARKER, InProcess, UsageError
+from compare import checkpoint, cluster, executors, locks, runner
+from compare.errors import UsageError
+from compare.executors import InProcess
+from compare.outputs import MARKER
 from compare.runner import Job, _kept
 from compare.runner import run_job as _run_job
+from compare.signals import Signals, Terminated
 
 
 def run_job(job, store, signals):
@@ -60,7 +64,7 @@ class Recorder:
         return self.fn(t)
 
     def create(self):
-        return checkpoint.Store.create(self.partial, "cmd", "task.json", b"{}")
+        return checkpoint.Store.create(self.partial, "cmd", b"{}")
 
     def save(self, store, task, res, elapsed):
         assert task.k == res.k
@@ -89,7 +93,7 @@ class Recorder:
 
 
 def signals():
-    return engine.Signals(in_process=False)
+    return Signals(in_process=False)
 
 
 def resume(rec: Recorder) -> str:
@@ -116,10 +120,9 @@ def test_a_fresh_run_writes_the_outputs_and_removes_the_partial(tmp_path, capsys
 def test_the_progress_line_unless_quiet(tmp_path, capsys):
     rec = Recorder(tmp_path, tasks=2, quiet=False)
     assert run_job(rec.job, None, signals())[0] == 0
-    err = capsys.readouterr().err
-    assert err.endswith("\n") and err.count("\n") == 1
-    last = err.rstrip("\n").split("\r")[-1]
-    assert last.startswith("[" + "#" * 30 + "] items 2/2 | submitted 2, running 0 |") and last.endswith("| item 1")
+    lines = capsys.readouterr().err.splitlines()                          # piped: one line per event
+    assert len(lines) == 3 and lines[0].startswith("cmd: 2 items to run")
+    assert lines[-1].startswith("cmd: item 1 finished: 2/2 items")
 
 
 def test_the_output_folder_is_made_inside_missing_parents(tmp_path):
@@ -149,7 +152,7 @@ def test_a_resumed_run_computes_only_what_is_left(tmp_path, capsys):
     assert not rec.partial.exists() and (rec.out / "out.txt").read_text() == "0 1 4"
     err = capsys.readouterr().err
     assert err.startswith(f"cmd: resuming {rec.out}: 1 of 3 items already finished\n")
-    assert "items 1/3" in err and "items 3/3" in err
+    assert "2 items to run (1 already finished)" in err and "3/3 items" in err
 
 
 def test_a_rejected_checkpoint_is_named_and_recomputed(tmp_path, capsys):
@@ -181,7 +184,7 @@ def test_an_interrupt_after_a_finished_task_keeps_it(tmp_path, capsys):
     assert run_job(rec.job, None, sig) == (130, None)
     assert stops == [1] and rec.calls == [0, 1]
     assert (rec.partial / "runs" / "k0").is_dir() and not rec.out.exists()
-    assert engine.is_locked(rec.partial) is None                           # the store was closed
+    assert locks.is_locked(rec.partial) is None                           # the store was closed
     assert capsys.readouterr().err == (
         f"\ncmd: interrupted after 1 of 3 items; {rec.out} was left as it was. The finished items are kept in "
         f"{rec.partial}: complete them with {resume(rec)}\n")
@@ -189,7 +192,7 @@ def test_an_interrupt_after_a_finished_task_keeps_it(tmp_path, capsys):
 
 
 def test_a_termination_before_any_task_keeps_nothing(tmp_path, capsys):
-    rec = Recorder(tmp_path, fn=interrupting(0, engine.Terminated), tasks=2)
+    rec = Recorder(tmp_path, fn=interrupting(0, Terminated), tasks=2)
     assert run_job(rec.job, None, signals()) == (130, None)
     assert capsys.readouterr().err == (f"\ncmd: terminated before any item finished; {rec.out} was left as it was and "
                                        "nothing was kept\n")
@@ -215,7 +218,7 @@ def test_a_signal_received_during_a_task_is_raised_before_its_checkpoint(tmp_pat
     def check():
         checks.append(1)
         if len(checks) == 2:
-            sig.received.append(engine.signal.SIGTERM)
+            sig.received.append(signal.SIGTERM)
         real()
 
     sig.raise_if_signalled = check
@@ -332,7 +335,7 @@ class FakeBackend(InProcess):
         return {"executor": "fake", "executor_workers": 7}
 
 
-class Pool(engine.Backend):
+class Pool(executors.Backend):
     """Not `InProcess`: the tasks run elsewhere (here, in order)."""
 
     def results(self, fn, tasks):
@@ -357,7 +360,7 @@ def test_the_executor_comes_from_the_job(tmp_path, monkeypatch):
         yield Pool()
 
     monkeypatch.setattr(runner.cluster, "open_cluster", fake_cluster)
-    monkeypatch.setattr(runner.engine, "open_executor", fake_local)
+    monkeypatch.setattr(runner, "open_executor", fake_local)
     rec = Recorder(tmp_path / "a", tasks=2, scheduler="tcp://h:9", worker_timeout=33.0)
     sig = signals()
     assert run_job(rec.job, None, sig)[0] == 0
@@ -397,7 +400,7 @@ def test_an_interrupt_while_the_executor_starts_keeps_nothing(tmp_path, capsys, 
     def interrupted(*a):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runner.engine, "open_executor", interrupted)
+    monkeypatch.setattr(runner, "open_executor", interrupted)
     rec = Recorder(tmp_path, tasks=2)
     assert run_job(rec.job, None, signals()) == (130, None)                 # no store was made yet
     assert capsys.readouterr().err == (f"\ncmd: interrupted before any item finished; {rec.out} was left as it was "

@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 
 import compare.experiment as experiment
-from compare import checkpoint, engine, sweep, tables
+from compare import checkpoint, outputs, signals, sweep, tables
 from compare.cli import main
 from compare.schema import FILES
 
@@ -121,8 +121,8 @@ def test_a_config_inside_the_output_folder_is_refused(whole, tmp_path, capsys):
 def test_our_own_output_is_replaced_and_marked(whole, tmp_path, capsys):
     out = tmp_path / "results"
     assert main([*TINY, "--out", str(out)]) == 0
-    marker = out / engine.MARKER
-    assert marker.is_file() and engine.is_output_folder(out)
+    marker = out / outputs.MARKER
+    assert marker.is_file() and outputs.is_output_folder(out)
     assert main([*TINY, "--out", str(out)]) == 0              # ours (marked, as written): replaced as a whole
     _same_bytes(out, whole)
     (out / "stale.csv").write_text("from an older run")    # a file we did not write: refused, named
@@ -135,7 +135,7 @@ def test_our_own_output_is_replaced_and_marked(whole, tmp_path, capsys):
 def test_an_empty_folder_is_replaced_and_an_unmarked_one_never(whole, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main([*TINY, "--out", str(empty)]) == 0 and (empty / engine.MARKER).exists()
+    assert main([*TINY, "--out", str(empty)]) == 0 and (empty / outputs.MARKER).exists()
     _same_bytes(empty, whole)
     mine = tmp_path / "mine"                        # our file names, but no marker: the user's, not ours
     mine.mkdir()
@@ -269,11 +269,12 @@ def test_a_damaged_sweep_checkpoint_is_recomputed_and_an_edited_one_refused(whol
                                                                              capsys):
     out, partial = _interrupted(tmp_path, monkeypatch, capsys, argv=SWEEP, module=sweep, name="run_sweep_task")
     (partial / "runs" / "point0000-run0000" / "rows.csv").write_text("garbage\n")
-    task = partial / "task.json"
+    task = partial / "task.toml"
     original = task.read_bytes()
-    task.write_bytes(original.replace(b'"seed": 0', b'"seed": 1'))
+    assert b"\nseed = 0\n" in original
+    task.write_bytes(original.replace(b"\nseed = 0\n", b"\nseed = 1\n"))
     assert main(["sweep", "--resume", str(out), "--quiet"]) == 2
-    _one_line_error(capsys, "task.json", "does not match the hash")
+    _one_line_error(capsys, "task.toml", "does not match the hash")
     task.write_bytes(original)
     assert main(["sweep", "--resume", str(out), "--quiet"]) == 0
     err = capsys.readouterr().err
@@ -314,7 +315,7 @@ def test_a_sweep_stops_on_a_signal_swallowed_inside_a_solver(sig, word, whole_sw
     assert log == ["swallowed", "stopped again"]
     err = capsys.readouterr().err
     assert f"compare sweep: {word} after 1 of 6 tasks" in err and "Traceback" not in err, err
-    assert sorted(p.name for p in (sweep.partial_dir(out) / "runs").iterdir()) == ["point0000-run0000"]
+    assert sorted(p.name for p in (checkpoint.partial_folder(out) / "runs").iterdir()) == ["point0000-run0000"]
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     monkeypatch.undo()
     assert main(["sweep", "--resume", str(out), "--quiet"]) == 0
@@ -322,12 +323,12 @@ def test_a_sweep_stops_on_a_signal_swallowed_inside_a_solver(sig, word, whole_sw
 
 
 def test_a_second_signal_during_clean_up_is_only_recorded():
-    with engine.Signals(in_process=False) as signals:
+    with signals.Signals(in_process=False) as handlers:
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGINT)
         signal.raise_signal(signal.SIGINT)         # while cleaning up: no second exception, no traceback
         signal.raise_signal(signal.SIGTERM)
-        assert signals.received == [signal.SIGINT, signal.SIGINT, signal.SIGTERM]
+        assert handlers.received == [signal.SIGINT, signal.SIGINT, signal.SIGTERM]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
@@ -410,7 +411,7 @@ def test_workers_end_when_their_parent_is_killed(command, tmp_path):
 HOLD_LOCK = """
 import sys
 from pathlib import Path
-from compare.engine import FolderLock
+from compare.locks import FolderLock
 FolderLock(Path(sys.argv[1])).acquire()
 print("locked", flush=True)
 sys.stdin.read()

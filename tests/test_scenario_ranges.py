@@ -16,7 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from compare.experiment import BASELINES, Task, run_task
+from compare.experiment import Task, run_task
+from compare.settings import BASELINES, Settings
 from ocp import Scenario, ScenarioError
 from ocp.scenario import SECTIONS, ranges_table
 
@@ -67,7 +68,7 @@ def _finite_or_named(changes: dict, **task) -> None:
     except ScenarioError as exc:
         assert FIELD_NAMED.match(str(exc)) and "\n" not in str(exc), str(exc)
         return
-    runs = run_task(Task(sc, 0, 0, BASELINES, **task)).runs
+    runs = run_task(Task(sc, 0, Settings(methods=BASELINES, **task))).runs
     broken = runs[~np.isfinite(runs["mean_rho"].astype(float)) | runs["status"].str.startswith("error")]
     assert broken.empty, f"{changes}: {list(zip(broken['method'], broken['status'], strict=True))}"
 

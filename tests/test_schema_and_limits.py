@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from compare import schema, validate
-from compare.engine import UsageError
+from compare.errors import UsageError
 from compare.tables import FEASIBLE_ONLY, SUMMARY_MEANS
 from ocp import Scenario
 

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from compare import sweep
+from compare import checkpoint, sweep
 from compare.cli import main
 from ocp import Scenario, draw_realisation
 
@@ -139,7 +139,7 @@ def test_resume_continues_an_interrupted_sweep_to_the_same_bytes(tmp_path, monke
         return real(st)
     monkeypatch.setattr(sweep, "run_sweep_task", failing)
     assert _sweep(out, *args) == 130
-    partial = sweep.partial_dir(out)
+    partial = checkpoint.partial_folder(out)
     assert not out.exists() and len(list((partial / "runs").glob("point*"))) == 2
     assert "--resume" in capsys.readouterr().err
     assert _sweep(out, *args) == 2                        # a partial sweep is never silently overwritten

@@ -1,23 +1,27 @@
-"""`compare.sweep` piece by piece, without running a comparison: the field names and their aliases, the values'
-parsing per type, the grid's one-line refusals, the grid points enumerated by hand, the checkpoint keys,
-fingerprints and task file, the save/load round trip, the tables and the terminal summary on hand-built results,
-and `prepare`'s argument handling (nothing is run or written)."""
+"""`compare.sweep` and `compare.grid` piece by piece, without running a comparison: the field names and their
+aliases, the values' parsing per type, the grid's one-line refusals, the grid points enumerated by hand, the
+checkpoint keys and fingerprints, the save/load round trip, the tables and the terminal summary on hand-built
+results, and `prepare`'s argument handling and resumption (nothing is run or written)."""
 
 import dataclasses
 import hashlib
 import json
 import math
-import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from compare import checkpoint, engine, statistics, sweep, tables
-from compare.engine import UsageError
+from compare import checkpoint, locks, provenance, runner, signals, statistics, sweep, tables
+from compare import grid as grids
+from compare.cli import main
+from compare.errors import UsageError
 from compare.experiment import Task
+from compare.parser import parse
 from compare.report import format_number
+from compare.settings import Execution, Settings
 from ocp import Scenario, ScenarioError
 from ocp.scenario import scenario_to_dict
 from rhao.simulate import replica_offset
@@ -43,7 +47,7 @@ def _usage(fn, *args) -> str:
     ("target.vertical_noise", "target.vertical_noise"), ("propulsion.rotor_area", "propulsion.rotor_area"),
 ])
 def test_aliases_and_dotted_names_resolve(name, dotted):
-    assert sweep.resolve_field(name) == dotted
+    assert grids.resolve_field(name) == dotted
 
 
 def test_every_scalar_field_of_every_section_resolves_and_the_lists_do_not():
@@ -59,9 +63,9 @@ def test_every_scalar_field_of_every_section_resolves_and_the_lists_do_not():
     assert "fleet.n_muav" in scalars and "area" in lists and "fleet.cuav_initial_xy" in lists
     for dotted in scalars:
         if dotted != "runs":
-            assert sweep.resolve_field(dotted) == dotted
+            assert grids.resolve_field(dotted) == dotted
     for dotted in lists:
-        assert _usage(sweep.resolve_field, dotted) == \
+        assert _usage(grids.resolve_field, dotted) == \
             f"sweep field '{dotted}' is a list; allowed: fields holding one number, boolean or choice"
 
 
@@ -75,11 +79,11 @@ def test_every_scalar_field_of_every_section_resolves_and_the_lists_do_not():
     ("zzzz", ""),
 ])
 def test_an_unknown_field_is_refused_with_the_closest_name(name, hint):
-    assert _usage(sweep.resolve_field, name) == f"sweep field '{name}' is not a scenario field{hint}{HINT}"
+    assert _usage(grids.resolve_field, name) == f"sweep field '{name}' is not a scenario field{hint}{HINT}"
 
 
 def test_runs_cannot_be_swept():
-    assert _usage(sweep.resolve_field, "runs") == \
+    assert _usage(grids.resolve_field, "runs") == \
         "sweep field 'runs' cannot be swept: the number of realisations is --runs, the same at every point"
 
 
@@ -89,13 +93,13 @@ def test_type_name_reads_a_class_or_a_string_annotation():
         n: int
         x: float
         s: str
-    assert [sweep._type_name(f) for f in dataclasses.fields(Plain)] == ["int", "float", "str"]
-    known = sweep._scenario_fields()
-    assert sweep._type_name(known["fleet.n_muav"]) == "int"
-    assert sweep._type_name(known["energy.d_wpt"]) == "float"
-    assert sweep._type_name(known["energy.depleted"]) == "str"
-    assert sweep._type_name(known["target.vertical_noise"]) == "bool"
-    assert sweep._type_name(known["area"]).startswith("tuple")
+    assert [grids._type_name(f) for f in dataclasses.fields(Plain)] == ["int", "float", "str"]
+    known = grids._scenario_fields()
+    assert grids._type_name(known["fleet.n_muav"]) == "int"
+    assert grids._type_name(known["energy.d_wpt"]) == "float"
+    assert grids._type_name(known["energy.depleted"]) == "str"
+    assert grids._type_name(known["target.vertical_noise"]) == "bool"
+    assert grids._type_name(known["area"]).startswith("tuple")
     assert "runs" in known and "horizon" in known and "tau" in known
     assert not any(k in known for k in ("fleet", "energy", "radio", "target", "propulsion"))   # sections themselves
 
@@ -108,14 +112,14 @@ def test_type_name_reads_a_class_or_a_string_annotation():
     (" sense ", "str", "sense"), ("3", "str", "3"),
 ])
 def test_values_parse_in_the_fields_type_or_pass_through(text, kind, value):
-    out = sweep._parse_value(text, kind)
+    out = grids._parse_value(text, kind)
     assert out == value and type(out) is type(value)
 
 
 def test_nan_parses_as_a_float():
-    out = sweep._parse_value("nan", "float")
+    out = grids._parse_value("nan", "float")
     assert isinstance(out, float) and math.isnan(out)
-    out = sweep._parse_value(" nan", "int")
+    out = grids._parse_value(" nan", "int")
     assert isinstance(out, float) and math.isnan(out)
 
 
@@ -124,16 +128,16 @@ def test_nan_parses_as_a_float():
 # ---------------------------------------------------------------------------------------------
 
 def test_parse_grid_keeps_the_order_and_the_types():
-    grid = sweep.parse_grid([" N = 3, 2", "energy.d_wpt=50,40", "energy.depleted=stop,sense",
+    grid = grids.parse_grid([" N = 3, 2", "energy.d_wpt=50,40", "energy.depleted=stop,sense",
                              "target.vertical_noise=true,false"])
     assert list(grid) == ["fleet.n_muav", "energy.d_wpt", "energy.depleted", "target.vertical_noise"]
     assert grid == {"fleet.n_muav": [3, 2], "energy.d_wpt": [50.0, 40.0], "energy.depleted": ["stop", "sense"],
                     "target.vertical_noise": [True, False]}
     assert [type(v) for vs in grid.values() for v in vs] == [int, int, float, float, str, str, bool, bool]
-    assert sweep.parse_grid(["T=5"]) == {"horizon": [5]}
+    assert grids.parse_grid(["T=5"]) == {"horizon": [5]}
     # 2 and 2.0 are different values (the second is refused by the scenario as not an integer)
-    assert sweep.parse_grid(["N=2,2.0"]) == {"fleet.n_muav": [2, 2.0]}
-    assert sweep.parse_grid(["energy.depleted=a=b"]) == {"energy.depleted": ["a=b"]}
+    assert grids.parse_grid(["N=2,2.0"]) == {"fleet.n_muav": [2, 2.0]}
+    assert grids.parse_grid(["energy.depleted=a=b"]) == {"energy.depleted": ["a=b"]}
 
 
 @pytest.mark.parametrize("specs, message", [
@@ -153,28 +157,28 @@ def test_parse_grid_keeps_the_order_and_the_types():
     (["area=1,2"], "sweep field 'area' is a list; allowed: fields holding one number, boolean or choice"),
 ])
 def test_bad_grids_are_one_line_naming_the_field(specs, message):
-    text = _usage(sweep.parse_grid, specs)
+    text = _usage(grids.parse_grid, specs)
     assert text == message and "\n" not in text
 
 
 def test_grid_points_are_the_full_product_in_field_order():
     base = Scenario().replace(horizon=2, runs=3)
     grid = {"fleet.n_muav": [3, 1], "energy.d_wpt": [40.0, 55.0, 60.0]}
-    pts = sweep.grid_points(base, grid)
+    pts = grids.grid_points(base, grid)
     combos = [(3, 40.0), (3, 55.0), (3, 60.0), (1, 40.0), (1, 55.0), (1, 60.0)]
     assert [c for c, _ in pts] == combos
     for (n, d), (_, sc) in zip(combos, pts, strict=True):
         assert sc.fleet.n_muav == n and sc.energy.d_wpt == d and sc.muav_initial.shape == (n, 3)
         assert sc.horizon == 2 and sc.runs == 3 and sc.fleet.d_safe == base.fleet.d_safe
         assert sc == base.replace(**{"fleet.n_muav": n, "energy.d_wpt": d})
-    assert [c for c, _ in sweep.grid_points(base, {"horizon": [4]})] == [(4,)]
-    assert sweep.grid_points(base, {"horizon": [4]})[0][1].horizon == 4
+    assert [c for c, _ in grids.grid_points(base, {"horizon": [4]})] == [(4,)]
+    assert grids.grid_points(base, {"horizon": [4]})[0][1].horizon == 4
 
 
 def test_a_bad_value_is_named_alone_before_any_combination():
     base = Scenario().replace(horizon=2)
     with pytest.raises(ScenarioError) as info:
-        sweep.grid_points(base, {"energy.d_wpt": [40.0, 50.0], "fleet.n_muav": [2, 0]})
+        grids.grid_points(base, {"energy.d_wpt": [40.0, 50.0], "fleet.n_muav": [2, 0]})
     assert str(info.value) == "fleet.n_muav = 0: out of range, allowed 1 <= value <= 1000"
 
 
@@ -182,7 +186,7 @@ def test_a_combination_that_breaks_a_cross_field_rule_names_its_point():
     # alone, each value is fine around a one-MUAV base; three MUAVs on a 5 m circle are 2 * 5 sin 60 deg apart
     base = Scenario().replace(horizon=2, **{"fleet.n_muav": 1})
     with pytest.raises(ScenarioError) as info:
-        sweep.grid_points(base, {"fleet.n_muav": [1, 3], "fleet.formation_radius": [150.0, 5.0]})
+        grids.grid_points(base, {"fleet.n_muav": [1, 3], "fleet.formation_radius": [150.0, 5.0]})
     assert str(info.value) == (
         "grid point fleet.n_muav=3, fleet.formation_radius=5.0: fleet: initial MUAVs 0 and 1 are 8.66 m apart: "
         "allowed >= fleet.d_safe (20 m) and > 0; widen fleet.formation_radius or set fleet.muav_initial_xy")
@@ -197,7 +201,7 @@ SC = Scenario().replace(horizon=2, runs=2)
 
 
 def _task(run=0, sc=SC, **kw) -> Task:
-    return Task(sc, 0, run, ("rhao", "b1-static"), "none", bound=False, **kw)
+    return Task(sc, run, Settings(methods=("rhao", "b1-static"), ocp="none", bound=False, **kw))
 
 
 def test_keys():
@@ -208,15 +212,15 @@ def test_keys():
     assert sweep.sweep_key(3, 12) == "point0003-run0012"
     assert sweep.sweep_key(0, 0) == "point0000-run0000"
     assert sweep.sweep_key(12345, 7) == "point12345-run0007"
-    assert sweep.partial_dir(Path("/a/b/out")) == Path("/a/b/out.partial")
 
 
 def test_the_fingerprint_is_the_task_point_and_values_hashed():
     t = _task(run=1)
     st = sweep.SweepTask(2, (3, 40.0), t)
     doc = {"scenario": scenario_to_dict(SC), "seed": 0, "run": 1, "methods": ["rhao", "b1-static"], "ocp": "none",
-           "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": t.ocp_max_iter, "bound": False,
-           "ocp_starts": t.ocp_starts, "ocp_gap_tol": 0.02, "replicas": t.replicas, "replica_offset": replica_offset(),
+           "information": "clairvoyant", "ocp_time_limit": 60.0, "ocp_max_iter": t.settings.ocp_max_iter,
+           "bound": False, "ocp_starts": t.settings.ocp_starts, "ocp_gap_tol": 0.02, "replicas": t.settings.replicas,
+           "replica_offset": replica_offset(),
            "point": 2, "values": ["3", "40.0"]}
     expected = hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
     assert sweep.sweep_fingerprint(st) == expected
@@ -230,98 +234,13 @@ def test_the_fingerprint_is_the_task_point_and_values_hashed():
 # The task file and the store
 # ---------------------------------------------------------------------------------------------
 
-SETTINGS = {"base": {"horizon": 2}, "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 0, "methods": ["rhao"]}
-
-
-def test_the_task_json_holds_settings_argv_commit_and_code():
-    data = sweep.task_json(SETTINGS, ["N=2,3", "--seed", "0"])
-    doc = json.loads(data)
-    assert list(doc) == ["settings", "argv", "git_commit", "code_version", "plugin_sources"]
-    assert doc == {"settings": SETTINGS, "argv": ["N=2,3", "--seed", "0"], "git_commit": engine.git_commit(),
-                   "code_version": engine.code_version(), "plugin_sources": []}
-    assert data.startswith(b'{\n "settings": {\n  "base"')           # indent 1
-
-
-def _store(partial: Path, task: bytes, command="sweep") -> checkpoint.Store:
-    return checkpoint.Store.create(partial, command, "task.json", task)
-
-
-def test_read_task_and_argv_round_trip(tmp_path):
-    partial = tmp_path / "out.partial"
-    with _store(partial, sweep.task_json(SETTINGS, ["N=2,3", 7])):
-        doc = sweep.read_task(partial)
-        assert doc["settings"] == SETTINGS and doc["argv"] == ["N=2,3", 7]
-        assert doc["code_version"] == engine.code_version()
-        assert sweep.read_checkpoint_argv(partial) == ["N=2,3", "7"]
-
-
-def test_read_task_refuses_a_missing_folder(tmp_path):
-    partial = tmp_path / "out.partial"
-    assert _usage(sweep.read_task, partial) == (f"--resume: no sweep to resume in {partial}; give the sweep's "
-                                                "FIELD=V1,V2,... to start one")
-    partial.write_text("a file")
-    assert "no sweep to resume" in _usage(sweep.read_task, partial)
-
-
-@pytest.mark.parametrize("task", [b"not json", b'{"argv": "N=2", "settings": {}}', b'{"argv": [], "settings": []}',
-                                  b'{"settings": {}}', b'{"argv": []}', b"[1, 2]", b"\xff\xfe"])
-def test_read_task_refuses_a_task_file_that_is_not_a_sweeps(task, tmp_path):
-    partial = tmp_path / "out.partial"
-    with _store(partial, task), pytest.raises(checkpoint.CheckpointError) as info:
-        sweep.read_task(partial)
-    assert str(info.value) == f"{partial / 'task.json'} cannot be read; delete {partial} and start afresh"
-    assert info.value.__cause__ is None and info.value.__suppress_context__
-
-
-def test_read_task_refuses_a_comparisons_partial_folder(tmp_path):
-    partial = tmp_path / "out.partial"
-    with _store(partial, sweep.task_json(SETTINGS, []), command="compare"):
-        text = _usage(sweep.read_task, partial)
-    assert text == f"{partial} holds a comparison: resume it with 'compare --resume'"
-
-
-def test_open_checkpoint_without_resume_refuses_an_existing_partial(tmp_path):
-    partial = tmp_path / "out.partial"
-    assert sweep.open_checkpoint(partial, SETTINGS, False) is None
-    assert sweep.open_checkpoint(partial, SETTINGS, True) is None
-    with _store(partial, sweep.task_json(SETTINGS, [])):          # held by this process: "in use"
-        assert _usage(sweep.open_checkpoint, partial, SETTINGS, False) == (
-            f"{partial} is in use by another compare process (PID {os.getpid()}); wait for it to finish, or stop "
-            "it first")
-    assert _usage(sweep.open_checkpoint, partial, SETTINGS, False) == (
-        f"{partial} holds an interrupted sweep: add --resume to continue it, or delete it")
-    other = tmp_path / "file.partial"
-    other.write_text("x")
-    assert _usage(sweep.open_checkpoint, other, SETTINGS, False) == (
-        f"{other} holds an interrupted sweep: add --resume to continue it, or delete it")
-
-
-def test_open_checkpoint_resumes_only_the_same_settings_and_code(tmp_path):
-    partial = tmp_path / "out.partial"
-    _store(partial, sweep.task_json(SETTINGS, ["N=2,3"])).close()
-    store = sweep.open_checkpoint(partial, dict(SETTINGS), True)
-    assert isinstance(store, checkpoint.Store) and store.folder == partial and store.task_name == "task.json"
-    assert engine.is_locked(partial) == str(os.getpid())            # opened means locked
-    store.close()
-    assert engine.is_locked(partial) is None
-    mine = SETTINGS | {"seed": 1}
-    assert _usage(sweep.open_checkpoint, partial, mine, True) == (
-        f"--resume: {partial} is another sweep (seed = 1, the interrupted run's 0); use the same arguments, or "
-        "delete it to start over")
-    assert engine.is_locked(partial) is None                         # a refusal releases the lock
-
-    old = tmp_path / "old.partial"
-    doc = json.loads(sweep.task_json(SETTINGS, []))
-    doc["code_version"] = "0.0.1 sha256:0123456789abcdef"
-    _store(old, json.dumps(doc).encode()).close()
-    assert _usage(sweep.open_checkpoint, old, SETTINGS, True) == (
-        f"--resume: the code changed since the interrupted run (code 0.0.1 sha256:0123456789abcdef, now "
-        f"{engine.code_version()}); its finished runs would mix two versions: delete {old} and start afresh")
-    assert engine.is_locked(old) is None
-    del doc["code_version"]
-    none = tmp_path / "none.partial"
-    _store(none, json.dumps(doc).encode()).close()
-    assert "(code unknown, now" in _usage(sweep.open_checkpoint, none, SETTINGS, True)
+def _store(partial: Path, task: bytes | None = None, command="sweep") -> checkpoint.Store:
+    """A sweep's partial folder with the task of `ARGS` (or `task`), no finished task."""
+    if task is None:
+        settings = Settings(methods=("rhao", "b1-static"), ocp="none", bound=False)
+        task = checkpoint.task_toml(checkpoint.Stored(SC, settings, "compare sweep N=2,3", provenance.git_commit(),
+                                                      provenance.code_version(), (), {"fleet.n_muav": [2, 3]}))
+    return checkpoint.Store.create(partial, command, task)
 
 
 def _result(point, run, rho=(2.0, 3.0)) -> sweep.SweepResult:
@@ -336,7 +255,7 @@ def _result(point, run, rho=(2.0, 3.0)) -> sweep.SweepResult:
 def test_save_and_load_round_trip(tmp_path):
     partial = tmp_path / "out.partial"
     tasks = [sweep.SweepTask(p, (v,), _task(run=r, replicas=1)) for p, v in enumerate((2, 3)) for r in range(2)]
-    with _store(partial, sweep.task_json(SETTINGS, [])) as store:
+    with _store(partial) as store:
         assert sweep.load_results(store, tasks) == ({}, 0.0, {})
         sweep.save_result(store, tasks[1], _result(0, 1), 5.0)
         sweep.save_result(store, tasks[2], _result(1, 0, (4.0, 1.5)), 3.0)
@@ -377,14 +296,6 @@ def test_save_and_load_round_trip(tmp_path):
 # Tables and the terminal summary
 # ---------------------------------------------------------------------------------------------
 
-def test_method_order_and_the_figures_methods():
-    assert sweep.method_order(["rhao", "b1-static", "mpc-5"]) == [
-        "rhao", "b1-static", "mpc-5", "ocp-relaxed", "ocp-fixed", "ocp-rounded"]
-    assert sweep.method_order(()) == ["ocp-relaxed", "ocp-fixed", "ocp-rounded"]
-    assert sweep.figure_methods(["rhao", "ocp-fixed", "b1-static", "ocpx", "ocp-rounded", "mpc-5"]) == [
-        "rhao", "b1-static", "ocpx", "mpc-5"]
-
-
 # point -> run -> method -> (mean_rho, feasible); point 1 has no b1-static, and run 1 of point 1 has no feasible
 # reference
 RHO = {0: {0: {"rhao": (12.0, True), "b1-static": (30.0, True), "ocp-fixed": (10.0, True)},
@@ -412,7 +323,7 @@ def _results() -> list[sweep.SweepResult]:
 
 
 def test_sweep_tables_sort_label_and_summarise_by_hand():
-    rows, summary, timing = sweep.sweep_tables(_results(), GRID, POINTS, ["rhao", "b1-static"])
+    rows, summary, timing = sweep.sweep_tables(_results(), GRID, POINTS, Settings(methods=("rhao", "b1-static")))
     order = ["rhao", "b1-static", "ocp-fixed"]
     keys = [(p, m, r) for p in (0, 1) for m in order for r in (0, 1) if m in RHO[p][r]]
     assert list(zip(rows["point"], rows["method"], rows["run"], strict=True)) == keys
@@ -453,7 +364,7 @@ def test_sweep_tables_sort_label_and_summarise_by_hand():
 def test_sweep_tables_with_two_swept_fields_label_each_point():
     grid = {"energy.d_wpt": [40.0, 50.0]}
     res = _results()
-    rows, summary, timing = sweep.sweep_tables(res, grid, [(40.0,), (50.0,)], ["rhao", "b1-static"])
+    rows, summary, timing = sweep.sweep_tables(res, grid, [(40.0,), (50.0,)], Settings(methods=("rhao", "b1-static")))
     assert list(rows.columns[:3]) == ["point", "energy.d_wpt", "method"]
     assert list(summary["energy.d_wpt"]) == [40.0, 40.0, 40.0, 50.0, 50.0]
     assert list(timing["energy.d_wpt"]) == [40.0 if p == 0 else 50.0 for p in timing["point"]]
@@ -490,18 +401,19 @@ def test_summary_text_without_a_reference_prints_the_ratio_over_the_best():
 # The command line: parsing and preparing (nothing runs)
 # ---------------------------------------------------------------------------------------------
 
-def test_the_parser_and_its_defaults():
-    p = sweep.build_parser()
-    assert p.prog == "compare sweep"
-    args = p.parse_args([])
-    assert args.grid == [] and args.out is None and args.resume is None and args.horizon is None
-    args = p.parse_args(["N=2", "T=3,4", "--out", "a/b", "--resume", "c"])
-    assert args.grid == ["N=2", "T=3,4"] and args.out == Path("a/b") and args.resume == Path("c")
-    import argparse
-    q = argparse.ArgumentParser()
-    assert sweep.configure_parser(q) is q
-    assert [a.dest for a in q._actions][-3:] == ["grid", "out", "resume"]
-    assert "fleet.n_muav" in p.format_help() and "N=fleet.n_muav" in p.format_help()
+def _prepare(argv):
+    """The sweep of `argv` prepared: checked, nothing run or written."""
+    return sweep.prepare(parse(["sweep", *argv]))
+
+
+def _main(argv):
+    return main(["sweep", *argv])
+
+
+def test_the_sweep_parses_its_grid_and_folders():
+    assert parse(["sweep"]).given == {}
+    given = parse(["sweep", "N=2", "T=3,4", "--out", "a/b", "--resume", "c"]).given
+    assert given == {"grid": ["N=2", "T=3,4"], "out": Path("a/b"), "resume": Path("c")}
 
 
 ARGS = ["N=2,3", "--horizon", "2", "--runs", "2", "--ocp", "none", "--methods", "rhao,b1-static", "--no-bound"]
@@ -509,42 +421,36 @@ ARGS = ["N=2,3", "--horizon", "2", "--runs", "2", "--ocp", "none", "--methods", 
 
 def test_prepare_builds_every_task_and_the_settings(tmp_path):
     out = tmp_path / "o"
-    prep = sweep.prepare([*ARGS, "--quiet", "--seed", "4", "--out", str(out)])
-    assert prep.args.out == out and prep.args.quiet and prep.args.methods == ("rhao", "b1-static")
-    assert prep.grid == {"fleet.n_muav": [2, 3]} and prep.points == [(2,), (3,)]
+    prep = _prepare([*ARGS, "--quiet", "--seed", "4", "--out", str(out)])
+    settings = Settings(seed=4, methods=("rhao", "b1-static"), ocp="none", bound=False)
+    assert prep.job.out == out and prep.execution.quiet and prep.settings == settings
     base = Scenario().replace(horizon=2, runs=2)
-    assert prep.base == base
-    assert [st.key for st in prep.tasks] == [(0, 0), (0, 1), (1, 0), (1, 1)]
-    assert [st.values for st in prep.tasks] == [(2,), (2,), (3,), (3,)]
-    for st in prep.tasks:
-        assert st.task == Task(base.replace(**{"fleet.n_muav": st.values[0]}), 4, st.task.run,
-                               ("rhao", "b1-static"), "none", bound=False)
-    assert prep.settings == {"base": scenario_to_dict(base), "grid": {"fleet.n_muav": ["2", "3"]}, "seed": 4,
-                             "methods": ["rhao", "b1-static"], "ocp": "none", "information": "clairvoyant",
-                             "ocp_time_limit": 60.0, "ocp_max_iter": 3000, "bound": False,
-                             "ocp_starts": prep.args.ocp_starts, "ocp_gap_tol": 0.02, "replicas": 4}
-    assert prep.argv == [*ARGS, "--seed", "4", "--out", str(out)]       # --quiet is not the sweep's
-    assert prep.work == ""
+    assert [st.key for st in prep.job.tasks] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert [st.values for st in prep.job.tasks] == [(2,), (2,), (3,), (3,)]
+    for st in prep.job.tasks:
+        assert st.task == Task(base.replace(**{"fleet.n_muav": st.values[0]}), st.task.run, settings)
+    assert prep.command == "compare " + " ".join(["sweep", *ARGS, "--quiet", "--seed", "4", "--out", str(out)])
+    assert prep.work == "" and prep.store is None
     assert list(tmp_path.iterdir()) == []
 
 
 def test_prepare_defaults_to_results_sweep(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    prep = sweep.prepare(ARGS)
-    assert prep.args.out == Path("results/sweep") and list(tmp_path.iterdir()) == []
+    prep = _prepare(ARGS)
+    assert prep.job.out == (tmp_path / "results/sweep").resolve() and list(tmp_path.iterdir()) == []
 
 
 def test_prepare_prints_the_work_of_a_large_sweep_and_refuses_a_huge_one(tmp_path):
     # (N + M) T summed over the tasks: (400 + 300 + 500 + 300) * 60 * 20 runs, above the 1,000,000 that needs --yes
     big = ["N=400,500", "M=300", "--horizon", "60", "--runs", "20", "--ocp", "none", "--out", str(tmp_path / "o")]
-    assert _usage(sweep.prepare, big) == ("work: 40 tasks x 8 methods, 2,400 slots, 1,800,000 agent-slots (N + M) T, "
+    assert _usage(_prepare, big) == ("work: 40 tasks x 8 methods, 2,400 slots, 1,800,000 agent-slots (N + M) T, "
                                           "above 1,000,000 agent-slots (docs/scenario.md): add --yes to run it")
     # (3 + 2 + 4 + 2) * 60 * 40 = 26,400 agent-slots: above the 20,000 that are announced; the OCP of N = 4, M = 2
     # has 60 (4 N + 3 M + 2 N M + 21) variables
-    prep = sweep.prepare(["N=3,4", "--horizon", "60", "--runs", "40", "--out", str(tmp_path / "o")])
+    prep = _prepare(["N=3,4", "--horizon", "60", "--runs", "40", "--out", str(tmp_path / "o")])
     assert prep.work == ("compare sweep: work: 80 tasks x 8 methods, 4,800 slots, 26,400 agent-slots (N + M) T; "
                          "about 3,540 variables per OCP solve")
-    assert len(prep.tasks) == 80
+    assert len(prep.job.tasks) == 80
     assert list(tmp_path.iterdir()) == []
 
 
@@ -558,7 +464,7 @@ def test_prepare_prints_the_work_of_a_large_sweep_and_refuses_a_huge_one(tmp_pat
 ])
 def test_prepare_refuses_bad_arguments_in_one_line(argv, message, tmp_path):
     with pytest.raises((UsageError, ScenarioError)) as info:
-        sweep.prepare([*argv, "--out", str(tmp_path / "o")])
+        _prepare([*argv, "--out", str(tmp_path / "o")])
     assert str(info.value) == message
     assert list(tmp_path.iterdir()) == []
 
@@ -567,38 +473,63 @@ def test_prepare_refuses_an_out_that_is_not_ours(tmp_path):
     out = tmp_path / "mine"
     out.mkdir()
     (out / "notes.txt").write_text("keep")
-    text = _usage(sweep.prepare, [*ARGS, "--out", str(out)])
+    text = _usage(_prepare, [*ARGS, "--out", str(out)])
     assert text.startswith(f"--out {out}: ") and "is not an output folder of this version of rhao-bench" in text
     assert (out / "notes.txt").read_text() == "keep"
 
 
-def test_resume_reuses_the_stored_arguments_with_a_new_executor(tmp_path):
+def test_resume_reuses_the_stored_task_with_a_new_executor(tmp_path):
     out = tmp_path / "o"
-    stored = [*ARGS, "--seed", "3", "--out", str(out)]
-    _store(checkpoint.partial_folder(out), sweep.task_json({}, stored)).close()
+    first = _prepare([*ARGS, "--seed", "3", "--out", str(out)])
+    first.job.create().close()                                        # an interrupted sweep, no task finished
     for name in (out, checkpoint.partial_folder(out)):                # DIR or DIR.partial
-        prep = sweep.prepare(["--resume", str(name), "--jobs", "2", "--quiet", "--yes", "--worker-timeout", "9"])
-        a = prep.args
-        assert a.jobs == 2 and a.quiet and a.yes and a.worker_timeout == 9.0 and a.scheduler is None
-        assert a.resume == out and a.out == out and a.seed == 3 and a.methods == ("rhao", "b1-static")
-        assert prep.grid == {"fleet.n_muav": [2, 3]} and prep.argv == stored
-    prep = sweep.prepare(["--resume", str(out)])
-    assert prep.args.jobs == 1 and not prep.args.quiet and not prep.args.yes and prep.args.worker_timeout == 120.0
-    # with the grid given again, the arguments are these ones
-    prep = sweep.prepare([*ARGS, "--resume", str(out), "--out", str(out)])
-    assert prep.args.out == out and prep.args.resume == out and prep.args.seed == 0
+        prep = _prepare(["--resume", str(name), "--jobs", "2", "--quiet", "--yes", "--worker-timeout", "9"])
+        try:
+            assert prep.execution == Execution(jobs=2, quiet=True, yes=True, worker_timeout=9.0)
+            assert prep.job.out == out.resolve() and prep.settings == first.settings
+            assert [st.task for st in prep.job.tasks] == [st.task for st in first.job.tasks]
+            assert prep.store.folder == checkpoint.partial_folder(out.resolve())
+        finally:
+            prep.store.close()
+    prep = _prepare(["--resume", str(out), "--method-time-limit", "5"])        # resumable: a new value
+    prep.store.close()
+    assert prep.execution == Execution() and prep.settings == first.settings.replace(method_time_limit=5.0)
+    # with the grid given again, it must be the same sweep
+    prep = _prepare([*ARGS, "--seed", "3", "--resume", str(out), "--out", str(out)])
+    prep.store.close()
+    assert prep.settings == first.settings
+    text = _usage(_prepare, [*ARGS, "--resume", str(out)])
+    assert text == (f"--resume: {checkpoint.partial_folder(out.resolve())} is another sweep (seed = 0, the "
+                    "interrupted run's 3); use the same arguments, or delete it to start over")
+    text = _usage(_prepare, ["--resume", str(out), "--seed", "4"])
+    assert text.startswith("--seed = 4 conflicts with the interrupted run's 3 (")
+    assert locks.is_locked(checkpoint.partial_folder(out)) is None   # every refusal released the lock
+
+
+def test_resume_refuses_a_comparisons_partial_folder_and_another_code(tmp_path, monkeypatch):
+    out = tmp_path / "o"
+    partial = checkpoint.partial_folder(out.resolve())
+    _store(partial, command="compare").close()
+    assert _usage(_prepare, ["--resume", str(out)]) == (
+        f"{partial} holds a comparison: resume it with 'compare --resume'")
+    shutil.rmtree(partial)
+    _store(partial).close()
+    monkeypatch.setattr(provenance, "code_hash", lambda: "f" * 64)
+    assert _usage(_prepare, ["--resume", str(out)]).startswith(
+        "--resume: the code changed since the interrupted run (code ")
+    assert locks.is_locked(partial) is None
 
 
 def test_a_bad_resume_name_is_refused_naming_the_option(tmp_path):
-    text = _usage(sweep.prepare, ["--resume", str(tmp_path / ("x" * 250))])
+    text = _usage(_prepare, ["--resume", str(tmp_path / ("x" * 250))])
     assert text.startswith(f"--resume: the name '{'x' * 40}...' is 250 bytes; allowed at most ")
 
 
 def test_resume_refuses_another_out_and_a_missing_sweep(tmp_path):
     out, other = tmp_path / "o", tmp_path / "p"
-    assert _usage(sweep.prepare, [*ARGS, "--resume", str(out), "--out", str(other)]) == \
+    assert _usage(_prepare, [*ARGS, "--resume", str(out), "--out", str(other)]) == \
         f"--out {other} and --resume {out}: allowed the same folder or only one"
-    assert _usage(sweep.prepare, ["--resume", str(out)]) == (
+    assert _usage(_prepare, ["--resume", str(out)]) == (
         f"--resume: no sweep to resume in {checkpoint.partial_folder(out.resolve())}; give the sweep's "
         "FIELD=V1,V2,... to start one")
     assert list(tmp_path.iterdir()) == []
@@ -606,19 +537,19 @@ def test_resume_refuses_another_out_and_a_missing_sweep(tmp_path):
 
 def test_main_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "o"
-    assert sweep.main(["fleet.n=2", "--out", str(out)]) == 2
+    assert _main(["fleet.n=2", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err == f"compare sweep: error: sweep field 'fleet.n' is not a scenario field (did you mean " \
                   f"'fleet.n_muav'?){HINT}\n"
-    assert sweep.main(["N=0", "--out", str(out)]) == 2
+    assert _main(["N=0", "--out", str(out)]) == 2
     assert capsys.readouterr().err == "compare sweep: error: fleet.n_muav = 0: out of range, allowed 1 <= value " \
                                       "<= 1000\n"
     assert list(tmp_path.iterdir()) == []
     partial = checkpoint.partial_folder(out)
-    _store(partial, sweep.task_json({}, [])).close()
-    assert sweep.main([*ARGS, "--out", str(out)]) == 2
-    assert capsys.readouterr().err == (f"compare sweep: error: {partial.resolve()} holds an interrupted sweep: add "
-                                       "--resume to continue it, or delete it\n")
+    _store(partial).close()
+    assert _main([*ARGS, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"compare sweep: error: --out {out}: {partial} holds an interrupted sweep; "
+                                       f"add --resume {out} to continue it, or delete it to start afresh\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
 
 
@@ -627,8 +558,8 @@ def test_main_exits_2_in_one_line_and_writes_nothing(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 
 def test_one_task_gives_its_rows_with_the_point_and_the_ratio_to_the_best():
-    st = sweep.SweepTask(5, (1,), Task(SC.replace(**{"fleet.n_muav": 1}), 0, 1, ("b1-static", "rhao"), "none",
-                                       bound=False, replicas=1))
+    settings = Settings(methods=("b1-static", "rhao"), ocp="none", bound=False, replicas=1)
+    st = sweep.SweepTask(5, (1,), Task(SC.replace(**{"fleet.n_muav": 1}), 1, settings))
     res = sweep.run_sweep_task(st)
     assert res.key == (5, 1) and res.point == 5 and res.run == 1
     assert list(res.rows.columns[:3]) == ["point", "method", "run"] and list(res.rows["point"]) == [5, 5]
@@ -643,7 +574,7 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     out = tmp_path / "s"
     argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static,rhao",
             "--seed", "3", "--replicas", "1", "--out", str(out)]
-    assert sweep.main(argv) == 0
+    assert _main(argv) == 0
     captured = capsys.readouterr()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]              # the partial folder is gone
     assert sorted(p.name for p in out.iterdir()) == [".rhao-bench-output", "gap_vs_fleet.n_muav.png", "sweep.csv",
@@ -662,7 +593,7 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     exp = doc["experiment"]
     assert exp["swept_fields"] == ["fleet.n_muav"] and exp["points"] == 2 and exp["seed"] == 3 and exp["runs"] == 1
     assert exp["methods"] == ["b1-static", "rhao"] and exp["ocp"] == "none" and exp["bound"] is False
-    assert exp["executor"] == "local" and exp["code_version"] == engine.code_version()
+    assert exp["executor"] == "local" and exp["code_version"] == provenance.code_version()
     lines = captured.out.splitlines()
     assert lines[0].split() == ["fleet.n_muav", "method", "over", "best", "[%]", "feasible", "with", "reference"]
     ratio = {(n, m): r for n, m, r in zip(rows["fleet.n_muav"], rows["method"], rows["ratio_to_best"], strict=True)}
@@ -671,7 +602,7 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
     assert lines[5] == "" and lines[6].startswith("2 tasks (2 points x 1 runs) in ")
     assert lines[6].endswith(f" s; results in {out.resolve()}")
     # the same sweep again replaces its own folder; --quiet prints nothing on stdout
-    assert sweep.main([*argv, "--quiet"]) == 0
+    assert _main([*argv, "--quiet"]) == 0
     assert capsys.readouterr() == ("", "")                             # no progress, no summary
     pd.testing.assert_frame_equal(pd.read_csv(out / "sweep.csv"), rows)
 
@@ -679,19 +610,19 @@ def test_a_tiny_sweep_writes_its_files_and_prints_its_summary(tmp_path, capsys):
 def test_resume_reuses_an_intact_checkpoint_and_recomputes_a_damaged_one(tmp_path, capsys):
     argv = ["N=1,2", "--horizon", "2", "--runs", "1", "--ocp", "none", "--no-bound", "--methods", "b1-static"]
     whole, out = tmp_path / "whole", tmp_path / "cut"
-    assert sweep.main([*argv, "--out", str(whole), "--quiet"]) == 0
-    prep = sweep.prepare([*argv, "--out", str(out)])
+    assert _main([*argv, "--out", str(whole), "--quiet"]) == 0
+    prep = _prepare([*argv, "--out", str(out)])
     partial = checkpoint.partial_folder(out.resolve())
-    with checkpoint.Store.create(partial, "sweep", "task.json", sweep.task_json(prep.settings, prep.argv)) as store:
-        sweep.save_result(store, prep.tasks[1], sweep.run_sweep_task(prep.tasks[1]), 1.0)
+    with prep.job.create() as store:
+        sweep.save_result(store, prep.job.tasks[1], sweep.run_sweep_task(prep.job.tasks[1]), 1.0)
     (partial / "runs" / "point0000-run0000").mkdir()
     (partial / "runs" / "point0000-run0000" / "manifest.json").write_text("{}")
     capsys.readouterr()
-    assert sweep.main(["--resume", str(out)]) == 0
+    assert _main(["--resume", str(out)]) == 0
     err = capsys.readouterr().err
     assert (f"compare sweep: warning: the checkpoint of point 0, run 0 in {partial} is damaged; recomputing it\n"
             f"compare sweep: resuming {out.resolve()}: 1 of 2 tasks already finished\n") in err
-    assert "point 0, run 0" in err.split("already finished")[1]             # the progress line names the task
+    assert "point 0, run 0 finished" in err.split("already finished")[-1]   # the progress names the task
     assert not partial.exists()
     for name in ("sweep.csv", "sweep_summary.csv"):
         assert (out / name).read_bytes() == (whole / name).read_bytes(), name
@@ -709,14 +640,14 @@ def test_main_runs_in_process_or_not_and_prints_the_work_line(tmp_path, monkeypa
 
         def __exit__(self, *exc):
             return False
-    monkeypatch.setattr(engine, "Signals", Signals)
-    monkeypatch.setattr(sweep, "_run", lambda prep, store, start, signals: 7)
+    monkeypatch.setattr(signals, "Signals", Signals)
+    monkeypatch.setattr(runner, "run_job", lambda job, store, handlers: (7, None))
     out = str(tmp_path / "o")
-    assert sweep.main(["N=3,4", "--horizon", "60", "--runs", "40", "--out", out]) == 7
+    assert _main(["N=3,4", "--horizon", "60", "--runs", "40", "--out", out]) == 7
     assert capsys.readouterr().err == ("compare sweep: work: 80 tasks x 8 methods, 4,800 slots, 26,400 agent-slots "
                                        "(N + M) T; about 3,540 variables per OCP solve\n")
-    assert sweep.main([*ARGS, "--out", out]) == 7 and capsys.readouterr().err == ""
-    assert sweep.main([*ARGS, "--jobs", "2", "--out", out]) == 7
+    assert _main([*ARGS, "--out", out]) == 7 and capsys.readouterr().err == ""
+    assert _main([*ARGS, "--jobs", "2", "--out", out]) == 7
     assert seen == [True, True, False]
     assert list(tmp_path.iterdir()) == []
 
@@ -725,15 +656,15 @@ def test_a_sweep_started_in_between_is_refused(tmp_path, monkeypatch, capsys):
     """Another sweep creates the partial folder after this one checked for it: `create` refuses, exit 2."""
     out = tmp_path / "o"
     partial = checkpoint.partial_folder(out.resolve())
-    real = engine.open_executor
+    real = runner.open_executor
 
     def and_another_starts(*args):                    # after `main`'s own check, before `create`
-        _store(partial, sweep.task_json({}, [])).close()
+        _store(partial).close()
         return real(*args)
-    monkeypatch.setattr(engine, "open_executor", and_another_starts)
-    assert sweep.main([*ARGS, "--out", str(out), "--quiet"]) == 2
-    assert capsys.readouterr().err == (f"compare sweep: error: {partial} holds an interrupted sweep: add --resume to "
-                                       "continue it, or delete it\n")
+    monkeypatch.setattr(runner, "open_executor", and_another_starts)
+    assert _main([*ARGS, "--out", str(out), "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"compare sweep: error: --out {out}: {partial} holds an interrupted sweep; "
+                                       f"add --resume {out} to continue it, or delete it to start afresh\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
 
 
@@ -748,31 +679,14 @@ def test_a_failing_task_keeps_the_finished_ones_for_resume(tmp_path, monkeypatch
             raise RuntimeError("boom\n  in the solver")
         return real(st)
     monkeypatch.setattr(sweep, "run_sweep_task", second_fails)
-    assert sweep.main([*argv, "--out", str(out)]) == 1
+    assert _main([*argv, "--out", str(out)]) == 1
     partial = checkpoint.partial_folder(out.resolve())
     assert capsys.readouterr().err == (
         f"\ncompare sweep: error: a task failed (RuntimeError: boom in the solver) after 1 of 2 tasks. The finished "
         f"tasks are kept in {partial}: complete them with 'compare sweep --resume {out.resolve()}'\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.partial"]
-    assert sorted(p.name for p in partial.iterdir()) == ["checkpoint.json", "lock", "runs", "task.json"]
+    assert sorted(p.name for p in partial.iterdir()) == ["checkpoint.json", "lock", "runs", "task.toml"]
     assert [p.name for p in (partial / "runs").iterdir()] == ["point0000-run0000"]
-    assert json.loads((partial / "task.json").read_text())["argv"] == [a for a in argv if a != "--quiet"] + [
-        "--out", str(out)]
     monkeypatch.setattr(sweep, "run_sweep_task", real)
-    assert sweep.main(["--resume", str(out), "--quiet"]) == 0
+    assert _main(["--resume", str(out), "--quiet"]) == 0
     assert not partial.exists() and len(pd.read_csv(out / "sweep.csv")) == 2
-
-
-def test_resume_help_lists_exactly_the_options_a_resume_may_change():
-    """Both `--resume` help texts name the options that may differ from the interrupted run's:
-    `options.RESUMABLE` (without --resume itself), which both resumptions take from the new arguments."""
-    import re
-
-    from compare import cli
-    from compare.options import RESUMABLE
-
-    expected = {"--" + name.replace("_", "-") for name in RESUMABLE} - {"--resume"}
-    for parser in (cli.build_parser(), sweep.build_parser()):
-        action = next(a for a in parser._actions if "--resume" in a.option_strings)
-        listed = re.search(r"only (.*) may differ", action.help).group(1)
-        assert set(re.findall(r"--[a-z-]+", listed)) == expected, parser.prog

@@ -244,8 +244,8 @@ def _rows(ocp, x, p, admission=None):
 def test_wrong_mode_or_flow_is_refused():
     with pytest.raises(ValueError, match="^mode = 'both': allowed one of relaxed, fixed$"):
         WholeHorizonOCP(SC, T, "both", NOCACHE)
-    with pytest.raises(ValueError, match="^relaxed_flow = 'cubic': allowed 'product' or 'linear'$"):
-        WholeHorizonOCP(SC, T, "relaxed", dataclasses.replace(NOCACHE, relaxed_flow="cubic"))
+    with pytest.raises(ValueError, match="^OCPOptions.relaxed_flow = 'cubic': allowed one of product, linear$"):
+        dataclasses.replace(NOCACHE, relaxed_flow="cubic")              # refused as it is built
 
 
 def test_sizes_and_bounds_of_the_decision_vector():
