@@ -40,7 +40,7 @@ def _private_cache_folder(tmp_path_factory):
 @pytest.fixture(scope="session", autouse=True)
 def _terminal_signals():
     """Ctrl-C, SIGTERM and SIGHUP act as from a terminal even if pytest was started with them ignored (a
-    background job of a script, nohup), where `compare.engine.Signals` would rightly leave them ignored."""
+    background job of a script, nohup), where `compare.signals.Signals` would rightly leave them ignored."""
     wanted = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL, signal.SIGHUP: signal.SIG_DFL}
     before = {sig: signal.signal(sig, handler) for sig, handler in wanted.items()}
     yield

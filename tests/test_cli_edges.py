@@ -153,7 +153,7 @@ def test_compare_checks_its_scheduler_address_and_refuses_a_file_as_output(tmp_p
     # the address check is the settings' (compare.settings.Execution): compare has --scheduler too
     assert main([*SMALL, "--out", str(tmp_path / "r"), "--scheduler", "bogus://x"]) == 2
     assert "unknown protocol 'bogus'" in _one_line_error(capsys)
-    (tmp_path / "plain").write_text("x")              # an existing file: one check (compare.engine), one message
+    (tmp_path / "plain").write_text("x")              # an existing file: one check (compare.outputs), one message
     for command in ([], ["sweep", "N=2"]):
         assert main([*command, *SMALL, "--out", str(tmp_path / "plain")]) == 2
         assert "plain: is not a folder" in _one_line_error(capsys, "compare sweep" if command else "compare")

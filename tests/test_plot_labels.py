@@ -115,9 +115,9 @@ def test_a_method_keeps_its_colour_and_line_style_and_user_methods_get_colours_o
 def test_the_default_methods_and_the_references_each_have_a_colour_of_their_own():
     """Every method of a default comparison (compare's --methods default and the three OCP modes) has its own
     entry in STYLE, and no two share a colour."""
-    from compare.options import common_parser
+    from compare.settings import BASELINES
 
-    default = common_parser().get_default("methods").split(",") + ["ocp-relaxed", "ocp-fixed", "ocp-rounded"]
+    default = list(BASELINES) + ["ocp-relaxed", "ocp-fixed", "ocp-rounded"]
     assert len(default) == 11 and set(default) <= set(plots.STYLE)
     colours = [to_hex(plots.STYLE[m][0]) for m in default]
     assert len(set(colours)) == len(colours)
