@@ -51,13 +51,18 @@ def _watch_parent(fd: int) -> None:
 
 
 def terminate(pool: ProcessPoolExecutor) -> None:
-    """Stop every worker now (Python >= 3.14 has `terminate_workers`; before, the processes are terminated)."""
+    """Stop every worker now (Python >= 3.14 has `terminate_workers`; before, the processes are killed).
+
+    The pool is then shut down waiting, which is quick once its workers are dead: it joins the executor's
+    manager thread, which closes its wake-up pipe.  Left running, that thread raced the interpreter's exit in
+    CPython 3.11 (`concurrent.futures.process._python_exit` wrote to the pipe while the thread closed it), and a
+    one-line error was followed by an ``OSError: Bad file descriptor`` traceback."""
     if hasattr(pool, "terminate_workers"):
         pool.terminate_workers()
         return
     for proc in list((getattr(pool, "_processes", None) or {}).values()):
-        proc.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
+        proc.kill()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 class Backend:

@@ -305,29 +305,42 @@ def test_workers_dying_after_the_consumer_stopped_print_no_traceback(monkeypatch
     assert not thread.is_alive() and errors == []
 
 
-def test_terminate_does_not_wait_for_the_workers():
+def stubborn(marker):
+    """A task that ignores SIGTERM, says so in the file `marker`, and sleeps."""
+    import time
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    Path(marker).write_text(str(os.getpid()))
+    time.sleep(60)
+
+
+def test_terminate_returns_with_every_worker_and_the_pool_ended_even_if_a_worker_ignores_sigterm(tmp_path):
+    import time
+    b = LocalPool(2)
+    markers = [tmp_path / f"task{i}" for i in range(2)]
+    futures = [b.pool.submit(stubborn, str(m)) for m in markers]
+    deadline = time.monotonic() + 30
+    while not all(m.exists() for m in markers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pids = list(b.pool._processes)
+    assert len(pids) == 2 and {int(m.read_text()) for m in markers} == set(pids)
+    t0 = time.monotonic()
+    executors.terminate(b.pool)
+    assert time.monotonic() - t0 < 10
+    assert all(ended(p) for p in pids)
+    assert all(f.done() for f in futures)
+    assert not any(t.name.startswith("ExecutorManagerThread") and t.is_alive() for t in threading.enumerate())
+
+
+def test_terminate_tolerates_a_pool_already_shut_down():
     calls = []
 
-    class Proc:
-        def __init__(self, name):
-            self.name = name
-
-        def terminate(self):
-            calls.append(("terminate", self.name))
-
     class OldPool:                                     # Python < 3.14: no terminate_workers
-        _processes = {1: Proc("a"), 2: Proc("b")}
+        _processes = None                              # already shut down
 
         def shutdown(self, **kw):
-            calls.append(("shutdown", kw))
+            calls.append(kw)
 
     executors.terminate(OldPool())
-    assert calls == [("terminate", "a"), ("terminate", "b"), ("shutdown", {"wait": False, "cancel_futures": True})]
-    calls.clear()
-    OldPool._processes = None                          # already shut down
-    executors.terminate(OldPool())
-    assert calls == [("shutdown", {"wait": False, "cancel_futures": True})]
-    calls.clear()
     del OldPool._processes                             # an executor without the attribute at all
     executors.terminate(OldPool())
-    assert calls == [("shutdown", {"wait": False, "cancel_futures": True})]
+    assert calls == [{"wait": True, "cancel_futures": True}] * 2
