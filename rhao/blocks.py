@@ -172,6 +172,18 @@ def move_constraints(n: int, pairs: list[tuple[int, int]]):
     return A, perm, values, b, cones
 
 
+def clarabel_settings(equilibrate: bool = False, iterative_refinement: bool = True) -> clarabel.DefaultSettings:
+    """Clarabel's settings for Block 2's SOCPs: quiet, presolve off (`DefaultSolver.update` needs it), zeros kept
+    in the sparsity pattern (the values change per solve); equilibration and iterative refinement as given."""
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.presolve_enable = False
+    settings.equilibrate_enable = equilibrate
+    settings.iterative_refinement_enable = iterative_refinement
+    settings.input_sparse_dropzeros = False
+    return settings
+
+
 class ClarabelTrajectorySOCP:
     """The same SOCP as `TrajectorySOCP`, assembled by us and re-solved through Clarabel's own API.
 
@@ -205,13 +217,8 @@ class ClarabelTrajectorySOCP:
         A, self.perm, self.values, self.b, cones = move_constraints(N, self.pairs)
         self.n_pair_nz = 4 * K
         self._pair_values = self.values[: self.n_pair_nz].reshape(K, 4)   # a view: per pair (-u_k, u_k)
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.presolve_enable = False
-        settings.equilibrate_enable = False
-        settings.input_sparse_dropzeros = False
         self.solver = clarabel.DefaultSolver(sparse.csc_matrix((2 * N, 2 * N)), np.zeros(2 * N), A, self.b, cones,
-                                             settings)
+                                             clarabel_settings())
 
     def _pair_difference(self, a: np.ndarray) -> np.ndarray:
         """a_i - a_j for every pair (i, j), shape (K, 2)."""
@@ -305,11 +312,42 @@ class SCAResult:
         return bool(np.all(np.diff(r) <= 1e-12 * np.maximum(1.0, np.abs(r[:-1]))))
 
 
+class ArrayPhysics:
+    """Block 2's physics on numpy arrays: delta* (`delta_star`), Psi = J^-1 by LAPACK and the closed-form
+    gradient (`sensing_gradient`), each over the whole swarm in one call.  The oracle of `rhao.compiled`.
+
+    ``bind(j_pred, xi, delta=None)`` returns the two callables the SCA loops run on, for one slot (prediction FIM
+    `j_pred`, predicted target `xi`): ``at(q) -> (delta, rho_t, aux)``, with delta = delta*(q) or the given
+    fixed split and `aux` whatever the gradient needs (here Psi), and ``gradient(q, delta, aux) -> w`` (N, 3).
+    """
+
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+
+    def bind(self, j_pred: np.ndarray, xi: np.ndarray, delta: np.ndarray | None = None):
+        sc = self.sc
+        fixed = None if delta is None else np.asarray(delta, dtype=float)
+
+        def at(q):
+            split = delta_star(q, sc) if fixed is None else fixed
+            psi = np.linalg.inv(j_pred + model.measurement_fim(q, xi, split, sc.radio))
+            return split, float(psi.trace()), psi
+
+        def gradient(q, split, psi):
+            return sensing_gradient(j_pred, q, xi, split, sc, psi)
+
+        return at, gradient
+
+
 def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.ndarray, xi_hat: np.ndarray,
                    start: np.ndarray, sc: Scenario, eps: float, max_iter: int,
-                   line_search: LineSearch | None = None) -> SCAResult:
+                   line_search: LineSearch | None = None, physics=None) -> SCAResult:
     """Block 2 as Algorithm 1 states it: delta* at the iterate, sensing gradient, SOCP, until
     |rho~^(l) - rho~^(l-1)| <= eps or `max_iter` SOCPs.
+
+    The loop runs on callables: ``physics.bind(j_pred, xi_hat)`` gives delta*, rho_t and the gradient at an
+    iterate (`ArrayPhysics`, the default; `rhao.compiled.CompiledPhysics`; a test's per-MUAV reference), and
+    ``socp.solve(w, start, iterate)`` the SOCP's answer.  Any two such physics and SOCPs run the same loop.
 
     The SCA starts at q^(0) = q[t-1] = `start`.  Choice (the paper leaves it open): the returned
     delta is delta* at the returned positions, since eq. delta_opt is a function of q_n[t]; the
@@ -348,22 +386,16 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
     admits a pair only within d_wpt of the final positions.
     """
     H = sc.fleet.altitude
-
-    def at(q):
-        """delta*, Psi = J^{-1} and rho_t at an iterate (J built once, shared by rho and the gradient)."""
-        delta = delta_star(q, sc)
-        psi = np.linalg.inv(j_pred + model.measurement_fim(q, xi_hat, delta, sc.radio))
-        return delta, psi, float(psi.trace())
-
+    at, gradient = (physics or ArrayPhysics(sc)).bind(j_pred, xi_hat)
     q = start.copy()
-    delta, psi, rho = at(q)
+    delta, rho, aux = at(q)
     rho_path = [rho]
     surrogate = [rho]                             # rho~^(0): the surrogate at its own expansion point
     steps: list[float] = []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
     start_xy = start[:, :2]
     while it < max_iter:
-        w = sensing_gradient(j_pred, q, xi_hat, delta, sc, psi)
+        w = gradient(q, delta, aux)
         t0 = time.perf_counter()
         try:
             new_xy, st = socp.solve(w[:, :2], start_xy, q[:, :2])
@@ -380,7 +412,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         if line_search is None:
             surrogate.append(rho_path[-1] - float((w * (new - q)).sum()))     # rho~^(l) at the SOCP solution
             q = new
-            delta, psi, rho = at(q)
+            delta, rho, aux = at(q)
             rho_path.append(rho)
             steps.append(1.0)
             if abs(surrogate[-1] - surrogate[-2]) <= eps:
@@ -395,7 +427,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         s = 1.0
         for _ in range(line_search.max_backtracks + 1):
             trial = q + s * direction
-            t_delta, t_psi, t_rho = at(trial)
+            t_delta, t_rho, t_aux = at(trial)
             if t_rho < rho and t_rho <= rho - line_search.c1 * s * predicted:
                 break
             s *= line_search.shrink
@@ -406,7 +438,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
         steps.append(s)
         surrogate.append(rho - s * predicted)
         decrease = rho - t_rho
-        q, delta, psi, rho = trial, t_delta, t_psi, t_rho
+        q, delta, rho, aux = trial, t_delta, t_rho, t_aux
         rho_path.append(rho)
         if decrease <= eps * rho_path[-2]:
             break

@@ -11,6 +11,7 @@ import numpy as np
 from ocp.scenario import Scenario
 
 from .blocks import (
+    ArrayPhysics,
     ClarabelTrajectorySOCP,
     LineSearch,
     SCAResult,
@@ -20,6 +21,7 @@ from .blocks import (
     sca_trajectory,
     wpt_power,
 )
+from .compiled import CompiledPhysics, CompiledTrajectorySOCP
 
 
 @dataclass(frozen=True)
@@ -109,12 +111,24 @@ class RHAOSettings:
     armijo : LineSearch
         The backtracking's parameters (sufficient-decrease fraction, shrink factor, maximum
         backtracks); used only with `line_search`.
+    kernel : str
+        How Block 2's per-iteration work is computed: ``"compiled"`` (the default: delta*, rho_t, the gradient
+        and the SOCP's data by CasADi Functions of `ocp.model`, `rhao.compiled`) or ``"array"`` (numpy on the
+        whole swarm, `rhao.blocks.ArrayPhysics` and `ClarabelTrajectorySOCP`: the oracle the compiled path is
+        tested against).  The same loop runs on either.
     """
     eps: float = 1e-4
     max_iter: int = 30
     socp: str = "clarabel"
     line_search: bool = False
     armijo: LineSearch = LineSearch()
+    kernel: str = "compiled"
+
+    def __post_init__(self):
+        if self.socp not in ("clarabel", "cvxpy"):
+            raise ValueError(f"RHAOSettings.socp = {self.socp!r}: allowed 'clarabel' or 'cvxpy'")
+        if self.kernel not in ("compiled", "array"):
+            raise ValueError(f"RHAOSettings.kernel = {self.kernel!r}: allowed 'compiled' or 'array'")
 
 
 class RHAO(Policy):
@@ -132,8 +146,13 @@ class RHAO(Policy):
 
     def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
         super().__init__(sc)
-        self.settings = settings or RHAOSettings()
-        self.socp = {"clarabel": ClarabelTrajectorySOCP, "cvxpy": TrajectorySOCP}[self.settings.socp](sc)
+        self.settings = s = settings or RHAOSettings()
+        compiled = s.kernel == "compiled"
+        self.physics = CompiledPhysics(sc) if compiled else ArrayPhysics(sc)
+        if s.socp == "cvxpy":
+            self.socp = TrajectorySOCP(sc)
+        else:
+            self.socp = CompiledTrajectorySOCP(sc) if compiled else ClarabelTrajectorySOCP(sc)
 
     def step(self, obs: Observation) -> Decision:
         sc = self.sc
@@ -163,7 +182,7 @@ class RHAO(Policy):
         """Block 2: the SCA result and any extra entries for the slot's log."""
         s = self.settings
         return sca_trajectory(self.socp, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps, s.max_iter,
-                              s.armijo if s.line_search else None), {}
+                              s.armijo if s.line_search else None, self.physics), {}
 
     def cuav_flight(self, obs: Observation, muav_now: np.ndarray, pairs) -> np.ndarray:
         """Block 3: the CUAV positions u_m[t]."""

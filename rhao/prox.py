@@ -45,10 +45,9 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from ocp import model
 from ocp.scenario import Scenario
 
-from .blocks import SCAResult, delta_star, move_constraints, sensing_gradient, slot_rho
+from .blocks import ArrayPhysics, SCAResult, delta_star, move_constraints, slot_rho
 from .policy import RHAO, Observation, RHAOSettings
 
 K1 = 4.0        # max over directions of ||D G[v]||_F r^5
@@ -123,8 +122,11 @@ class ProximalSOCP:
 
 
 def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, start: np.ndarray, sc: Scenario,
-                 eps: float, max_iter: int, backtrack: bool = True) -> tuple[SCAResult, float, float]:
+                 eps: float, max_iter: int, backtrack: bool = True, physics=None) -> tuple[SCAResult, float, float]:
     """Block 2 of ``rhao-prox``: the proximal SCA with delta = delta*(q[t-1]) held fixed (module docstring).
+
+    rho_t and the gradient at an iterate come from ``physics.bind(j_pred, xi_hat, delta)`` (`ArrayPhysics`, the
+    default, or `rhao.compiled.CompiledPhysics`), as in `rhao.blocks.sca_trajectory`.
 
     Without `backtrack` the proximal weight is the bound L of `lipschitz_bound` throughout: the
     majorisation holds by the theorem.  With it, the weight is backtracked below L: after each SOCP the
@@ -156,19 +158,16 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
     def floor(w):
         return float(np.max(np.linalg.norm(w[:, :2], axis=1))) / radius
 
-    def at(q):
-        psi = np.linalg.inv(j_pred + model.measurement_fim(list(q), xi_hat, list(fixed), sc.radio))
-        return psi, float(np.trace(psi))
-
+    at, gradient = (physics or ArrayPhysics(sc)).bind(j_pred, xi_hat, fixed)
     q = start.copy()
-    psi, rho = at(q)
+    _, rho, aux = at(q)
     rho_path, surrogate, steps = [rho], [rho], []
     status, stop, solve_time, it, failures = "optimal", "tolerance", 0.0, 0, 0
     if radius <= 0:                                 # v_max = 0: hovering is the only feasible point
         delta = delta_star(q, sc)
         return (SCAResult(q, delta, 0, rho_path, surrogate, status, 0.0, steps, "stationary"), bound, bound,
                 slot_rho(j_pred, q, xi_hat, delta, sc))
-    w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
+    w = gradient(q, fixed, aux)
     weight = min(floor(w), bound) if backtrack else bound
     while it < max_iter:
         if not (np.isfinite(bound) and bound > 0):
@@ -187,18 +186,18 @@ def sca_proximal(socp: ProximalSOCP, j_pred: np.ndarray, xi_hat: np.ndarray, sta
         new = np.column_stack([new_xy, np.full(len(q), H)])
         move = new - q
         value = rho - float(np.sum(w * move)) + 0.5 * weight * float(np.sum(move * move))
-        new_psi, new_rho = at(new)
+        _, new_rho, new_aux = at(new)
         if new_rho > value and weight < bound:      # not a majoriser there: a larger weight, same iterate
             steps.append(0.0)
             weight = min(2 * weight, bound)
             continue
         steps.append(1.0)
         surrogate.append(value)
-        q, psi, rho = new, new_psi, new_rho
+        q, rho, aux = new, new_rho, new_aux
         rho_path.append(rho)
         if abs(surrogate[-1] - surrogate[-2]) <= eps:
             break
-        w = sensing_gradient(j_pred, q, xi_hat, fixed, sc, psi)
+        w = gradient(q, fixed, aux)
         if backtrack:
             weight = min(max(weight / 2, floor(w)), bound)
     else:
@@ -223,7 +222,7 @@ class RHAOProximal(RHAO):
     def trajectory(self, obs: Observation) -> tuple[SCAResult, dict]:
         s = self.settings
         sca, weight, bound, returned = sca_proximal(self.prox, obs.j_pred, obs.xi_pred, obs.muav, self.sc, s.eps,
-                                                    s.max_iter, self.backtrack)
+                                                    s.max_iter, self.backtrack, self.physics)
         return sca, {"lipschitz": bound, "weight": weight, "rho_returned": returned}
 
 

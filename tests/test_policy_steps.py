@@ -9,7 +9,6 @@ import pytest
 from ocp import Scenario, model
 from rhao import Observation, RHAOSettings, make_policy
 from rhao.blocks import (
-    ClarabelTrajectorySOCP,
     LineSearch,
     assign_chargers,
     delta_star,
@@ -18,6 +17,7 @@ from rhao.blocks import (
     slot_rho,
     wpt_power,
 )
+from rhao.compiled import CompiledPhysics, CompiledTrajectorySOCP
 from rhao.prox import ProximalSOCP, lipschitz_bound, sca_proximal
 
 SC = Scenario()
@@ -49,8 +49,8 @@ def test_rhao_step_is_its_four_blocks(name, near, sc):
     obs = _obs(sc, near)
     dec = make_policy(name, sc).step(obs)
     s = RHAOSettings()
-    sca = sca_trajectory(ClarabelTrajectorySOCP(sc), obs.j_pred, obs.state_pred[:3], obs.muav, sc, s.eps, s.max_iter,
-                         LineSearch() if name == "rhao-mm" else None)
+    sca = sca_trajectory(CompiledTrajectorySOCP(sc), obs.j_pred, obs.state_pred[:3], obs.muav, sc, s.eps, s.max_iter,
+                         LineSearch() if name == "rhao-mm" else None, CompiledPhysics(sc))
     pairs = assign_chargers(obs.muav, obs.cuav, obs.muav_battery, sc.energy.b_trig)
     cuav = rendezvous(obs.cuav, sca.positions, pairs, obs.muav_battery, sc)
     a, p = wpt_power(obs.muav, sca.positions, obs.cuav, cuav, pairs, obs.muav_battery, obs.cuav_battery, sc)
@@ -82,7 +82,7 @@ def test_rhao_prox_step_is_sca_proximal(name, backtrack, near, sc):
     dec = make_policy(name, sc).step(obs)
     s = RHAOSettings()
     sca, weight, bound, returned = sca_proximal(ProximalSOCP(sc), obs.j_pred, obs.state_pred[:3], obs.muav, sc,
-                                                s.eps, s.max_iter, backtrack)
+                                                s.eps, s.max_iter, backtrack, CompiledPhysics(sc))
     np.testing.assert_array_equal(dec.muav, sca.positions)
     np.testing.assert_array_equal(dec.delta, sca.delta)
     log = dec.log
