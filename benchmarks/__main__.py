@@ -18,10 +18,12 @@ from . import (
     paper_checks,
     rhao_mm,
     rhao_scaling,
+    rhao_speed,
     socp_backends,
 )
 
-STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "mpc": mpc_window.main, "socp": socp_backends.main,
+STUDIES = {"rhao": rhao_scaling.main, "rhao-mm": rhao_mm.main, "rhao-speed": rhao_speed.main, "mpc": mpc_window.main,
+           "socp": socp_backends.main,
            "ocp": ocp_scaling.main, "ocp-tr": ocp_trust_region.main, "ocp-speed": ocp_speed.main,
            "ocp-targets": ocp_targets.main,
            "bracket": certified_gap.main, "bound-speed": bound_speed.main,

@@ -48,6 +48,7 @@ from scipy import sparse
 from ocp.scenario import Scenario
 
 from .blocks import ArrayPhysics, SCAResult, delta_star, move_constraints, slot_rho
+from .compiled import CompiledProximalSOCP
 from .policy import RHAO, Observation, RHAOSettings
 
 K1 = 4.0        # max over directions of ||D G[v]||_F r^5
@@ -217,7 +218,7 @@ class RHAOProximal(RHAO):
 
     def __init__(self, sc: Scenario, settings: RHAOSettings | None = None):
         super().__init__(sc, settings)
-        self.prox = ProximalSOCP(sc)
+        self.prox = CompiledProximalSOCP(sc) if self.settings.kernel == "compiled" else ProximalSOCP(sc)
 
     def trajectory(self, obs: Observation) -> tuple[SCAResult, dict]:
         s = self.settings

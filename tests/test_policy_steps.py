@@ -17,7 +17,7 @@ from rhao.blocks import (
     slot_rho,
     wpt_power,
 )
-from rhao.compiled import CompiledPhysics, CompiledTrajectorySOCP
+from rhao.compiled import CompiledPhysics, CompiledProximalSOCP, CompiledTrajectorySOCP
 from rhao.prox import ProximalSOCP, lipschitz_bound, sca_proximal
 
 SC = Scenario()
@@ -81,8 +81,8 @@ def test_rhao_prox_step_is_sca_proximal(name, backtrack, near, sc):
     obs = _obs(sc, near)
     dec = make_policy(name, sc).step(obs)
     s = RHAOSettings()
-    sca, weight, bound, returned = sca_proximal(ProximalSOCP(sc), obs.j_pred, obs.state_pred[:3], obs.muav, sc,
-                                                s.eps, s.max_iter, backtrack, CompiledPhysics(sc))
+    sca, weight, bound, returned = sca_proximal(CompiledProximalSOCP(sc), obs.j_pred, obs.state_pred[:3], obs.muav,
+                                                sc, s.eps, s.max_iter, backtrack, CompiledPhysics(sc))
     np.testing.assert_array_equal(dec.muav, sca.positions)
     np.testing.assert_array_equal(dec.delta, sca.delta)
     log = dec.log

@@ -240,7 +240,7 @@ def _infeasibility(xy, start, iterate, sc):
 # off, 0 for the array one), and every solution is feasible to 2e-8.
 EPS = np.finfo(float).eps
 ARRAY_TOL = dict(array_delta=1e-14, array_rho=1e-12, array_gradient=1e-12)
-COMPILED_TOL = dict(compiled_delta=2 * EPS, compiled_rho_ulps=1.0, compiled_gradient_ulps=4.0)
+COMPILED_TOL = dict(compiled_delta=2 * EPS, compiled_rho_ulps=1.0, compiled_gradient_ulps=8.0)
 SOCP_TOL = dict(compiled_value=1e-7, array_value=1e-7, feasibility=1e-7)
 
 

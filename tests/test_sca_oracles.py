@@ -17,6 +17,7 @@ from rhao.blocks import (
     sensing_gradient,
     slot_rho,
 )
+from rhao.compiled import CompiledProximalSOCP, CompiledTrajectorySOCP
 from rhao.prox import ProximalSOCP, lipschitz_bound, sca_proximal
 
 SC = Scenario()
@@ -82,7 +83,8 @@ def test_rhao_socps_match_a_cvxpy_solve_with_binding_collision_rows(seed):
     prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(w, q))), _linearised(TIGHT, start, iterate, q))
     prob.solve(solver=cp.CLARABEL)
     best = float(np.sum(w * q.value))
-    for socp in (ClarabelTrajectorySOCP(TIGHT), ClarabelTrajectorySOCP(TIGHT, shortcut=False), TrajectorySOCP(TIGHT)):
+    for socp in (ClarabelTrajectorySOCP(TIGHT), ClarabelTrajectorySOCP(TIGHT, shortcut=False), TrajectorySOCP(TIGHT),
+                 CompiledTrajectorySOCP(TIGHT), CompiledTrajectorySOCP(TIGHT, shortcut=False)):
         new, status = socp.solve(w, start, iterate)
         assert status == "optimal"
         assert np.sum(w * new) == pytest.approx(best, rel=1e-6)
@@ -105,11 +107,12 @@ def test_proximal_socp_matches_a_cvxpy_solve(seed, lipschitz):
     obj = lipschitz / 2 * cp.sum_squares(q - iterate) - cp.sum(cp.multiply(w, q))
     prob = cp.Problem(cp.Minimize(obj), _linearised(sc, start, iterate, q))
     prob.solve(solver=cp.CLARABEL)
-    new, status = ProximalSOCP(sc).solve(w, lipschitz, start, iterate)
-    assert status == "optimal"                                  # Clarabel's "Solved"
-    np.testing.assert_allclose(new, q.value, atol=2e-3 * max(1.0, 1 / lipschitz))
-    value = lipschitz / 2 * np.sum((new - iterate) ** 2) - np.sum(w * new)
-    assert value == pytest.approx(prob.value, rel=1e-6, abs=1e-6)
+    for socp in (ProximalSOCP(sc), CompiledProximalSOCP(sc)):
+        new, status = socp.solve(w, lipschitz, start, iterate)
+        assert status == "optimal"                              # Clarabel's "Solved"
+        np.testing.assert_allclose(new, q.value, atol=2e-3 * max(1.0, 1 / lipschitz))
+        value = lipschitz / 2 * np.sum((new - iterate) ** 2) - np.sum(w * new)
+        assert value == pytest.approx(prob.value, rel=1e-6, abs=1e-6)
 
 
 def test_proximal_socp_without_binding_rows_is_the_projected_step():
@@ -123,9 +126,10 @@ def test_proximal_socp_without_binding_rows_is_the_projected_step():
         x = iterate + w / L - start
         norm = np.linalg.norm(x, axis=1, keepdims=True)
         want = start + np.where(norm > r, x * r / norm, x)
-        new, status = ProximalSOCP(SC).solve(w, L, start, iterate)
-        assert status == "optimal"
-        np.testing.assert_allclose(new, want, rtol=1e-12, atol=1e-9)
+        for socp in (ProximalSOCP(SC), CompiledProximalSOCP(SC)):
+            new, status = socp.solve(w, L, start, iterate)
+            assert status == "optimal"
+            np.testing.assert_allclose(new, want, rtol=1e-12, atol=1e-9)
 
 
 def _closed_loop_state(near=False):

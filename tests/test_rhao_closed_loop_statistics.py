@@ -1,0 +1,59 @@
+"""The compiled Block 2 against the array oracle in closed loop, judged statistically (slow).
+
+Faithful RHAO's closed loop is chaotic: two replicas of one realisation (an initial estimate perturbed by a
+relative 1e-12) differ in mean rho by 1.4 % (standard deviation of the per-trajectory difference, measured on 10
+realisations x 4 replicas of the default scenario), so old and new are compared as two samples of that chaos: the
+paired difference in mean rho over 60 realisations x 3 replicas, with the two-stage bootstrap interval of
+`compare.statistics.mean_ci` (runs, then replicas), must lie inside +-0.5 % of the old mean, and the spread above
+puts the interval's half-width near 1.96 * 1.4 % / sqrt(180) ~ 0.2 % when the two are the same (asserted <= 0.25
+%).  The feasibility rates' exact intervals must overlap.  rhao-mm and rhao-prox are not chaotic: old and new
+agree per run to 1e-6 relative (measured: 7e-11 and 2e-16 on 5 runs).  About 4 minutes on one core.
+"""
+
+import numpy as np
+import pytest
+
+from compare.statistics import mean_ci, rate_ci
+from ocp import Scenario, draw_realisation, evaluate
+from rhao import RHAOSettings, run
+from rhao.policy import RHAO, RHAOMonotone
+from rhao.prox import RHAOProximal
+
+SC = Scenario()                      # N = 3, M = 2, T = 60
+RUNS = range(60)
+REPLICAS = range(3)
+
+
+def _score(policy, real, replica):
+    m = evaluate(run(SC, real, policy, replica=replica), real.target_positions, SC)
+    return m.mean_rho, m.feasible
+
+
+@pytest.mark.slow
+def test_compiled_rhao_matches_the_oracle_in_distribution_and_the_non_chaotic_variants_per_run():
+    old, new = RHAO(SC, RHAOSettings(kernel="array")), RHAO(SC)
+    rho = {"old": [], "new": []}
+    feasible = {"old": 0, "new": 0}
+    runs = []
+    for r in RUNS:
+        real = draw_realisation(SC, 0, r)
+        for k in REPLICAS:
+            for name, policy in (("old", old), ("new", new)):
+                value, ok = _score(policy, real, k)
+                rho[name].append(value)
+                feasible[name] += ok
+            runs.append(r)
+    old_rho, new_rho = np.array(rho["old"]), np.array(rho["new"])
+    mean, lo, hi = mean_ci(new_rho - old_rho, runs)
+    scale = old_rho.mean()
+    assert -0.005 * scale < lo <= mean <= hi < 0.005 * scale, (mean / scale, lo / scale, hi / scale)
+    assert (hi - lo) / 2 <= 0.0025 * scale, (hi - lo) / 2 / scale
+    trials = len(runs)
+    _, old_lo, old_hi = rate_ci(feasible["old"], trials)
+    _, new_lo, new_hi = rate_ci(feasible["new"], trials)
+    assert old_lo <= new_hi and new_lo <= old_hi, (feasible, trials)
+    for cls in (RHAOMonotone, RHAOProximal):
+        a, b = cls(SC, RHAOSettings(kernel="array")), cls(SC)
+        for r in RUNS:
+            real = draw_realisation(SC, 0, r)
+            assert _score(b, real, 0)[0] == pytest.approx(_score(a, real, 0)[0], rel=1e-6), (cls.name, r)
