@@ -3,11 +3,11 @@
 Faithful RHAO's closed loop is chaotic: two replicas of one realisation (an initial estimate perturbed by a
 relative 1e-12) differ in mean rho by 1.4 % (standard deviation of the per-trajectory difference, measured on 10
 realisations x 4 replicas of the default scenario), so old and new are compared as two samples of that chaos: the
-paired difference in mean rho over 60 realisations x 3 replicas, with the two-stage bootstrap interval of
-`compare.statistics.mean_ci` (runs, then replicas), must lie inside +-0.5 % of the old mean, and the spread above
-puts the interval's half-width near 1.96 * 1.4 % / sqrt(180) ~ 0.2 % when the two are the same (asserted <= 0.25
-%).  The feasibility rates' exact intervals must overlap.  rhao-mm and rhao-prox are not chaotic: old and new
-agree per run to 1e-6 relative (measured: 7e-11 and 2e-16 on 5 runs).  About 4 minutes on one core.
+paired difference in mean rho, with the two-stage bootstrap interval of `compare.statistics.mean_ci` (runs, then
+replicas), must lie inside +-0.5 % of the old mean, with a half-width of at most 0.25 %.  On 60 realisations x 3
+replicas the half-width was 0.30 % (the interval -0.22 % to +0.39 %), so this test uses 60 x 6: about 0.30 % *
+sqrt(180 / 360) = 0.21 %.  The feasibility rates' exact intervals must overlap.  rhao-mm and rhao-prox are not
+chaotic: old and new agree per run to 1e-6 relative (measured: 1.3e-9 and 2e-16 on 12 runs).
 """
 
 import numpy as np
@@ -21,7 +21,7 @@ from rhao.prox import RHAOProximal
 
 SC = Scenario()                      # N = 3, M = 2, T = 60
 RUNS = range(60)
-REPLICAS = range(3)
+REPLICAS = range(6)
 
 
 def _score(policy, real, replica):
@@ -46,6 +46,8 @@ def test_compiled_rhao_matches_the_oracle_in_distribution_and_the_non_chaotic_va
     old_rho, new_rho = np.array(rho["old"]), np.array(rho["new"])
     mean, lo, hi = mean_ci(new_rho - old_rho, runs)
     scale = old_rho.mean()
+    print(f"paired difference {mean / scale:+.3%} [{lo / scale:+.3%}, {hi / scale:+.3%}], feasible {feasible} "
+          f"of {len(runs)}")
     assert -0.005 * scale < lo <= mean <= hi < 0.005 * scale, (mean / scale, lo / scale, hi / scale)
     assert (hi - lo) / 2 <= 0.0025 * scale, (hi - lo) / 2 / scale
     trials = len(runs)
@@ -54,6 +56,10 @@ def test_compiled_rhao_matches_the_oracle_in_distribution_and_the_non_chaotic_va
     assert old_lo <= new_hi and new_lo <= old_hi, (feasible, trials)
     for cls in (RHAOMonotone, RHAOProximal):
         a, b = cls(SC, RHAOSettings(kernel="array")), cls(SC)
+        worst = 0.0
         for r in RUNS:
             real = draw_realisation(SC, 0, r)
-            assert _score(b, real, 0)[0] == pytest.approx(_score(a, real, 0)[0], rel=1e-6), (cls.name, r)
+            old_value, new_value = _score(a, real, 0)[0], _score(b, real, 0)[0]
+            worst = max(worst, abs(new_value / old_value - 1))
+            assert new_value == pytest.approx(old_value, rel=1e-6), (cls.name, r)
+        print(f"{cls.name}: largest relative difference per run {worst:.1e}")
