@@ -7,7 +7,9 @@ paired difference in mean rho, with the two-stage bootstrap interval of `compare
 replicas), must lie inside +-0.5 % of the old mean, with a half-width of at most 0.25 %.  On 60 realisations x 3
 replicas the half-width was 0.30 % (the interval -0.22 % to +0.39 %), so this test uses 60 x 6: about 0.30 % *
 sqrt(180 / 360) = 0.21 %.  The feasibility rates' exact intervals must overlap.  rhao-mm and rhao-prox are not
-chaotic: old and new agree per run to 1e-6 relative (measured: 1.3e-9 and 2e-16 on 12 runs).
+chaotic: old and new agree per run to 1e-6 relative (measured: 2.3e-9 and 2.2e-16 on these 60 runs).  Measured:
++0.040 % [-0.184 %, +0.272 %], feasible 56 (old) and 51 (new) of 360; 5 min 40 s wall, 4 min CPU, with other work
+on the 2 cores.
 """
 
 import numpy as np

@@ -279,8 +279,9 @@ def test_the_iteration_check_catches_a_gradient_wrong_in_the_ninth_digit():
 
 
 # Whole slots from the recorded observations.  rhao-mm's Armijo steps and rhao-prox's majorised steps contract: their
-# slots agree to well under a millimetre.  Faithful RHAO's full steps do not: two solves of the same SOCP to
-# Clarabel's accuracy move its final iterate by up to centimetres, and its rho by up to 1e-3 relative.
+# slots agree to well under a millimetre (measured: 0.6 mm and 3e-8 of rho at worst, rhao-mm at N = 6; rhao-prox
+# 1e-13 m).  Faithful RHAO's full steps do not: two solves of the same SOCP to Clarabel's accuracy move its final
+# iterate by up to centimetres and its rho by up to 1e-3 relative (measured: 3 cm and 1.7e-4).
 SLOT_TOL = {"rhao-mm": dict(position=1e-3, rho=1e-7), "rhao-prox": dict(position=1e-3, rho=1e-7),
             "rhao": dict(position=0.5, rho=1e-2)}
 OLD = {"rhao": RHAO, "rhao-mm": RHAOMonotone, "rhao-prox": RHAOProximal}
