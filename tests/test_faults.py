@@ -13,7 +13,8 @@ from ocp import Scenario, draw_realisation, evaluate, static_plan
 from ocp.whole_horizon import WholeHorizonOCP
 from rhao import RHAO, RHAOSettings, simulate
 from rhao.baselines import B4Random
-from rhao.blocks import ClarabelTrajectorySOCP, delta_star
+from rhao.blocks import delta_star
+from rhao.compiled import CompiledTrajectorySOCP
 
 SC = Scenario(horizon=6)
 
@@ -26,7 +27,7 @@ def _raise(*args, **kwargs):
 def test_a_socp_that_raises_falls_back_to_hovering_with_delta_star(socp, monkeypatch):
     """Every SOCP fails at once: the safe action is to hover at q[t-1] with delta* there, in every slot."""
     if socp == "clarabel":
-        monkeypatch.setattr(ClarabelTrajectorySOCP, "solve", _raise)
+        monkeypatch.setattr(CompiledTrajectorySOCP, "solve", _raise)
     else:                                          # inside cvxpy: its SolverError, caught by TrajectorySOCP
         monkeypatch.setattr(cp.Problem, "solve", lambda *a, **k: (_ for _ in ()).throw(cp.error.SolverError("x")))
     real = draw_realisation(SC, 0, 0)
@@ -43,13 +44,13 @@ def test_a_socp_that_raises_falls_back_to_hovering_with_delta_star(socp, monkeyp
 def test_a_failed_status_mid_sca_keeps_the_last_solution(monkeypatch):
     """Clarabel reports a failure on every third SOCP: the slot keeps its last SOCP solution."""
     calls = [0]
-    solve = ClarabelTrajectorySOCP.solve
+    solve = CompiledTrajectorySOCP.solve
 
     def flaky(self, w, start, iterate):
         calls[0] += 1
         return (None, "NumericalError") if calls[0] % 3 == 0 else solve(self, w, start, iterate)
 
-    monkeypatch.setattr(ClarabelTrajectorySOCP, "solve", flaky)
+    monkeypatch.setattr(CompiledTrajectorySOCP, "solve", flaky)
     real = draw_realisation(SC, 0, 0)
     plan = simulate(SC, real, RHAO(SC)).plan
     failed = [s for s in plan.info.slots if s["socp_failures"]]
@@ -62,7 +63,7 @@ def test_a_failed_status_mid_sca_keeps_the_last_solution(monkeypatch):
 
 
 def test_socp_failures_are_counted_in_runs_csv_and_the_report(monkeypatch, tmp_path):
-    monkeypatch.setattr(ClarabelTrajectorySOCP, "solve", _raise)
+    monkeypatch.setattr(CompiledTrajectorySOCP, "solve", _raise)
     out = tmp_path / "r"
     assert main(["--horizon", "4", "--runs", "2", "--ocp", "none", "--replicas", "1", "--methods", "rhao,b1-static",
                  "--out", str(out), "--quiet"]) == 0
