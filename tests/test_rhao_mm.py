@@ -106,3 +106,9 @@ def test_line_search_steps_stay_feasible_in_a_tight_swarm(seed):
 def test_line_search_settings_are_validated(bad):
     with pytest.raises(ValueError, match="LineSearch"):
         LineSearch(**bad)
+
+
+@pytest.mark.parametrize(("bad", "field"), [(dict(kernel="fast"), "kernel"), (dict(socp="mosek"), "socp")])
+def test_rhao_settings_name_their_bad_field(bad, field):
+    with pytest.raises(ValueError, match=f"RHAOSettings.{field} = .*: allowed"):
+        RHAOSettings(**bad)
