@@ -351,7 +351,7 @@ def replica_figure(runs: pd.DataFrame, order: list[str] | None = None) -> Figure
 
     from .statistics import replica_spread
 
-    closed = [m for m in _methods(runs, order) if not m.startswith("ocp-")]
+    closed = [m for m in _methods(runs, order) if not is_candidate(m)]
     fig = Figure(figsize=(max(6.0, 0.95 * len(closed) + 2.0), 4.4))
     ax = fig.add_subplot()
     replicas = int(runs.groupby(["method", "run"]).size().max()) if len(runs) else 0

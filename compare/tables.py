@@ -14,7 +14,7 @@ from ocp.transcription import admission_fractionality
 
 from . import statistics
 
-OCP_PREFIX = "ocp-"
+OCP_PREFIX = "ocp-"          # the reference candidates' row names; no method may take it (`rhao.simulate.RESERVED`)
 TRAJECTORY_COLUMNS = ["method", "run", "slot", "kind", "index", "x", "y", "z", "delta", "wpt_from", "wpt_power",
                       "battery"]
 
