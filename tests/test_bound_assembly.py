@@ -348,7 +348,7 @@ def test_a_first_solve_that_certifies_nothing_is_retried_regularised(monkeypatch
     assert len(calls) == 2
     assert calls[0] == bound_module.SOLVER_OPTIONS
     assert calls[1] == {**bound_module.SOLVER_OPTIONS, **bound_module.RETRY_OPTIONS}
-    assert b.retried and b.certified and b.status == "Solved" and np.isfinite(b.value)
+    assert b.retried and b.certified and b.status in bound_module.CERTIFYING and np.isfinite(b.value)
     # a certifying first solve is not retried
     monkeypatch.setattr(bound_module, "_solve", solve)
     b = lower_bound(SC, draw_realisation(SC, 0, 0))

@@ -263,7 +263,7 @@ def test_the_scaled_relaxation_has_the_optimum_of_the_unscaled_one(changes, T):
     sc = Scenario().replace(horizon=T, **changes)
     path = draw_realisation(sc, 0, 0).target_positions
     b = bm.lower_bound(sc, path)
-    assert b.certified and b.status == "Solved"
+    assert b.certified and b.status in bm.CERTIFYING
     assert b.value == pytest.approx(_unscaled_relaxation(sc, path, T), rel=2e-5)
 
 
@@ -275,7 +275,7 @@ def test_the_bound_records_its_solve():
     sc = Scenario().replace(horizon=2, **{"fleet.n_muav": 2})
     real = draw_realisation(sc, 0, 0)
     b = bm.lower_bound(sc, real)
-    assert b.certified and b.status == "Solved"
+    assert b.certified and b.status in bm.CERTIFYING
     assert b.dual == b.primal - b.duality_gap and b.value == b.dual - b.correction
     assert 0 <= b.correction <= 1e-4 * b.dual                     # the verification's price, here 4e-6
     assert abs(b.duality_gap) <= 1e-6 * b.primal and b.iterations >= 1

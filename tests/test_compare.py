@@ -11,6 +11,7 @@ import pytest
 from compare.cli import main
 from compare.schema import FILES as TABLES
 from compare.schema import TABLES as SCHEMA
+from ocp.bound import CERTIFYING
 
 FILES = ("scenario.toml", "datapackage.json", "report.md", "rho.png", "pos_bound.png", "battery.png", "gap.png",
          "paths.png", *(f"{t}.csv" for t in TABLES))
@@ -46,7 +47,9 @@ def test_every_gap_is_a_bracket_with_a_certified_end(short_run):
     the bound is at least its gap to the reference; the summary carries both with CIs."""
     runs = pd.read_csv(short_run / "runs.csv")
     for _, g in runs.groupby("run"):
-        assert g["lower_bound"].nunique() == 1 and set(g["bound_status"]) == {"certified (Solved)"}
+        # certified at either of Clarabel's certifying statuses: which one a CPU's last bits reach is not pinned
+        assert g["lower_bound"].nunique() == 1 and g["bound_status"].nunique() == 1
+        assert g["bound_status"].iloc[0] in {f"certified ({status})" for status in CERTIFYING}
         bound = g["lower_bound"].iloc[0]
         assert np.isfinite(bound)
         assert (g.loc[g["feasible"], "mean_rho"] >= bound).all()

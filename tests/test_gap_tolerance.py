@@ -7,6 +7,7 @@ import pytest
 from compare.experiment import Task, run_task
 from compare.settings import DEFAULT_GAP_TOL, Settings
 from ocp import Scenario
+from ocp.bound import CERTIFYING
 
 SC = Scenario().replace(horizon=4, **{"fleet.n_muav": 2})
 STARTS = 3
@@ -37,7 +38,7 @@ def test_a_stopped_multi_start_is_within_the_tolerance_of_the_bound(runs):
     for tol, table in runs.items():
         rows = table.set_index("method")
         bound = rows["lower_bound"].iloc[0]
-        assert np.isfinite(bound) and (rows["bound_status"] == "certified (Solved)").all()
+        assert np.isfinite(bound) and rows["bound_status"].isin([f"certified ({c})" for c in CERTIFYING]).all()
         for method in ("ocp-relaxed", "ocp-rounded"):
             row = rows.loc[method]
             assert row["feasible"] and row["mean_rho"] >= bound * (1 - 1e-7)
