@@ -264,7 +264,7 @@ def _directions(axis: np.ndarray, count: int) -> np.ndarray:
     how tight the bound is.  A MUAV's information c u u^T has u within beta of u0 (the direction cone), so in
     directions far from u0 it is small; a relaxed M mixes bearings and puts information there.  Measured at
     T = 60, 150 directions (docs/reference.md): the band lowers the bracket of all nine N = 3, 4, 6 cases
-    (N = 3, run 0: 0.565 % -> 0.514 %) at the same cost."""
+    (N = 3, run 0: 0.565 % -> 0.514 %) for about 8 % more CPU."""
     T, N, _ = axis.shape
     ring = int(round(RING_SHARE * count))
     spread = np.broadcast_to(_hemisphere(count - ring), (T, N, count - ring, 3))
