@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from compare.cli import package_versions
+from compare.provenance import package_versions
 from ocp import Scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
