@@ -11,6 +11,7 @@ Block 4  `wpt_power`            WPT power (eq. wpt_power) with our battery caps
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -308,8 +309,8 @@ class SCAResult:
     @property
     def monotone(self) -> bool:
         """Did rho_t (at the predicted target) not increase at any SCA iteration?"""
-        r = np.asarray(self.rho_path)
-        return bool(np.all(np.diff(r) <= 1e-12 * np.maximum(1.0, np.abs(r[:-1]))))
+        r = self.rho_path                          # ~30 floats: a Python loop beats numpy's call overhead
+        return all(b - a <= 1e-12 * max(1.0, abs(a)) for a, b in zip(r[:-1], r[1:], strict=True))
 
 
 class ArrayPhysics:
@@ -403,14 +404,14 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
             new_xy, st = None, type(exc).__name__
         solve_time += time.perf_counter() - t0
         it += 1
-        if new_xy is None or not np.isfinite(new_xy).all():
+        if new_xy is None or not math.isfinite(new_xy.sum()):      # a sum is finite iff every entry is
             status, stop, failures = f"socp_failed: {st if new_xy is None else 'non-finite solution'}", "socp_failed", 1
             break
         new = np.empty_like(q)
         new[:, :2] = new_xy
         new[:, 2] = H
         if line_search is None:
-            surrogate.append(rho_path[-1] - float((w * (new - q)).sum()))     # rho~^(l) at the SOCP solution
+            surrogate.append(rho_path[-1] - float(np.vdot(w, new - q)))       # rho~^(l) at the SOCP solution
             q = new
             delta, rho, aux = at(q)
             rho_path.append(rho)
@@ -419,7 +420,7 @@ def sca_trajectory(socp: TrajectorySOCP | ClarabelTrajectorySOCP, j_pred: np.nda
                 break
             continue
         direction = new - q
-        predicted = float(np.sum(w * direction))  # surrogate decrease of the full step, >= 0 (q^(l) is feasible)
+        predicted = float(np.vdot(w, direction))  # surrogate decrease of the full step, >= 0 (q^(l) is feasible)
         if predicted <= 0.0:
             steps.append(0.0)
             stop = "stationary"
