@@ -132,7 +132,8 @@ def test_bound_is_certified_and_reports_its_solve(run0):
 
 @pytest.mark.comparison                   # every method and the references on a run: left out of the mutation suite
 @pytest.mark.parametrize("scenario, bracket", [(SC, 1.03), (SC.replace(**{"fleet.n_muav": 2}), 4.5),
-                                               (SC.replace(**{"fleet.n_muav": 4}), 1.03),
+                                               pytest.param(SC.replace(**{"fleet.n_muav": 4}), 1.03,
+                                                            marks=pytest.mark.slow),   # -m slow (suite time)
                                                (SC.replace(**{"target.vertical_noise": True}), 1.03)],
                          ids=["N3", "N2", "N4", "vnoise"])
 def test_bound_is_below_every_method_and_the_reference(scenario, bracket):
@@ -265,7 +266,7 @@ def test_every_cut_holds_at_the_edges_of_what_the_evaluator_accepts(scenario):
                           <= cuts.support[k, n, live] * (1 + 1e-12))        # the support cuts
 
 
-@pytest.mark.parametrize("n_muav", [2, 3])
+@pytest.mark.parametrize("n_muav", [2, pytest.param(3, marks=pytest.mark.slow)])   # 3: -m slow (suite time)
 def test_the_support_cuts_are_the_maximum_over_the_disk_from_above(n_muav):
     """sigma_k is an upper bound on max w_k^T M w_k over every reachable measurement (a fine polar grid of the disk,
     its rim included, at both edges of the altitude band, delta at the C1 cap), and within the search's relative

@@ -34,6 +34,7 @@ def test_fleet_edge_cases_run_with_the_reference(toml, n, m, ocp, tmp_path):
         assert cuavs.empty and (muavs["wpt_power"] == 0).all() and muavs["wpt_from"].isna().all()
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_a_target_that_leaves_the_area(tmp_path):
     out, runs, _ = _compare(tmp_path, "area = [400.0, 400.0]\n[target]\ninitial_velocity = [40.0, 30.0, 0.0]\n",
                             "--ocp", "none")
@@ -53,6 +54,7 @@ def test_batteries_that_run_out_are_reported_with_the_muav_and_slot(tmp_path):
     assert "| rhao | 1/1 | C2 (MUAV battery): 0 | run 0: muav 0 slot 4 |" in report
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_an_unreachable_rate_is_infeasible_for_every_method_and_the_comparison_completes(tmp_path, capsys):
     out, runs, report = _compare(tmp_path, "[radio]\nrate_min = 1e9\n")
     err = capsys.readouterr().err

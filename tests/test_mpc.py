@@ -194,6 +194,7 @@ def test_mpc_names_are_registered():
 
 
 @pytest.mark.comparison
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_compare_runs_mpc_methods_and_draws_the_window_figure(tmp_path):
     import pandas as pd
 

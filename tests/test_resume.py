@@ -87,6 +87,7 @@ CONFLICTS = [
 ]
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_resume_refuses_conflicting_settings(tmp_path, monkeypatch, capsys):
     out = _interrupt_after_one_run(tmp_path, monkeypatch, capsys, extra=["--ocp", "none"])
     cfg = tmp_path.parent / f"{tmp_path.name}-cfg.toml"

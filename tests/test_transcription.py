@@ -187,7 +187,7 @@ def test_fixed_mode_keeps_the_admission_exactly():
     assert np.all(sol.plan.wpt_power <= schedule * sc.energy.p_wpt_max)
 
 
-@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("seed", [pytest.param(0, marks=pytest.mark.slow), 1])   # 0: -m slow (suite time)
 def test_relaxed_never_worse_than_fixed_from_the_same_start(ocps, seed):
     truth = draw_realisation(SC, seed, 4).target_positions
     start = _moving(SC, truth, T)
