@@ -134,7 +134,8 @@ def test_bound_is_certified_and_reports_its_solve(run0):
 @pytest.mark.parametrize("scenario, bracket", [(SC, 1.03), (SC.replace(**{"fleet.n_muav": 2}), 4.5),
                                                pytest.param(SC.replace(**{"fleet.n_muav": 4}), 1.03,
                                                             marks=pytest.mark.slow),   # -m slow (suite time)
-                                               (SC.replace(**{"target.vertical_noise": True}), 1.03)],
+                                               pytest.param(SC.replace(**{"target.vertical_noise": True}), 1.03,
+                                                            marks=pytest.mark.slow)],   # -m slow (suite time)
                          ids=["N3", "N2", "N4", "vnoise"])
 def test_bound_is_below_every_method_and_the_reference(scenario, bracket):
     real = draw_realisation(scenario, 0, 1)

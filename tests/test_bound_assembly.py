@@ -193,7 +193,8 @@ SCENARIOS = {"N3": SC, "N2": SC.replace(**{"fleet.n_muav": 2}), "N4": SC.replace
 
 
 @pytest.mark.parametrize("run", [0, pytest.param(1, marks=pytest.mark.slow)])   # run 1: -m slow (suite time)
-@pytest.mark.parametrize("name", list(SCENARIOS))
+@pytest.mark.parametrize("name", [*(n for n in SCENARIOS if n != "N3-T20"),
+                                  pytest.param("N3-T20", marks=pytest.mark.slow)])    # T = 20: -m slow (suite time)
 def test_direct_assembly_has_the_optimum_of_the_cvxpy_formulation(name, run):
     """Same optimum to 1e-6 relative, and the oracle's optimal point satisfies every row of the direct problem
     (to the solver's tolerance) with the same objective: neither problem is looser than the other."""

@@ -63,6 +63,7 @@ def _without_executor(doc: dict) -> dict:
 # The same results, recorded with their executor
 # ---------------------------------------------------------------------------------------------
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_a_sweep_and_a_comparison_on_the_cluster_give_the_local_bytes(tmp_path, capsys):
     """On a worker with two threads, whose tasks would share the process's built policies and NLPs."""
     with _loopback(threads=2) as lc:

@@ -67,6 +67,7 @@ def test_ctrl_c_then_resume_gives_the_same_bytes_without_recomputing(uninterrupt
     assert "--horizon 4 --runs 3" in (out / "report.md").read_text()       # the original command
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_resume_with_two_jobs_and_from_the_partial_name(uninterrupted, tmp_path, monkeypatch, capsys):
     out = _interrupt_after_one_run(tmp_path, monkeypatch, capsys)
     assert main(["--resume", str(out) + ".partial", "--jobs", "2", "--quiet"]) == 0

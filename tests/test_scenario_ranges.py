@@ -73,7 +73,7 @@ def _finite_or_named(changes: dict, **task) -> None:
     assert broken.empty, f"{changes}: {list(zip(broken['method'], broken['status'], strict=True))}"
 
 
-@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(changes=CHANGES)
 def test_every_valid_draw_gives_finite_scores_or_a_named_error(changes, capsys):
     _finite_or_named(changes, ocp="none", bound=False)

@@ -64,6 +64,7 @@ def test_every_point_is_the_single_comparison_with_the_same_seeds(grid_run, tmp_
                                        check_names=False)
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_process_pool_gives_the_same_bytes(tmp_path):
     args = ("fleet.n_muav=2,3", "--ocp", "none", "--methods", "rhao,b4-random")
     assert _sweep(tmp_path / "one", *args) == 0

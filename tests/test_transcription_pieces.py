@@ -554,6 +554,7 @@ def test_the_iteration_budget_spans_the_trust_region_solves():
     assert np.isfinite(sol.metrics.mean_rho)
 
 
+@pytest.mark.slow                          # suite time: make test-all runs it
 def test_a_jit_build_compiles_the_slot_functions_in_a_temporary_folder(monkeypatch, tmp_path):
     """With jit, the per-slot functions are compiled (gcc, -O1) in a fresh temporary folder, removed afterwards,
     so nothing is written next to the current directory; the compiled NLP is the same."""
